@@ -1,0 +1,78 @@
+"""The ``platoon`` command line: one dispatcher, one module per subcommand.
+
+Each module of :mod:`platoon.commands` listed in :data:`COMMANDS` has
+``register(subparsers)``, which adds its parser and sets ``func(args) -> int``. Command modules
+import heavy packages inside ``func`` only, so ``platoon --help`` is fast.
+
+A mistake in the user's input (``ValueError`` or ``TypeError`` raised while validating, or
+:class:`UsageError`) prints one line ``platoon: error: ...`` and exits with status 2, no
+traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+__all__ = ["main", "UsageError", "COMMANDS"]
+
+#: Subcommand modules, in the order ``--help`` lists them.
+COMMANDS = ("reproduce", "analyze", "export", "simulate", "mrclam", "sweep")
+
+
+class UsageError(ValueError):
+    """A user mistake that the command line reports in one line with exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="platoon",
+        description="Stability analysis and simulation of aerial platoons under "
+        "trajectory-shaping guidance with cooperative localization.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"platoon.commands.{name}")
+        except ModuleNotFoundError as exc:  # a command not built yet
+            if exc.name != f"platoon.commands.{name}":
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Run the command line; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        status = args.func(args)
+    except (UsageError, ValueError, TypeError) as exc:
+        if not getattr(exc, "user_facing", True) or _is_internal(exc):
+            raise
+        print(f"platoon: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("platoon: interrupted", file=sys.stderr)
+        return 130
+    return int(status or 0)
+
+
+def _is_internal(exc: BaseException) -> bool:
+    # Input validation raises before any work starts, from code of this project; a TypeError
+    # raised inside numpy or CasADi is a bug and keeps its traceback.
+    tb = exc.__traceback__
+    last = None
+    while tb is not None:
+        last = tb
+        tb = tb.tb_next
+    if last is None:
+        return False
+    filename = last.tb_frame.f_code.co_filename
+    return isinstance(exc, TypeError) and not ("/platoon/" in filename or "/analysis/" in filename)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

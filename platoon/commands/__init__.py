@@ -1,0 +1,1 @@
+"""One module per ``platoon`` subcommand; each defines ``register(subparsers)``."""
