@@ -219,7 +219,19 @@ def _make_relative(lateral, velocity):
 
 
 def relative_name(lateral: str, velocity: str) -> str:
-    """Name of the relative-frame model of a law variant, e.g. ``relative_sine_downstream``."""
+    """Name of the relative-frame model of a law variant, e.g. ``relative_sine_downstream``.
+
+    Parameters
+    ----------
+    lateral : str
+        One of :data:`LATERAL_LAWS`.
+    velocity : str
+        One of :data:`VELOCITY_LAWS`.
+
+    Returns
+    -------
+    str
+    """
     return f"relative_{lateral}_{velocity}"
 
 

@@ -25,6 +25,7 @@ class UsageError(ValueError):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every available subcommand registered."""
     parser = argparse.ArgumentParser(
         prog="platoon",
         description="Stability analysis and simulation of aerial platoons under "
@@ -44,7 +45,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Run the command line; returns the exit status."""
+    """Run the command line.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments without the program name; default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        Exit status: 0 success, 1 a failed check, 2 a usage error.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -73,7 +73,17 @@ def _load(spec: str):
 
 
 def write_claims(out_dir: Path, claims: list, meta: dict) -> None:
-    """Write ``claims.json`` and ``claims.md`` for the claims gathered so far."""
+    """Write ``claims.json`` and ``claims.md`` (atomically) for the claims gathered so far.
+
+    Parameters
+    ----------
+    out_dir : pathlib.Path
+        Output folder.
+    claims : list of Claim
+        Rows of the table.
+    meta : dict
+        Run metadata (mode, date, sections, wall times), stored in ``claims.json``.
+    """
     out_dir = Path(out_dir)
     payload = {"meta": meta, "claims": [asdict(c) for c in claims]}
     tmp = out_dir / "claims.json.tmp"
