@@ -1,24 +1,58 @@
 """The one door through which :mod:`platoon` receives functions generated from the models.
 
-INTERIM IMPLEMENTATION: builds the CasADi functions in memory from :mod:`analysis.models`.
-The export issue replaces the internals (cache folder, compiled library, serialized fallback,
-manifest check) without changing this API.
+The functions are exported by :mod:`analysis.export` into a content-hashed cache folder (built
+on first use if missing). The loader takes the compiled library when the folder has one (batch
+wrappers called through :mod:`ctypes` on the NumPy buffers, zero copy) and the serialized
+CasADi functions otherwise (mapped over the batch, evaluated through ``Function.buffer`` on the
+NumPy buffers), so everything runs on a machine with no C compiler. Before using a folder it
+checks the manifest against what it expects (key, format, CasADi version, every function's
+input/output names and shapes, file hashes) and raises :class:`GeneratedCodeError` saying what
+differs and how to fix it. A library that cannot be trusted (hash mismatch, not loadable, wrong
+``casadi_real``, other key) is not used: the loader warns and falls back to the serialized
+functions (or raises with ``source="compiled"``).
 
 API
 ---
 ``load_functions(names=None) -> GeneratedFunctions``: a mapping ``name -> BatchFunction``,
-also reachable as attributes (``fns.motion_jacobian``).
+also reachable as attributes (``fns.motion_jacobian``), with ``.key`` (content hash),
+``.source`` (``"compiled"`` or ``"serialized"``) and ``.folder``.
 
 ``BatchFunction(*args)``: every argument is an array whose *leading* axis is the batch
 (shape ``(n, size)``), or a 1-D array of shape ``(size,)`` broadcast over the batch (at least one
 argument must be batched, or all are 1-D and n = 1). Returns a tuple with one array per output:
 ``(n, size)`` for vector outputs, ``(n, rows, cols)`` for matrix outputs (Jacobians).
+
+This module imports NumPy and CasADi only; :mod:`analysis.export` (standard library and CasADi)
+is imported inside :func:`load_functions`. SymPy is never imported.
 """
 from __future__ import annotations
 
+import ctypes
+import hashlib
+import threading
+import warnings
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
 
-__all__ = ["BatchFunction", "GeneratedFunctions", "load_functions"]
+__all__ = [
+    "BatchFunction",
+    "GeneratedFunctions",
+    "GeneratedCodeError",
+    "CacheInfo",
+    "load_functions",
+    "cache_info",
+    "clear_loaded",
+]
+
+_SOURCES = ("auto", "compiled", "serialized")
+_MAX_MAPS = 64
+
+
+class GeneratedCodeError(RuntimeError):
+    """A generated folder does not match what this version of the toolkit expects."""
 
 
 class BatchFunction:
@@ -27,10 +61,25 @@ class BatchFunction:
     Parameters
     ----------
     function : casadi.Function
-        Function of column-vector inputs.
+        Function of column-vector inputs (outputs made dense if they are not).
+    batch : ctypes function, optional
+        The compiled batch wrapper ``<name>_batch(n, in0, s0, ..., out0, ...)`` of
+        :mod:`analysis.export`; if given, calls go through it, else through ``function``
+        mapped over the batch.
+
+    Attributes
+    ----------
+    name : str
+    input_names, output_names : tuple of str
+    input_sizes : tuple of int
+    output_shapes : tuple of (int, int)
+        ``(rows, cols)`` of each output for one item.
+    source : str
+        ``"compiled"`` or ``"serialized"``.
     """
 
-    def __init__(self, function):
+    def __init__(self, function, *, batch=None):
+        function = _dense_outputs(function)
         self.function = function
         self.name = function.name()
         self.input_names = tuple(function.name_in())
@@ -39,52 +88,117 @@ class BatchFunction:
         self.output_shapes = tuple(
             (function.size1_out(i), function.size2_out(i)) for i in range(function.n_out())
         )
-        self._maps = {}
+        self._batch = batch
+        self.source = "compiled" if batch is not None else "serialized"
+        self._maps: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
 
-    def _mapped(self, n):
-        f = self._maps.get(n)
-        if f is None:
-            f = self.function if n == 1 else self.function.map(n, "serial")
-            self._maps[n] = f
-        return f
+    def __repr__(self):
+        ins = ", ".join(f"{n}[{s}]" for n, s in zip(self.input_names, self.input_sizes))
+        outs = ", ".join(f"{n}[{r}x{c}]" for n, (r, c) in zip(self.output_names, self.output_shapes))
+        return f"<BatchFunction {self.name}({ins}) -> ({outs}), {self.source}>"
 
-    def __call__(self, *args):
+    def _prepare(self, args):
         if len(args) != len(self.input_sizes):
             raise TypeError(
                 f"{self.name} takes {len(self.input_sizes)} inputs {self.input_names}, "
                 f"got {len(args)}"
             )
-        arrays = [np.asarray(a, dtype=float) for a in args]
+        arrays = [np.asarray(a, dtype=np.float64) for a in args]
         n = max((a.shape[0] for a in arrays if a.ndim == 2), default=1)
-        cols = []
+        prepared, broadcast = [], []
         for a, size, name in zip(arrays, self.input_sizes, self.input_names):
             if a.ndim == 1:
                 if a.shape[0] != size:
-                    raise ValueError(f"{self.name}: input {name} must have size {size}, got {a.shape}")
-                a = np.broadcast_to(a, (n, size))
-            elif a.ndim != 2 or a.shape != (n, size):
+                    raise ValueError(
+                        f"{self.name}: input {name} must have shape ({size},) or (n, {size}), "
+                        f"got {a.shape}"
+                    )
+                broadcast.append(True)
+            elif a.ndim == 2 and a.shape == (n, size):
+                broadcast.append(False)
+            else:
                 raise ValueError(
-                    f"{self.name}: input {name} must have shape ({n}, {size}), got {a.shape}"
+                    f"{self.name}: input {name} must have shape ({n}, {size}) or ({size},), "
+                    f"got {a.shape}"
                 )
-            cols.append(np.ascontiguousarray(a.T))
+            prepared.append(np.ascontiguousarray(a))
+        return n, prepared, tuple(broadcast)
+
+    def __call__(self, *args):
+        n, arrays, broadcast = self._prepare(args)
         if n == 0:
             return tuple(np.zeros((0, r) if c == 1 else (0, r, c)) for r, c in self.output_shapes)
-        res = self._mapped(n).call(cols)
-        out = []
-        for r, (rows, c) in zip(res, self.output_shapes):
-            a = np.asarray(r)  # (rows, c * n)
-            if c == 1:
-                out.append(a.T.copy())
-            else:
-                out.append(a.reshape(rows, n, c).transpose(1, 0, 2).copy())
-        return tuple(out)
+        if self._batch is not None:
+            return self._call_compiled(n, arrays, broadcast)
+        return self._call_serialized(n, arrays, broadcast)
+
+    def _call_compiled(self, n, arrays, broadcast):
+        outs = [np.empty((n, r) if c == 1 else (n, r, c)) for r, c in self.output_shapes]
+        cargs = [n]
+        for a, size, b in zip(arrays, self.input_sizes, broadcast):
+            cargs += [a.ctypes.data, 0 if b else size]
+        cargs += [o.ctypes.data for o in outs]
+        if self._batch(*cargs) != 0:
+            raise RuntimeError(f"{self.name}: the compiled function reported an error")
+        return tuple(outs)
+
+    def _mapped(self, n, broadcast):
+        key = (n, broadcast)
+        with self._lock:
+            f = self._maps.get(key)
+            if f is not None:
+                self._maps.move_to_end(key)
+                return f
+        reduce_in = [i for i, b in enumerate(broadcast) if b]
+        f = self.function.map(f"{self.name}_map{n}", "serial", n, reduce_in, [])
+        with self._lock:
+            self._maps[key] = f
+            while len(self._maps) > _MAX_MAPS:
+                self._maps.popitem(last=False)
+        return f
+
+    def _call_serialized(self, n, arrays, broadcast):
+        buf, evaluate = self._mapped(n, broadcast).buffer()  # a fresh buffer: thread safe
+        for i, a in enumerate(arrays):
+            buf.set_arg(i, memoryview(a))
+        # A mapped output is (rows, cols * n) column-major: item i's column-major block is
+        # contiguous, i.e. a C array (n, cols, rows).
+        raw = [np.empty((n, r) if c == 1 else (n, c, r)) for r, c in self.output_shapes]
+        for k, o in enumerate(raw):
+            buf.set_res(k, memoryview(o))
+        evaluate()
+        return tuple(o if o.ndim == 2 else np.ascontiguousarray(o.transpose(0, 2, 1)) for o in raw)
+
+
+def _dense_outputs(function):
+    if all(function.sparsity_out(i).is_dense() for i in range(function.n_out())):
+        return function
+    import casadi as ca
+
+    syms = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
+    return ca.Function(
+        function.name(), syms, [ca.densify(o) for o in function.call(syms)],
+        function.name_in(), function.name_out(),
+    )
 
 
 class GeneratedFunctions(dict):
-    """Mapping of function name to :class:`BatchFunction`, with attribute access."""
+    """Mapping of function name to :class:`BatchFunction`, with attribute access.
+
+    Attributes
+    ----------
+    key : str
+        Content hash of the models and generator (64 hex digits).
+    source : str
+        ``"compiled"`` or ``"serialized"``.
+    folder : pathlib.Path or None
+        The cache folder the functions were loaded from.
+    """
 
     key = "memory"
     source = "memory"
+    folder = None
 
     def __getattr__(self, name):
         try:
@@ -93,31 +207,236 @@ class GeneratedFunctions(dict):
             raise AttributeError(name) from None
 
 
-_CACHE: dict = {}
+@dataclass(frozen=True)
+class CacheInfo:
+    """Where the generated functions of this installation live.
+
+    Attributes
+    ----------
+    root : pathlib.Path
+        Cache root.
+    key : str
+        Expected content hash.
+    folder : pathlib.Path
+        ``<root>/generated/<key[:16]>``.
+    exists : bool
+        Whether the folder holds a manifest.
+    compiled : bool
+        Whether its manifest says it holds a compiled library.
+    loaded_source : str or None
+        ``"compiled"``/``"serialized"`` if this process has loaded the folder, else None.
+    """
+
+    root: Path
+    key: str
+    folder: Path
+    exists: bool
+    compiled: bool
+    loaded_source: str | None
 
 
-def load_functions(names=None) -> GeneratedFunctions:
+_LOADED: dict = {}
+_LOAD_LOCK = threading.Lock()
+
+
+def cache_info(cache_dir=None) -> CacheInfo:
+    """Describe the cache folder the loader uses (for tests and ``platoon export``).
+
+    Parameters
+    ----------
+    cache_dir : path-like, optional
+        Cache root; default as :func:`analysis.export.cache_root`.
+
+    Returns
+    -------
+    CacheInfo
+    """
+    from analysis import export as ex
+
+    key = ex.compute_key()
+    folder = ex.folder_for(key, cache_dir)
+    manifest_path = folder / ex.MANIFEST_NAME
+    compiled = False
+    if manifest_path.is_file():
+        try:
+            compiled = bool(ex.read_manifest(folder).get("compiled"))
+        except ValueError:
+            compiled = False
+    loaded = [fns.source for (f, _), fns in _LOADED.items() if f == folder]
+    return CacheInfo(
+        root=ex.cache_root(cache_dir), key=key, folder=folder, exists=manifest_path.is_file(),
+        compiled=compiled, loaded_source=loaded[0] if loaded else None,
+    )
+
+
+def clear_loaded():
+    """Forget the functions loaded in this process (the next load reads the folder again)."""
+    with _LOAD_LOCK:
+        _LOADED.clear()
+
+
+def load_functions(names=None, *, cache_dir=None, source: str = "auto") -> GeneratedFunctions:
     """Load the generated functions.
 
     Parameters
     ----------
     names : iterable of str, optional
-        Which functions; default all (each model and its ``*_jacobian``).
+        Which functions; default all (each model of :data:`analysis.models.MODELS` and its
+        ``*_jacobian``).
+    cache_dir : path-like, optional
+        Cache root; default ``$PLATOON_CACHE_DIR``, else the user cache folder.
+    source : {"auto", "compiled", "serialized"}
+        ``"auto"``: the compiled library if the folder has a sound one, else the serialized
+        functions. ``"compiled"``: the library or an error. ``"serialized"``: never the library.
 
     Returns
     -------
     GeneratedFunctions
-    """
-    from analysis.models import MODELS, build_casadi
 
-    if "all" not in _CACHE:
-        fns = GeneratedFunctions()
-        for name in MODELS:
-            fns[name] = BatchFunction(build_casadi(name))
-            fns[name + "_jacobian"] = BatchFunction(build_casadi(name, jacobian=True))
-        _CACHE["all"] = fns
-    fns = _CACHE["all"]
+    Raises
+    ------
+    ValueError
+        Unknown function name or ``source``.
+    GeneratedCodeError
+        The folder's manifest or files disagree with what is expected (the message names the
+        folder, what differs and the fix: ``platoon export --force`` or deleting the folder).
+    """
+    if source not in _SOURCES:
+        raise ValueError(f"source must be one of {_SOURCES}, got {source!r}")
+    from analysis import export as ex
+
+    if names is not None:
+        if isinstance(names, str):
+            names = [names]
+        names = list(names)
+        known = set(ex.function_names())
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise ValueError(f"unknown generated function(s) {unknown}; expected names among {sorted(known)}")
+    key = ex.compute_key()
+    folder = ex.folder_for(key, cache_dir)
+    with _LOAD_LOCK:
+        fns = _LOADED.get((folder, source))
+        if fns is None:
+            fns = _load_folder(ex, folder, key, source, cache_dir)
+            _LOADED[(folder, source)] = fns
     if names is None:
         return fns
     sub = GeneratedFunctions({n: fns[n] for n in names})
+    sub.key, sub.source, sub.folder = fns.key, fns.source, fns.folder
     return sub
+
+
+def _fix(folder) -> str:
+    return f"run `platoon export --force` or delete {folder} to rebuild it"
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _check_manifest(ex, manifest: dict, folder: Path, key: str):
+    import casadi
+
+    problems = []
+    if manifest.get("format_version") != ex.FORMAT_VERSION:
+        problems.append(f"format_version {manifest.get('format_version')!r} != {ex.FORMAT_VERSION}")
+    if manifest.get("key") != key:
+        problems.append(f"key {str(manifest.get('key'))[:16]}... != expected {key[:16]}...")
+    if manifest.get("casadi_version") != casadi.__version__:
+        problems.append(f"casadi_version {manifest.get('casadi_version')!r} != installed {casadi.__version__!r}")
+    if manifest.get("casadi_real") != "double":
+        problems.append(f"casadi_real {manifest.get('casadi_real')!r} != 'double'")
+    expected = ex.expected_signatures()
+    listed = {f.get("name"): f for f in manifest.get("functions", [])}
+    missing = sorted(set(expected) - set(listed))
+    extra = sorted(set(listed) - set(expected))
+    if missing:
+        problems.append(f"functions missing: {missing}")
+    if extra:
+        problems.append(f"unexpected functions: {extra}")
+    for name in sorted(set(expected) & set(listed)):
+        for part in ("inputs", "outputs"):
+            got = [[n, list(s)] for n, s in listed[name].get(part, [])]
+            if got != expected[name][part]:
+                problems.append(f"{name} {part} {got} != expected {expected[name][part]}")
+    if problems:
+        raise GeneratedCodeError(
+            f"generated folder {folder} does not match this toolkit: " + "; ".join(problems)
+            + f"; {_fix(folder)}"
+        )
+
+
+def _open_library(ex, folder: Path, manifest: dict, key: str):
+    """The compiled library, checked, or a string saying why it cannot be used."""
+    lib_path = (folder / ex.LIBRARY_NAME).resolve()  # dlopen needs an absolute path
+    if not lib_path.is_file():
+        return None, f"{lib_path} is missing"
+    expected_sha = manifest.get("files", {}).get(ex.LIBRARY_NAME)
+    if expected_sha != _sha256(lib_path):
+        return None, f"{lib_path} does not match the sha256 in its manifest"
+    try:
+        lib = ctypes.CDLL(str(lib_path))
+        lib.platoon_real_size.restype = ctypes.c_int
+        lib.platoon_int_size.restype = ctypes.c_int
+        lib.platoon_format_version.restype = ctypes.c_int
+        lib.platoon_generated_key.restype = ctypes.c_char_p
+        real, integer = lib.platoon_real_size(), lib.platoon_int_size()
+        fmt, lib_key = lib.platoon_format_version(), lib.platoon_generated_key().decode()
+    except (OSError, AttributeError) as exc:
+        return None, f"{lib_path} cannot be loaded ({exc})"
+    if real != 8:
+        return None, f"{lib_path} was built with sizeof(casadi_real) = {real}, not 8 (double)"
+    if integer != ctypes.sizeof(ctypes.c_longlong):
+        return None, f"{lib_path} was built with sizeof(casadi_int) = {integer}, not 8"
+    if fmt != ex.FORMAT_VERSION or lib_key != key:
+        return None, f"{lib_path} was built for format {fmt}, key {lib_key[:16]}..., not this one"
+    return lib, None
+
+
+def _batch_symbol(lib, entry):
+    fn = getattr(lib, entry["batch_symbol"])
+    argtypes = [ctypes.c_longlong]
+    argtypes += [ctypes.c_void_p, ctypes.c_longlong] * len(entry["inputs"])
+    argtypes += [ctypes.c_void_p] * len(entry["outputs"])
+    fn.argtypes = argtypes
+    fn.restype = ctypes.c_int
+    return fn
+
+
+def _load_folder(ex, folder: Path, key: str, source: str, cache_dir) -> GeneratedFunctions:
+    import casadi
+
+    if not (folder / ex.MANIFEST_NAME).is_file():
+        ex.export_functions(cache_dir=cache_dir, compile=None if source != "serialized" else False)
+    try:
+        manifest = ex.read_manifest(folder)
+    except ValueError as exc:
+        raise GeneratedCodeError(f"{exc}; {_fix(folder)}") from None
+    _check_manifest(ex, manifest, folder, key)
+    files = manifest.get("files", {})
+    lib = None
+    if source != "serialized":
+        if manifest.get("compiled"):
+            lib, why = _open_library(ex, folder, manifest, key)
+        else:
+            why = f"{folder} holds no compiled library (exported without a C compiler)"
+        if lib is None:
+            if source == "compiled":
+                raise GeneratedCodeError(f"{why}; run `platoon export --compile --force`")
+            if manifest.get("compiled"):
+                warnings.warn(f"{why}; using the serialized functions", RuntimeWarning, stacklevel=3)
+    fns = GeneratedFunctions()
+    for entry in manifest["functions"]:
+        path = (folder / entry["file"]).resolve()
+        if not path.is_file() or files.get(entry["file"]) != _sha256(path):
+            raise GeneratedCodeError(
+                f"{path} is missing or does not match the sha256 in its manifest; {_fix(folder)}"
+            )
+        f = casadi.Function.load(str(path))
+        fns[entry["name"]] = BatchFunction(f, batch=_batch_symbol(lib, entry) if lib else None)
+    fns.key = key
+    fns.source = "compiled" if lib is not None else "serialized"
+    fns.folder = folder
+    fns.manifest = manifest
+    return fns

@@ -1,5 +1,7 @@
 """Shared fixtures: one seeded generator, and a private cache folder for generated code."""
+import atexit
 import os
+import shutil
 import tempfile
 
 import numpy as np
@@ -7,6 +9,7 @@ import pytest
 
 # Set before any test imports the loader, and inherited by subprocesses (CLI, notebooks).
 _CACHE = tempfile.mkdtemp(prefix="platoon-cache-")
+atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 os.environ.setdefault("PLATOON_CACHE_DIR", _CACHE)
 os.environ.setdefault("MPLBACKEND", "Agg")
 
