@@ -5,12 +5,23 @@ The package never imports :mod:`platoon`. Heavy submodules load on first use, so
 """
 from importlib import import_module
 
-__all__ = ["RelativeModel", "Equilibrium", "stability_map", "models"]
+__all__ = [
+    "RelativeModel",
+    "Equilibrium",
+    "stability_map",
+    "stability_map_reference",
+    "equilibrium_map",
+    "check_paper_equations",
+    "find_phase_portrait",
+]
 
 _LAZY = {
     "RelativeModel": "analysis.relative",
     "Equilibrium": "analysis.relative",
     "stability_map": "analysis.stability_map",
+    "stability_map_reference": "analysis.stability_map",
+    "equilibrium_map": "analysis.stability_map",
+    "check_paper_equations": "analysis.paper",
     "find_phase_portrait": "analysis.portrait",
 }
 
