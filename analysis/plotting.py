@@ -43,13 +43,25 @@ _PARAM_EDGE = {
 
 
 def state_label(name: str) -> str:
-    """Axis label of a relative-frame state, with its unit at the edge (deg or m)."""
+    """Axis label of a relative-frame state, with its unit at the edge (deg or m).
+
+    Parameters
+    ----------
+    name : str
+        One of ``"lambda_prev"``, ``"lambda_k"``, ``"rho"``.
+    """
     sym, unit, _ = _STATE_EDGE[name]
     return f"{sym} ({unit})"
 
 
 def parameter_label(name: str) -> str:
-    """Axis label of a relative-model parameter, with its unit at the edge."""
+    """Axis label of a relative-model parameter, with its unit at the edge.
+
+    Parameters
+    ----------
+    name : str
+        One of ``"k_target"``, ``"k_attacker"``, ``"v"``, ``"r_d"``, ``"omega"``.
+    """
     sym, unit, _ = _PARAM_EDGE[name]
     return f"{sym} ({unit})"
 

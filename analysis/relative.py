@@ -453,7 +453,23 @@ class RelativeModel:
         return out.T.reshape(a.shape) if n > 1 else out.reshape(a.shape)
 
     def jacobian(self, state, *, v, r_d, omega):
-        """Exact Jacobian ``df/dx`` (CasADi), shape (3, 3) or (n, 3, 3); arguments as :meth:`rhs`."""
+        """Exact Jacobian ``df/dx`` of Eq. 15 (CasADi).
+
+        Parameters
+        ----------
+        state : array_like, shape (3,) or (n, 3)
+            ``[lambda_prev, lambda_k, rho]`` (rad, rad, m).
+        v : float
+            Reference speed (m/s).
+        r_d : float
+            Desired separation (m).
+        omega : float
+            Predecessor's turn rate (rad/s).
+
+        Returns
+        -------
+        ndarray, shape (3, 3) or (n, 3, 3)
+        """
         *_, p = self._pvec(v, r_d, omega)
         a, X = self._state_batch(state)
         n = X.shape[0]

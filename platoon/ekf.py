@@ -576,13 +576,33 @@ class DenseEKF(_Base):
     """
 
     def dense_A(self, A_blocks):
-        """Dense block-diagonal matrix (B, 4n, 4n) from blocks (B, n, 4, 4)."""
+        """Dense block-diagonal matrix from per-agent blocks.
+
+        Parameters
+        ----------
+        A_blocks : ndarray, shape (B, n, 4, 4)
+            Motion Jacobian blocks (1/s).
+
+        Returns
+        -------
+        ndarray, shape (B, 4n, 4n)
+        """
         D = np.zeros((self.B, self.N * self.N))
         D[:, self._diag_idx] = A_blocks.reshape(self.B, -1)
         return D.reshape(self.B, self.N, self.N)
 
     def predict(self, u, dt, substeps=10):
-        """As :meth:`CentralizedEKF.predict`, with dense matrices."""
+        """As :meth:`CentralizedEKF.predict`, with dense matrices.
+
+        Parameters
+        ----------
+        u : ndarray, shape (B, n, 2)
+            Commanded ``[v, omega]`` (m/s, rad/s).
+        dt : float
+            Time to propagate over (s).
+        substeps : int
+            Number ``N`` of Euler substeps (Eq. 2).
+        """
         u = self._check_u(u, dt, substeps)
         if dt == 0:
             return
@@ -596,7 +616,13 @@ class DenseEKF(_Base):
         self.P = 0.5 * (self.P + self.P.transpose(0, 2, 1))
 
     def dense_C(self, rows):
-        """Dense ``C`` (B, m, 4n), ``R`` (B, m, m) and innovations (B, m), padded rows zero."""
+        """Dense ``C`` (B, m, 4n), ``R`` (B, m, m) and innovations (B, m), padded rows zero.
+
+        Parameters
+        ----------
+        rows : object
+            Gathered measurement rows (internal), as built from a :class:`Measurements`.
+        """
         B, N = self.B, self.N
         keep = rows.valid
         order = np.argsort(rows.b[keep], kind="stable")
@@ -617,7 +643,17 @@ class DenseEKF(_Base):
         return C, R, nu
 
     def update(self, meas) -> UpdateInfo:
-        """As :meth:`CentralizedEKF.update`, with dense ``C`` and the textbook Joseph form."""
+        """As :meth:`CentralizedEKF.update`, with dense ``C`` and the textbook Joseph form.
+
+        Parameters
+        ----------
+        meas : Measurements
+            All measurements of the step.
+
+        Returns
+        -------
+        UpdateInfo
+        """
         rows = self._rows(meas)
         B, N = self.B, self.N
         dof = np.bincount(rows.b[rows.valid], minlength=B).astype(np.intp)

@@ -1,0 +1,1021 @@
+"""Airspace structures of SPEC section 7: Layers and Zones (Metropolis, Sunil et al. 2015).
+
+An airspace does three things:
+
+* it *describes* its geometry (altitude layers with their heading ranges; rings and radial
+  zones with their radii, widths, directions and altitudes);
+* it *assigns* platoons a path and an altitude (:meth:`LayersAirspace.assign`,
+  :meth:`ZonesAirspace.assign`, and :func:`build_platoons`, which the scenario loader calls for
+  an ``[airspace]`` table);
+* it *checks conformance* of agent states, vectorized over any number of agents
+  (:func:`conformance`), which :class:`platoon.monitors.ConformanceMonitor` calls every step.
+
+Heading convention
+------------------
+The toolkit's heading ``psi`` is measured from +x, counter-clockwise (SPEC section 1). The
+paper's Layers table (Fig. 3A: North -22.5..22.5 deg, Northeast 22.5..67.5 deg, ...) uses
+compass bearings. The toolkit takes +y as North and +x as East, so
+
+    bearing = 90 deg - psi        (wrapped to (-180, 180] deg)
+
+(:func:`compass_bearing`): ``psi = 0`` (flying +x) is the East layer, ``psi = 90 deg`` the North
+layer. Everything inside is in radians and metres; degrees appear only in the TOML tables
+(keys ending in ``_deg``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "compass_bearing",
+    "heading_from_bearing",
+    "Layer",
+    "LayersAirspace",
+    "Ring",
+    "Radial",
+    "ZonesAirspace",
+    "Assignment",
+    "ZoneArrays",
+    "conformance",
+    "build_airspace",
+    "build_assignments",
+    "build_platoons",
+    "highlighted_platoon",
+    "LAYER_NAMES",
+    "FLEET_KEYS",
+    "CHECKS",
+    "KIND_LAYER",
+    "KIND_RING",
+    "KIND_RADIAL",
+]
+
+#: Names of the eight default layers, by compass bearing of their centre (0, 45, ..., 315 deg).
+LAYER_NAMES = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
+#: Zone kind codes of :class:`ZoneArrays`.
+KIND_LAYER, KIND_RING, KIND_RADIAL = 0, 1, 2
+
+#: Altitude band of urban air mobility (Lowry 2018, SPEC section 7), m.
+ALTITUDE_MIN_M, ALTITUDE_MAX_M = 150.0, 1220.0
+
+
+def _wrap(a):
+    return np.mod(np.asarray(a, dtype=float) + np.pi, 2 * np.pi) - np.pi
+
+
+def compass_bearing(psi):
+    """Compass bearing of a heading: ``bearing = pi/2 - psi`` wrapped to [-pi, pi).
+
+    Parameters
+    ----------
+    psi : float or array_like
+        Heading from +x, counter-clockwise (rad), any shape.
+
+    Returns
+    -------
+    numpy.ndarray
+        Bearing from North (+y), clockwise (rad), same shape.
+
+    Examples
+    --------
+    >>> float(np.degrees(compass_bearing(0.0)))      # flying +x is flying East
+    90.0
+    """
+    return _wrap(np.pi / 2 - np.asarray(psi, dtype=float))
+
+
+def heading_from_bearing(bearing):
+    """Inverse of :func:`compass_bearing`: ``psi = pi/2 - bearing`` wrapped to [-pi, pi).
+
+    Parameters
+    ----------
+    bearing : float or array_like
+        Compass bearing from North (+y), clockwise (rad), any shape.
+
+    Returns
+    -------
+    numpy.ndarray
+        Heading from +x, counter-clockwise (rad), same shape.
+    """
+    return _wrap(np.pi / 2 - np.asarray(bearing, dtype=float))
+
+
+def _check_number(name, value, *, where="", low=None, high=None, strict_low=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"{where}{name} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{where}{name} must be finite, got {value!r}")
+    if low is not None and (value <= low if strict_low else value < low):
+        op = ">" if strict_low else ">="
+        raise ValueError(f"{where}{name} must be {op} {low}, got {value!r}")
+    if high is not None and value > high:
+        raise ValueError(f"{where}{name} must be <= {high}, got {value!r}")
+    return value
+
+
+# ---------------------------------------------------------------------------------------------
+# Layers
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Layer:
+    """One horizontal layer admitting one heading range.
+
+    Attributes
+    ----------
+    name : str
+        Label, e.g. ``"NE"``.
+    altitude_m : float
+        Flight altitude of the layer (m).
+    bearing_min_rad : float
+        Lower end of the admitted compass-bearing range (rad, clockwise from North).
+    bearing_width_rad : float
+        Width of the range (rad), in (0, 2 pi]; the range is
+        ``[bearing_min_rad, bearing_min_rad + bearing_width_rad]`` modulo 2 pi.
+    """
+
+    name: str
+    altitude_m: float
+    bearing_min_rad: float
+    bearing_width_rad: float
+
+    @property
+    def bearing_center_rad(self) -> float:
+        """Compass bearing of the middle of the range (rad)."""
+        return float(_wrap(self.bearing_min_rad + 0.5 * self.bearing_width_rad))
+
+    @property
+    def heading_rad(self) -> float:
+        """Heading ``psi`` (rad, from +x counter-clockwise) of the middle of the range."""
+        return float(heading_from_bearing(self.bearing_center_rad))
+
+    def admits(self, psi):
+        """Whether headings lie in the layer's range.
+
+        Parameters
+        ----------
+        psi : array_like
+            Headings (rad, from +x counter-clockwise), any shape.
+
+        Returns
+        -------
+        numpy.ndarray of bool
+            Same shape.
+        """
+        offset = np.mod(compass_bearing(psi) - self.bearing_min_rad, 2 * np.pi)
+        return offset <= self.bearing_width_rad
+
+
+@dataclass(frozen=True)
+class LayersAirspace:
+    """Stacked altitude layers, each admitting one heading range (SPEC section 7, Fig. 3A).
+
+    Attributes
+    ----------
+    layers : tuple of Layer
+        The layers, in any order (altitudes distinct, at least ``vertical_separation_m``
+        apart, inside 150-1,220 m).
+    lane_spacing_m : float
+        Lateral distance between the paths of platoons sharing a layer (m).
+    altitude_tolerance_m : float
+        An agent farther than this from its layer's altitude has left the layer (m).
+    path_length_m : float
+        Length of each assigned straight path (m); the paths cross the centre at mid-length
+        (the default, 18 km, is 10 minutes at 30 m/s: platoons cross the centre after 5).
+    center : tuple of float
+        Centre of the structure ``(x, y)`` (m).
+    """
+
+    layers: tuple
+    lane_spacing_m: float = 300.0
+    altitude_tolerance_m: float = 50.0
+    path_length_m: float = 18000.0
+    center: tuple = (0.0, 0.0)
+
+    @classmethod
+    def default(cls, **kwargs) -> "LayersAirspace":
+        """Eight 45-degree layers N, NE, ..., NW at 150, 300, ..., 1,200 m (Fig. 3A).
+
+        Parameters
+        ----------
+        **kwargs
+            Other attributes (``lane_spacing_m``, ...).
+
+        Returns
+        -------
+        LayersAirspace
+        """
+        return cls.from_table({}, **kwargs)
+
+    @classmethod
+    def from_table(cls, table: dict, where: str = "", **kwargs) -> "LayersAirspace":
+        """Layers from a TOML table.
+
+        Parameters
+        ----------
+        table : dict
+            Keys (all optional): ``bearings_deg`` (compass bearings of the range centres,
+            default 0, 45, ..., 315), ``range_width_deg`` (default 45), ``names``,
+            ``base_altitude_m`` (default 150), ``spacing_m`` (default 150), ``altitudes_m``
+            (explicit, one per bearing, instead of base and spacing), ``lane_spacing_m``,
+            ``altitude_tolerance_m``, ``path_length_m``, ``center_m``.
+        where : str
+            Name of the file or table, for error messages.
+        **kwargs
+            Attribute defaults overridden by the table.
+
+        Returns
+        -------
+        LayersAirspace
+        """
+        prefix = f"{where}: " if where else ""
+        allowed = {
+            "bearings_deg", "range_width_deg", "names", "base_altitude_m", "spacing_m",
+            "altitudes_m", "lane_spacing_m", "altitude_tolerance_m", "path_length_m", "center_m",
+        }
+        unknown = sorted(set(table) - allowed)
+        if unknown:
+            raise ValueError(
+                f"{prefix}unknown key(s) {unknown} in the layers airspace; accepted: "
+                f"{sorted(allowed | set(FLEET_KEYS))}"
+            )
+        bearings = table.get("bearings_deg", [45.0 * k for k in range(8)])
+        if not isinstance(bearings, (list, tuple)) or not bearings:
+            raise TypeError(f"{prefix}bearings_deg must be a non-empty list, got {bearings!r}")
+        bearings = [_check_number("bearings_deg[]", b, where=prefix) for b in bearings]
+        width = _check_number(
+            "range_width_deg", table.get("range_width_deg", 45.0), where=prefix, low=0.0,
+            high=360.0, strict_low=True,
+        )
+        names = table.get("names")
+        if names is None:
+            names = LAYER_NAMES if bearings == [45.0 * k for k in range(8)] else tuple(
+                f"{b:g}deg" for b in bearings
+            )
+        if len(names) != len(bearings):
+            raise ValueError(
+                f"{prefix}names has {len(names)} entries but bearings_deg has {len(bearings)}"
+            )
+        spacing = _check_number(
+            "spacing_m", table.get("spacing_m", 150.0), where=prefix, low=0.0, strict_low=True
+        )
+        if "altitudes_m" in table:
+            alts = table["altitudes_m"]
+            if not isinstance(alts, (list, tuple)) or len(alts) != len(bearings):
+                raise ValueError(
+                    f"{prefix}altitudes_m must be a list of {len(bearings)} altitudes (one per "
+                    f"bearing), got {alts!r}"
+                )
+            alts = [_check_number("altitudes_m[]", a, where=prefix) for a in alts]
+        else:
+            base = _check_number("base_altitude_m", table.get("base_altitude_m", 150.0), where=prefix)
+            alts = [base + spacing * k for k in range(len(bearings))]
+        for a in alts:
+            if not ALTITUDE_MIN_M <= a <= ALTITUDE_MAX_M:
+                raise ValueError(
+                    f"{prefix}layer altitude {a} m is outside {ALTITUDE_MIN_M}-{ALTITUDE_MAX_M} m "
+                    f"(Lowry 2018); got altitudes {alts}"
+                )
+        s = sorted(alts)
+        if any(b - a < spacing - 1e-9 for a, b in zip(s, s[1:])):
+            raise ValueError(f"{prefix}layer altitudes {alts} are closer than spacing_m = {spacing} m")
+        layers = tuple(
+            Layer(str(n), float(a), math.radians(b - width / 2), math.radians(width))
+            for n, a, b in zip(names, alts, bearings)
+        )
+        attrs = dict(kwargs)
+        for key in ("lane_spacing_m", "altitude_tolerance_m", "path_length_m"):
+            if key in table:
+                attrs[key] = _check_number(key, table[key], where=prefix, low=0.0, strict_low=True)
+        if "center_m" in table:
+            attrs["center"] = _center(table["center_m"], prefix)
+        return cls(layers=layers, **attrs)
+
+    def assign(self, agents, *, v_d: float = 30.0) -> list:
+        """Assign platoons to layers, one per layer in turn, on straight paths.
+
+        Platoon ``j`` flies layer ``j mod len(layers)`` at the layer's altitude, on a straight
+        path with the heading of the middle of the layer's range, crossing near the centre of
+        the structure at mid-length. Platoons sharing a layer fly parallel lanes
+        ``lane_spacing_m`` apart, centred on the centre.
+
+        Parameters
+        ----------
+        agents : sequence of int
+            Number of agents of each platoon, shape (P,).
+        v_d : float
+            Desired speed (m/s), recorded in each assignment.
+
+        Returns
+        -------
+        list of Assignment
+        """
+        agents = _check_agents(agents)
+        n_layers = len(self.layers)
+        per_layer = [list(range(j, len(agents), n_layers)) for j in range(n_layers)]
+        out = [None] * len(agents)
+        cx, cy = self.center
+        for k, members in enumerate(per_layer):
+            layer = self.layers[k]
+            psi = layer.heading_rad
+            d = np.array([math.cos(psi), math.sin(psi)])
+            normal = np.array([-d[1], d[0]])
+            for slot, j in enumerate(members):
+                offset = self.lane_spacing_m * (slot - (len(members) - 1) / 2)
+                start = np.array([cx, cy]) + offset * normal - 0.5 * self.path_length_m * d
+                out[j] = Assignment(
+                    platoon=j, agents=agents[j], kind="layer", zone=k, zone_name=layer.name,
+                    altitude_m=layer.altitude_m, v_d=float(v_d),
+                    path=("straight", {"start": (float(start[0]), float(start[1])),
+                                       "heading": float(psi), "length": self.path_length_m}),
+                )
+        return out
+
+    def zone_arrays(self, assignments) -> "ZoneArrays":
+        """Per-platoon conformance parameters of assigned platoons (see :class:`ZoneArrays`).
+
+        Parameters
+        ----------
+        assignments : sequence of Assignment
+            From :meth:`assign`, shape (P,).
+
+        Returns
+        -------
+        ZoneArrays
+        """
+        p = len(assignments)
+        za = ZoneArrays.empty(p)
+        for j, a in enumerate(assignments):
+            layer = self.layers[a.zone]
+            za.kind[j] = KIND_LAYER
+            za.altitude[j] = layer.altitude_m
+            za.altitude_tol[j] = self.altitude_tolerance_m
+            za.bearing_min[j] = layer.bearing_min_rad
+            za.bearing_width[j] = layer.bearing_width_rad
+            za.names.append(f"layer {layer.name}")
+        return za
+
+
+# ---------------------------------------------------------------------------------------------
+# Zones
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Ring:
+    """A circular zone around the centre.
+
+    Attributes
+    ----------
+    radius_m : float
+        Radius of the zone's centre line (m).
+    width_m : float
+        Radial width of the zone (m); an agent with ``|r - radius_m| > width_m / 2`` has left it.
+    clockwise : bool
+        Direction of flight (seen from above, +z up).
+    altitude_m : float
+        Flight altitude (m).
+    """
+
+    radius_m: float
+    width_m: float
+    clockwise: bool
+    altitude_m: float
+
+
+@dataclass(frozen=True)
+class Radial:
+    """A straight radial zone joining the rings.
+
+    Attributes
+    ----------
+    angle_rad : float
+        Direction of the zone from the centre (rad, from +x counter-clockwise).
+    inbound : bool
+        Direction of flight: towards the centre (True) or away from it.
+    width_m : float
+        Lateral width (m); an agent farther than ``width_m / 2`` from the axis has left it.
+    r_inner_m : float
+        Inner end, distance from the centre (m).
+    r_outer_m : float
+        Outer end, distance from the centre (m).
+    altitude_m : float
+        Flight altitude (m).
+    """
+
+    angle_rad: float
+    inbound: bool
+    width_m: float
+    r_inner_m: float
+    r_outer_m: float
+    altitude_m: float
+
+
+@dataclass(frozen=True)
+class ZonesAirspace:
+    """Concentric rings flown alternately clockwise and anti-clockwise, joined by radial zones
+    flown alternately inbound and outbound (SPEC section 7, Fig. 3B).
+
+    Attributes
+    ----------
+    rings : tuple of Ring
+    radials : tuple of Radial
+    center : tuple of float
+        ``(x, y)`` of the city centre (m).
+    ring_platoons : int or None
+        How many platoons :meth:`assign` puts on rings (the rest go on radials); default
+        two thirds, rounded.
+    """
+
+    rings: tuple
+    radials: tuple
+    center: tuple = (0.0, 0.0)
+    ring_platoons: int | None = None
+
+    @classmethod
+    def default(cls, **kwargs) -> "ZonesAirspace":
+        """Three rings (1.5, 3 and 4.5 km, 300 m wide, at 300 m, the innermost anti-clockwise)
+        and eight radials (at 22.5 + 45 k deg, 300 m wide, 0.5-19 km, at 450 m, alternately
+        outbound and inbound).
+
+        Parameters
+        ----------
+        **kwargs
+            Other attributes.
+
+        Returns
+        -------
+        ZonesAirspace
+        """
+        return cls.from_table({}, **kwargs)
+
+    @classmethod
+    def from_table(cls, table: dict, where: str = "", **kwargs) -> "ZonesAirspace":
+        """Zones from a TOML table.
+
+        Parameters
+        ----------
+        table : dict
+            Keys (all optional): ``ring_radii_m`` (default [1500, 3000, 4500]),
+            ``ring_width_m`` (300), ``ring_altitudes_m`` (one per ring, default 300 each),
+            ``first_ring_clockwise`` (false; rings then alternate), ``radial_angles_deg``
+            (default 22.5 + 45 k), ``radial_width_m`` (300), ``radial_inner_m`` (500),
+            ``radial_outer_m`` (19000: 10 minutes at 30 m/s end to end),
+            ``radial_altitude_m`` (450),
+            ``first_radial_inbound`` (false; radials then alternate), ``center_m``,
+            ``ring_platoons``.
+        where : str
+            Name of the file or table, for error messages.
+        **kwargs
+            Attribute defaults overridden by the table.
+
+        Returns
+        -------
+        ZonesAirspace
+        """
+        prefix = f"{where}: " if where else ""
+        allowed = {
+            "ring_radii_m", "ring_width_m", "ring_altitudes_m", "first_ring_clockwise",
+            "radial_angles_deg", "radial_width_m", "radial_inner_m", "radial_outer_m",
+            "radial_altitude_m", "first_radial_inbound", "center_m", "ring_platoons",
+        }
+        unknown = sorted(set(table) - allowed)
+        if unknown:
+            raise ValueError(
+                f"{prefix}unknown key(s) {unknown} in the zones airspace; accepted: "
+                f"{sorted(allowed | set(FLEET_KEYS))}"
+            )
+        radii = table.get("ring_radii_m", [1500.0, 3000.0, 4500.0])
+        if not isinstance(radii, (list, tuple)) or not radii:
+            raise TypeError(f"{prefix}ring_radii_m must be a non-empty list, got {radii!r}")
+        radii = [_check_number("ring_radii_m[]", r, where=prefix, low=0.0, strict_low=True)
+                 for r in radii]
+        ring_w = _check_number("ring_width_m", table.get("ring_width_m", 300.0), where=prefix,
+                               low=0.0, strict_low=True)
+        s = sorted(radii)
+        if any(b - a < ring_w for a, b in zip(s, s[1:])):
+            raise ValueError(f"{prefix}ring_radii_m {radii} overlap: rings closer than ring_width_m = {ring_w} m")
+        ring_alts = table.get("ring_altitudes_m", [300.0] * len(radii))
+        if not isinstance(ring_alts, (list, tuple)) or len(ring_alts) != len(radii):
+            raise ValueError(
+                f"{prefix}ring_altitudes_m must list {len(radii)} altitudes (one per ring), got {ring_alts!r}"
+            )
+        ring_alts = [_check_number("ring_altitudes_m[]", a, where=prefix, low=ALTITUDE_MIN_M,
+                                   high=ALTITUDE_MAX_M) for a in ring_alts]
+        cw0 = table.get("first_ring_clockwise", False)
+        if not isinstance(cw0, bool):
+            raise TypeError(f"{prefix}first_ring_clockwise must be true or false, got {cw0!r}")
+        rings = tuple(
+            Ring(r, ring_w, bool(cw0) ^ (k % 2 == 1), a)
+            for k, (r, a) in enumerate(zip(radii, ring_alts))
+        )
+        angles = table.get("radial_angles_deg", [22.5 + 45.0 * k for k in range(8)])
+        if not isinstance(angles, (list, tuple)):
+            raise TypeError(f"{prefix}radial_angles_deg must be a list, got {angles!r}")
+        angles = [_check_number("radial_angles_deg[]", a, where=prefix) for a in angles]
+        rad_w = _check_number("radial_width_m", table.get("radial_width_m", 300.0), where=prefix,
+                              low=0.0, strict_low=True)
+        r_in = _check_number("radial_inner_m", table.get("radial_inner_m", 500.0), where=prefix,
+                             low=0.0)
+        r_out = _check_number("radial_outer_m", table.get("radial_outer_m", 19000.0), where=prefix,
+                              low=r_in, strict_low=True)
+        rad_alt = _check_number("radial_altitude_m", table.get("radial_altitude_m", 450.0),
+                                where=prefix, low=ALTITUDE_MIN_M, high=ALTITUDE_MAX_M)
+        in0 = table.get("first_radial_inbound", False)
+        if not isinstance(in0, bool):
+            raise TypeError(f"{prefix}first_radial_inbound must be true or false, got {in0!r}")
+        radials = tuple(
+            Radial(math.radians(a), bool(in0) ^ (k % 2 == 1), rad_w, r_in, r_out, rad_alt)
+            for k, a in enumerate(angles)
+        )
+        if any(abs(ra.altitude_m - rg.altitude_m) < 150.0 for ra in radials for rg in rings):
+            raise ValueError(
+                f"{prefix}radial_altitude_m = {rad_alt} m must be at least 150 m (vertical "
+                f"separation) from every ring altitude {ring_alts}: radials cross the rings"
+            )
+        attrs = dict(kwargs)
+        if "center_m" in table:
+            attrs["center"] = _center(table["center_m"], prefix)
+        if "ring_platoons" in table:
+            rp = table["ring_platoons"]
+            if isinstance(rp, bool) or not isinstance(rp, int) or rp < 0:
+                raise ValueError(f"{prefix}ring_platoons must be an integer >= 0, got {rp!r}")
+            attrs["ring_platoons"] = rp
+        return cls(rings=rings, radials=radials, **attrs)
+
+    def assign(self, agents, *, v_d: float = 30.0) -> list:
+        """Assign platoons to rings (circle paths) and radials (straight paths).
+
+        The first ``ring_platoons`` platoons go round the rings in turn, spread evenly in angle
+        over each ring (staggered from ring to ring); the others fly the radials in turn,
+        inbound ones from the outer end, outbound ones from the inner end.
+
+        Parameters
+        ----------
+        agents : sequence of int
+            Number of agents of each platoon, shape (P,).
+        v_d : float
+            Desired speed (m/s), recorded in each assignment.
+
+        Returns
+        -------
+        list of Assignment
+        """
+        agents = _check_agents(agents)
+        p = len(agents)
+        n_ring = self.ring_platoons if self.ring_platoons is not None else round(2 * p / 3)
+        if not self.radials:
+            n_ring = p
+        if not self.rings:
+            n_ring = 0
+        n_ring = min(n_ring, p)
+        cx, cy = self.center
+        out = []
+        ring_of = {}
+        for k in range(len(self.rings)):
+            members = list(range(k, n_ring, len(self.rings)))
+            for slot, j in enumerate(members):
+                ring_of[j] = (k, slot, len(members))
+        for j in range(p):
+            if j < n_ring:
+                k, slot, m = ring_of[j]
+                ring = self.rings[k]
+                phase = float(_wrap(2 * math.pi * slot / m + math.pi / 4 * k))
+                out.append(Assignment(
+                    platoon=j, agents=agents[j], kind="ring", zone=k,
+                    zone_name=f"ring {k} ({'cw' if ring.clockwise else 'ccw'})",
+                    altitude_m=ring.altitude_m, v_d=float(v_d),
+                    path=("circle", {"center": (float(cx), float(cy)), "radius": ring.radius_m,
+                                     "clockwise": ring.clockwise, "phase": phase}),
+                ))
+            else:
+                k = (j - n_ring) % len(self.radials)
+                rad = self.radials[k]
+                u = np.array([math.cos(rad.angle_rad), math.sin(rad.angle_rad)])
+                r0 = rad.r_outer_m if rad.inbound else rad.r_inner_m
+                start = np.array([cx, cy]) + r0 * u
+                psi = rad.angle_rad + (math.pi if rad.inbound else 0.0)
+                out.append(Assignment(
+                    platoon=j, agents=agents[j], kind="radial", zone=k,
+                    zone_name=f"radial {k} ({'in' if rad.inbound else 'out'}bound)",
+                    altitude_m=rad.altitude_m, v_d=float(v_d),
+                    path=("straight", {"start": (float(start[0]), float(start[1])),
+                                       "heading": float(_wrap(psi)),
+                                       "length": float(rad.r_outer_m - rad.r_inner_m)}),
+                ))
+        return out
+
+    def zone_arrays(self, assignments) -> "ZoneArrays":
+        """Per-platoon conformance parameters of assigned platoons (see :class:`ZoneArrays`).
+
+        Parameters
+        ----------
+        assignments : sequence of Assignment
+            From :meth:`assign`, shape (P,).
+
+        Returns
+        -------
+        ZoneArrays
+        """
+        za = ZoneArrays.empty(len(assignments))
+        for j, a in enumerate(assignments):
+            za.center[j] = self.center
+            za.altitude_tol[j] = 50.0
+            if a.kind == "ring":
+                ring = self.rings[a.zone]
+                za.kind[j] = KIND_RING
+                za.altitude[j] = ring.altitude_m
+                za.radius[j] = ring.radius_m
+                za.half_width[j] = ring.width_m / 2
+                za.sense[j] = -1.0 if ring.clockwise else 1.0
+            else:
+                rad = self.radials[a.zone]
+                za.kind[j] = KIND_RADIAL
+                za.altitude[j] = rad.altitude_m
+                za.axis[j] = (math.cos(rad.angle_rad), math.sin(rad.angle_rad))
+                za.r_inner[j] = rad.r_inner_m
+                za.r_outer[j] = rad.r_outer_m
+                za.half_width[j] = rad.width_m / 2
+                za.sense[j] = -1.0 if rad.inbound else 1.0
+            za.names.append(a.zone_name)
+        return za
+
+
+# ---------------------------------------------------------------------------------------------
+# Assignments and vectorized conformance
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """Where a platoon flies in an airspace.
+
+    Attributes
+    ----------
+    platoon : int
+        Index of the platoon.
+    agents : int
+        Number of agents.
+    kind : str
+        ``"layer"``, ``"ring"`` or ``"radial"``.
+    zone : int
+        Index of the layer, ring or radial in its airspace.
+    zone_name : str
+        Label, e.g. ``"ring 1 (cw)"``.
+    altitude_m : float
+        Flight altitude (m).
+    v_d : float
+        Desired speed (m/s).
+    path : tuple
+        ``(kind, parameters)``: ``("straight", {start (m, m), heading (rad), length (m)})`` or
+        ``("circle", {center (m, m), radius (m), clockwise, phase (rad, angle of the leader's
+        start seen from the centre, from +x)})``.
+    """
+
+    platoon: int
+    agents: int
+    kind: str
+    zone: int
+    zone_name: str
+    altitude_m: float
+    v_d: float
+    path: tuple
+
+
+@dataclass
+class ZoneArrays:
+    """Conformance parameters, one entry per platoon, as arrays (structure of arrays), so that
+    :func:`conformance` checks any number of agents in one vectorized pass.
+
+    Attributes
+    ----------
+    kind : numpy.ndarray of int, shape (P,)
+        :data:`KIND_LAYER`, :data:`KIND_RING` or :data:`KIND_RADIAL`.
+    altitude : numpy.ndarray, shape (P,)
+        Assigned altitude (m).
+    altitude_tol : numpy.ndarray, shape (P,)
+        Allowed altitude deviation (m).
+    bearing_min, bearing_width : numpy.ndarray, shape (P,)
+        Layer heading range as compass bearings (rad).
+    center : numpy.ndarray, shape (P, 2)
+        Centre of the rings and radials (m).
+    radius : numpy.ndarray, shape (P,)
+        Ring radius (m).
+    half_width : numpy.ndarray, shape (P,)
+        Half width of the ring or radial (m).
+    sense : numpy.ndarray, shape (P,)
+        +1 anti-clockwise ring or outbound radial, -1 clockwise ring or inbound radial.
+    axis : numpy.ndarray, shape (P, 2)
+        Unit vector of a radial, outwards.
+    r_inner, r_outer : numpy.ndarray, shape (P,)
+        Extent of a radial from the centre (m).
+    names : list of str
+        Zone label of each platoon.
+    """
+
+    kind: np.ndarray
+    altitude: np.ndarray
+    altitude_tol: np.ndarray
+    bearing_min: np.ndarray
+    bearing_width: np.ndarray
+    center: np.ndarray
+    radius: np.ndarray
+    half_width: np.ndarray
+    sense: np.ndarray
+    axis: np.ndarray
+    r_inner: np.ndarray
+    r_outer: np.ndarray
+    names: list = field(default_factory=list)
+
+    @classmethod
+    def empty(cls, p: int) -> "ZoneArrays":
+        """Arrays for ``p`` platoons, zero-filled.
+
+        Parameters
+        ----------
+        p : int
+            Number of platoons.
+
+        Returns
+        -------
+        ZoneArrays
+        """
+        z = np.zeros
+        return cls(
+            kind=np.zeros(p, dtype=int), altitude=z(p), altitude_tol=np.full(p, 50.0),
+            bearing_min=z(p), bearing_width=np.full(p, 2 * np.pi), center=z((p, 2)),
+            radius=z(p), half_width=np.full(p, np.inf), sense=np.ones(p), axis=z((p, 2)),
+            r_inner=z(p), r_outer=np.full(p, np.inf), names=[],
+        )
+
+
+#: Rounding tolerance of the zone boundaries (m): an agent exactly on a boundary conforms.
+_TOL_M = 1e-6
+
+#: Names of the checks :func:`conformance` returns, and the unit of each one's value.
+CHECKS = {
+    "altitude": "m",          # |pz - assigned altitude|
+    "heading": "rad",         # distance of the compass bearing outside the layer's range
+    "wrong_way": "rad",       # angle between the heading and the prescribed direction (> 90 deg)
+    "outside_zone": "m",      # distance outside the ring's or radial's boundary
+}
+
+
+def conformance(x, zones: ZoneArrays, platoon):
+    """Check agents against their platoons' zones, vectorized over all agents.
+
+    * Layer: heading (as compass bearing) inside the layer's range (Fig. 3A), altitude within
+      tolerance.
+    * Ring: flying the prescribed way round (heading within 90 deg of the prescribed tangent),
+      radial distance within half the ring's width of its radius, altitude.
+    * Radial: flying inbound or outbound as prescribed (heading within 90 deg of the axis
+      direction), lateral offset within half the width and distance from the centre within
+      the radial's extent, altitude.
+
+    Parameters
+    ----------
+    x : array_like, shape (m, 4)
+        Agent states ``[px, py, pz, psi]`` (m, m, m, rad).
+    zones : ZoneArrays
+        Per-platoon zone parameters.
+    platoon : array_like of int, shape (m,)
+        Platoon of each agent (index into ``zones``).
+
+    Returns
+    -------
+    dict
+        For each name of :data:`CHECKS`, a pair ``(violated (m,) bool, value (m,) float)``:
+        the value is how far the agent is out (unit in :data:`CHECKS`), 0 when it conforms.
+    """
+    x = np.asarray(x, dtype=float)
+    platoon = np.asarray(platoon, dtype=int)
+    if x.ndim != 2 or x.shape[1] != 4:
+        raise ValueError(f"x must have shape (m, 4), got {x.shape}")
+    if platoon.shape != (x.shape[0],):
+        raise ValueError(f"platoon must have shape ({x.shape[0]},), got {platoon.shape}")
+    kind = zones.kind[platoon]
+    psi = x[:, 3]
+    # Altitude (every kind).
+    dz = np.abs(x[:, 2] - zones.altitude[platoon])
+    alt_bad = dz > zones.altitude_tol[platoon]
+    # Layer heading range.
+    off = np.mod(compass_bearing(psi) - zones.bearing_min[platoon], 2 * np.pi)
+    width = zones.bearing_width[platoon]
+    # Angular distance outside the range: to the nearer end.
+    outside = np.where(off <= width, 0.0, np.minimum(off - width, 2 * np.pi - off))
+    head_bad = (kind == KIND_LAYER) & (outside > 0)
+    head_val = np.where(kind == KIND_LAYER, outside, 0.0)
+    # Rings and radials.
+    rel = x[:, :2] - zones.center[platoon]
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    hx, hy = np.cos(psi), np.sin(psi)
+    sense = zones.sense[platoon]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # Ring: prescribed direction = sense * counter-clockwise tangent (-ry, rx)/r.
+        tx, ty = -rel[:, 1] / np.where(r > 0, r, 1.0), rel[:, 0] / np.where(r > 0, r, 1.0)
+    ax = zones.axis[platoon]
+    dir_x = np.where(kind == KIND_RING, tx, ax[:, 0]) * sense
+    dir_y = np.where(kind == KIND_RING, ty, ax[:, 1]) * sense
+    cosang = hx * dir_x + hy * dir_y
+    ang = np.abs(np.arctan2(hx * dir_y - hy * dir_x, cosang))  # accurate near 0 and pi
+    way_bad = (kind != KIND_LAYER) & (cosang < 0)
+    way_val = np.where(way_bad, ang, 0.0)
+    hw = zones.half_width[platoon]
+    ring_out = np.abs(r - zones.radius[platoon]) - hw
+    along = rel[:, 0] * ax[:, 0] + rel[:, 1] * ax[:, 1]
+    lateral = np.abs(rel[:, 0] * ax[:, 1] - rel[:, 1] * ax[:, 0])
+    rad_out = np.maximum.reduce([
+        lateral - hw, zones.r_inner[platoon] - along, along - zones.r_outer[platoon],
+    ])
+    zone_out = np.where(kind == KIND_RING, ring_out, np.where(kind == KIND_RADIAL, rad_out, -np.inf))
+    zone_bad = zone_out > _TOL_M
+    return {
+        "altitude": (alt_bad, np.where(alt_bad, dz, 0.0)),
+        "heading": (head_bad, head_val),
+        "wrong_way": (way_bad, way_val),
+        "outside_zone": (zone_bad, np.where(zone_bad, zone_out, 0.0)),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# From a scenario's [airspace] table
+# ---------------------------------------------------------------------------------------------
+
+#: Keys of an ``[airspace]`` table that are not geometry.
+FLEET_KEYS = ("type", "platoons", "agents", "v_d_mps", "highlight", "platoon")
+
+
+def _center(value, prefix):
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise ValueError(f"{prefix}center_m must be [x, y] in m, got {value!r}")
+    return tuple(_check_number("center_m[]", v, where=prefix) for v in value)
+
+
+def _check_agents(agents):
+    if isinstance(agents, (int, np.integer)):
+        raise TypeError(f"agents must be a sequence of platoon sizes, got {agents!r}")
+    out = []
+    for a in agents:
+        if isinstance(a, bool) or not isinstance(a, (int, np.integer)) or a < 1:
+            raise ValueError(f"agents must be positive integers (agents per platoon), got {list(agents)!r}")
+        out.append(int(a))
+    if not out:
+        raise ValueError("agents must list at least one platoon size, got []")
+    return out
+
+
+def _where_table(where):
+    return f"{where} [airspace]" if where else "[airspace]"
+
+
+def build_airspace(table: dict, where: str = ""):
+    """The airspace of an ``[airspace]`` table.
+
+    Parameters
+    ----------
+    table : dict
+        ``type = "layers"`` or ``"zones"`` and the geometry keys of
+        :meth:`LayersAirspace.from_table` or :meth:`ZonesAirspace.from_table`; the fleet keys
+        :data:`FLEET_KEYS` are ignored here.
+    where : str
+        Name of the file, for error messages.
+
+    Returns
+    -------
+    LayersAirspace or ZonesAirspace
+    """
+    where_t = _where_table(where)
+    if not isinstance(table, dict):
+        raise TypeError(f"{where_t} must be a table, got {type(table).__name__}")
+    kind = table.get("type")
+    geometry = {k: v for k, v in table.items() if k not in FLEET_KEYS}
+    if kind == "layers":
+        return LayersAirspace.from_table(geometry, where_t)
+    if kind == "zones":
+        return ZonesAirspace.from_table(geometry, where_t)
+    raise ValueError(f"{where_t}: key 'type': given {kind!r}; accepted: 'layers' or 'zones'")
+
+
+def build_assignments(table: dict, where: str = ""):
+    """Airspace and platoon assignments of an ``[airspace]`` table.
+
+    Parameters
+    ----------
+    table : dict
+        As for :func:`build_airspace`, plus ``platoons`` (number of platoons, default 12),
+        ``agents`` (platoon sizes, cycled over the platoons, default [8, 9, 10]) and
+        ``v_d_mps`` (desired speed, m/s, default 30).
+    where : str
+        Name of the file, for error messages.
+
+    Returns
+    -------
+    airspace : LayersAirspace or ZonesAirspace
+    assignments : list of Assignment
+    """
+    airspace = build_airspace(table, where)
+    where_t = _where_table(where)
+    n = table.get("platoons", 12)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"{where_t}: key 'platoons': given {n!r}; accepted: an integer >= 1")
+    sizes = table.get("agents", [8, 9, 10])
+    if isinstance(sizes, int) and not isinstance(sizes, bool):
+        sizes = [sizes]
+    if not isinstance(sizes, (list, tuple)) or not sizes:
+        raise ValueError(f"{where_t}: key 'agents': given {sizes!r}; accepted: a list of platoon sizes")
+    try:
+        sizes = _check_agents([sizes[j % len(sizes)] for j in range(n)])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where_t}: key 'agents': {exc}") from None
+    v_d = _check_number("v_d_mps", table.get("v_d_mps", 30.0), where=f"{where_t}: ", low=0.0,
+                        strict_low=True)
+    return airspace, airspace.assign(sizes, v_d=v_d)
+
+
+def highlighted_platoon(table: dict, where: str = "") -> int:
+    """Index of the highlighted platoon of an ``[airspace]`` table (key ``highlight``,
+    default 0), the turquoise platoon of the paper's Fig. 14-17.
+
+    Parameters
+    ----------
+    table : dict
+        The ``[airspace]`` table.
+    where : str
+        Name of the file, for error messages.
+
+    Returns
+    -------
+    int
+    """
+    h = table.get("highlight", 0)
+    n = table.get("platoons", 12)
+    if isinstance(h, bool) or not isinstance(h, int) or not 0 <= h < n:
+        raise ValueError(f"{_where_table(where)}: key 'highlight': given {h!r}; accepted: a platoon index 0..{n - 1}")
+    return h
+
+
+def _path_spec(assignment: Assignment):
+    from platoon.config import PathSpec
+
+    kind, par = assignment.path
+    if kind == "straight":
+        return PathSpec(type="straight", start_m=par["start"],
+                        heading_deg=math.degrees(par["heading"]), length_m=par["length"]), None
+    # platoon.paths.Circle starts at angle 0 and runs anti-clockwise (clockwise if asked):
+    # the leader's start arclength puts it at the angle ``phase``.
+    sign = -1.0 if par["clockwise"] else 1.0
+    start_s = float(np.mod(sign * par["phase"] * par["radius"], 2 * math.pi * par["radius"]))
+    return PathSpec(type="circle", center_m=par["center"], radius_m=par["radius"],
+                    clockwise=par["clockwise"]), start_s
+
+
+def build_platoons(table: dict, where: str = "") -> list:
+    """Platoon specs of an ``[airspace]`` table (called by :mod:`platoon.config`).
+
+    Parameters
+    ----------
+    table : dict
+        See :func:`build_assignments`; an optional sub-table ``platoon`` holds keys of
+        :class:`platoon.config.PlatoonSpec` copied into every platoon (``leader``,
+        ``spacing_m``, ...; not ``agents``, ``path``, ``altitude_m``, ``v_d_mps``, ``name``,
+        which the airspace sets).
+    where : str
+        Name of the scenario file, for error messages.
+
+    Returns
+    -------
+    list of platoon.config.PlatoonSpec
+        Platoon ``j`` named ``"P{j} <zone>"``, at its zone's altitude, on its path.
+    """
+    import dataclasses
+
+    from platoon.config import ConfigError, PlatoonSpec
+
+    _, assignments = build_assignments(table, where)
+    highlighted_platoon(table, where)
+    extra = table.get("platoon", {})
+    where_t = _where_table(where)
+    if not isinstance(extra, dict):
+        raise ValueError(f"{where_t}: key 'platoon': given {extra!r}; accepted: a table of platoon keys")
+    fixed = {"agents", "path", "altitude_m", "v_d_mps", "name", "start_s_m"}
+    allowed = {f.name for f in dataclasses.fields(PlatoonSpec)} - fixed
+    bad = sorted(set(extra) - allowed)
+    if bad:
+        raise ValueError(
+            f"{where_t}: key 'platoon.{bad[0]}': given {extra[bad[0]]!r}; accepted: one of the keys "
+            + ", ".join(sorted(allowed))
+        )
+    out = []
+    for a in assignments:
+        path, start_s = _path_spec(a)
+        try:
+            out.append(PlatoonSpec(agents=a.agents, path=path, name=f"P{a.platoon} {a.zone_name}",
+                                   altitude_m=a.altitude_m, v_d_mps=a.v_d, start_s_m=start_s,
+                                   **extra))
+        except ConfigError as exc:
+            raise ConfigError("airspace.platoon." + exc.key, exc.given, exc.accepted, where) from None
+    return out

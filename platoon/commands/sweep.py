@@ -1,0 +1,44 @@
+"""``platoon sweep SPEC.toml --out RESULTS.nc [--scheduler ADDRESS] [--workers N]``."""
+from __future__ import annotations
+
+
+def register(sub):
+    p = sub.add_parser(
+        "sweep",
+        help="run a grid or Monte Carlo sweep over scenario values on Dask",
+        description="Run every case of a sweep spec (a grid and/or Monte Carlo design over "
+        "scenario values, times seeds) on a Dask cluster, storing each case as it finishes in "
+        "RESULTS.nc.parts/, and write one xarray Dataset (a dimension per swept value, the "
+        "summary metrics as variables) to netCDF. Started again with the same command, a sweep "
+        "computes only the cases not yet stored.",
+    )
+    p.add_argument("spec", help="sweep spec (TOML)")
+    p.add_argument("--out", required=True, help="netCDF file to write (RESULTS.nc)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of an existing Dask scheduler (default: a local cluster)")
+    p.add_argument("--workers", type=int, default=2,
+                   help="worker processes of the local cluster (default: %(default)s)")
+    p.add_argument("--keep-failed", action="store_true",
+                   help="do not compute again the cases stored as failed by an earlier run")
+    p.add_argument("--max-cases", type=int, default=None, metavar="N",
+                   help="compute at most N cases in this run (the rest stay for a later run)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from platoon.sweep import run_sweep
+
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    outcome = run_sweep(
+        args.spec, args.out, scheduler=args.scheduler, workers=args.workers,
+        retry_failed=not args.keep_failed, max_cases=args.max_cases,
+        progress=not args.no_progress,
+    )
+    print(
+        f"wrote {outcome.out}: {outcome.total} cases, {outcome.computed} computed now, "
+        f"{outcome.skipped} already stored, {outcome.failed} failed"
+        + ("" if outcome.complete else " (incomplete: run again to finish)")
+    )
+    return 0 if outcome.complete else 1

@@ -1,0 +1,1011 @@
+"""Scenarios: TOML files parsed into frozen, validated dataclasses.
+
+A scenario file has top-level keys (``name``, ``duration_s``, ``dt_s``, ``seed``,
+``collision_distance_m``) and the tables ``[guidance]``, ``[sensors]``, ``[estimator]``,
+``[limits]``, an array of tables ``[[platoons]]`` (each with a ``path`` sub-table), an array
+``[[events]]`` and an optional ``[airspace]`` table (expanded into platoons by
+``platoon.airspace.build_platoons``). Every key, its unit and its default are the fields of the
+dataclasses below; units are in the key names (``_m``, ``_s``, ``_mps``, ``_deg``, ``_m2``).
+Angles are degrees in files (the edge) and radians in the ``*_rad`` properties used inside.
+
+Every mistake is a :class:`ConfigError` (a ``ValueError``) naming the file, the key, what was
+given and what is accepted, raised before any simulation starts::
+
+    figure8.toml: key 'guidance.v_max_mps': given -3 ; accepted: a number > 0 (m/s)
+
+The same dataclasses are the programmatic constructor (the fleet code builds them directly);
+their ``__post_init__`` runs the same checks.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "ConfigError",
+    "PathSpec",
+    "PlatoonSpec",
+    "GuidanceConfig",
+    "SensorConfig",
+    "EstimatorConfig",
+    "LimitsConfig",
+    "EventSpec",
+    "ScenarioConfig",
+    "load_scenario",
+    "scenario_from_dict",
+    "parse_overrides",
+    "with_overrides",
+    "shipped_scenarios",
+    "SCENARIO_DIR",
+]
+
+#: Folder of the shipped scenario files.
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+
+PATH_TYPES = ("figure8", "straight", "circle", "polyline")
+LEADER_MODES = ("target", "direct")
+LATERAL = ("sine", "small_angle")
+VELOCITY = ("downstream", "upstream")
+SEPARATION = ("fixed", "dynamic")
+TOPOLOGIES = ("predecessor", "predecessor_successor", "all")
+FEEDBACK = ("estimate", "truth")
+SCOPES = ("platoon", "fleet")
+EVENT_ACTIONS = ("stop", "speed", "resume")
+
+
+class ConfigError(ValueError):
+    """A scenario mistake: names where (file), the key, what was given and what is accepted."""
+
+    def __init__(self, key: str, given: Any, accepted: str, where: str = "ScenarioConfig"):
+        self.key, self.given, self.accepted, self.where = key, given, accepted, where
+        super().__init__(f"{where}: key {key!r}: given {given!r}; accepted: {accepted}")
+
+    def located(self, where: str, prefix: str = "") -> "ConfigError":
+        """The same error, attributed to another source.
+
+        Parameters
+        ----------
+        where : str
+            Source name (file).
+        prefix : str
+            Prepended to the key (e.g. ``"guidance."``).
+
+        Returns
+        -------
+        ConfigError
+        """
+        return ConfigError(prefix + self.key, self.given, self.accepted, where)
+
+
+# ---------------------------------------------------------------------------------------------
+# value checks, used by __post_init__ of every dataclass
+# ---------------------------------------------------------------------------------------------
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _number(obj, name, *, low=None, low_open=True, high=None, unit="", optional=False, word=None):
+    v = getattr(obj, name)
+    if optional and v is None:
+        return
+    desc = word or _range_text(low, low_open, high, unit, optional)
+    if not _is_number(v) or not math.isfinite(v):
+        raise ConfigError(name, v, desc)
+    if low is not None and (v <= low if low_open else v < low):
+        raise ConfigError(name, v, desc)
+    if high is not None and v > high:
+        raise ConfigError(name, v, desc)
+    if isinstance(v, int):
+        object.__setattr__(obj, name, float(v))
+
+
+def _range_text(low, low_open, high, unit, optional):
+    parts = []
+    if low is not None:
+        parts.append(f"{'>' if low_open else '>='} {low:g}")
+    if high is not None:
+        parts.append(f"<= {high:g}")
+    text = "a number " + " and ".join(parts) if parts else "a finite number"
+    if unit:
+        text += f" ({unit})"
+    if optional:
+        text += ' or "off"'
+    return text
+
+
+def _integer(obj, name, *, low=None):
+    v = getattr(obj, name)
+    desc = "an integer" + (f" >= {low}" if low is not None else "")
+    if not isinstance(v, int) or isinstance(v, bool) or (low is not None and v < low):
+        raise ConfigError(name, v, desc)
+
+
+def _choice(obj, name, choices):
+    v = getattr(obj, name)
+    if v not in choices:
+        raise ConfigError(name, v, "one of " + ", ".join(repr(c) for c in choices))
+
+
+def _boolean(obj, name):
+    v = getattr(obj, name)
+    if not isinstance(v, bool):
+        raise ConfigError(name, v, "true or false")
+
+
+def _string(obj, name):
+    v = getattr(obj, name)
+    if not isinstance(v, str):
+        raise ConfigError(name, v, "a string")
+
+
+def _point(obj, name, unit="m"):
+    v = getattr(obj, name)
+    try:
+        t = tuple(float(c) for c in v) if not isinstance(v, (str, bytes)) else None
+    except (TypeError, ValueError):
+        t = None
+    if t is None or len(t) != 2 or not all(math.isfinite(c) for c in t) or any(
+        isinstance(c, bool) for c in v
+    ):
+        raise ConfigError(name, v, f"two numbers [x, y] ({unit})")
+    object.__setattr__(obj, name, t)
+
+
+# ---------------------------------------------------------------------------------------------
+# dataclasses
+# ---------------------------------------------------------------------------------------------
+
+_PATH_KEYS = {
+    "figure8": ("width_m", "height_m", "center_m"),
+    "straight": ("start_m", "heading_deg", "length_m"),
+    "circle": ("center_m", "radius_m", "clockwise"),
+    "polyline": ("waypoints_m", "closed"),
+}
+
+
+@dataclass(frozen=True)
+class PathSpec:
+    """The path a platoon flies (SPEC section 4; :mod:`platoon.paths`).
+
+    Attributes
+    ----------
+    type : str
+        ``"figure8"`` (the paper's, ``width_m`` x ``height_m``), ``"straight"``, ``"circle"``,
+        ``"polyline"``.
+    width_m, height_m : float
+        Figure-8 extent along x and y (m); the paper's 1,200 m x 400 m.
+    center_m : tuple of float
+        Figure-8 or circle centre [x, y] (m).
+    start_m : tuple of float
+        Straight line start [x, y] (m).
+    heading_deg : float
+        Straight line direction from +x, counter-clockwise (deg).
+    length_m : float
+        Straight line length (m); the line is extended beyond it if needed.
+    radius_m : float
+        Circle radius (m).
+    clockwise : bool
+        Circle direction.
+    waypoints_m : tuple of (x, y)
+        Polyline vertices (m), at least two.
+    closed : bool
+        Polyline closed into a loop.
+    """
+
+    type: str = "figure8"
+    width_m: float = 1200.0
+    height_m: float = 400.0
+    center_m: tuple = (0.0, 0.0)
+    start_m: tuple = (0.0, 0.0)
+    heading_deg: float = 0.0
+    length_m: float = 20000.0
+    radius_m: float = 200.0
+    clockwise: bool = False
+    waypoints_m: tuple = ()
+    closed: bool = False
+
+    def __post_init__(self):
+        _choice(self, "type", PATH_TYPES)
+        _number(self, "width_m", low=0, unit="m")
+        _number(self, "height_m", low=0, unit="m")
+        _point(self, "center_m")
+        _point(self, "start_m")
+        _number(self, "heading_deg", unit="deg")
+        _number(self, "length_m", low=0, unit="m")
+        _number(self, "radius_m", low=0, unit="m")
+        _boolean(self, "clockwise")
+        _boolean(self, "closed")
+        wp = self.waypoints_m
+        ok = not isinstance(wp, (str, bytes))
+        pts = []
+        if ok:
+            try:
+                for p in wp:
+                    if isinstance(p, (str, bytes)) or len(p) != 2 or any(isinstance(c, bool) for c in p):
+                        ok = False
+                        break
+                    pts.append((float(p[0]), float(p[1])))
+            except (TypeError, ValueError):
+                ok = False
+        if not ok or not all(math.isfinite(c) for p in pts for c in p):
+            raise ConfigError("waypoints_m", wp, "a list of [x, y] pairs (m)")
+        if self.type == "polyline":
+            distinct = [p for k, p in enumerate(pts) if k == 0 or p != pts[k - 1]]
+            if len(distinct) < 2:
+                raise ConfigError("waypoints_m", wp, "at least two distinct [x, y] points (m)")
+        object.__setattr__(self, "waypoints_m", tuple(pts))
+
+    def build(self):
+        """The :class:`platoon.paths.Path` object this spec describes."""
+        from platoon import paths
+
+        if self.type == "figure8":
+            return paths.Figure8(self.width_m, self.height_m, center=self.center_m)
+        if self.type == "straight":
+            return paths.Straight(self.start_m, math.radians(self.heading_deg), self.length_m)
+        if self.type == "circle":
+            return paths.Circle(self.center_m, self.radius_m, clockwise=self.clockwise)
+        return paths.Polyline(self.waypoints_m, closed=self.closed)
+
+
+@dataclass(frozen=True)
+class PlatoonSpec:
+    """One platoon (Algorithm 1, lines 5-8; SPEC section 4).
+
+    Attributes
+    ----------
+    agents : int
+        Number of agents (>= 1), the leader first.
+    path : PathSpec
+        The path the leader flies.
+    name : str
+        Label used in results and plots.
+    altitude_m : float
+        Constant altitude of every agent (m).
+    v_d_mps : float
+        Desired speed of the platoon (m/s), Algorithm 1 line 5.
+    leader : str
+        ``"target"``: the leader follows a virtual target (agent 0) moving along the path with
+        the guidance law, the target's speed from Eq. 9 so that it waits for the leader;
+        ``"direct"``: the leader is commanded ``v_d`` and ``omega_d(t)`` (Algorithm 1 lines 6-7).
+    omega_d_dps : float or "path"
+        Direct mode: constant turn-rate command (deg/s), or ``"path"`` for the path's curvature
+        times ``v_d`` at the distance flown (open-loop feed-forward).
+    start_s_m : float
+        Arclength of the leader's initial position on the path (m); default (None) puts the
+        whole platoon on an open path.
+    spacing_m : float or None
+        Initial along-path distance between consecutive agents (m); None: the desired ``r_d``.
+    initial_cross_track_m : float or tuple of float
+        Initial offset of every follower (or of each agent, one value per agent) to the left of
+        the path (m).
+    initial_heading_deg : float or tuple of float
+        Initial heading offset from the path direction, followers or per agent (deg).
+    """
+
+    agents: int = 9
+    path: PathSpec = field(default_factory=PathSpec)
+    name: str = ""
+    altitude_m: float = 100.0
+    v_d_mps: float = 30.0
+    leader: str = "target"
+    omega_d_dps: Any = "path"
+    start_s_m: Any = None
+    spacing_m: Any = None
+    initial_cross_track_m: Any = 0.0
+    initial_heading_deg: Any = 0.0
+
+    def __post_init__(self):
+        _integer(self, "agents", low=1)
+        if not isinstance(self.path, PathSpec):
+            raise ConfigError("path", self.path, "a PathSpec (a [platoons.path] table)")
+        _string(self, "name")
+        _number(self, "altitude_m", unit="m")
+        _number(self, "v_d_mps", low=0, low_open=False, unit="m/s")
+        _choice(self, "leader", LEADER_MODES)
+        if self.omega_d_dps != "path":
+            _number(self, "omega_d_dps", unit="deg/s", word='a number (deg/s) or "path"')
+        _number(self, "start_s_m", optional=True, unit="m")
+        _number(self, "spacing_m", low=0, optional=True, unit="m")
+        for name in ("initial_cross_track_m", "initial_heading_deg"):
+            v = getattr(self, name)
+            unit = "m" if name.endswith("_m") else "deg"
+            if _is_number(v):
+                object.__setattr__(self, name, float(v))
+                continue
+            ok = isinstance(v, (list, tuple)) and len(v) == self.agents and all(
+                _is_number(c) and math.isfinite(c) for c in v
+            )
+            if not ok:
+                raise ConfigError(name, v, f"a number or a list of {self.agents} numbers ({unit})")
+            object.__setattr__(self, name, tuple(float(c) for c in v))
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """Algorithm 1 with its variants (Eq. 8-13).
+
+    Attributes
+    ----------
+    lateral : str
+        ``"sine"`` (Eq. 10, default) or ``"small_angle"`` (Eq. 8).
+    velocity : str
+        ``"downstream"`` (Eq. 11, default) or ``"upstream"`` (Eq. 9).
+    k_target, k_attacker : float
+        Gains K_T, K_A (paper: 2 and 4).
+    v_max_mps : float
+        Speed saturation v_max (m/s), Algorithm 1 lines 16-18.
+    separation : str
+        ``"fixed"`` (``r_d_m``) or ``"dynamic"`` (Eq. 12 from ``r_d_min_m``, ``r_d_max_m``,
+        ``p_min_m2``, ``p_max_m2``).
+    r_d_m : float
+        Fixed desired separation (m).
+    r_d_min_m, r_d_max_m : float
+        Bounds of the dynamic separation (m); ``r_d_max_m`` must be below the sensing range.
+    p_min_m2, p_max_m2 : float
+        Expected minimum and maximum position variance P (m^2) of Eq. 12.
+    """
+
+    lateral: str = "sine"
+    velocity: str = "downstream"
+    k_target: float = 2.0
+    k_attacker: float = 4.0
+    v_max_mps: float = 40.0
+    separation: str = "fixed"
+    r_d_m: float = 50.0
+    r_d_min_m: float = 50.0
+    r_d_max_m: float = 54.0
+    p_min_m2: float = 1.0
+    p_max_m2: float = 400.0
+
+    def __post_init__(self):
+        _choice(self, "lateral", LATERAL)
+        _choice(self, "velocity", VELOCITY)
+        _number(self, "k_target")
+        _number(self, "k_attacker")
+        _number(self, "v_max_mps", low=0, unit="m/s")
+        _choice(self, "separation", SEPARATION)
+        _number(self, "r_d_m", low=0, unit="m")
+        _number(self, "r_d_min_m", low=0, unit="m")
+        _number(self, "r_d_max_m", low=0, unit="m")
+        _number(self, "p_min_m2", low=0, low_open=False, unit="m^2")
+        _number(self, "p_max_m2", low=0, unit="m^2")
+        if self.r_d_max_m < self.r_d_min_m:
+            raise ConfigError("r_d_max_m", self.r_d_max_m, f"a number >= r_d_min_m = {self.r_d_min_m:g} (m)")
+        if self.p_max_m2 <= self.p_min_m2:
+            raise ConfigError("p_max_m2", self.p_max_m2, f"a number > p_min_m2 = {self.p_min_m2:g} (m^2)")
+
+    @property
+    def gains(self) -> tuple:
+        """``(k_target, k_attacker)``."""
+        return (self.k_target, self.k_attacker)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Sensors and radios (Eq. 5-7; SPEC section 2). Standard deviations of white noises.
+
+    Attributes
+    ----------
+    sensing_range_m : float
+        Radar and radio range (m).
+    topology : str
+        Radar pairs: ``"predecessor"``, ``"predecessor_successor"`` or ``"all"`` in range.
+    gps_interval_s : float or None
+        Leader GPS interval (s, a multiple of the estimator update interval); None (``"never"``
+        in files): no GPS after the start.
+    gps_position_m, gps_heading_deg : float
+        GPS noise (m, deg).
+    altimeter_pa : float
+        Altimeter noise (Pa).
+    radar_range_m, radar_azimuth_deg, radar_elevation_deg : float
+        Radar noise (m, deg, deg).
+    rho_air_kgpm3, g_mps2 : float
+        Constants of Eq. 6.
+    """
+
+    sensing_range_m: float = 55.0
+    topology: str = "predecessor_successor"
+    gps_interval_s: Any = 1.0
+    gps_position_m: float = 1.0
+    gps_heading_deg: float = 1.0
+    altimeter_pa: float = 10.0
+    radar_range_m: float = 0.5
+    radar_azimuth_deg: float = 0.5
+    radar_elevation_deg: float = 0.5
+    rho_air_kgpm3: float = 1.225
+    g_mps2: float = 9.80665
+
+    def __post_init__(self):
+        _number(self, "sensing_range_m", low=0, unit="m")
+        _choice(self, "topology", TOPOLOGIES)
+        if self.gps_interval_s == "never":
+            object.__setattr__(self, "gps_interval_s", None)
+        _number(self, "gps_interval_s", low=0, optional=True, unit="s",
+                word='a number > 0 (s) or "never"')
+        for name in ("gps_position_m", "gps_heading_deg", "altimeter_pa", "radar_range_m",
+                     "radar_azimuth_deg", "radar_elevation_deg", "rho_air_kgpm3", "g_mps2"):
+            _number(self, name, low=0)
+
+    def noise(self):
+        """The :class:`platoon.sensors.SensorNoise` of these settings (radians inside)."""
+        from platoon.sensors import SensorNoise
+
+        return SensorNoise(
+            gps_position_m=self.gps_position_m,
+            gps_heading_rad=math.radians(self.gps_heading_deg),
+            altimeter_pa=self.altimeter_pa,
+            radar_range_m=self.radar_range_m,
+            radar_azimuth_rad=math.radians(self.radar_azimuth_deg),
+            radar_elevation_rad=math.radians(self.radar_elevation_deg),
+            rho_air=self.rho_air_kgpm3,
+            g=self.g_mps2,
+        )
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Centralized EKF (Eq. 1-3) and the process noise of the truth (Eq. 4).
+
+    Attributes
+    ----------
+    q_v_m2ps : float
+        Spectral density of the speed noise zeta_v (m^2/s); default 0.5^2.
+    q_omega_rad2ps : float
+        Spectral density of the turn-rate noise zeta_omega (rad^2/s); default 0.0065^2.
+    update_interval_s : float
+        Interval between measurement updates (s); a multiple of ``dt_s``.
+    substeps : int
+        Euler substeps N of the prediction between two updates (Eq. 2). The prediction runs
+        every simulation step (the controller needs the estimate at its own rate) with
+        ``ceil(N dt / update_interval)`` substeps, so the substep length is
+        ``update_interval / N`` whenever ``dt`` divides it.
+    feedback : str
+        ``"estimate"`` (the paper: the controller flies on the estimates) or ``"truth"``.
+    scope : str
+        ``"platoon"``: one filter per platoon; ``"fleet"``: one filter over all agents, with
+        radar pairs across platoons (topology ``"all"``).
+    initial_sigma_m, initial_sigma_heading_deg : float
+        Initial standard deviation of the estimate (m, deg); the initial estimate is the truth
+        plus a sample of it.
+    process_noise : bool
+        Fly the truth with the noises of Eq. 4 (default true).
+    """
+
+    q_v_m2ps: float = 0.25
+    q_omega_rad2ps: float = 4.225e-5
+    update_interval_s: float = 1.0
+    substeps: int = 10
+    feedback: str = "estimate"
+    scope: str = "platoon"
+    initial_sigma_m: float = 1.0
+    initial_sigma_heading_deg: float = 1.0
+    process_noise: bool = True
+
+    def __post_init__(self):
+        _number(self, "q_v_m2ps", low=0, low_open=False, unit="m^2/s")
+        _number(self, "q_omega_rad2ps", low=0, low_open=False, unit="rad^2/s")
+        _number(self, "update_interval_s", low=0, unit="s")
+        _integer(self, "substeps", low=1)
+        _choice(self, "feedback", FEEDBACK)
+        _choice(self, "scope", SCOPES)
+        _number(self, "initial_sigma_m", low=0, unit="m")
+        _number(self, "initial_sigma_heading_deg", low=0, unit="deg")
+        _boolean(self, "process_noise")
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """Actuator limits; off (None, ``"off"`` in files) by default, as in the paper.
+
+    Attributes
+    ----------
+    accel_mps2 : float or None
+        Largest speed change per second (m/s^2).
+    turn_rate_dps : float or None
+        Largest |omega| (deg/s).
+    """
+
+    accel_mps2: Any = None
+    turn_rate_dps: Any = None
+
+    def __post_init__(self):
+        for name in ("accel_mps2", "turn_rate_dps"):
+            if getattr(self, name) == "off":
+                object.__setattr__(self, name, None)
+        _number(self, "accel_mps2", low=0, optional=True, unit="m/s^2")
+        _number(self, "turn_rate_dps", low=0, optional=True, unit="deg/s")
+
+
+@dataclass(frozen=True)
+class EventSpec:
+    """A scheduled change of one agent's speed.
+
+    Attributes
+    ----------
+    t_s : float
+        Time of the event (s).
+    platoon, agent : int
+        Which agent (0-based; agent 0 is the leader).
+    action : str
+        ``"stop"`` (speed command 0 from then on), ``"speed"`` (speed command ``value_mps``
+        from then on) or ``"resume"`` (back to the guidance law).
+    value_mps : float
+        Speed of a ``"speed"`` event (m/s).
+    """
+
+    t_s: float = 0.0
+    platoon: int = 0
+    agent: int = 0
+    action: str = "stop"
+    value_mps: float = 0.0
+
+    def __post_init__(self):
+        _number(self, "t_s", low=0, low_open=False, unit="s")
+        _integer(self, "platoon", low=0)
+        _integer(self, "agent", low=0)
+        _choice(self, "action", EVENT_ACTIONS)
+        _number(self, "value_mps", low=0, low_open=False, unit="m/s")
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """A whole scenario. Build it from a file with :func:`load_scenario` or directly.
+
+    Attributes
+    ----------
+    platoons : tuple of PlatoonSpec
+        At least one.
+    guidance, sensors, estimator, limits : the tables above.
+    events : tuple of EventSpec
+    name : str
+    description : str
+    duration_s : float
+        Simulated time (s).
+    dt_s : float
+        Simulation (and control) step (s).
+    seed : int
+        Default seed of the run.
+    collision_distance_m : float
+        A separation below this counts as a collision (m).
+    truth_integrator : str
+        ``"midpoint"`` (default) or ``"euler"`` (the EKF's own discretization), for the truth.
+    airspace : dict or None
+        The ``[airspace]`` table the platoons were built from, if any.
+    source : str
+        Where it came from (file name), for messages and provenance.
+    """
+
+    platoons: tuple = (PlatoonSpec(),)
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    events: tuple = ()
+    name: str = "scenario"
+    description: str = ""
+    duration_s: float = 60.0
+    dt_s: float = 0.1
+    seed: int = 0
+    collision_distance_m: float = 1.0
+    truth_integrator: str = "midpoint"
+    airspace: Any = None
+    source: str = field(default="ScenarioConfig", compare=False)
+
+    def __post_init__(self):
+        _string(self, "name")
+        _string(self, "description")
+        if isinstance(self.platoons, PlatoonSpec):
+            object.__setattr__(self, "platoons", (self.platoons,))
+        if not isinstance(self.platoons, (list, tuple)) or not self.platoons or not all(
+            isinstance(p, PlatoonSpec) for p in self.platoons
+        ):
+            raise ConfigError("platoons", self.platoons, "one or more PlatoonSpec ([[platoons]] tables)")
+        object.__setattr__(self, "platoons", tuple(self.platoons))
+        for name, cls in (("guidance", GuidanceConfig), ("sensors", SensorConfig),
+                          ("estimator", EstimatorConfig), ("limits", LimitsConfig)):
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(name, getattr(self, name), f"a {cls.__name__} ([{name}] table)")
+        if not isinstance(self.events, (list, tuple)) or not all(isinstance(e, EventSpec) for e in self.events):
+            raise ConfigError("events", self.events, "a list of EventSpec ([[events]] tables)")
+        object.__setattr__(self, "events", tuple(self.events))
+        _number(self, "duration_s", low=0, unit="s")
+        _number(self, "dt_s", low=0, high=10.0, unit="s")
+        _integer(self, "seed", low=0)
+        _number(self, "collision_distance_m", low=0, low_open=False, unit="m")
+        _choice(self, "truth_integrator", ("midpoint", "euler"))
+        self._cross_checks()
+
+    def _cross_checks(self):
+        g, s, e = self.guidance, self.sensors, self.estimator
+        if g.separation == "dynamic" and g.r_d_max_m >= s.sensing_range_m:
+            raise ConfigError(
+                "guidance.r_d_max_m", g.r_d_max_m,
+                f"a number below sensors.sensing_range_m = {s.sensing_range_m:g} (m), Eq. 12",
+            )
+        ratio = e.update_interval_s / self.dt_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(
+                "estimator.update_interval_s", e.update_interval_s,
+                f"a positive multiple of dt_s = {self.dt_s:g} (s)",
+            )
+        if s.gps_interval_s is not None:
+            ratio = s.gps_interval_s / e.update_interval_s
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise ConfigError(
+                    "sensors.gps_interval_s", s.gps_interval_s,
+                    f'a positive multiple of estimator.update_interval_s = {e.update_interval_s:g} '
+                    '(s) or "never"',
+                )
+        for k, ev in enumerate(self.events):
+            if ev.platoon >= len(self.platoons):
+                raise ConfigError(f"events[{k}].platoon", ev.platoon,
+                                  f"an index < {len(self.platoons)} (the number of platoons)")
+            if ev.agent >= self.platoons[ev.platoon].agents:
+                raise ConfigError(f"events[{k}].agent", ev.agent,
+                                  f"an index < {self.platoons[ev.platoon].agents} "
+                                  f"(agents of platoon {ev.platoon})")
+
+    # ---- derived sizes ---------------------------------------------------------------------
+
+    @property
+    def n_steps(self) -> int:
+        """Number of simulation steps, ``round(duration_s / dt_s)``."""
+        return int(round(self.duration_s / self.dt_s))
+
+    @property
+    def n_platoons(self) -> int:
+        """B, the number of platoons."""
+        return len(self.platoons)
+
+    @property
+    def max_agents(self) -> int:
+        """n, the number of agent slots (the largest platoon)."""
+        return max(p.agents for p in self.platoons)
+
+    def to_dict(self) -> dict:
+        """Plain dict of the scenario in file form (degrees, ``"off"``, ``"never"``)."""
+        d = _plain(self)
+        d.pop("source", None)
+        if d.get("airspace"):  # the platoons are rebuilt from the [airspace] table
+            d.pop("platoons", None)
+        else:
+            d.pop("airspace", None)
+        for p in d.get("platoons", ()):
+            keep = ("type",) + _PATH_KEYS[p["path"]["type"]]
+            p["path"] = {k: v for k, v in p["path"].items() if k in keep}
+        return d
+
+    def to_json(self) -> str:
+        """The scenario as JSON text (provenance)."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    def to_toml(self) -> str:
+        """The scenario as TOML text that :func:`load_scenario` reads back."""
+        return _dump_toml(self.to_dict())
+
+
+def _plain(obj):
+    if dataclasses.is_dataclass(obj):
+        out = {}
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            if v is None:
+                v = {"gps_interval_s": "never", "accel_mps2": "off", "turn_rate_dps": "off"}.get(f.name)
+                if v is None:
+                    continue
+            out[f.name] = _plain(v)
+        return out
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    return obj
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(c) for c in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml_value(c)}" for k, c in v.items()) + "}"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _dump_toml(d: dict) -> str:
+    lines = []
+    tables = {k: v for k, v in d.items() if isinstance(v, dict)}
+    arrays = {k: v for k, v in d.items() if isinstance(v, list) and v and isinstance(v[0], dict)}
+    for k, v in d.items():
+        if k not in tables and k not in arrays and not (isinstance(v, list) and k in ("events", "platoons")):
+            lines.append(f"{k} = {_toml_value(v)}")
+    for k, v in tables.items():
+        lines += ["", f"[{k}]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
+    for k, items in arrays.items():
+        for item in items:
+            lines += ["", f"[[{k}]]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in item.items()]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# parsing
+# ---------------------------------------------------------------------------------------------
+
+
+def _table(cls, table, where, prefix, overridden=frozenset(), extra=None):
+    """Construct ``cls`` from a TOML table, naming ``where`` and ``prefix + key`` on errors."""
+    if not isinstance(table, dict):
+        raise ConfigError(prefix.rstrip("."), table, f"a table of {cls.__name__} keys", where)
+    names = [f.name for f in dataclasses.fields(cls) if f.name not in ("source",)]
+    kwargs = {}
+    for key, value in table.items():
+        if key not in names:
+            raise ConfigError(
+                prefix + key, value, "one of the keys " + ", ".join(names), _where(where, prefix + key, overridden)
+            )
+        kwargs[key] = value
+    if extra:
+        kwargs.update(extra)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        full = prefix + exc.key
+        raise ConfigError(full, exc.given, exc.accepted, _where(where, full, overridden)) from None
+
+
+def _where(where, key, overridden):
+    return f"{where} (--set {key})" if key in overridden else where
+
+
+def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()) -> ScenarioConfig:
+    """Validate a scenario given as a dict of TOML tables.
+
+    Parameters
+    ----------
+    d : dict
+        Parsed TOML (top-level keys and tables as in the module docstring).
+    where : str
+        Name of the source used in error messages (the file name).
+    overridden : set of str
+        Dotted keys set on the command line (their errors name ``--set``).
+
+    Returns
+    -------
+    ScenarioConfig
+
+    Raises
+    ------
+    ConfigError
+        For an unknown key, a wrong type or an impossible value.
+    """
+    if not isinstance(d, dict):
+        raise TypeError(f"scenario must be a dict of TOML tables, got {type(d).__name__}")
+    d = dict(d)
+    allowed = {f.name for f in dataclasses.fields(ScenarioConfig)} - {"source"}
+    for key in d:
+        if key not in allowed:
+            raise ConfigError(key, d[key], "one of the keys " + ", ".join(sorted(allowed)),
+                              _where(where, key, overridden))
+    kw = {}
+    for name, cls in (("guidance", GuidanceConfig), ("sensors", SensorConfig),
+                      ("estimator", EstimatorConfig), ("limits", LimitsConfig)):
+        if name in d:
+            kw[name] = _table(cls, d[name], where, name + ".", overridden)
+    airspace = d.get("airspace")
+    platoons_raw = d.get("platoons")
+    platoons = []
+    if airspace is not None:
+        if not isinstance(airspace, dict):
+            raise ConfigError("airspace", airspace, "a table", where)
+        if platoons_raw:
+            raise ConfigError("platoons", "[[platoons]] with [airspace]",
+                              "either [airspace] or [[platoons]], not both", where)
+        platoons = list(_build_airspace(airspace, where))
+    else:
+        if platoons_raw is None:
+            platoons_raw = [{}]
+        if not isinstance(platoons_raw, list) or not platoons_raw:
+            raise ConfigError("platoons", platoons_raw, "one or more [[platoons]] tables", where)
+        for k, p in enumerate(platoons_raw):
+            prefix = f"platoons[{k}]."
+            if not isinstance(p, dict):
+                raise ConfigError(prefix[:-1], p, "a table", where)
+            p = dict(p)
+            path = _table(PathSpec, p.pop("path", {}), where, prefix + "path.", overridden)
+            allowed_path = _PATH_KEYS[path.type] + ("type",)
+            for key in (p_raw := (platoons_raw[k].get("path") or {})):
+                if key not in allowed_path:
+                    raise ConfigError(prefix + "path." + key, p_raw[key],
+                                      f"for a {path.type} path one of the keys " + ", ".join(allowed_path),
+                                      where)
+            platoons.append(_table(PlatoonSpec, p, where, prefix, overridden, extra={"path": path}))
+    kw["platoons"] = tuple(platoons)
+    events = d.get("events", [])
+    if not isinstance(events, list):
+        raise ConfigError("events", events, "a list of [[events]] tables", where)
+    kw["events"] = tuple(_table(EventSpec, e, where, f"events[{k}].", overridden) for k, e in enumerate(events))
+    for key in ("name", "description", "duration_s", "dt_s", "seed", "collision_distance_m",
+                "truth_integrator"):
+        if key in d:
+            kw[key] = d[key]
+    kw["airspace"] = airspace
+    kw["source"] = where
+    try:
+        return ScenarioConfig(**kw)
+    except ConfigError as exc:
+        raise ConfigError(exc.key, exc.given, exc.accepted, _where(where, exc.key, overridden)) from None
+
+
+def _build_airspace(table, where):
+    try:
+        from platoon.airspace import build_platoons
+    except ImportError:
+        raise ConfigError(
+            "airspace.type", table.get("type"),
+            "an airspace type known to platoon.airspace (module not available in this version)", where,
+        ) from None
+    specs = build_platoons(table, where=where)
+    return tuple(specs)
+
+
+def shipped_scenarios() -> list:
+    """Names of the shipped scenario files (``platoon/scenarios/*.toml``)."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def _resolve(name_or_path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ValueError(f"scenario file {str(p)!r} does not exist")
+        return p
+    cand = SCENARIO_DIR / f"{name_or_path}.toml"
+    if not cand.is_file():
+        raise ValueError(
+            f"unknown scenario {str(name_or_path)!r}; expected a .toml file or one of "
+            + ", ".join(shipped_scenarios())
+        )
+    return cand
+
+
+def parse_overrides(items) -> dict:
+    """Parse ``key=value`` strings of ``--set`` into a dict.
+
+    Values are read as TOML values (``3``, ``2.5``, ``true``, ``[1, 2]``, ``"x"``); anything
+    that is not a TOML value is taken as a string (``upstream``).
+
+    Parameters
+    ----------
+    items : iterable of str
+
+    Returns
+    -------
+    dict
+        Dotted key -> value.
+    """
+    out = {}
+    for item in items or ():
+        if not isinstance(item, str) or "=" not in item:
+            raise ValueError(f"--set expects KEY=VALUE (e.g. guidance.velocity=upstream), got {item!r}")
+        key, _, text = item.partition("=")
+        key = key.strip()
+        if not key:
+            raise ValueError(f"--set expects KEY=VALUE with a non-empty key, got {item!r}")
+        out[key] = _parse_value(text.strip())
+    return out
+
+
+def _parse_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _apply_overrides(d: dict, overrides: dict, where: str) -> set:
+    done = set()
+    for key, value in overrides.items():
+        if isinstance(value, str) and key not in ("name", "description"):
+            value = _parse_value(value) if value not in ("never", "off", "path") else value
+        parts = key.replace("[", ".").replace("]", "").split(".")
+        target = d
+        canonical = []
+        for k, part in enumerate(parts[:-1]):
+            if part in ("platoons", "events"):
+                lst = target.setdefault(part, [{}] if part == "platoons" else [])
+                nxt = parts[k + 1] if k + 1 < len(parts) else None
+                if nxt is not None and nxt.isdigit():
+                    idx = int(nxt)
+                    if idx >= len(lst):
+                        raise ConfigError(key, value, f"an index < {len(lst)} for {part}", f"{where} (--set)")
+                    rest = parts[k + 2:]
+                    _set_in(lst[idx], rest, value, key, where)
+                    done.add(f"{part}[{idx}]." + ".".join(rest))
+                else:
+                    rest = parts[k + 1:]
+                    for idx, item in enumerate(lst):
+                        _set_in(item, rest, value, key, where)
+                        done.add(f"{part}[{idx}]." + ".".join(rest))
+                break
+            canonical.append(part)
+            nxt_t = target.setdefault(part, {})
+            if not isinstance(nxt_t, dict):
+                raise ConfigError(key, value, f"{part!r} is not a table", f"{where} (--set)")
+            target = nxt_t
+        else:
+            target[parts[-1]] = value
+            done.add(key)
+    return done
+
+
+def _set_in(table, parts, value, key, where):
+    if not parts:
+        raise ConfigError(key, value, "a key inside the table, e.g. platoons.agents=5", f"{where} (--set)")
+    for part in parts[:-1]:
+        table = table.setdefault(part, {})
+        if not isinstance(table, dict):
+            raise ConfigError(key, value, f"{part!r} is not a table", f"{where} (--set)")
+    table[parts[-1]] = value
+
+
+def load_scenario(name_or_path, overrides: dict | None = None) -> ScenarioConfig:
+    """Load a shipped scenario by name or a TOML file, with optional overrides.
+
+    Parameters
+    ----------
+    name_or_path : str or pathlib.Path
+        A shipped name (``figure8``, ``gps-gap``, ...; see :func:`shipped_scenarios`) or a path.
+    overrides : dict, optional
+        Dotted key -> value, e.g. ``{"guidance.velocity": "upstream", "platoons.agents": 5}``
+        (``platoons.KEY`` sets every platoon, ``platoons.0.KEY`` one). String values are read
+        as TOML values, so ``"3"`` is the integer 3.
+
+    Returns
+    -------
+    ScenarioConfig
+
+    Raises
+    ------
+    ConfigError
+        Naming the file, the key, the given value and what is accepted.
+    """
+    path = _resolve(name_or_path)
+    text = path.read_text()
+    where = path.name
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{where}: not valid TOML: {exc}") from None
+    overridden = _apply_overrides(d, dict(overrides or {}), where) if overrides else set()
+    d.setdefault("name", path.stem)
+    return scenario_from_dict(d, where=where, overridden=overridden)
+
+
+def with_overrides(config: ScenarioConfig, overrides: dict) -> ScenarioConfig:
+    """A copy of a scenario with dotted-key overrides applied and validated again.
+
+    Parameters
+    ----------
+    config : ScenarioConfig
+    overrides : dict
+        Dotted key -> value, as for :func:`load_scenario`.
+
+    Returns
+    -------
+    ScenarioConfig
+    """
+    d = config.to_dict()
+    overridden = _apply_overrides(d, dict(overrides), config.source)
+    return scenario_from_dict(d, where=config.source, overridden=overridden)

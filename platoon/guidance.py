@@ -1,0 +1,293 @@
+"""Algorithm 1 for every platoon at once: trajectory-shaping guidance (Eq. 8-13).
+
+The numbers of the law come from the generated functions of :mod:`platoon.loader`
+(``guidance``, ``guidance_small_angle``, ``turn_rate``, ``turn_rate_small_angle``,
+``speed_upstream``), evaluated over the batch of B platoons with one call per agent index:
+the downstream speed (Eq. 11) propagates from the leader to the tail, the upstream one (Eq. 9)
+from the tail to the leader, so the agent index is the only Python loop. Only the dynamic
+desired separation (Eq. 12), which is not among the generated functions, is written here.
+
+Shapes: ``B`` platoons, ``n`` agent slots, ``x (B, n, 4)`` = ``[px, py, pz, psi]`` (m, m, m,
+rad), commands ``v, omega (B, n)`` (m/s, rad/s), ``active (B, n)`` bool (padding slots False,
+the active agents of a platoon first).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["dynamic_separation", "Guidance", "GuidanceCommands"]
+
+def dynamic_separation(P, r_d_min, r_d_max, P_min, P_max):
+    """Dynamic desired separation (Eq. 12, Algorithm 1 lines 2-4), clipped to its bounds.
+
+    ``r_d = (r_d,max - r_d,min) / (P_max - P_min) (P - P_max) + r_d,max``, clipped to
+    ``[r_d,min, r_d,max]``.
+
+    Parameters
+    ----------
+    P : array_like
+        Position uncertainty: the largest px or py variance of the platoon's agents (m^2).
+    r_d_min, r_d_max : float
+        Bounds of the desired separation (m), ``r_d_min <= r_d_max``.
+    P_min, P_max : float
+        Expected minimum and maximum variance (m^2), ``P_min < P_max``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``r_d`` (m), same shape as ``P``.
+
+    Examples
+    --------
+    >>> float(dynamic_separation(200.5, 50.0, 54.0, 1.0, 400.0))
+    52.0
+    """
+    if not P_max > P_min:
+        raise ValueError(f"P_max must be > P_min (m^2), got P_min={P_min!r}, P_max={P_max!r}")
+    if not r_d_max >= r_d_min:
+        raise ValueError(f"r_d_max must be >= r_d_min (m), got r_d_min={r_d_min!r}, r_d_max={r_d_max!r}")
+    P = np.asarray(P, dtype=float)
+    slope = (r_d_max - r_d_min) / (P_max - P_min)
+    return np.clip(slope * (P - P_max) + r_d_max, r_d_min, r_d_max)
+
+
+def _finite_speed(v, v_max):
+    # A coincident pair (r_LoS = 0) makes Eq. 9 infinite: the capped value is what it means.
+    if np.isfinite(v).all():
+        return v
+    return np.where(np.isnan(v), 0.0, np.where(np.isinf(v), v_max, v))
+
+
+class GuidanceCommands:
+    """Commands of one step: ``v``, ``omega`` (B, n) (m/s, rad/s), ``v_target`` (B,) (m/s)."""
+
+    __slots__ = ("v", "omega", "v_target")
+
+    def __init__(self, v, omega, v_target):
+        self.v, self.omega, self.v_target = v, omega, v_target
+
+
+class Guidance:
+    """Algorithm 1 over a batch of platoons.
+
+    Parameters
+    ----------
+    functions : GeneratedFunctions
+        From :func:`platoon.loader.load_functions`.
+    lateral : {"sine", "small_angle"}
+        Eq. 10 or Eq. 8.
+    velocity : {"downstream", "upstream"}
+        Eq. 11 or Eq. 9.
+    k_target, k_attacker : float
+        Gains K_T, K_A.
+    v_max : float
+        Speed saturation (m/s).
+    accel_limit : float or None
+        Largest |dv/dt| (m/s^2) of every agent, None for none (the paper).
+    turn_rate_limit : float or None
+        Largest |omega| (rad/s), None for none.
+    """
+
+    def __init__(self, functions, *, lateral="sine", velocity="downstream", k_target=2.0,
+                 k_attacker=4.0, v_max=40.0, accel_limit=None, turn_rate_limit=None):
+        if lateral not in ("sine", "small_angle"):
+            raise ValueError(f"lateral must be 'sine' or 'small_angle', got {lateral!r}")
+        if velocity not in ("downstream", "upstream"):
+            raise ValueError(f"velocity must be 'downstream' or 'upstream', got {velocity!r}")
+        if not v_max > 0:
+            raise ValueError(f"v_max must be > 0 (m/s), got {v_max!r}")
+        suffix = "" if lateral == "sine" else "_small_angle"
+        self.lateral, self.velocity = lateral, velocity
+        self.k_target, self.k_attacker, self.v_max = float(k_target), float(k_attacker), float(v_max)
+        self.accel_limit = accel_limit
+        self.turn_rate_limit = turn_rate_limit
+        self._guidance = functions["guidance" + suffix]
+        self._turn_rate = functions["turn_rate" + suffix]
+        self._speed_upstream = functions["speed_upstream"]
+        self._gains = np.array([self.k_target, self.k_attacker])
+
+    @classmethod
+    def from_config(cls, functions, guidance, limits=None):
+        """Build from :class:`platoon.config.GuidanceConfig` and ``LimitsConfig``."""
+        accel = None if limits is None else limits.accel_mps2
+        turn = None if limits is None or limits.turn_rate_dps is None else math.radians(limits.turn_rate_dps)
+        return cls(functions, lateral=guidance.lateral, velocity=guidance.velocity,
+                   k_target=guidance.k_target, k_attacker=guidance.k_attacker,
+                   v_max=guidance.v_max_mps, accel_limit=accel, turn_rate_limit=turn)
+
+    # ---- pieces ------------------------------------------------------------------------------
+
+    def turn_rate(self, x_prev, x_k, v_k):
+        """Turn rate of followers of known speed (Eq. 8/10 with Eq. 13).
+
+        Parameters
+        ----------
+        x_prev, x_k : numpy.ndarray, shape (B, 4)
+            Predecessor (target) and follower states.
+        v_k : numpy.ndarray, shape (B,)
+            Follower speed (m/s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B,)
+            omega (rad/s), zero where the LoS is undefined.
+        """
+        (om,) = self._turn_rate(x_prev, x_k, v_k[:, None], self._gains)
+        return self._sanitize_omega(om[:, 0], x_prev, x_k)
+
+    def speed_upstream(self, x_prev, x_k, v_k, r_d):
+        """Predecessor speed set by its follower (Eq. 9), capped at ``v_max``.
+
+        Parameters
+        ----------
+        x_prev, x_k : numpy.ndarray, shape (B, 4)
+            Predecessor and follower states.
+        v_k : numpy.ndarray, shape (B,)
+            Follower speed (m/s).
+        r_d : float or numpy.ndarray, shape (B,)
+            Desired separation (m).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B,)
+            ``v_prev = min(v_k r_d / r_LoS, v_max)`` (m/s).
+        """
+        B = x_k.shape[0]
+        p = np.empty((B, 2))
+        p[:, 0] = r_d
+        p[:, 1] = self.v_max
+        (vp,) = self._speed_upstream(x_prev, x_k, v_k[:, None], p)
+        return _finite_speed(vp[:, 0], self.v_max)
+
+    def follower(self, x_prev, x_k, v_prev, r_d, p=None):
+        """Downstream speed (Eq. 11, with v_max) and turn rate of followers.
+
+        Parameters
+        ----------
+        x_prev, x_k : numpy.ndarray, shape (B, 4)
+        v_prev : numpy.ndarray, shape (B,)
+            Predecessor speed (m/s).
+        r_d : numpy.ndarray, shape (B,)
+            Desired separation (m).
+        p : numpy.ndarray, shape (B, 4), optional
+            The parameter block ``[r_d, k_t, k_a, v_max]`` if already built (then ``r_d`` is
+            ignored).
+
+        Returns
+        -------
+        v, omega : numpy.ndarray, shape (B,)
+        """
+        if p is None:
+            p = self._params(r_d, x_k.shape[0])
+        u, _ = self._guidance(x_prev, x_k, v_prev[:, None], p)
+        return _finite_speed(u[:, 0], self.v_max), self._sanitize_omega(u[:, 1], x_prev, x_k)
+
+    @staticmethod
+    def _sanitize_omega(omega, x_prev, x_k):
+        # Coincident agents (a collision) make the LoS undefined and Eq. 13 0/0: no turn.
+        if np.isfinite(omega).all():
+            return omega
+        return np.where(np.isfinite(omega), omega, 0.0)
+
+    def _params(self, r_d, B):
+        p = np.empty((B, 4))
+        p[:, 0] = r_d
+        p[:, 1:] = (self.k_target, self.k_attacker, self.v_max)
+        return p
+
+    def _limit_speed(self, v, v_now, dt):
+        if self.accel_limit is None or v_now is None:
+            return v
+        dv = self.accel_limit * dt
+        return np.clip(v, v_now - dv, v_now + dv)
+
+    # ---- one step ----------------------------------------------------------------------------
+
+    def commands(self, x, active, *, r_d, v_d, leader_target, x_target=None, omega_leader=None,
+                 override=None, v_now=None, dt=0.1) -> GuidanceCommands:
+        """Commands of every agent of every platoon (Algorithm 1).
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (B, n, 4)
+            States the controller sees (estimates or truth).
+        active : numpy.ndarray of bool, shape (B, n)
+            Real agents (a platoon's agents occupy its first slots).
+        r_d : numpy.ndarray, shape (B,)
+            Desired separation of each platoon (m).
+        v_d : numpy.ndarray, shape (B,)
+            Desired speed (m/s): the leader's (downstream) or the tail's (upstream).
+        leader_target : numpy.ndarray of bool, shape (B,)
+            True where the leader follows a virtual target ``x_target``; False where it is
+            commanded ``omega_leader`` directly.
+        x_target : numpy.ndarray, shape (B, 4), optional
+            Virtual targets (agent 0).
+        omega_leader : numpy.ndarray, shape (B,), optional
+            Direct turn-rate commands of the leaders (rad/s).
+        override : numpy.ndarray, shape (B, n), optional
+            Speed commands imposed by events (m/s), NaN where the law applies.
+        v_now : numpy.ndarray, shape (B, n), optional
+            Current speeds (m/s), for the acceleration limit.
+        dt : float
+            Step (s), for the acceleration limit.
+
+        Returns
+        -------
+        GuidanceCommands
+            ``v``, ``omega`` (B, n); ``v_target`` (B,): the virtual target's speed (Eq. 9).
+        """
+        B, n, _ = x.shape
+        v = np.zeros((B, n))
+        omega = np.zeros((B, n))
+        if override is None:
+            override = np.full((B, n), np.nan)
+        r_d = np.broadcast_to(np.asarray(r_d, float), (B,))
+        v_d = np.broadcast_to(np.asarray(v_d, float), (B,))
+        leader_target = np.broadcast_to(np.asarray(leader_target, bool), (B,))
+        if omega_leader is None:
+            omega_leader = np.zeros(B)
+        if x_target is None:
+            x_target = x[:, 0] + np.array([1.0, 0.0, 0.0, 0.0])
+        n_active = active.sum(axis=1)
+
+        has_override = not np.isnan(override).all()
+        limited = self.accel_limit is not None and v_now is not None
+
+        def finish(i, vi):
+            if has_override:
+                ov = override[:, i]
+                vi = np.where(np.isnan(ov), vi, ov)
+            if limited:
+                vi = self._limit_speed(vi, v_now[:, i], dt)
+            if has_override or limited or vi.min() < 0.0 or vi.max() > self.v_max:
+                vi = np.clip(vi, 0.0, self.v_max)
+            return vi
+
+        if self.velocity == "downstream":
+            v[:, 0] = finish(0, np.minimum(v_d, self.v_max))
+            p = self._params(r_d, B)
+            for i in range(1, n):
+                vi, om = self.follower(x[:, i - 1], x[:, i], v[:, i - 1], r_d, p)
+                vf = finish(i, vi)
+                if vf is not vi and not np.array_equal(vf, vi):  # an event or a limit changed it
+                    om = self.turn_rate(x[:, i - 1], x[:, i], vf)
+                v[:, i], omega[:, i] = vf, om
+        else:
+            from_follower = np.zeros((B, n))
+            for i in range(n - 1, -1, -1):
+                tail = n_active - 1 == i
+                vi = finish(i, np.where(tail, np.minimum(v_d, self.v_max), from_follower[:, i]))
+                v[:, i] = vi
+                if i >= 1:
+                    omega[:, i] = self.turn_rate(x[:, i - 1], x[:, i], vi)
+                    from_follower[:, i - 1] = self.speed_upstream(x[:, i - 1], x[:, i], vi, r_d)
+        om_t = self.turn_rate(x_target, x[:, 0], v[:, 0])
+        omega[:, 0] = np.where(leader_target, om_t, omega_leader)
+        v_target = self.speed_upstream(x_target, x[:, 0], v[:, 0], r_d)
+        if self.turn_rate_limit is not None:
+            omega = np.clip(omega, -self.turn_rate_limit, self.turn_rate_limit)
+        v = np.where(active, v, 0.0)
+        omega = np.where(active, omega, 0.0)
+        return GuidanceCommands(v, omega, v_target)

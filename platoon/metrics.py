@@ -1,0 +1,228 @@
+"""Metrics of a run: RMSE, covariance (variance and standard deviation, both named), NEES,
+NIS, separation, collisions and path-following error.
+
+All functions take plain arrays (time first) so they serve a single platoon, a batch and a
+fleet alike; :class:`platoon.results.SimulationResult` stores their outputs.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "rmse",
+    "path_errors",
+    "path_frame_variance",
+    "p_max",
+    "pairwise_separation",
+    "collisions_from_separation",
+    "chi2_mean_bounds",
+    "fraction_inside",
+]
+
+
+def rmse(error, axis=0):
+    """Root-mean-square of ``error`` along ``axis``, ignoring NaN.
+
+    Parameters
+    ----------
+    error : array_like
+        Errors (any unit), e.g. ``(T, B, n)`` m.
+    axis : int
+        Axis to reduce (time).
+
+    Returns
+    -------
+    numpy.ndarray
+        Same unit as ``error``; NaN where every sample is NaN.
+    """
+    e = np.asarray(error, dtype=float)
+    with np.errstate(invalid="ignore"):
+        cnt = np.sum(np.isfinite(e), axis=axis)
+        ss = np.nansum(e**2, axis=axis)
+        return np.where(cnt > 0, np.sqrt(ss / np.maximum(cnt, 1)), np.nan)
+
+
+def path_errors(paths, positions, active):
+    """Path-following error of every agent with :meth:`platoon.paths.Path.project`.
+
+    Parameters
+    ----------
+    paths : sequence of Path, length B
+        Each platoon's path.
+    positions : array_like, shape (T, B, n, 2)
+        Horizontal positions (m).
+    active : array_like of bool, shape (B, n)
+
+    Returns
+    -------
+    s : numpy.ndarray, shape (T, B, n)
+        Arclength of the nearest path point (m); NaN for inactive slots.
+    cross_track : numpy.ndarray, shape (T, B, n)
+        Signed cross-track error (m, left positive); NaN for inactive slots.
+    heading : numpy.ndarray, shape (T, B, n)
+        Path direction at the nearest point (rad).
+    """
+    p = np.asarray(positions, dtype=float)
+    T, B, n, _ = p.shape
+    s = np.full((T, B, n), np.nan)
+    e = np.full((T, B, n), np.nan)
+    h = np.full((T, B, n), np.nan)
+    groups = {}
+    for b, path in enumerate(paths):
+        groups.setdefault(id(path), (path, []))[1].append(b)
+    for path, bs in groups.values():
+        bs = np.array(bs)
+        sub = p[:, bs]  # (T, k, n, 2)
+        mask = np.broadcast_to(np.asarray(active)[bs], sub.shape[:-1]) & np.all(np.isfinite(sub), axis=-1)
+        ss, ee = path.project(sub[mask])
+        tmp = np.full(sub.shape[:-1], np.nan)
+        tmp[mask] = ss
+        s[:, bs] = tmp
+        tmp = np.full(sub.shape[:-1], np.nan)
+        tmp[mask] = ee
+        e[:, bs] = tmp
+        tmp = np.full(sub.shape[:-1], np.nan)
+        tmp[mask] = path.heading(ss)
+        h[:, bs] = tmp
+    return s, e, h
+
+
+def path_frame_variance(var_px, var_py, cov_pxpy, heading):
+    """Position variance along and across the track: the x-y covariance rotated into the path.
+
+    With ``t = [cos h, sin h]`` and ``c = [-sin h, cos h]``: ``var_along = t^T P t``,
+    ``var_cross = c^T P c``.
+
+    Parameters
+    ----------
+    var_px, var_py, cov_pxpy : array_like
+        Entries of the 2x2 position covariance (m^2), same shape.
+    heading : array_like
+        Path direction (rad), same shape.
+
+    Returns
+    -------
+    var_along, var_cross : numpy.ndarray
+        Variances (m^2).
+    """
+    c, s = np.cos(heading), np.sin(heading)
+    along = c * c * var_px + 2 * c * s * cov_pxpy + s * s * var_py
+    cross = s * s * var_px - 2 * c * s * cov_pxpy + c * c * var_py
+    return along, cross
+
+
+def p_max(var_px, var_py, active):
+    """The uncertainty P of Eq. 12: the largest px or py variance of a platoon's agents.
+
+    Parameters
+    ----------
+    var_px, var_py : array_like, shape (T, B, n)
+        Variances (m^2).
+    active : array_like of bool, shape (B, n)
+
+    Returns
+    -------
+    numpy.ndarray, shape (T, B)
+        P (m^2).
+    """
+    v = np.fmax(np.asarray(var_px, float), np.asarray(var_py, float))
+    v = np.where(np.asarray(active)[None], v, -np.inf)
+    out = v.max(axis=-1)
+    return np.where(np.isfinite(out), out, np.nan)
+
+
+def pairwise_separation(x, active):
+    """Smallest 3-D distance between two agents of each platoon.
+
+    Parameters
+    ----------
+    x : array_like, shape (B, n, 4)
+        States (m, m, m, rad).
+    active : array_like of bool, shape (B, n)
+
+    Returns
+    -------
+    numpy.ndarray, shape (B,)
+        Minimum separation (m); NaN for a platoon of one agent.
+    """
+    x = np.asarray(x, float)
+    B, n, _ = x.shape
+    if n < 2:
+        return np.full(B, np.nan)
+    i, j = np.triu_indices(n, 1)
+    d = np.linalg.norm(x[:, i, :3] - x[:, j, :3], axis=-1)
+    d = np.where(np.asarray(active)[:, i] & np.asarray(active)[:, j], d, np.inf)
+    m = d.min(axis=1)
+    return np.where(np.isfinite(m), m, np.nan)
+
+
+def collisions_from_separation(min_separation, distance):
+    """Number of collision intervals: maximal runs of steps with separation below ``distance``.
+
+    Parameters
+    ----------
+    min_separation : array_like, shape (T,) or (T, B)
+        Separation time series (m).
+    distance : float
+        Collision distance (m).
+
+    Returns
+    -------
+    int
+    """
+    below = np.asarray(min_separation, float) < distance
+    if below.ndim == 1:
+        below = below[:, None]
+    starts = below[0].sum() + np.sum(below[1:] & ~below[:-1])
+    return int(starts)
+
+
+def chi2_mean_bounds(dof, count, probability=0.95):
+    """Two-sided bounds of the mean of ``count`` chi-square samples of ``dof`` degrees.
+
+    Parameters
+    ----------
+    dof : int
+        Degrees of freedom of each sample (2 for x-y NEES).
+    count : int
+        Number of samples averaged.
+    probability : float
+        Coverage of the interval.
+
+    Returns
+    -------
+    (float, float)
+        Lower and upper bound of the mean (dimensionless).
+    """
+    from scipy.stats import chi2
+
+    a = (1 - probability) / 2
+    k = dof * count
+    return float(chi2.ppf(a, k) / count), float(chi2.ppf(1 - a, k) / count)
+
+
+def fraction_inside(samples, dof, probability=0.95):
+    """Fraction of chi-square samples (NEES or NIS) inside their two-sided interval.
+
+    Parameters
+    ----------
+    samples : array_like
+        NEES or NIS values (NaN ignored).
+    dof : int or array_like
+        Degrees of freedom, scalar or one per sample.
+    probability : float
+
+    Returns
+    -------
+    float
+    """
+    from scipy.stats import chi2
+
+    s = np.asarray(samples, float)
+    d = np.broadcast_to(np.asarray(dof), s.shape)
+    ok = np.isfinite(s) & (d > 0)
+    if not ok.any():
+        return float("nan")
+    a = (1 - probability) / 2
+    lo, hi = chi2.ppf(a, d[ok]), chi2.ppf(1 - a, d[ok])
+    return float(np.mean((s[ok] >= lo) & (s[ok] <= hi)))

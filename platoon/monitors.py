@@ -1,0 +1,340 @@
+"""Monitors that watch a simulation while it runs: separation between platoons and airspace
+conformance (SPEC section 7).
+
+A monitor has ``step(t, x_true, active)``, called by :func:`platoon.simulate.simulate` every
+simulation step with the true states ``x_true (B, n, 4)`` and the mask of active agent slots
+``active (B, n)``, and ``report() -> dict`` (JSON-serializable). Events are merged into
+*intervals*: a condition that holds over consecutive steps is one event with its start and end
+time and its worst value, not one event per step.
+
+Agents are named ``(platoon, index)``: by default the platoon of slot ``(b, i)`` is ``b`` and its
+index is ``i`` (one platoon per estimator row); pass ``platoon_of`` / ``index_of`` arrays when the
+rows hold something else (a fleet-wide estimator, ``B = 1``).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from platoon.airspace import CHECKS, ZoneArrays, conformance
+
+__all__ = ["IntervalTracker", "SeparationMonitor", "ConformanceMonitor", "monitors_for"]
+
+
+class IntervalTracker:
+    """Merge per-step events into intervals.
+
+    At each step, :meth:`update` receives the keys of the events that hold at that step and a
+    value for each; an interval opens when a key appears, is extended while it holds at every
+    following step, and closes at the last time it held when it stops holding. The worst
+    (``mode="max"`` or ``"min"``) value over the interval is kept.
+
+    Parameters
+    ----------
+    mode : str
+        ``"max"`` or ``"min"``: which value of the interval is reported as the worst.
+    """
+
+    def __init__(self, mode: str = "max"):
+        if mode not in ("max", "min"):
+            raise ValueError(f"mode must be 'max' or 'min', got {mode!r}")
+        self.mode = mode
+        self.open: dict = {}
+        self.closed: list = []
+        self.last_t = None
+
+    def update(self, t: float, keys, values) -> None:
+        """Record the events holding at time ``t``.
+
+        Parameters
+        ----------
+        t : float
+            Time (s), increasing from call to call.
+        keys : sequence of hashable
+            Event keys holding now, shape (e,).
+        values : sequence of float
+            Value of each event now, shape (e,).
+        """
+        t = float(t)
+        better = max if self.mode == "max" else min
+        now = {}
+        for k, v in zip(keys, values):
+            v = float(v)
+            if k in now:
+                now[k] = better(now[k], v)
+            else:
+                now[k] = v
+        for k in list(self.open):
+            if k not in now:
+                self.closed.append((k,) + self.open.pop(k))
+        for k, v in now.items():
+            if k in self.open:
+                start, _, worst = self.open[k]
+                self.open[k] = (start, t, better(worst, v))
+            else:
+                self.open[k] = (t, t, v)
+        self.last_t = t
+
+    def intervals(self) -> list:
+        """All intervals so far, closed and still open, sorted by start time.
+
+        Returns
+        -------
+        list of tuple
+            ``(key, start_s, end_s, worst_value)``.
+        """
+        rows = self.closed + [(k,) + v for k, v in self.open.items()]
+        return sorted(rows, key=lambda r: (r[1], str(r[0])))
+
+
+def _slot_names(shape, platoon_of, index_of):
+    b, n = shape
+    if platoon_of is None:
+        platoon_of = np.repeat(np.arange(b)[:, None], n, axis=1)
+    if index_of is None:
+        index_of = np.repeat(np.arange(n)[None, :], b, axis=0)
+    platoon_of = np.asarray(platoon_of, dtype=int)
+    index_of = np.asarray(index_of, dtype=int)
+    if platoon_of.shape != (b, n) or index_of.shape != (b, n):
+        raise ValueError(
+            f"platoon_of and index_of must have the shape of active {(b, n)}, got "
+            f"{platoon_of.shape} and {index_of.shape}"
+        )
+    return platoon_of, index_of
+
+
+class SeparationMonitor:
+    """Loss of separation between agents of different platoons (SPEC section 7, Lowry 2018).
+
+    A loss is a pair of agents of *different* platoons closer than ``lateral_m`` horizontally
+    *and* closer than ``vertical_m`` vertically. Candidate pairs come from a k-d tree over the
+    horizontal positions (``cKDTree.query_pairs`` with ``r = lateral_m``), then the vertical
+    filter: the cost grows with the number of close pairs, never with the square of the number
+    of agents.
+
+    Parameters
+    ----------
+    lateral_m : float
+        Lateral separation minimum (m), 50 m in Lowry's fundamentals.
+    vertical_m : float
+        Vertical separation minimum (m), 150 m.
+    platoon_of, index_of : array_like of int, shape (B, n), optional
+        Platoon and agent index of each state slot; default: row ``b`` is platoon ``b``, slot
+        ``i`` is agent ``i``. Fixed at the first :meth:`step` if not given.
+    every : int
+        Check every ``every``-th step only (1: every step).
+    """
+
+    def __init__(self, lateral_m: float = 50.0, vertical_m: float = 150.0, *,
+                 platoon_of=None, index_of=None, every: int = 1):
+        for name, v in (("lateral_m", lateral_m), ("vertical_m", vertical_m)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                raise ValueError(f"{name} must be a positive number of metres, got {v!r}")
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise ValueError(f"every must be a positive integer, got {every!r}")
+        self.lateral_m = float(lateral_m)
+        self.vertical_m = float(vertical_m)
+        self.every = every
+        self._platoon_of = platoon_of
+        self._index_of = index_of
+        self._names = None
+        self._tracker = IntervalTracker("min")
+        self._count = 0
+        self._checks = 0
+        self.min_lateral_m = np.inf  # closest horizontal approach among vertical conflicts
+
+    def step(self, t, x_true, active) -> None:
+        """Check the separation at one time.
+
+        Parameters
+        ----------
+        t : float
+            Time (s).
+        x_true : array_like, shape (B, n, 4)
+            True states ``[px, py, pz, psi]`` (m, m, m, rad).
+        active : array_like of bool, shape (B, n)
+            Which slots hold an agent.
+        """
+        self._count += 1
+        if (self._count - 1) % self.every:
+            return
+        x = np.asarray(x_true)
+        active = np.asarray(active, dtype=bool)
+        if self._names is None:
+            self._names = _slot_names(active.shape, self._platoon_of, self._index_of)
+        platoon_of, index_of = self._names
+        self._checks += 1
+        p = x[active]
+        group = platoon_of[active]
+        idx = index_of[active]
+        keys, values = [], []
+        if len(p) > 1:
+            pairs = cKDTree(p[:, :2]).query_pairs(self.lateral_m, output_type="ndarray")
+            if len(pairs):
+                i, j = pairs[:, 0], pairs[:, 1]
+                lat = np.hypot(p[i, 0] - p[j, 0], p[i, 1] - p[j, 1])
+                vert = np.abs(p[i, 2] - p[j, 2])
+                loss = (group[i] != group[j]) & (lat < self.lateral_m) & (vert < self.vertical_m)
+                if loss.any():
+                    i, j, lat = i[loss], j[loss], lat[loss]
+                    self.min_lateral_m = min(self.min_lateral_m, float(lat.min()))
+                    a = list(zip(group[i].tolist(), idx[i].tolist()))
+                    b = list(zip(group[j].tolist(), idx[j].tolist()))
+                    keys = [tuple(sorted(pair)) for pair in zip(a, b)]
+                    values = lat.tolist()
+        self._tracker.update(t, keys, values)
+
+    def report(self) -> dict:
+        """Losses of separation, one per interval.
+
+        Returns
+        -------
+        dict
+            ``lateral_m``, ``vertical_m``, ``losses`` (number of intervals), ``checks`` (steps
+            checked), ``events``: list of ``{start_s, end_s, agent_a: [platoon, index],
+            agent_b: [platoon, index], min_lateral_m}``.
+        """
+        events = [
+            {"start_s": s, "end_s": e, "agent_a": list(k[0]), "agent_b": list(k[1]),
+             "min_lateral_m": v}
+            for k, s, e, v in self._tracker.intervals()
+        ]
+        return {
+            "monitor": "separation",
+            "lateral_m": self.lateral_m,
+            "vertical_m": self.vertical_m,
+            "checks": self._checks,
+            "losses": len(events),
+            "events": events,
+        }
+
+
+class ConformanceMonitor:
+    """Airspace conformance of every agent (see :func:`platoon.airspace.conformance`).
+
+    Reports, merged into intervals per agent and check: a heading outside the layer's range,
+    flying a ring or radial the wrong way, leaving the zone (ring width, radial width or
+    extent), leaving the assigned altitude.
+
+    Parameters
+    ----------
+    zones : ZoneArrays
+        Per-platoon zone parameters (from the airspace's ``zone_arrays(assignments)``).
+    platoon_of, index_of : array_like of int, shape (B, n), optional
+        As for :class:`SeparationMonitor`.
+    grace_s : float
+        Events are not recorded before this time (s): the followers' initial transient.
+    every : int
+        Check every ``every``-th step only.
+    """
+
+    def __init__(self, zones: ZoneArrays, *, platoon_of=None, index_of=None,
+                 grace_s: float = 0.0, every: int = 1):
+        if not isinstance(zones, ZoneArrays):
+            raise TypeError(f"zones must be a ZoneArrays, got {type(zones).__name__}")
+        if isinstance(grace_s, bool) or not isinstance(grace_s, (int, float)) or grace_s < 0:
+            raise ValueError(f"grace_s must be a number of seconds >= 0, got {grace_s!r}")
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise ValueError(f"every must be a positive integer, got {every!r}")
+        self.zones = zones
+        self.grace_s = float(grace_s)
+        self.every = every
+        self._platoon_of = platoon_of
+        self._index_of = index_of
+        self._names = None
+        self._tracker = IntervalTracker("max")
+        self._count = 0
+        self._checks = 0
+
+    def step(self, t, x_true, active) -> None:
+        """Check conformance at one time.
+
+        Parameters
+        ----------
+        t : float
+            Time (s).
+        x_true : array_like, shape (B, n, 4)
+            True states (m, m, m, rad).
+        active : array_like of bool, shape (B, n)
+            Which slots hold an agent.
+        """
+        self._count += 1
+        if (self._count - 1) % self.every or t < self.grace_s:
+            return
+        x = np.asarray(x_true)
+        active = np.asarray(active, dtype=bool)
+        if self._names is None:
+            platoon_of, index_of = _slot_names(active.shape, self._platoon_of, self._index_of)
+            if platoon_of[active].size and platoon_of[active].max() >= len(self.zones.kind):
+                raise ValueError(
+                    f"platoon index {platoon_of[active].max()} has no zone: zones describe "
+                    f"{len(self.zones.kind)} platoons"
+                )
+            self._names = (platoon_of, index_of)
+        platoon_of, index_of = self._names
+        self._checks += 1
+        group = platoon_of[active]
+        idx = index_of[active]
+        res = conformance(x[active], self.zones, group)
+        keys, values = [], []
+        for name, (bad, val) in res.items():
+            if bad.any():
+                keys += [(int(g), int(i), name) for g, i in zip(group[bad], idx[bad])]
+                values += val[bad].tolist()
+        self._tracker.update(t, keys, values)
+
+    def report(self) -> dict:
+        """Conformance events, one per interval, and counts per platoon.
+
+        Returns
+        -------
+        dict
+            ``violations`` (number of intervals), ``checks``, ``by_platoon`` (platoon ->
+            count), ``events``: list of ``{start_s, end_s, platoon, agent, zone, check,
+            worst, unit}``.
+        """
+        events = []
+        by_platoon: dict = {}
+        for (g, i, name), s, e, v in self._tracker.intervals():
+            events.append({
+                "start_s": s, "end_s": e, "platoon": g, "agent": i,
+                "zone": self.zones.names[g] if g < len(self.zones.names) else "",
+                "check": name, "worst": v, "unit": CHECKS[name],
+            })
+            by_platoon[str(g)] = by_platoon.get(str(g), 0) + 1
+        return {
+            "monitor": "conformance",
+            "checks": self._checks,
+            "violations": len(events),
+            "by_platoon": by_platoon,
+            "events": events,
+        }
+
+
+def monitors_for(config, *, grace_s: float = 30.0, every: int = 1) -> tuple:
+    """The monitors of a scenario: separation always, conformance when it has an airspace.
+
+    Parameters
+    ----------
+    config : platoon.config.ScenarioConfig
+        The scenario; its ``airspace`` table (if any) gives the zones of its platoons.
+    grace_s : float
+        Conformance events before this time (s) are not recorded (the followers' initial
+        transient onto the path).
+    every : int
+        Check every ``every``-th simulation step.
+
+    Returns
+    -------
+    tuple
+        ``(SeparationMonitor,)`` or ``(SeparationMonitor, ConformanceMonitor)``, to pass as
+        ``simulate(config, monitors=...)``.
+    """
+    from platoon.airspace import build_assignments
+
+    sep = SeparationMonitor(every=every)
+    table = getattr(config, "airspace", None)
+    if not table:
+        return (sep,)
+    air, assignments = build_assignments(table, getattr(config, "source", ""))
+    return sep, ConformanceMonitor(air.zone_arrays(assignments), grace_s=grace_s, every=every)

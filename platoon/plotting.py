@@ -1,0 +1,361 @@
+"""Plots of simulation results: trajectories, errors with 3-sigma bounds, covariance,
+separation, the Fig. 7 table, the Eq. 12 curve, and an animation of the platoon (GIF).
+
+Every ``plot_*(data, *, ax=None, ...)`` only draws numbers computed beforehand and returns a
+handle (an Axes, or a small dataclass of the figure and its artists); no ``plt.show()``, no
+rcParams change. Degrees appear only in labels; the data are SI and radians.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "ErrorPlot",
+    "plot_trajectories",
+    "plot_errors",
+    "plot_covariance",
+    "plot_separation",
+    "plot_gps_gap",
+    "plot_rd_curve",
+    "animate_platoon",
+]
+
+
+def _axes(ax):
+    if ax is not None:
+        return ax
+    import matplotlib.pyplot as plt
+
+    _, ax = plt.subplots()
+    return ax
+
+
+def _dataset(result):
+    ds = getattr(result, "dataset", result)
+    if not hasattr(ds, "data_vars"):
+        raise TypeError(f"expected a SimulationResult or an xarray.Dataset, got {type(result).__name__}")
+    return ds
+
+
+def _check_platoon(ds, platoon):
+    B = ds.sizes["platoon"]
+    if isinstance(platoon, bool) or not isinstance(platoon, (int, np.integer)) or not 0 <= platoon < B:
+        raise ValueError(f"platoon must be an index in [0, {B - 1}], got {platoon!r}")
+    return int(platoon)
+
+
+def _agents(ds, platoon, agents):
+    active = np.nonzero(ds.active.values[platoon].astype(bool))[0]
+    if agents is None:
+        return [int(a) for a in active]
+    agents = [int(a) for a in agents]
+    bad = [a for a in agents if a not in set(active.tolist())]
+    if bad:
+        raise ValueError(f"agents {bad} are not active in platoon {platoon}; active: {active.tolist()}")
+    return agents
+
+
+def plot_trajectories(result, *, ax=None, platoons=None, estimated=False, path=True, target=True):
+    """Horizontal trajectories of every agent, with the path and the virtual target.
+
+    Parameters
+    ----------
+    result : SimulationResult or xarray.Dataset
+    ax : matplotlib.axes.Axes, optional
+    platoons : sequence of int, optional
+        Which platoons (default all).
+    estimated : bool
+        Also draw the estimated trajectories (dotted).
+    path : bool
+        Draw each platoon's path (dashed grey); needs a SimulationResult.
+    target : bool
+        Draw the virtual target (agent 0) when there is one.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        Lines labelled ``"P<b> agent <i>"`` (agents numbered from 1 as in the paper).
+    """
+    ds = _dataset(result)
+    ax = _axes(ax)
+    B = ds.sizes["platoon"]
+    platoons = range(B) if platoons is None else [_check_platoon(ds, b) for b in platoons]
+    paths = result.paths() if (path and hasattr(result, "paths")) else None
+    for b in platoons:
+        if paths is not None:
+            p = paths[b]
+            s = np.linspace(0, p.length if p.closed else np.nanmax(ds.path_s.values[:, b]) + 50, 2000)
+            xy = p.point(s)
+            ax.plot(xy[:, 0], xy[:, 1], "--", color="0.6", lw=1, label=f"P{b} path" if b == platoons[0] else None)
+        for i in _agents(ds, b, None):
+            xt = ds.x_true.values[:, b, i]
+            line, = ax.plot(xt[:, 0], xt[:, 1], lw=1.2, label=f"P{b} agent {i + 1}")
+            ax.plot(xt[-1, 0], xt[-1, 1], "o", color=line.get_color(), ms=4)
+            if estimated:
+                xe = ds.x_est.values[:, b, i]
+                ax.plot(xe[:, 0], xe[:, 1], ":", color=line.get_color(), lw=1,
+                        label=f"P{b} agent {i + 1} estimate")
+        if target and np.isfinite(ds.x_target.values[:, b, 0]).any():
+            xt = ds.x_target.values[:, b]
+            ax.plot(xt[-1, 0], xt[-1, 1], "o", mfc="white", mec="k", ms=6, label=f"P{b} virtual target")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize="x-small", ncol=2)
+    return ax
+
+
+@dataclass
+class ErrorPlot:
+    """Handle of :func:`plot_errors`: the figure, its two axes (x, y) and the artists."""
+
+    figure: object
+    axes: tuple
+    error_lines: list = field(default_factory=list)
+    bound_lines: list = field(default_factory=list)
+
+
+def plot_errors(result, *, platoon=0, agents=None, axes=None):
+    """Estimation errors of px and py with their +-3 sigma bounds from the EKF covariance.
+
+    Parameters
+    ----------
+    result : SimulationResult or xarray.Dataset
+    platoon : int
+    agents : sequence of int, optional
+        Slots (0 = leader); default all active agents.
+    axes : pair of matplotlib.axes.Axes, optional
+
+    Returns
+    -------
+    ErrorPlot
+    """
+    ds = _dataset(result)
+    b = _check_platoon(ds, platoon)
+    agents = _agents(ds, b, agents)
+    if axes is None:
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(2, 1, sharex=True)
+    else:
+        axes = tuple(axes)
+        if len(axes) != 2:
+            raise ValueError(f"axes must be two Axes (x, y), got {len(axes)}")
+        fig = axes[0].figure
+    t = ds.time.values
+    handle = ErrorPlot(fig, tuple(axes))
+    for k, (name, sig) in enumerate((("px", "sigma_px"), ("py", "sigma_py"))):
+        ax = axes[k]
+        for i in agents:
+            e = ds.x_est.sel(state=name).values[:, b, i] - ds.x_true.sel(state=name).values[:, b, i]
+            line, = ax.plot(t, e, lw=1, label=f"agent {i + 1} error")
+            s3 = 3 * ds[sig].values[:, b, i]
+            up, = ax.plot(t, s3, "--", color=line.get_color(), lw=0.8, label=f"agent {i + 1} +-3 sigma")
+            lo, = ax.plot(t, -s3, "--", color=line.get_color(), lw=0.8)
+            handle.error_lines.append(line)
+            handle.bound_lines += [up, lo]
+        ax.set_ylabel(f"{name[1]} error (m)")
+    axes[1].set_xlabel("time (s)")
+    axes[0].legend(fontsize="x-small", ncol=2)
+    return handle
+
+
+_COV = {
+    ("sigma", "x"): ("sigma_px", "standard deviation of px (m)"),
+    ("sigma", "y"): ("sigma_py", "standard deviation of py (m)"),
+    ("sigma", "along"): ("sigma_along", "standard deviation along the track (m)"),
+    ("sigma", "cross"): ("sigma_cross", "standard deviation across the track (m)"),
+    ("variance", "x"): ("variance_px", "variance of px (m$^2$)"),
+    ("variance", "y"): ("variance_py", "variance of py (m$^2$)"),
+    ("variance", "along"): ("variance_along", "variance along the track (m$^2$)"),
+    ("variance", "cross"): ("variance_cross", "variance across the track (m$^2$)"),
+}
+
+
+def plot_covariance(result, *, ax=None, platoon=0, agents=None, quantity="sigma", axis="x"):
+    """EKF position uncertainty of each agent against time.
+
+    Parameters
+    ----------
+    result : SimulationResult or xarray.Dataset
+    ax : matplotlib.axes.Axes, optional
+    platoon : int
+    agents : sequence of int, optional
+    quantity : {"sigma", "variance"}
+        Standard deviation (m) or variance (m^2); the label says which.
+    axis : {"x", "y", "along", "cross"}
+        Inertial px or py, or along / across the track.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+    """
+    if (quantity, axis) not in _COV:
+        raise ValueError(f"quantity must be 'sigma' or 'variance' and axis one of x, y, along, cross; "
+                         f"got quantity={quantity!r}, axis={axis!r}")
+    ds = _dataset(result)
+    b = _check_platoon(ds, platoon)
+    agents = _agents(ds, b, agents)
+    ax = _axes(ax)
+    var, label = _COV[(quantity, axis)]
+    for i in agents:
+        ax.plot(ds.time.values, ds[var].values[:, b, i], lw=1, label=f"agent {i + 1}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(label)
+    ax.legend(fontsize="x-small", ncol=3)
+    return ax
+
+
+def plot_separation(result, *, ax=None, platoon=0, agents=None):
+    """Distance of each follower to its predecessor, the desired ``r_d`` and the collision distance.
+
+    Parameters
+    ----------
+    result : SimulationResult or xarray.Dataset
+    ax : matplotlib.axes.Axes, optional
+    platoon : int
+    agents : sequence of int, optional
+        Followers (slots >= 1); default all.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+    """
+    ds = _dataset(result)
+    b = _check_platoon(ds, platoon)
+    agents = [a for a in _agents(ds, b, agents) if a >= 1]
+    ax = _axes(ax)
+    t = ds.time.values
+    for i in agents:
+        ax.plot(t, ds.separation.values[:, b, i], lw=1, label=f"agents {i}-{i + 1}")
+    ax.plot(t, ds.r_d.values[:, b], "k--", lw=1, label="desired $r_d$")
+    cd = float(ds.attrs.get("collision_distance_m", 0.0))
+    ax.axhline(cd, color="r", lw=1, ls=":", label=f"collision distance {cd:g} m")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("separation to predecessor (m)")
+    ax.legend(fontsize="x-small", ncol=2)
+    return ax
+
+
+def plot_gps_gap(table, *, ax=None, quantity="sigma"):
+    """Fig. 7: largest position uncertainty against the GPS interval, one line per platoon size.
+
+    Parameters
+    ----------
+    table : dict
+        ``agents`` (k,), ``interval_s`` (m,), ``p_max_m2`` (k, m): the largest px or py variance
+        over the run (Eq. 12's P), as written by :func:`platoon.claims.single.gps_gap_study`.
+    ax : matplotlib.axes.Axes, optional
+    quantity : {"sigma", "variance"}
+        Plot the standard deviation sqrt(P) (m) or the variance P (m^2).
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+    """
+    if quantity not in ("sigma", "variance"):
+        raise ValueError(f"quantity must be 'sigma' or 'variance', got {quantity!r}")
+    ax = _axes(ax)
+    P = np.asarray(table["p_max_m2"], float)
+    x = np.asarray(table["interval_s"], float)
+    for k, n in enumerate(table["agents"]):
+        y = np.sqrt(P[k]) if quantity == "sigma" else P[k]
+        ax.plot(x, y, "o-", label=f"{n} agent{'s' if n > 1 else ''}")
+    ax.set_xlabel("time without GPS (GPS interval, s)")
+    ax.set_ylabel("largest standard deviation of px or py (m)" if quantity == "sigma"
+                  else "largest variance of px or py, $P_{max}$ (m$^2$)")
+    ax.set_yscale("log")
+    ax.legend(fontsize="x-small", ncol=3)
+    return ax
+
+
+def plot_rd_curve(P, r_d, *, ax=None, samples=None):
+    """Fig. 9: desired separation against the covariance (Eq. 12).
+
+    Parameters
+    ----------
+    P : array_like, shape (k,)
+        Variance (m^2).
+    r_d : array_like, shape (k,)
+        Desired separation (m).
+    ax : matplotlib.axes.Axes, optional
+    samples : tuple of array_like, optional
+        ``(P, r_d)`` from a simulation, drawn as points.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+    """
+    ax = _axes(ax)
+    ax.plot(P, r_d, "k-", lw=1.5, label="Eq. 12")
+    if samples is not None:
+        ax.plot(samples[0], samples[1], ".", ms=3, alpha=0.5, label="simulation")
+    ax.set_xlabel("largest px or py variance P (m$^2$)")
+    ax.set_ylabel("desired separation $r_d$ (m)")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def animate_platoon(result, out_path, *, platoons=None, fps=10, every=10, tail_s=20.0):
+    """Animation of the platoons (GIF through ``matplotlib.animation.PillowWriter``).
+
+    Parameters
+    ----------
+    result : SimulationResult
+    out_path : str or pathlib.Path
+        GIF file to write.
+    platoons : sequence of int, optional
+    fps : int
+        Frames per second of the GIF.
+    every : int
+        Simulation steps per frame.
+    tail_s : float
+        Length of the trail behind each agent (s).
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from pathlib import Path
+
+    if not (isinstance(every, int) and every >= 1):
+        raise ValueError(f"every must be an integer >= 1 (steps), got {every!r}")
+    if not (isinstance(fps, int) and fps >= 1):
+        raise ValueError(f"fps must be an integer >= 1, got {fps!r}")
+    ds = _dataset(result)
+    B = ds.sizes["platoon"]
+    platoons = range(B) if platoons is None else [_check_platoon(ds, b) for b in platoons]
+    fig, ax = plt.subplots()
+    plot_trajectories(result, ax=ax, platoons=platoons, target=False)
+    for line in list(ax.lines):
+        if "agent" in str(line.get_label()) or line.get_marker() == "o":
+            line.set_alpha(0.15)
+    x = ds.x_true.values
+    dt = float(ds.attrs["dt_s"])
+    tail = max(1, int(tail_s / dt))
+    slots = [(b, i) for b in platoons for i in _agents(ds, b, None)]
+    dots = ax.plot([], [], "o", ms=4, color="k")[0]
+    trails = [ax.plot([], [], "-", lw=1.5)[0] for _ in slots]
+    title = ax.set_title("t = 0 s")
+    frames = range(0, x.shape[0], every)
+
+    def draw(k):
+        dots.set_data(x[k, [b for b, _ in slots], [i for _, i in slots], 0],
+                      x[k, [b for b, _ in slots], [i for _, i in slots], 1])
+        for line, (b, i) in zip(trails, slots):
+            lo = max(0, k - tail)
+            line.set_data(x[lo:k + 1, b, i, 0], x[lo:k + 1, b, i, 1])
+        title.set_text(f"t = {k * dt:.0f} s")
+        return [dots, title, *trails]
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    out_path = Path(out_path)
+    tmp = out_path.with_name(out_path.stem + ".tmp.gif")
+    anim.save(tmp, writer=PillowWriter(fps=fps))
+    tmp.replace(out_path)
+    plt.close(fig)
+    return out_path

@@ -1,0 +1,1 @@
+"""Shipped sweep specifications (TOML) for ``platoon sweep``."""

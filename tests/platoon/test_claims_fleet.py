@@ -1,0 +1,60 @@
+"""The fleet section of ``platoon reproduce`` (quick mode) and its figures."""
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from platoon.claims import fleet as F
+from platoon.reproduce import VERDICTS
+
+
+@pytest.fixture(scope="module")
+def quick_section(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fleet")
+    return out, F.section(out, quick=True)
+
+
+def test_section_claims_and_figures(quick_section):
+    out, claims = quick_section
+    assert len(claims) == 3
+    for c in claims:
+        assert c.verdict in VERDICTS and c.verdict != "error"
+        assert (out / c.figure).is_file()
+    for name in ("fleet_layers.png", "fleet_zones.png", "fig15_layers_rmse.png", "fig17_zones_rmse.png"):
+        assert (out / name).stat().st_size > 10_000
+    layers = claims[0]
+    summary = json.loads((out / "fleet_layers_summary.json").read_text())
+    mine = sorted((a for a in summary["agents"] if a["platoon"] == layers.values["highlight"]),
+                  key=lambda a: a["index"])
+    assert_allclose(layers.values["rmse_x_m"], [a["rmse_x_m"] for a in mine], rtol=1e-12, atol=0)
+    assert_allclose(layers.values["rmse_y_m"], [a["rmse_y_m"] for a in mine], rtol=1e-12, atol=0)
+    below = (np.array(layers.values["rmse_x_m"]) < 2) & (np.array(layers.values["rmse_y_m"]) < 2)
+    assert (layers.verdict == "reproduced") == bool(below.all())
+    assert summary["wall_time_s"] > 0 and "separation" in summary
+
+
+def test_verdict_rule():
+    assert F._verdict([1.0, 1.5], [1.9, 0.2], 2.0) == "reproduced"
+    assert F._verdict([1.0, 2.5], [1.0, 1.0], 2.0) == "partly reproduced"
+    assert F._verdict([3.0, 2.5], [1.0, 1.0], 2.0) == "not reproduced"
+
+
+def test_plot_handles_have_units():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run = F.run_fleet("zones", duration_s=3.0)
+    fa = F.plot_fleet(run.result, highlight=run.highlight)
+    assert fa.top.get_xlabel() == "x (km)" and fa.top.get_ylabel() == "y (km)"
+    assert fa.altitude.get_ylabel() == "altitude (m)" and fa.altitude.get_xlabel() == "time (s)"
+    assert len(fa.lines) == 12 and fa.lines[run.highlight].get_linewidth() > fa.lines[1].get_linewidth()
+    ea = F.plot_agent_errors(run.result, run.highlight)
+    assert "(m)" in ea.rmse.get_ylabel() and "(m)" in ea.sigma_x.get_ylabel()
+    assert len(ea.bars[0]) == 8
+    assert_allclose([b.get_height() for b in ea.bars[0]], run.platoon_rmse()["x"], rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="platoon"):
+        F.plot_agent_errors(run.result, 12)
+    plt.close("all")

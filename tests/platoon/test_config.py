@@ -1,0 +1,115 @@
+"""Scenario files: validation errors name file, key, given and accepted; overrides coerce types."""
+import dataclasses
+
+import pytest
+
+from platoon.config import (
+    ConfigError, EventSpec, GuidanceConfig, PathSpec, PlatoonSpec, ScenarioConfig, SensorConfig,
+    load_scenario, parse_overrides, scenario_from_dict, shipped_scenarios, with_overrides,
+)
+
+SHIPPED = ("figure8", "gps-gap", "separation", "leader-stop", "dynamic-separation")
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_scenarios_load_by_name(name):
+    cfg = load_scenario(name)
+    assert cfg.name == name
+    assert name in shipped_scenarios()
+    assert cfg.n_steps == round(cfg.duration_s / cfg.dt_s)
+
+
+def _write(tmp_path, text, name="bad.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BASE = """
+name = "t"
+duration_s = 10.0
+[[platoons]]
+agents = 3
+path = { type = "straight" }
+"""
+
+
+@pytest.mark.parametrize(
+    "text, key, given, accepted",
+    [
+        (BASE + "\n[guidance]\nfoo = 1\n", "guidance.foo", "1", "one of the keys"),
+        (BASE + "\n[guidance]\nv_max_mps = -3.0\n", "guidance.v_max_mps", "-3.0", "> 0"),
+        (BASE + "\n[guidance]\nlateral = \"cosine\"\n", "guidance.lateral", "cosine", "'sine'"),
+        (BASE + "\n[sensors]\ngps_interval_s = 0\n", "sensors.gps_interval_s", "0", '"never"'),
+        (BASE + "\n[guidance]\nseparation = \"dynamic\"\nr_d_max_m = 60.0\n",
+         "guidance.r_d_max_m", "60.0", "below sensors.sensing_range_m"),
+        (BASE.replace("agents = 3", "agents = \"three\""), "platoons[0].agents", "three", "integer"),
+        (BASE.replace("agents = 3", "agents = 3\nv_d_mps = -1.0"), "platoons[0].v_d_mps", "-1.0", ">= 0"),
+        ("bogus = 2\n" + BASE, "bogus", "2", "one of the keys"),
+        (BASE.replace('type = "straight"', 'type = "straight", radius_m = 5.0'),
+         "platoons[0].path.radius_m", "5.0", "for a straight path"),
+        (BASE + "\n[[events]]\nt_s = 1.0\nagent = 7\n", "events[0].agent", "7", "an index < 3"),
+    ],
+)
+def test_validation_errors_name_file_key_given_accepted(tmp_path, text, key, given, accepted):
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    msg = str(info.value)
+    assert msg.startswith("bad.toml")
+    assert repr(key) in msg
+    assert given in msg
+    assert accepted in msg
+    assert isinstance(info.value, ValueError)
+
+
+def test_unknown_scenario_and_bad_toml(tmp_path):
+    with pytest.raises(ValueError, match="unknown scenario 'nope'.*figure8"):
+        load_scenario("nope")
+    with pytest.raises(ValueError, match="bad.toml: not valid TOML"):
+        load_scenario(_write(tmp_path, "x = = 1"))
+
+
+def test_overrides_coerce_types_and_name_set():
+    cfg = load_scenario("leader-stop", {"guidance.velocity": "downstream", "limits.accel_mps2": "3",
+                                        "platoons.agents": "4", "sensors.gps_interval_s": "never",
+                                        "estimator.process_noise": "false"})
+    assert cfg.guidance.velocity == "downstream"
+    assert cfg.limits.accel_mps2 == 3.0 and isinstance(cfg.limits.accel_mps2, float)
+    assert cfg.platoons[0].agents == 4
+    assert cfg.sensors.gps_interval_s is None
+    assert cfg.estimator.process_noise is False
+    with pytest.raises(ConfigError, match=r"\(--set guidance.k_target\).*'guidance.k_target'.*'x'"):
+        load_scenario("figure8", {"guidance.k_target": "x"})
+
+
+def test_parse_overrides():
+    assert parse_overrides(["a.b=1", "c=upstream", "d=[1, 2]", "e=2.5", "f=true"]) == {
+        "a.b": 1, "c": "upstream", "d": [1, 2], "e": 2.5, "f": True}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        parse_overrides(["novalue"])
+
+
+def test_programmatic_constructor_validates_and_round_trips():
+    cfg = ScenarioConfig(platoons=(PlatoonSpec(agents=3, path=PathSpec("circle", radius_m=80.0)),),
+                         guidance=GuidanceConfig(velocity="upstream"),
+                         sensors=SensorConfig(gps_interval_s=None),
+                         events=(EventSpec(t_s=2.0, agent=1),), duration_s=5.0)
+    import tomllib
+
+    again = scenario_from_dict(tomllib.loads(cfg.to_toml()))
+    assert again == cfg
+    with pytest.raises(ConfigError, match="'agents'"):
+        PlatoonSpec(agents=0)
+    with pytest.raises(ConfigError, match="estimator.update_interval_s"):
+        ScenarioConfig(dt_s=0.3)
+    changed = with_overrides(cfg, {"platoons.0.agents": 2})
+    assert changed.platoons[0].agents == 2 and changed.guidance == cfg.guidance
+    assert dataclasses.replace(cfg, duration_s=7.0).duration_s == 7.0
+
+
+def test_airspace_table_without_known_type_is_a_clear_error(tmp_path):
+    path = _write(tmp_path, 'name = "a"\n[airspace]\ntype = "teleport"\n')
+    with pytest.raises(ValueError) as info:
+        load_scenario(path)
+    assert "bad.toml" in str(info.value)
