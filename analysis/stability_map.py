@@ -3,34 +3,61 @@
 For every point of a 2-D grid over any two of ``k_target, k_attacker, v, r_d, omega``, the
 nominal equilibrium (forward branch, separation closest to ``r_d``; see
 :meth:`analysis.relative.RelativeModel.equilibrium`) is found and the spectral abscissa (largest
-real part of the eigenvalues of the Jacobian there, 1/s) is returned.
+real part of the eigenvalues of the Jacobian there, Eq. 17-19, 1/s) is returned.
 
-Fast path (:func:`stability_map`), sine law: the equilibrium polynomial in ``u = rho / r_d``
-(SymPy-derived, closed-form coefficients evaluated with numpy) is solved by a vectorized Newton
-iteration from ``u = 1``; the root is *certified* to be the closest root to 1 by a Cauchy bound
-on the deflated polynomial (no root of ``P(u) / (u - r)`` in the disc ``|u - 1| <= |r - 1|``);
-uncertified points (rare) fall back to the companion-matrix roots. The characteristic cubic's
-coefficients come from SymPy expressions lambdified once, its roots from a closed-form real
-root (Cardano or trigonometric), polished by Newton, and the deflated quadratic. Small-angle
-law: the equilibrium is a scalar equation in ``u`` per branch (see :mod:`analysis.relative`),
-bracketed on a per-point grid and refined by vectorized bisection, then polished by Newton on
-the full system; slower.
+Fast path (:func:`stability_map`), sine law (Eq. 10). The grid is cut into cache-sized tiles
+(:data:`CHUNK` points) that are evaluated by a thread pool (numpy releases the GIL in its
+loops). Inside a tile every parameter keeps its natural broadcast shape: a grid axis is an
+``(n, 1)`` or ``(1, m)`` array, a fixed parameter a Python float, so nothing that depends on
+the parameters alone (the equilibrium polynomial's coefficients, ``w = omega r_d / v``,
+``v / r_d``) is ever built at full size. Per tile:
+
+1. the equilibrium polynomial in ``u = rho / r_d`` (SymPy-derived closed-form coefficients in
+   ``w, K_T, K_A``) is solved by Newton's method from ``u = 1``, iterated until every step is
+   below ``1e-14 |u|`` (damped steps, kept in ``u > 0``, for the few that are not);
+2. the root is *certified* to be the closest root to 1 by a Cauchy bound on the deflated
+   polynomial (no root of ``P(u) / (u - r)`` in the disc ``|u - 1| <= |r - 1|``), and to be a
+   valid forward equilibrium (``|sin lambda| <= 1``, not singular); uncertified points (rare)
+   fall back to the companion-matrix roots of the reference;
+3. the characteristic cubic ``det(sI - A)`` (Eq. 19) is evaluated in dimensionless form: with
+   ``rho = u r_d`` its coefficients are ``a_k = (v / r_d)^k A_k(sin, cos, u, K_T, K_A)`` (SymPy
+   checks that ``A_k`` is free of ``v`` and ``r_d``), so the eigenvalues are ``v / r_d`` times
+   the roots of the dimensionless cubic; the cosines are ``sqrt(1 - sin^2)`` (forward branch);
+4. one real root of the cubic in closed form (Cardano where the discriminant is positive, the
+   trigonometric form, which gives the largest root, elsewhere; each on its own points only),
+   polished by two Newton steps; the spectral abscissa is the larger of that root and the
+   larger real part of the deflated quadratic's roots.
+
+Small-angle law (Eq. 8): the equilibrium is a scalar equation in ``u`` per branch (see
+:mod:`analysis.relative`), bracketed on a per-point grid and refined by vectorized bisection,
+then polished by Newton on the full system; slower, tiled and threaded the same way.
 
 Reference (:func:`stability_map_reference`): the obvious implementation, companion-matrix
 roots with :func:`numpy.linalg.eigvals` for the equilibrium and :func:`numpy.linalg.eigvals` of
-the lambdified Jacobian.
+the lambdified Jacobian, on full-size parameter arrays.
 """
 from __future__ import annotations
+
+import functools
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from analysis.relative import RelativeModel, _derivation
 
-__all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "GRID_NAMES"]
+__all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "cubic_roots", "GRID_NAMES"]
 
 #: Names that may be put on a grid axis.
 GRID_NAMES = ("k_target", "k_attacker", "v", "r_d", "omega")
 _UNITS = {"k_target": "1", "k_attacker": "1", "v": "m/s", "r_d": "m", "omega": "rad/s"}
+
+#: Points per tile of the fast path: keeps the temporaries in cache.
+CHUNK = 1 << 14
+#: Worker threads of the fast path (``None``: ``os.cpu_count()``); 1 disables the pool.
+THREADS = None
+#: Relative Newton step below which the equilibrium separation counts as converged.
+_NEWTON_TOL = 1e-14
 
 
 # ---------------------------------------------------------------------------------------------
@@ -38,7 +65,8 @@ _UNITS = {"k_target": "1", "k_attacker": "1", "v": "m/s", "r_d": "m", "omega": "
 # ---------------------------------------------------------------------------------------------
 
 
-def _prepare(model, grid, fixed):
+def _validate(model, grid, fixed):
+    """Check the inputs; returns (names, axes, values of every parameter, fixed values)."""
     if not isinstance(model, RelativeModel):
         raise TypeError(f"model must be an analysis.relative.RelativeModel, got {type(model).__name__}")
     if not isinstance(grid, dict) or len(grid) != 2:
@@ -50,7 +78,10 @@ def _prepare(model, grid, fixed):
         raise ValueError(f"grid names {bad} are not parameters; accepted names: {GRID_NAMES}")
     axes = []
     for n in names:
-        a = np.asarray(grid[n], dtype=float)
+        try:
+            a = np.asarray(grid[n], dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"grid[{n!r}] must be a 1-D array of finite numbers, got {grid[n]!r:.100}") from exc
         if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
             raise ValueError(f"grid[{n!r}] must be a non-empty 1-D array of finite numbers, got shape {a.shape}")
         if n in ("v", "r_d") and np.any(a <= 0):
@@ -72,6 +103,14 @@ def _prepare(model, grid, fixed):
         if not np.isfinite(val) or (n in ("v", "r_d") and val <= 0):
             raise ValueError(f"{n} must be finite{' and > 0' if n in ('v', 'r_d') else ''}, got {val}")
         values[n] = float(val)
+    values = {n: float(values[n]) for n in GRID_NAMES if n not in names}
+    fixed_values = dict(values)
+    return names, axes, values, fixed_values
+
+
+def _prepare(model, grid, fixed):
+    """Inputs as full-size flat parameter columns (reference path)."""
+    names, axes, values, fixed_values = _validate(model, grid, fixed)
     A, B = np.meshgrid(axes[0], axes[1], indexing="ij")
     cols = {}
     for n in GRID_NAMES:
@@ -81,17 +120,33 @@ def _prepare(model, grid, fixed):
             cols[n] = B.ravel()
         else:
             cols[n] = np.full(A.size, values[n])
-    fixed_values = {n: values[n] for n in GRID_NAMES if n not in names}
     return names, axes, cols, fixed_values
 
 
-def _wrap_output(model, names, axes, fixed_values, sa, eig, state, method):
+def _tiles(shape, chunk):
+    """(row slice, column slice) tiles of about ``chunk`` points covering ``shape``."""
+    n, m = shape
+    if m >= chunk:
+        return [(slice(i, i + 1), slice(j, min(m, j + chunk))) for i in range(n) for j in range(0, m, chunk)]
+    rows = max(1, chunk // m)
+    return [(slice(i, min(n, i + rows)), slice(0, m)) for i in range(0, n, rows)]
+
+
+def _tile_params(names, axes, values, rows, cols):
+    """Parameters of one tile in broadcast form: axis 0 ``(n, 1)``, axis 1 ``(1, m)``, floats."""
+    P = dict(values)
+    P[names[0]] = axes[0][rows][:, None]
+    P[names[1]] = axes[1][cols][None, :]
+    return P
+
+
+def _wrap_output(model, names, axes, fixed_values, sa, method):
     import xarray as xr
 
     shape = tuple(a.size for a in axes)
+    sa = sa.reshape(shape)
     coords = {n: (n, a, {"units": _UNITS[n]}) for n, a in zip(names, axes)}
-    stable = sa < 0
-    coords["stable"] = (tuple(names), stable.reshape(shape))
+    coords["stable"] = (tuple(names), sa < 0)
     attrs = {
         "units": "1/s",
         "long_name": "spectral abscissa of the relative-frame Jacobian at the nominal equilibrium",
@@ -103,16 +158,16 @@ def _wrap_output(model, names, axes, fixed_values, sa, eig, state, method):
     for k, v in fixed_values.items():
         attrs[k] = v
         attrs[f"{k}_units"] = _UNITS[k]
-    return xr.DataArray(sa.reshape(shape), coords=coords, dims=tuple(names), name="spectral_abscissa",
-                        attrs=attrs), eig.reshape(shape + (3,)), state.reshape(shape + (3,))
+    return xr.DataArray(sa, coords=coords, dims=tuple(names), name="spectral_abscissa", attrs=attrs)
 
 
 # ---------------------------------------------------------------------------------------------
-# Polynomials (coefficients highest degree first, shape (N, n + 1))
+# Polynomials
 # ---------------------------------------------------------------------------------------------
 
 
 def _horner(c, u):
+    """Value and derivative of the polynomials (rows of ``c``, highest degree first) at ``u``."""
     p = c[:, 0].copy()
     dp = np.zeros_like(p)
     for j in range(1, c.shape[1]):
@@ -121,89 +176,129 @@ def _horner(c, u):
     return p, dp
 
 
-def _newton_from_one(c, iters=6, extra=40):
-    """Newton from u = 1 on each polynomial (rows of ``c``); returns (u, converged).
+def _horner_into(c, u, p, dp):
+    """In-place Horner: ``p = P(u)``, ``dp = P'(u)`` for coefficients ``c`` (list, highest first,
+    each broadcastable to ``u``)."""
+    np.multiply(c[0], u, out=p)
+    p += c[1]
+    np.copyto(dp, c[0])
+    for cj in c[2:]:
+        dp *= u
+        dp += p
+        p *= u
+        p += cj
 
-    ``iters`` plain steps for everybody, then damped steps (kept in u > 0) for the few that have
-    not converged.
+
+def _residual_ok(c, u):
+    """``|P(u)| <= 1e-12 sum_j |c_j| max(|u|, 1)^(n-j)`` and ``u > 0`` (flat arrays)."""
+    p = np.empty_like(u)
+    dp = np.empty_like(u)
+    _horner_into(c, u, p, dp)
+    au = np.maximum(np.abs(u), 1.0)
+    scale = np.abs(c[0]) + np.zeros_like(u)
+    for cj in c[1:]:
+        scale *= au
+        scale += np.abs(cj)
+    return np.isfinite(u) & (u > 0) & (np.abs(p) <= 1e-12 * scale)
+
+
+def _newton_from_one(c, shape, iters=10, extra=40):
+    """Newton's method from ``u = 1`` on ``sum_j c[j] u^(n-j)`` over a block.
+
+    Parameters
+    ----------
+    c : list of numpy.ndarray or float
+        Coefficients, highest degree first, each broadcastable to ``shape``.
+    shape : tuple of int
+        Block shape.
+    iters : int
+        Maximum number of plain Newton steps; the iteration stops as soon as every finite step
+        is below ``1e-14 |u|``.
+    extra : int
+        Damped steps (kept in ``u > 0``, from ``u = 1`` again) for the points that did not
+        converge.
+
+    Returns
+    -------
+    u : numpy.ndarray, shape ``shape``
+        Roots (dimensionless).
+    conv : numpy.ndarray of bool, shape ``shape``
+        Converged (positive, last step below the tolerance, or residual small).
     """
-    cols = [np.ascontiguousarray(c[:, j]) for j in range(c.shape[1])]
-
-    def horner(cl, u):
-        p = cl[0].copy()
-        dp = np.zeros_like(u)
-        for cj in cl[1:]:
-            dp *= u
-            dp += p
-            p *= u
-            p += cj
-        return p, dp
-
-    def residual_ok(cl, u):
-        p, _ = horner(cl, u)
-        au = np.maximum(np.abs(u), 1.0)
-        scale = np.abs(cl[-1]).copy()
-        pw = np.ones_like(u)
-        for cj in cl[-2::-1]:
-            pw *= au
-            scale += np.abs(cj) * pw
-        return np.isfinite(u) & (u > 0) & (np.abs(p) <= 1e-12 * scale)
-
-    u = np.ones(c.shape[0])
+    u = np.ones(shape)
+    p = np.empty(shape)
+    dp = np.empty(shape)
+    st = np.empty(shape)
+    lim = np.empty(shape)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for _ in range(iters):
-            p, dp = horner(cols, u)
-            u -= p / dp
-        p, dp = horner(cols, u)  # one more step, reused as the convergence check's polish
-        u -= p / dp
-        conv = residual_ok(cols, u)
+        for it in range(iters):
+            _horner_into(c, u, p, dp)
+            np.divide(p, dp, out=st)
+            u -= st
+            if it >= 2:
+                np.abs(st, out=st)
+                np.abs(u, out=lim)
+                lim *= _NEWTON_TOL
+                np.greater(st, lim, out=p)  # NaN compares False: never blocks the stop
+                if not p.any():
+                    break
+        conv = (st <= lim) & (u > 0)
         bad = np.flatnonzero(~conv)
         if bad.size:
-            cl = [x[bad] for x in cols]
+            cl = [np.broadcast_to(x, shape).reshape(-1)[bad] for x in c]
             ub = np.ones(bad.size)
+            pb = np.empty(bad.size)
+            dpb = np.empty(bad.size)
             for _ in range(extra):
-                p, dp = horner(cl, ub)
-                st = p / dp
-                st = np.where(np.isfinite(st), st, 0.0)
-                un = ub - st
+                _horner_into(cl, ub, pb, dpb)
+                step = pb / dpb
+                step[~np.isfinite(step)] = 0.0
+                un = ub - step
                 ub = np.where(un > 0, un, 0.5 * ub)
-            u[bad] = ub
-            conv[bad] = residual_ok(cl, ub)
+            u.reshape(-1)[bad] = ub
+            conv.reshape(-1)[bad] = _residual_ok(cl, ub)
     return u, conv
 
 
 def _certify_closest(c, r):
-    """True where ``r`` is strictly the closest root to 1 of the polynomial ``c``.
+    """True where the root ``r`` is strictly the closest root to 1 of ``sum_j c[j] u^(n-j)``.
 
-    Deflates ``P(u) = (u - r) Q(u)``, shifts ``Q`` to ``t = u - 1`` and checks the Cauchy-type
-    bound ``|q_0| > sum_j |q_j| d^j`` with ``d = |r - 1|``: then ``Q`` has no root in the
-    closed disc ``|t| <= d``.
+    Deflates ``P(u) = (u - r) Q(u)``, shifts ``Q`` to ``t = u - 1`` (Taylor coefficients
+    ``T_k`` by repeated synthetic division) and checks the Cauchy-type bound
+    ``|T_0| > sum_k |T_k| d^k`` with ``d = |r - 1|``: then ``Q`` has no root in the closed disc
+    ``|t| <= d``.
+
+    Parameters
+    ----------
+    c : list of numpy.ndarray or float
+        Coefficients, highest degree first, broadcastable to ``r``.
+    r : numpy.ndarray
+        Roots of the polynomials (dimensionless).
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape of ``r``
     """
-    n1 = c.shape[1]
-    q = np.empty((c.shape[0], n1 - 1))
-    q[:, 0] = c[:, 0]
-    for j in range(1, n1 - 1):
-        q[:, j] = c[:, j] + r * q[:, j - 1]
-    # Taylor shift of q to t = u - 1 (repeated synthetic division by (u - 1))
-    m = q.shape[1]
-    a = q.copy()
-    taylor = np.empty_like(a)  # taylor[:, k] = coefficient of t^k
-    for k in range(m):
-        # synthetic division of a (degree m-1-k) by (u - 1): remainder = value at 1
-        b = a[:, 0].copy()
-        newa = np.empty((a.shape[0], a.shape[1] - 1)) if a.shape[1] > 1 else None
-        for j in range(1, a.shape[1]):
-            newa[:, j - 1] = b
-            b = b * 1.0 + a[:, j]
-        taylor[:, k] = b
-        if newa is None:
-            break
-        a = newa
-    d = np.abs(r - 1.0) * (1.0 + 1e-6) + 1e-12
-    bound = np.zeros(c.shape[0])
-    for k in range(1, m):
-        bound += np.abs(taylor[:, k]) * d**k
-    return np.abs(taylor[:, 0]) > bound * (1.0 + 1e-9)
+    # deflated coefficients q_0..q_{n-1} (q_0 keeps its broadcast shape), then the in-place
+    # Taylor shift: afterwards q[m - 1 - k] is the coefficient T_k of t^k
+    q = [np.asarray(c[0], dtype=float)]
+    for cj in c[1:-1]:
+        q.append(q[-1] * r + cj)
+    m = len(q)
+    if m == 1:  # P linear: Q is the constant q_0, no root anywhere unless it vanishes
+        return np.broadcast_to(q[0] != 0, r.shape).copy()
+    for i in range(m - 1):
+        for j in range(1, m - i):
+            q[j] += q[j - 1]
+    d = np.abs(r - 1.0)
+    d *= 1.0 + 1e-6
+    d += 1e-12
+    bound = np.abs(q[0]) * d  # Horner in d: sum_{k>=1} |T_k| d^k
+    for k in range(1, m - 1):
+        bound += np.abs(q[k])
+        bound *= d
+    bound *= 1.0 + 1e-9
+    return np.abs(q[m - 1]) > bound
 
 
 def _roots_companion(c):
@@ -231,7 +326,7 @@ def _roots_companion(c):
 
 
 # ---------------------------------------------------------------------------------------------
-# Equilibria over a batch
+# Equilibria over a batch (reference and small-angle paths work on flat parameter columns)
 # ---------------------------------------------------------------------------------------------
 
 
@@ -274,22 +369,6 @@ def _nominal_reference_sine(d, cols):
     u = np.where(ok, best_u, 1.0)
     s1, s2, _ = _sine_state(d, u, w, kt, ka, cols["r_d"])
     return u, s1, s2, ok
-
-
-def _nominal_fast_sine(d, cols):
-    w = cols["omega"] * cols["r_d"] / cols["v"]
-    kt, ka = cols["k_target"], cols["k_attacker"]
-    c = d.coeffs(w, kt, ka)
-    u, conv = _newton_from_one(c)
-    s1, s2, valid = _sine_state(d, u, w, kt, ka, cols["r_d"])
-    cert = conv & _certify_closest(c, u) & valid
-    bad = np.flatnonzero(~cert)
-    ok = cert.copy()
-    if bad.size:
-        sub = {k: v[bad] for k, v in cols.items()}
-        ub, s1b, s2b, okb = _nominal_reference_sine(d, sub)
-        u[bad], s1[bad], s2[bad], ok[bad] = ub, s1b, s2b, okb
-    return u, s1, s2, ok, bad.size
 
 
 def _nominal_small_angle(d, cols, chunk=4000):
@@ -378,24 +457,22 @@ def _jac_batch(fun, x, args):
     return out
 
 
-def _nominal(model, cols, fast):
+def _nominal(model, cols, chunk=4000):
+    """Nominal equilibria on flat columns: companion roots (sine, reference) or the bracketed
+    scalar equation plus Newton polish (small-angle, both paths; ``chunk`` points at a time)."""
     d = _derivation(model.lateral, model.velocity)
-    nfall = 0
     if model.lateral == "sine":
-        if fast:
-            u, s1, s2, ok, nfall = _nominal_fast_sine(d, cols)
-        else:
-            u, s1, s2, ok = _nominal_reference_sine(d, cols)
+        u, s1, s2, ok = _nominal_reference_sine(d, cols)
         s1, s2 = np.clip(s1, -1, 1), np.clip(s2, -1, 1)
         x = np.stack([np.arcsin(s1), np.arcsin(s2), u * cols["r_d"]], axis=1)
     else:
-        u, s1, s2, ok = _nominal_small_angle(d, cols)
+        u, s1, s2, ok = _nominal_small_angle(d, cols, chunk=chunk)
         x = np.stack([np.arcsin(s1), np.arcsin(s2), u * cols["r_d"]], axis=1)
         x, res = _polish_newton(d, x, cols)
         ok &= res <= 1e-10
         s1, s2 = np.sin(x[:, 0]), np.sin(x[:, 1])
     c1, c2 = np.cos(x[:, 0]), np.cos(x[:, 1])
-    return d, x, (s1, c1, s2, c2), ok, nfall
+    return d, x, (s1, c1, s2, c2), ok
 
 
 def _trig_args(x, trig, cols):
@@ -409,46 +486,124 @@ def _trig_args(x, trig, cols):
 # ---------------------------------------------------------------------------------------------
 
 
+def _cubic_real_root(a2, a1, a0):
+    """One real root of ``s^3 + a2 s^2 + a1 s + a0`` (arrays of one shape), polished.
+
+    Cardano where the discriminant of the depressed cubic is positive (one real root), the
+    trigonometric form elsewhere (three real roots; it gives the largest); each formula is
+    evaluated on its own points only. Two Newton steps follow.
+    """
+    sh = a2 * (1.0 / 3.0)
+    p = a1 - a2 * sh
+    q = 2.0 * sh * sh
+    q -= a1
+    q *= sh
+    q += a0  # 2 sh^3 - sh a1 + a0
+    disc = 0.5 * q
+    disc *= disc
+    t = p * (1.0 / 3.0)
+    disc += t * t * t
+    one = disc > 0
+    n1 = int(np.count_nonzero(one))
+    N = one.size
+
+    def cardano(p, q, disc):
+        A = np.sqrt(disc)
+        A += 0.5 * np.abs(q)
+        np.cbrt(A, out=A)
+        np.copysign(A, q, out=A)
+        A *= -1.0  # A = -sign(q) cbrt(|q| / 2 + sqrt(disc)) != 0
+        return A - p / (3.0 * A)
+
+    def trig(p, q):
+        m = np.maximum(p * (-1.0 / 3.0), 0.0)
+        np.sqrt(m, out=m)
+        m *= 2.0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            arg = 3.0 * q / (p * m)
+        arg[m == 0] = 0.0
+        np.clip(arg, -1.0, 1.0, out=arg)
+        np.arccos(arg, out=arg)
+        arg *= 1.0 / 3.0
+        np.cos(arg, out=arg)
+        return m * arg
+
+    if n1 == N:
+        r = cardano(p, q, disc)
+    elif n1 == 0:
+        r = trig(p, q)
+    elif n1 >= N // 2:
+        with np.errstate(invalid="ignore"):
+            r = cardano(p, q, disc)
+        i3 = np.flatnonzero(~one.reshape(-1))
+        r.reshape(-1)[i3] = trig(p.reshape(-1)[i3], q.reshape(-1)[i3])
+    else:
+        r = trig(p, q)
+        i1 = np.flatnonzero(one.reshape(-1))
+        r.reshape(-1)[i1] = cardano(p.reshape(-1)[i1], q.reshape(-1)[i1], disc.reshape(-1)[i1])
+    r -= sh
+    f = np.empty_like(r)
+    df = np.empty_like(r)
+    for _ in range(2):
+        np.add(r, a2, out=f)
+        f *= r
+        f += a1
+        f *= r
+        f += a0
+        np.multiply(r, 3.0, out=df)
+        df += 2.0 * a2
+        df *= r
+        df += a1
+        f /= df
+        if not np.isfinite(f).all():
+            f[~np.isfinite(f)] = 0.0
+        r -= f
+    return r
+
+
+def _cubic_abscissa(a2, a1, a0):
+    """Largest real part of the roots of ``s^3 + a2 s^2 + a1 s + a0`` (arrays of one shape).
+
+    With the real root ``r`` the others are the roots of ``s^2 + b s + c``, ``b = a2 + r``,
+    ``c = a1 + r b``; their largest real part is ``-b / 2 + sqrt(max(b^2 / 4 - c, 0))``.
+    """
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        r = _cubic_real_root(a2, a1, a0)
+        b = a2 + r
+        c = r * b
+        c += a1
+        top = 0.25 * b * b
+        top -= c
+        np.maximum(top, 0.0, out=top)
+        np.sqrt(top, out=top)
+        b *= 0.5
+        top -= b
+        return np.maximum(top, r, out=top)
+
+
 def cubic_roots(a2, a1, a0):
     """Roots of ``s^3 + a2 s^2 + a1 s + a0`` (batched), sorted by real part descending.
 
-    One real root in closed form (Cardano where the discriminant is positive, the
-    trigonometric form elsewhere), polished by two Newton steps; the other two from the
-    deflated quadratic (numerically stable form).
+    This is the characteristic polynomial ``det(sI - A)`` of Eq. 19. One real root in closed
+    form (Cardano where the discriminant is positive, the trigonometric form elsewhere),
+    polished by two Newton steps; the other two from the deflated quadratic (numerically
+    stable form).
 
     Parameters
     ----------
-    a2, a1, a0 : numpy.ndarray, shape (N,)
+    a2, a1, a0 : array_like, shape (N,)
         Coefficients (1/s, 1/s^2, 1/s^3).
 
     Returns
     -------
     numpy.ndarray, shape (N, 3), complex (1/s)
+        A complex pair is ordered with the positive imaginary part first.
     """
-    a2, a1, a0 = (np.asarray(a, dtype=float) for a in (a2, a1, a0))
-    sh = a2 / 3.0
-    p = a1 - a2 * sh
-    q = 2.0 * sh**3 - sh * a1 + a0
-    disc = (0.5 * q) ** 2 + (p / 3.0) ** 3
-    r = np.empty_like(a2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        one = disc > 0
-        i1 = np.flatnonzero(one)
-        q1 = q[i1]
-        A = np.cbrt(0.5 * np.abs(q1) + np.sqrt(disc[i1]))
-        A = np.where(q1 > 0, -A, A)
-        r[i1] = A - np.where(A != 0, p[i1] / (3.0 * A), 0.0)
-        i3 = np.flatnonzero(~one)
-        p3 = p[i3]
-        m = 2.0 * np.sqrt(np.maximum(-p3 / 3.0, 0.0))
-        arg = np.clip(np.where(m != 0, 3.0 * q[i3] / (p3 * m), 0.0), -1.0, 1.0)
-        r[i3] = m * np.cos(np.arccos(arg) / 3.0)
-        r -= sh
-        for _ in range(2):
-            f = ((r + a2) * r + a1) * r + a0
-            df = (3.0 * r + 2.0 * a2) * r + a1
-            st = f / df
-            r -= np.where(np.isfinite(st), st, 0.0)
+    a2, a1, a0 = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (a2, a1, a0)))
+    if a2.ndim != 1:
+        raise ValueError(f"cubic_roots: a2, a1, a0 must be 1-D (N,) arrays, got shape {a2.shape}")
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        r = _cubic_real_root(a2, a1, a0)
         b = a2 + r
         c = a1 + r * b
         d2 = 0.25 * b * b - c
@@ -474,16 +629,174 @@ def cubic_roots(a2, a1, a0):
 
 
 # ---------------------------------------------------------------------------------------------
-# Public
+# Fast path, sine law: one tile in broadcast form
 # ---------------------------------------------------------------------------------------------
 
 
-#: Points per block of the fast path: keeps the temporaries in cache and the allocator warm.
-CHUNK = 1 << 15
+@functools.lru_cache(maxsize=None)
+def _char_kernel(lateral, velocity):
+    """Dimensionless characteristic cubic of one law variant, lambdified once.
+
+    With ``rho = u r_d`` (and ``omega = w v / r_d``) the coefficients of ``det(sI - A)`` are
+    ``a_k = (v / r_d)^k A_k``; returns ``(fun, uses_angles)`` with
+    ``fun(lambda_prev, lambda_k, S1, C1, S2, C2, u, w, k_target, k_attacker) -> [A2, A1, A0]``,
+    or ``None`` when SymPy finds ``A_k`` depending on ``v`` or ``r_d`` (then the dimensional
+    :attr:`_Derivation._char` is used).
+    """
+    import sympy as sp
+
+    d = _derivation(lateral, velocity)
+    l1, l2, rho = d.x
+    P = d.params
+    S1, C1, S2, C2 = d.trig
+    v, r_d = P["v"], P["r_d"]
+    sub = {rho: d.u * r_d, P["omega"]: d.w * v / r_d}
+    coeffs = d.char_trig.all_coeffs()[1:]
+    dimless = [sp.cancel(sp.expand(a.subs(sub)) / (v / r_d) ** (k + 1)) for k, a in enumerate(coeffs)]
+    if any(e.has(v) or e.has(r_d) for e in dimless):  # pragma: no cover - not for these models
+        return None
+    uses_angles = any(e.has(l1) or e.has(l2) for e in dimless)
+    args = (l1, l2, S1, C1, S2, C2, d.u, d.w, P["k_target"], P["k_attacker"])
+    return sp.lambdify(args, dimless, "numpy", cse=True), uses_angles
+
+
+def _full(x, shape):
+    """``x`` as a writable C-contiguous float array of ``shape`` (no copy when it is one)."""
+    x = np.asarray(x, dtype=float)
+    if x.shape == shape and x.flags.writeable and x.flags.c_contiguous:
+        return x
+    return np.array(np.broadcast_to(x, shape))
+
+
+def _sine_block_state(d, u, w, kt, ka):
+    """Sines of the equilibrium angles at separation ``u`` and validity, in broadcast form."""
+    shape = u.shape
+    s1, s2 = (_full(s, shape) for s in d._s_sine(u, w, kt, ka))
+    sing = np.abs(np.broadcast_to(d._singular(u, w, kt, ka), shape))
+    lim = np.abs(kt) * u
+    lim += np.abs(ka) + 1.0
+    lim *= 1e-12
+    valid = sing >= lim
+    valid &= u > 0
+    valid &= np.abs(s1) <= 1 + 1e-12
+    valid &= np.abs(s2) <= 1 + 1e-12
+    return s1, s2, valid
+
+
+def _sine_tile(model, P, shape, full):
+    """Spectral abscissa (and, when ``full``, eigenvalues and states) of one tile, sine law.
+
+    Parameters
+    ----------
+    model : RelativeModel
+    P : dict of str to float or numpy.ndarray
+        Parameters in broadcast form (see :func:`_tile_params`), SI units.
+    shape : tuple of int
+        Tile shape ``(n, m)``.
+    full : bool
+        Also return eigenvalues ``(n, m, 3)`` (1/s) and states ``(n, m, 3)`` (rad, rad, m).
+
+    Returns
+    -------
+    tuple
+        ``(sa, eig, state, fallback_points)``; ``eig, state`` are ``None`` unless ``full``.
+    """
+    d = _derivation(model.lateral, model.velocity)
+    kern = _char_kernel(model.lateral, model.velocity)
+    v, r_d, om, kt, ka = (P[n] for n in ("v", "r_d", "omega", "k_target", "k_attacker"))
+    w = om * r_d / v
+    c = [np.asarray(ci, dtype=float) for ci in d._coeffs(w, kt, ka)]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        u, conv = _newton_from_one(c, shape)
+        s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
+        ok = _certify_closest(c, u)
+        ok &= conv
+        ok &= valid
+        bad = np.flatnonzero(~ok.reshape(-1))
+        if bad.size:
+            sub = {k: np.broadcast_to(x, shape).reshape(-1)[bad] for k, x in P.items()}
+            ub, s1b, s2b, okb = _nominal_reference_sine(d, sub)
+            u.reshape(-1)[bad], s1.reshape(-1)[bad], s2.reshape(-1)[bad] = ub, s1b, s2b
+            ok.reshape(-1)[bad] = okb
+        np.clip(s1, -1.0, 1.0, out=s1)
+        np.clip(s2, -1.0, 1.0, out=s2)
+        C1 = np.sqrt((1.0 - s1) * (1.0 + s1))  # forward branch: cos >= 0
+        C2 = np.sqrt((1.0 - s2) * (1.0 + s2))
+        need_angles = full or kern is None or kern[1]
+        l1 = np.arcsin(s1) if need_angles else None
+        l2 = np.arcsin(s2) if need_angles else None
+        scale = v / r_d
+        if kern is not None:
+            A = [np.broadcast_to(a, shape) for a in kern[0](l1, l2, s1, C1, s2, C2, u, w, kt, ka)]
+        else:  # pragma: no cover - dimensional fallback
+            A = [np.broadcast_to(a, shape) / scale ** (k + 1)
+                 for k, a in enumerate(d._char(l1, l2, s1, C1, s2, C2, u * r_d, v, r_d, om, kt, ka))]
+        sa = _cubic_abscissa(*A)
+        sa *= scale
+    sa[~ok] = np.nan
+    eig = state = None
+    if full:
+        eig = cubic_roots(*(np.ravel(a) for a in A)).reshape(shape + (3,))
+        eig *= np.asarray(scale)[..., None]
+        eig[~ok] = np.nan
+        state = np.stack(np.broadcast_arrays(l1, l2, u * r_d), axis=-1)
+        state[~ok] = np.nan
+    return sa, eig, state, int(bad.size)
+
+
+def _flat_tile(model, P, shape, full):
+    """Small-angle law (any law, in fact) on flat columns of one tile: the generic path."""
+    cols = {k: np.broadcast_to(x, shape).reshape(-1).astype(float) for k, x in P.items()}
+    eig, x = _evaluate_block(model, cols, fast=True)
+    sa = eig[:, 0].real.copy().reshape(shape)
+    return sa, eig.reshape(shape + (3,)), x.reshape(shape + (3,)), 0
+
+
+def _evaluate_fast(model, grid, fixed, full):
+    """Tiled, threaded fast evaluation; returns names, axes, fixed values, sa, eig, x, nfall."""
+    names, axes, values, fixed_values = _validate(model, grid, fixed)
+    shape = (axes[0].size, axes[1].size)
+    # SymPy work (not thread-safe, cached) happens here, before the pool starts
+    _derivation(model.lateral, model.velocity)
+    tile_fun = _flat_tile
+    if model.lateral == "sine":
+        _char_kernel(model.lateral, model.velocity)
+        tile_fun = _sine_tile
+    sa = np.empty(shape)
+    eig = np.empty(shape + (3,), dtype=complex) if full else None
+    x = np.empty(shape + (3,)) if full else None
+    tiles = _tiles(shape, CHUNK)
+    # A large block allocated and released at once: glibc then raises its mmap/trim thresholds
+    # above the tile temporaries' size, so they are recycled instead of being mapped, faulted
+    # in and unmapped again for every operation (measured: 1.7x on the first call).
+    np.empty(64 * CHUNK)
+
+    def run(tile):
+        rows, cols = tile
+        P = _tile_params(names, axes, values, rows, cols)
+        tshape = (rows.stop - rows.start, cols.stop - cols.start)
+        s, e, xs, nf = tile_fun(model, P, tshape, full)
+        sa[rows, cols] = s
+        if full:
+            eig[rows, cols] = e
+            x[rows, cols] = xs
+        return nf
+
+    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
+    if nthreads > 1:
+        with ThreadPoolExecutor(max_workers=nthreads) as pool:
+            nfall = sum(pool.map(run, tiles))
+    else:
+        nfall = sum(map(run, tiles))
+    return names, axes, fixed_values, sa, eig, x, nfall
 
 
 def _evaluate_block(model, cols, fast):
-    d, x, trig, ok, nfall = _nominal(model, cols, fast)
+    """Eigenvalues ``(N, 3)`` and states ``(N, 3)`` on flat columns: the reference path
+    (``fast=False``: eigvals of the lambdified Jacobian) or the small-angle fast path
+    (characteristic cubic, :func:`cubic_roots`)."""
+    # the fast path brackets 256 points at a time: (256, 1201) temporaries stay in cache
+    d, x, trig, ok = _nominal(model, cols, chunk=256 if fast else 4000)
     args = _trig_args(x, trig, cols)
     n = x.shape[0]
     if fast:
@@ -497,35 +810,36 @@ def _evaluate_block(model, cols, fast):
         eig = np.take_along_axis(eig, idx, axis=1)
     eig[~ok] = np.nan
     x[~ok] = np.nan
-    return eig, x, nfall
+    return eig, x
 
 
-def _evaluate(model, grid, fixed, fast):
+def _evaluate_reference(model, grid, fixed):
     names, axes, cols, fixed_values = _prepare(model, grid, fixed)
-    N = cols["v"].size
-    step = CHUNK if fast else N
-    eig = np.empty((N, 3), dtype=complex)
-    x = np.empty((N, 3))
-    nfall = 0
-    for s in range(0, N, step):
-        sl = slice(s, min(N, s + step))
-        e, xs, nf = _evaluate_block(model, {k: c[sl] for k, c in cols.items()}, fast)
-        eig[sl], x[sl] = e, xs
-        nfall += nf
+    eig, x = _evaluate_block(model, cols, fast=False)
     sa = eig[:, 0].real.copy()
-    return names, axes, fixed_values, sa, eig, x, nfall
+    return names, axes, fixed_values, sa, eig, x
+
+
+# ---------------------------------------------------------------------------------------------
+# Public
+# ---------------------------------------------------------------------------------------------
 
 
 def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
     """Spectral abscissa at the nominal equilibrium over a 2-D parameter grid (fast).
+
+    The nominal equilibrium generalizes Eq. 16; the spectral abscissa is the largest real part
+    of the roots of the characteristic polynomial ``det(sI - A)`` of the linearization
+    (Eq. 17-19); the point is stable (Theorem 1) where it is negative.
 
     Parameters
     ----------
     model : RelativeModel
         Law variant; its gains are the defaults for ``k_target`` and ``k_attacker``.
     grid : dict of str to array_like
-        Exactly two axes, names from :data:`GRID_NAMES`, each a 1-D array (units: gains -,
-        ``v`` m/s, ``r_d`` m, ``omega`` rad/s). The order of the keys is the order of the dims.
+        Exactly two axes, names from :data:`GRID_NAMES`, each a 1-D array of shape (n,) and
+        (m,) (units: gains -, ``v`` m/s, ``r_d`` m, ``omega`` rad/s). The order of the keys is
+        the order of the dims.
     v : float, optional
         Speed (m/s); required unless on the grid.
     r_d : float, optional
@@ -533,15 +847,23 @@ def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k
     omega : float, optional
         Predecessor's turn rate (rad/s); required unless on the grid.
     k_target, k_attacker : float, optional
-        Gains when not on the grid; default the model's.
+        Gains (-) when not on the grid; default the model's.
 
     Returns
     -------
-    xarray.DataArray
+    xarray.DataArray, shape (n, m)
         Named ``spectral_abscissa``, units ``1/s``, dims the two grid names, NaN where no
         nominal equilibrium exists; coordinate ``stable`` (bool, same dims) and attrs holding
         the law variant, the fixed values and the number of fallback points
         (``fallback_points``).
+
+    Raises
+    ------
+    TypeError
+        ``model`` not a :class:`RelativeModel`, or a fixed value not a real number.
+    ValueError
+        Bad grid (not two known names, not 1-D finite, ``v``/``r_d`` not positive), a
+        parameter both on the grid and fixed, or a required fixed value missing.
 
     Examples
     --------
@@ -553,8 +875,8 @@ def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k
     (('k_target', 'k_attacker'), True)
     """
     fixed = {"v": v, "r_d": r_d, "omega": omega, "k_target": k_target, "k_attacker": k_attacker}
-    names, axes, fv, sa, eig, x, nfall = _evaluate(model, grid, fixed, fast=True)
-    da, _, _ = _wrap_output(model, names, axes, fv, sa, eig, x, "fast")
+    names, axes, fv, sa, _, _, nfall = _evaluate_fast(model, grid, fixed, full=False)
+    da = _wrap_output(model, names, axes, fv, sa, "fast")
     da.attrs["fallback_points"] = int(nfall)
     return da
 
@@ -564,26 +886,26 @@ def stability_map_reference(model, grid, *, v=None, r_d=None, omega=None, k_targ
 
     Equilibrium separations from all roots of the equilibrium polynomial (batched companion
     matrices, :func:`numpy.linalg.eigvals`), eigenvalues by :func:`numpy.linalg.eigvals` of the
-    lambdified SymPy Jacobian.
+    lambdified SymPy Jacobian (Eq. 17), on full-size flat parameter arrays.
     """
     fixed = {"v": v, "r_d": r_d, "omega": omega, "k_target": k_target, "k_attacker": k_attacker}
-    names, axes, fv, sa, eig, x, _ = _evaluate(model, grid, fixed, fast=False)
-    da, _, _ = _wrap_output(model, names, axes, fv, sa, eig, x, "reference")
-    return da
+    names, axes, fv, sa, _, _ = _evaluate_reference(model, grid, fixed)
+    return _wrap_output(model, names, axes, fv, sa, "reference")
 
 
 def equilibrium_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
-    """Nominal equilibria and all eigenvalues over a grid, as an ``xarray.Dataset``.
+    """Nominal equilibria (cf. Eq. 16) and all eigenvalues (Eq. 19) over a grid, as a Dataset.
 
     Same arguments as :func:`stability_map`. Variables: ``spectral_abscissa`` (1/s),
     ``eigenvalue_real`` and ``eigenvalue_imag`` (1/s, extra dim ``mode`` of size 3, sorted by
-    real part descending), ``lambda_prev`` and ``lambda_k`` (rad), ``rho`` (m).
+    real part descending), ``lambda_prev`` and ``lambda_k`` (rad), ``rho`` (m); NaN where no
+    nominal equilibrium exists.
     """
     import xarray as xr
 
     fixed = {"v": v, "r_d": r_d, "omega": omega, "k_target": k_target, "k_attacker": k_attacker}
-    names, axes, fv, sa, eig, x, nfall = _evaluate(model, grid, fixed, fast=True)
-    da, eig, x = _wrap_output(model, names, axes, fv, sa, eig, x, "fast")
+    names, axes, fv, sa, eig, x, nfall = _evaluate_fast(model, grid, fixed, full=True)
+    da = _wrap_output(model, names, axes, fv, sa, "fast")
     dims = tuple(names)
     ds = xr.Dataset(
         {

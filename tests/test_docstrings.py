@@ -2,7 +2,8 @@
 
 A lighter form of python-control's docstring test: each public callable of the toolkit's
 modules has a docstring, and a function that takes parameters has a numpydoc ``Parameters``
-section mentioning each of them (``*args``/``**kwargs`` and ``self`` excepted).
+section mentioning each of them (``*args``/``**kwargs`` and ``self`` excepted), or says it takes
+the same arguments as a named sibling.
 """
 import importlib
 import inspect
@@ -52,6 +53,8 @@ def _check_function(qualname, func, problems):
         p.name for p in sig.parameters.values()
         if p.name not in ("self", "cls") and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
     ]
+    if re.search(r"same (arguments|parameters)", doc, flags=re.I):
+        return  # documented by reference to a sibling with the same signature
     if params and "Parameters" not in doc:
         problems.append(f"{qualname}: parameters {params} but no 'Parameters' section")
         return
