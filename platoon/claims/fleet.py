@@ -268,6 +268,28 @@ def plot_agent_errors(result, platoon: int, *, axes=None, bound_m: float = RMSE_
     return AgentErrorAxes(ax_r, ax_x, ax_y, [b1, b2])
 
 
+#: Seeds of the full mode's RMSE claim (the scenario's seed and the next ones).
+SEEDS_FULL = 3
+
+
+def _below(rx, ry, bound=RMSE_BOUND_M):
+    return int(((np.asarray(rx) < bound) & (np.asarray(ry) < bound)).sum())
+
+
+def _verdict_seeds(spread, n_agents):
+    """Verdict over seeds: ``spread`` maps seed -> (max RMSE x, max RMSE y, agents below).
+
+    Reproduced if every agent is below the bound for every seed; partly if at least half of
+    the (agent, seed) cases are.
+    """
+    below = [v[2] for v in spread.values()]
+    if all(b == n_agents for b in below):
+        return "reproduced"
+    if sum(below) >= 0.5 * n_agents * len(below):
+        return "partly reproduced"
+    return "not reproduced"
+
+
 def _verdict(rx, ry, bound):
     rx, ry = np.asarray(rx), np.asarray(ry)
     if (rx < bound).all() and (ry < bound).all():
@@ -318,6 +340,14 @@ def section(out_dir, *, quick: bool) -> list:
         plt.close(ea.rmse.figure)
         r = run.platoon_rmse()
         n_agents = len(r["x"])
+        seed0 = int(s["seed"])
+        seeds = [seed0] if quick else [seed0 + k for k in range(SEEDS_FULL)]
+        spread = {seed0: (max(r["x"]), max(r["y"]), _below(r["x"], r["y"]))}
+        for sd in seeds[1:]:
+            rs = run_fleet(name, seed=sd).platoon_rmse()
+            spread[sd] = (max(rs["x"]), max(rs["y"]), _below(rs["x"], rs["y"]))
+        spread_txt = "; ".join(f"seed {k}: x {v[0]:.2f}, y {v[1]:.2f} m, {v[2]}/{n_agents} below"
+                               for k, v in spread.items())
         all_x = max(a["rmse_x_m"] for a in s["agents"])
         all_y = max(a["rmse_y_m"] for a in s["agents"])
         pname = str(run.result.dataset.platoon_name.values[run.highlight])
@@ -330,14 +360,21 @@ def section(out_dir, *, quick: bool) -> list:
                     f"{max(r['x']):.2f} m, y {max(r['y']):.2f} m (agents below 2 m in both: "
                     f"{sum(1 for a, b in zip(r['x'], r['y']) if a < RMSE_BOUND_M and b < RMSE_BOUND_M)}"
                     f"/{n_agents}); whole fleet max x {all_x:.2f} m, y {all_y:.2f} m; wall time "
-                    f"{s['wall_time_s']:.1f} s ({s['duration_s'] / s['wall_time_s']:.0f}x real time)",
-            verdict=_verdict(r["x"], r["y"], RMSE_BOUND_M),
-            quantity="root mean square over the run of the estimation error of px (x) and py (y), "
-                     "inertial frame, per agent of the highlighted platoon (m)",
+                    f"{s['wall_time_s']:.1f} s ({s['duration_s'] / s['wall_time_s']:.0f}x real time); "
+                    f"radar topology {run.result.config.sensors.topology!r}; max RMSE over seeds: "
+                    f"{spread_txt}",
+            verdict=_verdict_seeds(spread, n_agents),
+            quantity="root mean square over the whole run (from t = 0) of the estimation error of px "
+                     "(x) and py (y), inertial frame, per agent of the highlighted platoon (m); "
+                     "verdict over all seeds: reproduced if every agent is below 2 m in both for "
+                     "every seed, partly if at least half of the (agent, seed) cases are",
             figure=fig_b,
             values={"rmse_x_m": r["x"], "rmse_y_m": r["y"], "fleet_max_rmse_x_m": all_x,
                     "fleet_max_rmse_y_m": all_y, "duration_s": s["duration_s"],
-                    "wall_time_s": s["wall_time_s"], "highlight": run.highlight, "quick": quick},
+                    "wall_time_s": s["wall_time_s"], "highlight": run.highlight, "quick": quick,
+                    "topology": run.result.config.sensors.topology,
+                    "seeds": {str(k): {"max_rmse_x_m": v[0], "max_rmse_y_m": v[1],
+                                       "agents_below": v[2]} for k, v in spread.items()}},
         ))
         monitors[name] = (run.separation, run.conformance)
     losses = {k: v[0]["losses"] for k, v in monitors.items()}

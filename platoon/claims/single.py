@@ -65,18 +65,23 @@ def _follower_path_rms(result, t_from=0.0):
 # ---------------------------------------------------------------------------------------------
 
 
-def lateral_law_study(*, agents=9, duration_s=300.0, seed=1, path=None):
-    """Run the ``figure8`` scenario with both lateral laws (Eq. 10 and Eq. 8).
+def lateral_law_study(*, agents=9, duration_s=300.0, seed=1, path=None, scenario="figure8",
+                      overrides=None):
+    """Run a scenario with both lateral laws (Eq. 10 and Eq. 8).
 
     Parameters
     ----------
-    agents : int
-        Platoon size.
-    duration_s : float
-        Simulated time (s).
+    agents : int or None
+        Platoon size (None keeps the scenario's).
+    duration_s : float or None
+        Simulated time (s); None keeps the scenario's.
     seed : int
     path : dict, optional
-        A path table replacing the figure-8 (e.g. ``{"type": "circle", "radius_m": 80.0}``).
+        A path table replacing the scenario's (e.g. ``{"type": "circle", "radius_m": 80.0}``).
+    scenario : str
+        ``"figure8"`` (the paper's path) or ``"lateral-laws"`` (a 60 m radius circle).
+    overrides : dict, optional
+        Further dotted-key overrides (e.g. ``{"estimator.feedback": "estimate"}``).
 
     Returns
     -------
@@ -88,12 +93,59 @@ def lateral_law_study(*, agents=9, duration_s=300.0, seed=1, path=None):
 
     out = {}
     for law in ("sine", "small_angle"):
-        over = {"guidance.lateral": law, "platoons.agents": agents, "duration_s": duration_s}
+        over = {"guidance.lateral": law, **dict(overrides or {})}
+        if agents is not None:
+            over["platoons.agents"] = agents
+        if duration_s is not None:
+            over["duration_s"] = duration_s
         if path is not None:
             over["platoons.path"] = dict(path)
-        cfg = load_scenario("figure8", over)
+        cfg = load_scenario(scenario, over)
         out[law] = simulate(cfg, seed=seed)
     return out
+
+
+def convergence_metrics(result, *, tol_m=1.0, transient_s=30.0, steady_from_s=60.0):
+    """Path convergence of the followers of platoon 0 (Fig. 6).
+
+    Parameters
+    ----------
+    result : SimulationResult
+    tol_m : float
+        Band around the path (m).
+    transient_s : float
+        End of the transient window (s).
+    steady_from_s : float
+        Start of the steady-state window (s).
+
+    Returns
+    -------
+    dict
+        ``settle_s``: first time after which every follower stays within ``tol_m`` of the path
+        (s; NaN if never); ``rms_transient_m``: RMS cross-track distance over ``[0,
+        transient_s]``; ``rms_steady_m``: over ``[steady_from_s, end]``; ``tail_steady_m``: mean
+        absolute cross-track distance of the last agent over the steady window; ``overshoot_m``:
+        largest cross-track distance on the other side of the path from the start, after the
+        first crossing (m).
+    """
+    ds = result.dataset
+    t = ds.time.values
+    e = ds.cross_track.values[:, 0, 1:]
+    a = np.abs(e)
+    far = np.nonzero((a > tol_m).any(axis=1))[0]
+    if far.size == 0:
+        settle = 0.0
+    elif far[-1] + 1 < t.size:
+        settle = float(t[far[-1] + 1])
+    else:
+        settle = float("nan")
+    side0 = np.sign(e[0])
+    opp = np.where(e * side0 < 0, a, 0.0)
+    return {"settle_s": settle,
+            "rms_transient_m": float(np.sqrt(np.nanmean(e[t <= transient_s] ** 2))),
+            "rms_steady_m": float(np.sqrt(np.nanmean(e[t >= steady_from_s] ** 2))),
+            "tail_steady_m": float(np.nanmean(a[t >= steady_from_s, -1])),
+            "overshoot_m": float(np.nanmax(opp))}
 
 
 def _claim_fig6(out_dir, quick):
@@ -104,29 +156,61 @@ def _claim_fig6(out_dir, quick):
     rms = {k: _follower_path_rms(r) for k, r in runs.items()}
     settle = 30.0
     rms_late = {k: _follower_path_rms(r, settle) for k, r in runs.items()}
-    tight = lateral_law_study(agents=5 if quick else 9, duration_s=90.0 if quick else 300.0,
-                              path={"type": "circle", "radius_m": 80.0})
-    rms_tight = {k: _follower_path_rms(r, settle) for k, r in tight.items()}
-    fig, axes = _figure(1, 2, figsize=(13, 4.5))
-    for ax, (law, eq) in zip(axes[0], (("small_angle", "Eq. 8"), ("sine", "Eq. 10"))):
-        plot_trajectories(runs[law], ax=ax)
-        ax.set_title(f"{law.replace('_', '-')} law ({eq}): path RMS {rms[law]:.2f} m")
+    tight = lateral_law_study(agents=None, duration_s=None, scenario="lateral-laws")
+    tight_est = lateral_law_study(agents=None, duration_s=None, scenario="lateral-laws",
+                                  overrides={"estimator.feedback": "estimate"})
+    m_t = {k: convergence_metrics(r) for k, r in tight.items()}
+    m_e = {k: convergence_metrics(r) for k, r in tight_est.items()}
+    R = tight["sine"].config.platoons[0].path.radius_m
+    fig, axes = _figure(2, 2, figsize=(13, 9))
+    for c, (law, eq) in enumerate((("small_angle", "Eq. 8"), ("sine", "Eq. 10"))):
+        plot_trajectories(runs[law], ax=axes[0, c])
+        axes[0, c].set_title(f"figure-8, {law.replace('_', '-')} law ({eq}): path RMS {rms[law]:.2f} m")
+        ds = tight[law].dataset
+        axes[1, c].plot(ds.time.values, np.abs(ds.cross_track.values[:, 0, 1:]))
+        axes[1, c].axhline(1.0, color="k", lw=0.8, ls="--")
+        axes[1, c].set_yscale("symlog", linthresh=1.0)
+        axes[1, c].set_xlabel("time (s)")
+        axes[1, c].set_ylabel("|cross-track distance| of each follower (m)")
+        axes[1, c].set_title(f"{R:g} m circle, {law.replace('_', '-')} ({eq}): steady RMS "
+                             f"{m_t[law]['rms_steady_m']:.2f} m")
     _save(fig, out_dir / "fig6_lateral_laws.png")
-    better = rms["sine"] < rms["small_angle"]
+
+    def txt(m):
+        st = lambda v: "never" if not np.isfinite(v) else f"{v:.1f} s"
+        return (f"within 1 m after sine {st(m['sine']['settle_s'])} vs small-angle "
+                f"{st(m['small_angle']['settle_s'])}; steady RMS (t >= 60 s) "
+                f"{m['sine']['rms_steady_m']:.2f} vs {m['small_angle']['rms_steady_m']:.2f} m; last "
+                f"agent {m['sine']['tail_steady_m']:.2f} vs {m['small_angle']['tail_steady_m']:.2f} m; "
+                f"transient RMS (t <= 30 s) {m['sine']['rms_transient_m']:.2f} vs "
+                f"{m['small_angle']['rms_transient_m']:.2f} m; overshoot {m['sine']['overshoot_m']:.1f} "
+                f"vs {m['small_angle']['overshoot_m']:.1f} m")
+
+    better = lambda m: m["sine"]["rms_steady_m"] < 0.8 * m["small_angle"]["rms_steady_m"]
+    law_better, est_better = better(m_t), better(m_e)
+    verdict = ("reproduced" if law_better and est_better else
+               "partly reproduced" if law_better else "not reproduced")
     return Claim(
         where="Fig. 6",
         claim="the sine lateral law (Eq. 10) converges to the path better than the small-angle "
               "law (Eq. 8)",
-        paper="sine law converges better (qualitative)",
-        toolkit=f"figure-8 path RMS sine {rms['sine']:.2f} m vs small-angle {rms['small_angle']:.2f} m "
-                f"(after {settle:g} s: {rms_late['sine']:.2f} m vs {rms_late['small_angle']:.2f} m); "
-                f"80 m circle after {settle:g} s: {rms_tight['sine']:.2f} m vs {rms_tight['small_angle']:.2f} m",
-        verdict="reproduced" if better else "not reproduced",
-        quantity="RMS over time and followers of the true cross-track distance to the path (m), "
-                 "followers starting 20 m and 20 deg off the path",
+        paper="sine law converges better (qualitative); Eq. 10 was made for curves of small radius",
+        toolkit=f"{R:g} m circle, 5 agents, guidance on the true states: {txt(m_t)}. Same on the "
+                f"EKF estimates: {txt(m_e)}. Paper's figure-8 (smallest radius 267 m, "
+                f"lambda <= 5.4 deg, sin(lambda) = lambda within 0.15 %): path RMS sine "
+                f"{rms['sine']:.2f} m vs small-angle {rms['small_angle']:.2f} m (after {settle:g} s: "
+                f"{rms_late['sine']:.2f} vs {rms_late['small_angle']:.2f} m), no difference",
+        verdict=verdict,
+        quantity="true cross-track distance of the followers to the path (m): time after which "
+                 "all stay within 1 m, RMS over t <= 30 s and t >= 60 s, last agent's mean "
+                 "distance for t >= 60 s; followers start 20 m and 20 deg off the path (scenario "
+                 "'lateral-laws', and 'figure8'). Reproduced if the sine law's steady RMS is "
+                 "below 0.8 x the small-angle law's with the guidance on the truth and on the "
+                 "estimates; partly if on the truth only",
         figure="fig6_lateral_laws.png",
         values={"path_rms_m": rms, "path_rms_after_settle_m": rms_late, "settle_s": settle,
-                "circle_80m_path_rms_after_settle_m": rms_tight},
+                "circle_radius_m": R, "circle_truth_feedback": m_t,
+                "circle_estimate_feedback": m_e},
     )
 
 
@@ -184,7 +268,8 @@ def gps_gap_study(agents=(1, 3, 5, 7, 9), intervals=(1.0, 10.0, 30.0, 60.0, 120.
              "sigma_cross_max_m": np.full((len(agents), len(intervals)), np.nan),
              "sigma_along_max_m": np.full((len(agents), len(intervals)), np.nan),
              "nees_xy_mean": np.full((len(agents), len(intervals)), np.nan),
-             "duration_s": duration}
+             "t_since_fix_at_max_s": np.full((len(agents), len(intervals)), np.nan),
+             "candidates": [], "duration_s": duration}
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -197,12 +282,74 @@ def gps_gap_study(agents=(1, 3, 5, 7, 9), intervals=(1.0, 10.0, 30.0, 60.0, 120.
         table["sigma_cross_max_m"][:, m] = np.nanmax(ds.sigma_cross.values, axis=(0, 2))
         table["sigma_along_max_m"][:, m] = np.nanmax(ds.sigma_along.values, axis=(0, 2))
         table["nees_xy_mean"][:, m] = np.nanmean(ds.nees_xy.values, axis=(0, 2))
+        t_max = ds.time.values[np.nanargmax(ds.p_max.values, axis=0)]
+        table["t_since_fix_at_max_s"][:, m] = np.mod(t_max + 1e-9, T)
+        table["candidates"].append(_candidates(ds, agents))
         if out_dir is not None:
             res.to_netcdf(out_dir / f"interval_{T:g}s.nc")
             _write_json(out_dir / "gps_gap.json",
                         {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in table.items()}
                         | {"finished_intervals_s": intervals[:m + 1]})
     return table
+
+
+_CANDIDATES = (("sigma_px_m", "sigma_px"), ("sigma_py_m", "sigma_py"),
+               ("sigma_cross_m", "sigma_cross"), ("sigma_along_m", "sigma_along"),
+               ("variance_px_m2", "variance_px"), ("variance_py_m2", "variance_py"))
+
+
+def _candidates(ds, agents):
+    """Largest over time and agents of each candidate quantity of "150 m in x", per platoon."""
+    out = {}
+    for key, var in _CANDIDATES:
+        vals = np.nanmax(ds[var].values, axis=(0, 2))
+        out[key] = {str(n): float(v) for n, v in zip(agents, vals)}
+    return out
+
+
+def gps_gap_candidates(path, agents=(1, 9), interval_s=120.0, duration_s=130.0, seed=7):
+    """The candidate readings of Fig. 7's "150 m in x" on any path (e.g. a straight line).
+
+    Runs the ``gps-gap`` scenario with the given path and platoon sizes and returns, for each
+    size, the largest over the run of: the standard deviation of px and of py (inertial x, y),
+    across and along the track (path frame, at the nearest path point), and the px, py
+    variances.
+
+    Parameters
+    ----------
+    path : dict
+        Path table (``platoon.config.PathSpec`` fields), e.g. ``{"type": "straight"}``.
+    agents : sequence of int
+        Platoon sizes (>= 1).
+    interval_s : float
+        GPS interval (s).
+    duration_s : float
+        Simulated time (s).
+    seed : int
+
+    Returns
+    -------
+    dict
+        ``{quantity: {str(agents): value}}`` with quantities ``sigma_px_m``, ``sigma_py_m``,
+        ``sigma_cross_m``, ``sigma_along_m`` (m) and ``variance_px_m2``, ``variance_py_m2``
+        (m^2).
+    """
+    import dataclasses
+
+    from platoon.config import PathSpec, load_scenario, with_overrides
+    from platoon.simulate import simulate
+
+    agents = [int(a) for a in agents]
+    if not agents or min(agents) < 1:
+        raise ValueError(f"agents must be platoon sizes >= 1, got {agents}")
+    if not isinstance(path, dict):
+        raise TypeError(f"path must be a dict of PathSpec fields, got {type(path).__name__}")
+    base = load_scenario("gps-gap")
+    spec = dataclasses.replace(base.platoons[0], path=PathSpec(**path))
+    platoons = tuple(dataclasses.replace(spec, agents=a, name=f"{a} agents") for a in agents)
+    cfg = with_overrides(dataclasses.replace(base, platoons=platoons),
+                         {"sensors.gps_interval_s": float(interval_s), "duration_s": float(duration_s)})
+    return _candidates(simulate(cfg, seed=seed).dataset, agents)
 
 
 def _claim_fig7(out_dir, quick):
@@ -235,7 +382,10 @@ def _claim_fig7(out_dir, quick):
         paper="falls with the number of agents, exponentially for intermittent GPS",
         toolkit="sqrt(P_max) (m) by agents " + ", ".join(
             f"GPS {iv[m]:g} s: " + "/".join(f"{np.sqrt(P[k, m]):.1f}" for k in range(len(a)))
-            for m in range(len(iv))) + f" for agents {a}",
+            for m in range(len(iv))) + f" for agents {a}. On the closed figure-8 the largest P "
+            f"of a {iv[-1]:g} s gap is reached {table['t_since_fix_at_max_s'][0][-1]:.0f} s (1 agent) "
+            f"after the last fix, then falls as the loop closes: every gap longer than that has "
+            "the same P_max (the runs are identical until the first fix)",
         verdict="reproduced" if falls else ("partly reproduced" if falls_end else "not reproduced"),
         quantity="P_max = largest px or py variance of the platoon over the run (m^2), shown as "
                  "its square root (standard deviation, m)",
@@ -243,23 +393,45 @@ def _claim_fig7(out_dir, quick):
         values={k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in table.items()},
     )]
     m120 = iv.index(120.0) if 120.0 in iv else len(iv) - 1
-    got = {n: float(sc[a.index(n), m120]) for n in (1, 9) if n in a}
+    T120 = iv[m120]
+    got = {n: float(np.sqrt(P[a.index(n), m120])) for n in (1, 9) if n in a}
     within = {n: 2 / 3 <= got[n] / PAPER_FIG7_M[n] <= 1.5 for n in got}
     verdict = "reproduced" if all(within.values()) else (
         "partly reproduced" if any(within.values()) else "not reproduced")
+    cand = table["candidates"]
+    straight = gps_gap_candidates(path={"type": "straight", "heading_deg": 0.0, "length_m": 8000.0},
+                                  agents=(1, 9), interval_s=T120, duration_s=table["duration_s"])
+
+    def fmt(c, q, unit):
+        return "/".join(f"{c[q][str(n)]:.1f}" for n in (1, 9) if str(n) in c[q]) + f" {unit}"
+
+    cand_txt = "; ".join(
+        f"{label}: sigma_x {fmt(c, 'sigma_px_m', 'm')}, sigma_y {fmt(c, 'sigma_py_m', 'm')}, "
+        f"sigma_cross {fmt(c, 'sigma_cross_m', 'm')}, sigma_along {fmt(c, 'sigma_along_m', 'm')}, "
+        f"var x {fmt(c, 'variance_px_m2', 'm^2')}, var y {fmt(c, 'variance_py_m2', 'm^2')}"
+        for label, c in (("figure-8", cand[m120]), ("straight line along x", straight)))
+    t_at = table["t_since_fix_at_max_s"]
     claims.append(Claim(
         where="Sec. 3, Fig. 7",
         claim="one agent without GPS for 2 min reaches 150 m in x; nine agents 20 m",
         paper="1 agent: 150 m; 9 agents: 20 m (\"covariance in the x-direction\")",
-        toolkit=f"1 agent: {got.get(1, float('nan')):.1f} m; 9 agents: {got.get(9, float('nan')):.1f} m "
-                f"(sqrt(P_max): {np.sqrt(P[0, m120]):.1f} m and {np.sqrt(P[-1, m120]):.1f} m)",
+        toolkit=f"figure-8, sqrt(P_max): 1 agent {got.get(1, float('nan')):.1f} m, 9 agents "
+                f"{got.get(9, float('nan')):.1f} m (reached {t_at[0][m120]:.0f} s and "
+                f"{t_at[-1][m120]:.0f} s after the last fix). Candidates, 1/9 agents, largest over "
+                f"the run: {cand_txt}. On the closed figure-8 (3.1 km, 103 s a lap) the position "
+                "error a heading error makes is bounded by the distance flown from the last fix "
+                "and shrinks as the loop closes; only an open path (straight line) lets it grow "
+                "to about 150 m for one agent",
         verdict=verdict,
-        quantity=f"largest standard deviation across the track (sigma_cross, m) over a "
-                 f"{table['duration_s']:g} s run with a GPS fix every {iv[m120]:g} s "
-                 "(x = cross-track, SPEC 6); within a factor 1.5 counts as reproduced",
+        quantity=f"sqrt(P_max) (m), P = max(var px, var py) of the platoon (Eq. 12's P, which the "
+                 f"paper says Fig. 7 predicts), largest over a {table['duration_s']:g} s run with a "
+                 f"GPS fix every {T120:g} s on the paper's figure-8; the paper gives metres, so a "
+                 "standard deviation; within a factor 1.5 counts as reproduced. The SPEC 6 reading "
+                 "(x = cross-track standard deviation) and the variances are given as candidates",
         figure="fig7_gps_gap.png",
-        values={"sigma_cross_max_m": got, "paper_m": PAPER_FIG7_M,
-                "sqrt_p_max_m": {n: float(np.sqrt(P[a.index(n), m120])) for n in got}},
+        values={"sqrt_p_max_m": got, "paper_m": PAPER_FIG7_M,
+                "figure8_candidates": cand[m120], "straight_candidates": straight,
+                "t_since_fix_at_max_s": {n: float(t_at[a.index(n)][m120]) for n in got}},
     ))
     return claims
 

@@ -58,3 +58,11 @@ def test_plot_handles_have_units():
     with pytest.raises(ValueError, match="platoon"):
         F.plot_agent_errors(run.result, 12)
     plt.close("all")
+
+
+def test_verdict_over_seeds_pools_agents_and_seeds():
+    from platoon.claims.fleet import _verdict_seeds
+
+    assert _verdict_seeds({1: (1.0, 1.5, 8), 2: (1.2, 1.9, 8)}, 8) == "reproduced"
+    assert _verdict_seeds({1: (2.6, 2.2, 3), 2: (2.1, 1.6, 7), 3: (1.6, 2.2, 7)}, 8) == "partly reproduced"
+    assert _verdict_seeds({1: (3.0, 3.0, 1), 2: (3.0, 3.0, 2)}, 8) == "not reproduced"

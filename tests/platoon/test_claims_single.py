@@ -27,12 +27,54 @@ def test_rows_and_figures(claims):
 def test_fig7_quantity_named_and_numbers_from_the_table(claims):
     out, rows = claims
     row = next(c for c in rows if c.where == "Sec. 3, Fig. 7")
-    assert "standard deviation" in row.quantity and "across the track" in row.quantity
+    assert "sqrt(P_max)" in row.quantity and "standard deviation" in row.quantity
     table = json.loads((out / "gps-gap" / "gps_gap.json").read_text())
     a, iv = table["agents"], table["interval_s"]
-    got = np.array(table["sigma_cross_max_m"])[a.index(1), iv.index(120.0)]
-    np.testing.assert_allclose(row.values["sigma_cross_max_m"][1], got, rtol=1e-12, atol=0)
+    P = np.array(table["p_max_m2"])
+    for n in (1, 9):
+        np.testing.assert_allclose(row.values["sqrt_p_max_m"][n], np.sqrt(P[a.index(n), iv.index(120.0)]),
+                                   rtol=1e-12, atol=0)
+    # P is max(var px, var py): the candidate table's largest inertial variance is the same number.
+    cand = row.values["figure8_candidates"]
+    np.testing.assert_allclose(max(cand["variance_px_m2"]["1"], cand["variance_py_m2"]["1"]),
+                               P[a.index(1), iv.index(120.0)], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(cand["sigma_cross_m"]["1"],
+                               np.array(table["sigma_cross_max_m"])[a.index(1), iv.index(120.0)],
+                               rtol=1e-12, atol=0)
+    # On a straight line along x the cross-track axis is y (invariant of the path frame).
+    st = row.values["straight_candidates"]
+    np.testing.assert_allclose(st["sigma_cross_m"]["1"], st["sigma_py_m"]["1"], rtol=1e-9, atol=1e-9)
+    assert 0 <= row.values["t_since_fix_at_max_s"][1] <= 120.0
     assert (out / "gps-gap" / "interval_120s.nc").is_file()
+
+
+def test_fig6_circle_metrics(claims):
+    _, rows = claims
+    row = next(c for c in rows if c.where == "Fig. 6")
+    m = row.values["circle_truth_feedback"]
+    # Sine law: the symmetric equilibrium puts each follower on its predecessor's circle.
+    assert m["sine"]["rms_steady_m"] < m["small_angle"]["rms_steady_m"]
+    assert row.verdict in ("reproduced", "partly reproduced", "not reproduced")
+
+
+def test_convergence_metrics_on_a_known_signal():
+    class _R:  # minimal stand-in with the dataset fields convergence_metrics reads
+        pass
+
+    import xarray as xr
+
+    t = np.arange(0, 100.1, 0.1)
+    e = np.zeros((t.size, 1, 3))
+    e[:, 0, 1] = 5.0 * np.exp(-t / 5.0)      # crosses 1 m at t = 5 ln 5
+    e[:, 0, 2] = np.where(t < 20, 3.0, -0.5)  # other side after 20 s: overshoot 0.5 m
+    r = _R()
+    r.dataset = xr.Dataset({"cross_track": (("time", "platoon", "agent"), e)}, coords={"time": t})
+    m = single.convergence_metrics(r)
+    np.testing.assert_allclose(m["settle_s"], 20.0, rtol=0, atol=0.11)
+    np.testing.assert_allclose(m["overshoot_m"], 0.5, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(m["tail_steady_m"], 0.5, rtol=1e-12, atol=1e-12)
+    steady = np.concatenate([e[t >= 60, 0, 1], e[t >= 60, 0, 2]])
+    np.testing.assert_allclose(m["rms_steady_m"], np.sqrt(np.mean(steady ** 2)), rtol=1e-12, atol=0)
 
 
 def test_fig12_and_fig9_verdicts(claims):

@@ -8,7 +8,7 @@ from platoon.config import (
     load_scenario, parse_overrides, scenario_from_dict, shipped_scenarios, with_overrides,
 )
 
-SHIPPED = ("figure8", "gps-gap", "separation", "leader-stop", "dynamic-separation")
+SHIPPED = ("figure8", "gps-gap", "separation", "leader-stop", "dynamic-separation", "lateral-laws")
 
 
 @pytest.mark.parametrize("name", SHIPPED)
