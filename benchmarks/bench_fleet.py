@@ -1,13 +1,18 @@
 """Fleet speed: the ``layers`` scenario (12 platoons, 108 agents, full EKF) against real time.
 
-Prints the wall time and the real-time factor (simulated s per wall s; the issue's target is
->= 100 on a 2-core machine), and, as a reference measured in the same run, the same 12
-platoons simulated one at a time (a Python loop over platoons), to show what batching the
-per-platoon filters gains. Also the fleet-wide filter (one EKF over all agents).
+Prints the wall time of ``simulate()`` (monitors on, the dataset assembled: as a user runs
+it) and the real-time factor (simulated s per wall s; the issue's target is >= 100 on a
+2-core machine) of each of ``--repeat`` runs, their best and median, and, as a reference
+measured in the same run, the same 12 platoons simulated one at a time (a Python loop over
+platoons), to show what batching the per-platoon filters gains. Also the fleet-wide filter
+(one EKF over all agents). Not timed: one warm-up run of 1 simulated second, which loads the
+generated functions and imports what the dataset assembly needs (xarray imports dask on its
+first Dataset, ~0.4 s once per process); its wall time is printed as the cold-start cost.
 
-    python benchmarks/bench_fleet.py [--duration 600] [--reference-duration 60]
+    python benchmarks/bench_fleet.py [--duration 600] [--repeat 3] [--reference-duration 60]
 """
 import argparse
+import statistics
 import time
 
 from platoon.config import load_scenario
@@ -28,16 +33,29 @@ def main(argv=None):
     ap.add_argument("--reference-duration", type=float, default=60.0,
                     help="simulated time of the per-platoon loop reference (s)")
     ap.add_argument("--scenario", default="layers")
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs of the main measurement")
     args = ap.parse_args(argv)
+    t0 = time.perf_counter()
     load_functions()  # not timed: generated functions are loaded once per process
+    warm = load_scenario(args.scenario, overrides={"duration_s": 1.0})
+    _run(warm, monitors_for(warm))
+    cold = time.perf_counter() - t0
     cfg = load_scenario(args.scenario, overrides={"duration_s": args.duration})
     agents = sum(p.agents for p in cfg.platoons)
-    wall, res = _run(cfg, monitors_for(cfg))
-    rtf = args.duration / wall
     print(f"{args.scenario}: {cfg.n_platoons} platoons, {agents} agents, {args.duration:g} s "
-          f"simulated, dt {cfg.dt_s:g} s, per-platoon EKFs batched, monitors on")
-    print(f"  wall {wall:.2f} s   real-time factor {rtf:.1f}x   target 100x: "
-          f"{'met' if rtf >= 100 else 'NOT met'} (ratio to target {rtf / 100:.2f})")
+          f"simulated, dt {cfg.dt_s:g} s, EKF update {cfg.estimator.update_interval_s:g} s, "
+          f"radar topology {cfg.sensors.topology!r}, per-platoon EKFs batched, monitors on")
+    print(f"  warm-up (load functions, imports, 1 s simulated; not timed): {cold:.2f} s")
+    walls = []
+    for k in range(args.repeat):
+        wall, res = _run(cfg, monitors_for(cfg))
+        walls.append(wall)
+        print(f"  run {k + 1}: wall {wall:.2f} s   real-time factor {args.duration / wall:.1f}x")
+    best, med = min(walls), statistics.median(walls)
+    rtf = args.duration / med
+    print(f"  best {best:.2f} s ({args.duration / best:.1f}x), median {med:.2f} s ({rtf:.1f}x); "
+          f"target 100x: {'met' if rtf >= 100 else 'NOT met'} by the median "
+          f"(ratio to target {rtf / 100:.2f})")
 
     ref_cfg = load_scenario(args.scenario, overrides={"duration_s": args.reference_duration})
     batched, _ = _run(ref_cfg)

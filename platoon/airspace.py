@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = [
+    "ConformanceCheck",
     "compass_bearing",
     "heading_from_bearing",
     "Layer",
@@ -797,48 +798,102 @@ def conformance(x, zones: ZoneArrays, platoon):
         raise ValueError(f"x must have shape (m, 4), got {x.shape}")
     if platoon.shape != (x.shape[0],):
         raise ValueError(f"platoon must have shape ({x.shape[0]},), got {platoon.shape}")
-    kind = zones.kind[platoon]
-    psi = x[:, 3]
-    # Altitude (every kind).
-    dz = np.abs(x[:, 2] - zones.altitude[platoon])
-    alt_bad = dz > zones.altitude_tol[platoon]
-    # Layer heading range.
-    off = np.mod(compass_bearing(psi) - zones.bearing_min[platoon], 2 * np.pi)
-    width = zones.bearing_width[platoon]
-    # Angular distance outside the range: to the nearer end.
-    outside = np.where(off <= width, 0.0, np.minimum(off - width, 2 * np.pi - off))
-    head_bad = (kind == KIND_LAYER) & (outside > 0)
-    head_val = np.where(kind == KIND_LAYER, outside, 0.0)
-    # Rings and radials.
-    rel = x[:, :2] - zones.center[platoon]
-    r = np.hypot(rel[:, 0], rel[:, 1])
-    hx, hy = np.cos(psi), np.sin(psi)
-    sense = zones.sense[platoon]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        # Ring: prescribed direction = sense * counter-clockwise tangent (-ry, rx)/r.
-        tx, ty = -rel[:, 1] / np.where(r > 0, r, 1.0), rel[:, 0] / np.where(r > 0, r, 1.0)
-    ax = zones.axis[platoon]
-    dir_x = np.where(kind == KIND_RING, tx, ax[:, 0]) * sense
-    dir_y = np.where(kind == KIND_RING, ty, ax[:, 1]) * sense
-    cosang = hx * dir_x + hy * dir_y
-    ang = np.abs(np.arctan2(hx * dir_y - hy * dir_x, cosang))  # accurate near 0 and pi
-    way_bad = (kind != KIND_LAYER) & (cosang < 0)
-    way_val = np.where(way_bad, ang, 0.0)
-    hw = zones.half_width[platoon]
-    ring_out = np.abs(r - zones.radius[platoon]) - hw
-    along = rel[:, 0] * ax[:, 0] + rel[:, 1] * ax[:, 1]
-    lateral = np.abs(rel[:, 0] * ax[:, 1] - rel[:, 1] * ax[:, 0])
-    rad_out = np.maximum.reduce([
-        lateral - hw, zones.r_inner[platoon] - along, along - zones.r_outer[platoon],
-    ])
-    zone_out = np.where(kind == KIND_RING, ring_out, np.where(kind == KIND_RADIAL, rad_out, -np.inf))
-    zone_bad = zone_out > _TOL_M
-    return {
-        "altitude": (alt_bad, np.where(alt_bad, dz, 0.0)),
-        "heading": (head_bad, head_val),
-        "wrong_way": (way_bad, way_val),
-        "outside_zone": (zone_bad, np.where(zone_bad, zone_out, 0.0)),
-    }
+    return ConformanceCheck(zones, platoon)(x)
+
+
+class ConformanceCheck:
+    """:func:`conformance` for a fixed assignment of agents to platoons, prepared once.
+
+    The zone parameters of every agent are gathered at construction, so that a monitor calling
+    it every simulation step only does the arithmetic; when no agent flies a ring or a radial
+    the ring/radial geometry (which cannot flag a layer agent) is skipped. The results are
+    those of :func:`conformance`, value for value.
+
+    Parameters
+    ----------
+    zones : ZoneArrays
+        Per-platoon zone parameters.
+    platoon : array_like of int, shape (m,)
+        Platoon of each agent (index into ``zones``).
+    """
+
+    def __init__(self, zones: ZoneArrays, platoon):
+        platoon = np.asarray(platoon, dtype=int)
+        if platoon.ndim != 1:
+            raise ValueError(f"platoon must have shape (m,), got {platoon.shape}")
+        self.m = platoon.shape[0]
+        self.kind = kind = zones.kind[platoon]
+        self.layer = kind == KIND_LAYER
+        self.ring = kind == KIND_RING
+        self.radial = kind == KIND_RADIAL
+        self.any_zone = bool((~self.layer).any())
+        self.altitude = zones.altitude[platoon]
+        self.altitude_tol = zones.altitude_tol[platoon]
+        self.bearing_min = zones.bearing_min[platoon]
+        self.bearing_width = zones.bearing_width[platoon]
+        self.center = zones.center[platoon]
+        self.sense = zones.sense[platoon]
+        self.axis = zones.axis[platoon]
+        self.half_width = zones.half_width[platoon]
+        self.radius = zones.radius[platoon]
+        self.r_inner = zones.r_inner[platoon]
+        self.r_outer = zones.r_outer[platoon]
+        self._false = np.zeros(self.m, bool)
+        self._zero = np.zeros(self.m)
+
+    def __call__(self, x):
+        """Check agents ``x (m, 4)`` (m, m, m, rad); returns the dict of :func:`conformance`."""
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.m, 4):
+            raise ValueError(f"x must have shape ({self.m}, 4), got {x.shape}")
+        layer = self.layer
+        psi = x[:, 3]
+        # Altitude (every kind).
+        dz = np.abs(x[:, 2] - self.altitude)
+        alt_bad = dz > self.altitude_tol
+        # Layer heading range.
+        off = np.mod(compass_bearing(psi) - self.bearing_min, 2 * np.pi)
+        width = self.bearing_width
+        # Angular distance outside the range: to the nearer end.
+        outside = np.where(off <= width, 0.0, np.minimum(off - width, 2 * np.pi - off))
+        head_bad = layer & (outside > 0)
+        head_val = np.where(layer, outside, 0.0)
+        if not self.any_zone:
+            # Only layers: no agent can fly a ring or radial the wrong way or leave one.
+            way_bad = zone_bad = self._false.copy()
+            way_val, zone_val = self._zero.copy(), self._zero.copy()
+        else:
+            # Rings and radials.
+            rel = x[:, :2] - self.center
+            r = np.hypot(rel[:, 0], rel[:, 1])
+            hx, hy = np.cos(psi), np.sin(psi)
+            sense = self.sense
+            with np.errstate(invalid="ignore", divide="ignore"):
+                # Ring: prescribed direction = sense * counter-clockwise tangent (-ry, rx)/r.
+                tx, ty = -rel[:, 1] / np.where(r > 0, r, 1.0), rel[:, 0] / np.where(r > 0, r, 1.0)
+            ax = self.axis
+            dir_x = np.where(self.ring, tx, ax[:, 0]) * sense
+            dir_y = np.where(self.ring, ty, ax[:, 1]) * sense
+            cosang = hx * dir_x + hy * dir_y
+            ang = np.abs(np.arctan2(hx * dir_y - hy * dir_x, cosang))  # accurate near 0 and pi
+            way_bad = ~layer & (cosang < 0)
+            way_val = np.where(way_bad, ang, 0.0)
+            hw = self.half_width
+            ring_out = np.abs(r - self.radius) - hw
+            along = rel[:, 0] * ax[:, 0] + rel[:, 1] * ax[:, 1]
+            lateral = np.abs(rel[:, 0] * ax[:, 1] - rel[:, 1] * ax[:, 0])
+            rad_out = np.maximum.reduce([
+                lateral - hw, self.r_inner - along, along - self.r_outer,
+            ])
+            zone_out = np.where(self.ring, ring_out, np.where(self.radial, rad_out, -np.inf))
+            zone_bad = zone_out > _TOL_M
+            zone_val = np.where(zone_bad, zone_out, 0.0)
+        return {
+            "altitude": (alt_bad, np.where(alt_bad, dz, 0.0)),
+            "heading": (head_bad, head_val),
+            "wrong_way": (way_bad, way_val),
+            "outside_zone": (zone_bad, zone_val),
+        }
 
 
 # ---------------------------------------------------------------------------------------------

@@ -48,6 +48,11 @@ from platoon.sensors import RADAR_MIN_RANGE_M, Measurements, SensorNoise, wrap_a
 
 __all__ = ["CentralizedEKF", "DenseEKF", "UpdateInfo", "FORMS"]
 
+#: Estimators of at most this many states (4 per slot) assemble the information-form
+#: ``C^T R^-1 C`` from a dense ``C`` (one batched product); larger ones scatter the rows'
+#: 4x4 outer products into their agents' blocks (cost linear in the rows).
+_DENSE_ROWS_MAX_STATES = 64
+
 #: Update forms: ``"auto"`` picks the information form when there are more rows than states.
 FORMS = ("auto", "covariance", "information")
 
@@ -130,7 +135,18 @@ def _spd_inverse(M):
             out[b] = upper + np.triu(inv, 1).T
         return out
     L = np.linalg.cholesky(M)
-    Linv = np.linalg.inv(L)
+    if 8 <= k and B <= 64:
+        # The inverse of a triangular factor by LAPACK trtri, a third of the work of the
+        # general inverse (LU) numpy would do.
+        from scipy.linalg import lapack
+
+        Linv = np.empty_like(L)
+        for b in range(B):
+            Linv[b], info = lapack.dtrtri(L[b], lower=1)
+            if info != 0:
+                raise np.linalg.LinAlgError(f"matrix {b} has a singular Cholesky factor (trtri info {info})")
+    else:
+        Linv = np.linalg.inv(L)
     return Linv.transpose(0, 2, 1) @ Linv
 
 
@@ -251,7 +267,10 @@ class _Base:
 
     def _process_block(self, G, h):
         """Diagonal 4x4 blocks of h Q = h G diag(q) G^T, shape (B, n, 4, 4)."""
-        return h * np.einsum("bnik,k,bnjk->bnij", G, self.q, G)
+        # Elementwise, the same products and sum as einsum("bnik,k,bnjk->bnij", G, q, G).
+        q = self.q
+        return h * ((G[..., :, None, 0] * q[0]) * G[..., None, :, 0]
+                    + (G[..., :, None, 1] * q[1]) * G[..., None, :, 1])
 
     def _rows(self, meas):
         """Scalar rows of all measurement kinds at the current estimate."""
@@ -442,14 +461,65 @@ class CentralizedEKF(_Base):
             return
         h = dt / substeps
         B, n, N = self.B, self.n, self.N
+        w = self._predict_work()
+        AP4, AP, S = w["AP4"], w["AP"], w["S"]
+        flat_diag = self._diag_idx
         P = self.P
-        for _ in range(substeps):
-            f, A, G = self._motion_terms(self.x, u)
-            AP = np.matmul(A, P.reshape(B, n, 4, N)).reshape(B, N, N)
-            P = P + h * (AP + AP.transpose(0, 2, 1))
-            P.reshape(B, -1)[:, self._diag_idx] += self._process_block(G, h).reshape(B, -1)
+        for step in range(substeps):
+            f, A, G = self._motion_terms_planned(w, self.x, u)
+            np.matmul(A, P.reshape(B, n, 4, N), out=AP4)
+            np.add(AP, AP.transpose(0, 2, 1), out=S)
+            S *= h
+            if step == 0:
+                P = P + S  # a new array: the caller's reference to the old P stays valid
+            else:
+                P += S
+            P.reshape(B, -1)[:, flat_diag] += self._process_block(G, h).reshape(B, -1)
             self.x = self.x + h * f
-        self.P = 0.5 * (P + P.transpose(0, 2, 1))
+        Pn = np.add(P, P.transpose(0, 2, 1))
+        Pn *= 0.5
+        self.P = Pn
+
+    def _predict_work(self):
+        """Buffers and generated-function plans of :meth:`predict` (built once)."""
+        w = getattr(self, "_work", None)
+        if w is not None:
+            return w
+        B, n, N = self.B, self.n, self.N
+        Bn = B * n
+        XX = np.empty((4 * Bn, 4))
+        UU = np.zeros((4 * Bn, 2))
+        UU[2 * Bn:3 * Bn, 0] = 1.0
+        UU[3 * Bn:, 1] = 1.0
+        fns = self.functions
+        w = {
+            "XX": XX, "UU": UU,
+            "f": fns.motion.plan([XX, UU]),
+            "A": fns.motion_jacobian.plan([XX[:Bn], UU[:Bn]]),
+            "AP4": np.empty((B, n, 4, N)),
+            "S": np.empty((B, N, N)),
+            "m": self.active[:, :, None].astype(float),
+        }
+        w["AP"] = w["AP4"].reshape(B, N, N)
+        w["m4"] = w["m"][..., None]
+        self._work = w
+        return w
+
+    def _motion_terms_planned(self, w, x, u):
+        """As :meth:`_motion_terms`, on the preallocated buffers of :meth:`_predict_work`."""
+        B, n = self.B, self.n
+        Bn = B * n
+        XX, UU = w["XX"], w["UU"]
+        np.copyto(XX.reshape(4, Bn, 4), x.reshape(1, Bn, 4))
+        np.copyto(UU[:Bn], u.reshape(Bn, 2))
+        (F,) = w["f"]()
+        (A,) = w["A"]()
+        F = F.reshape(4, B, n, 4)
+        m = w["m"]
+        f = F[0] * m
+        G = np.stack([F[2] - F[1], F[3] - F[1]], axis=-1) * w["m4"]
+        A = A.reshape(B, n, 4, 4) * w["m4"]
+        return f, A, G
 
     # -- update --------------------------------------------------------------------------------
 
@@ -540,23 +610,37 @@ class CentralizedEKF(_Base):
         B, n, N = self.B, self.n, self.N
         w = r["w"]
         wnu = w * r["nu"]
-        bidx = np.broadcast_to(np.arange(B)[:, None], w.shape)
-        # J = C^T R^-1 C: scatter of each row's 4x4 outer products into its agents' blocks.
-        J = np.zeros(B * N * N)
-        k = np.arange(4)
-        for ap, Hp in ((r["a1"], r["H1"]), (r["a2"], r["H2"])):
-            rowi = (bidx * N + 4 * ap)[..., None, None] + k[:, None]  # (B, m, 4, 1)
-            for aq, Hq in ((r["a1"], r["H1"]), (r["a2"], r["H2"])):
-                coli = (4 * aq)[..., None, None] + k[None, :]  # (B, m, 1, 4)
-                idx = (rowi * N + coli).ravel()
-                vals = (w[..., None, None] * Hp[..., :, None] * Hq[..., None, :]).ravel()
-                J += np.bincount(idx, weights=vals, minlength=B * N * N)
-        J = J.reshape(B, N, N)
-        g = np.zeros(B * N)
-        for ap, Hp in ((r["a1"], r["H1"]), (r["a2"], r["H2"])):
-            idx = ((bidx * N + 4 * ap)[..., None] + k).ravel()
-            g += np.bincount(idx, weights=(wnu[..., None] * Hp).ravel(), minlength=B * N)
-        g = g.reshape(B, N)
+        m = w.shape[1]
+        if N <= _DENSE_ROWS_MAX_STATES:
+            # Small estimators: the rows as a dense C (B, m, N), J = C^T W C by one batched
+            # product (cheaper than the scatter below at this size).
+            C = np.zeros((B, m, N))
+            bi = np.arange(B)[:, None, None]
+            ri = np.arange(m)[None, :, None]
+            k = np.arange(4)
+            C[bi, ri, 4 * r["a1"][..., None] + k] = r["H1"]
+            C[bi, ri, 4 * r["a2"][..., None] + k] += r["H2"]
+            CT = C.transpose(0, 2, 1)
+            J = CT @ (w[..., None] * C)
+            g = np.einsum("bNm,bm->bN", CT, wnu)
+        else:
+            bidx = np.broadcast_to(np.arange(B)[:, None], w.shape)
+            # J = C^T R^-1 C: scatter of each row's 4x4 outer products into its agents' blocks.
+            J = np.zeros(B * N * N)
+            k = np.arange(4)
+            for ap, Hp in ((r["a1"], r["H1"]), (r["a2"], r["H2"])):
+                rowi = (bidx * N + 4 * ap)[..., None, None] + k[:, None]  # (B, m, 4, 1)
+                for aq, Hq in ((r["a1"], r["H1"]), (r["a2"], r["H2"])):
+                    coli = (4 * aq)[..., None, None] + k[None, :]  # (B, m, 1, 4)
+                    idx = (rowi * N + coli).ravel()
+                    vals = (w[..., None, None] * Hp[..., :, None] * Hq[..., None, :]).ravel()
+                    J += np.bincount(idx, weights=vals, minlength=B * N * N)
+            J = J.reshape(B, N, N)
+            g = np.zeros(B * N)
+            for ap, Hp in ((r["a1"], r["H1"]), (r["a2"], r["H2"])):
+                idx = ((bidx * N + 4 * ap)[..., None] + k).ravel()
+                g += np.bincount(idx, weights=(wnu[..., None] * Hp).ravel(), minlength=B * N)
+            g = g.reshape(B, N)
         Y = _spd_inverse(self.P) + J
         Pn = _spd_inverse(Y)
         dx = np.einsum("bij,bj->bi", Pn, g)

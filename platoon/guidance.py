@@ -60,6 +60,13 @@ def _finite_speed(v, v_max):
     return np.where(np.isnan(v), 0.0, np.where(np.isinf(v), v_max, v))
 
 
+def _per_platoon(a, dtype, B):
+    """``a`` as an array of shape (B,) (broadcast if needed; no copy if it already is one)."""
+    if isinstance(a, np.ndarray) and a.shape == (B,) and a.dtype == dtype:
+        return a
+    return np.broadcast_to(np.asarray(a, dtype), (B,))
+
+
 class GuidanceCommands:
     """Commands of one step: ``v``, ``omega`` (B, n) (m/s, rad/s), ``v_target`` (B,) (m/s)."""
 
@@ -107,6 +114,7 @@ class Guidance:
         self._turn_rate = functions["turn_rate" + suffix]
         self._speed_upstream = functions["speed_upstream"]
         self._gains = np.array([self.k_target, self.k_attacker])
+        self._chains = {}
 
     @classmethod
     def from_config(cls, functions, guidance, limits=None):
@@ -203,6 +211,12 @@ class Guidance:
         dv = self.accel_limit * dt
         return np.clip(v, v_now - dv, v_now + dv)
 
+    def _chain(self, B, n):
+        chain = self._chains.get((B, n))
+        if chain is None:
+            chain = self._chains[(B, n)] = _DownstreamChain(self, B, n)
+        return chain
+
     # ---- one step ----------------------------------------------------------------------------
 
     def commands(self, x, active, *, r_d, v_d, leader_target, x_target=None, omega_leader=None,
@@ -243,9 +257,9 @@ class Guidance:
         omega = np.zeros((B, n))
         if override is None:
             override = np.full((B, n), np.nan)
-        r_d = np.broadcast_to(np.asarray(r_d, float), (B,))
-        v_d = np.broadcast_to(np.asarray(v_d, float), (B,))
-        leader_target = np.broadcast_to(np.asarray(leader_target, bool), (B,))
+        r_d = _per_platoon(r_d, float, B)
+        v_d = _per_platoon(v_d, float, B)
+        leader_target = _per_platoon(leader_target, bool, B)
         if omega_leader is None:
             omega_leader = np.zeros(B)
         if x_target is None:
@@ -254,6 +268,10 @@ class Guidance:
 
         has_override = not np.isnan(override).all()
         limited = self.accel_limit is not None and v_now is not None
+        if self.velocity == "downstream" and not has_override and not limited:
+            fast = self._chain(B, n).run(x, active, r_d, v_d, leader_target, x_target, omega_leader)
+            if fast is not None:
+                return fast
 
         def finish(i, vi):
             if has_override:
@@ -283,11 +301,75 @@ class Guidance:
                 if i >= 1:
                     omega[:, i] = self.turn_rate(x[:, i - 1], x[:, i], vi)
                     from_follower[:, i - 1] = self.speed_upstream(x[:, i - 1], x[:, i], vi, r_d)
-        om_t = self.turn_rate(x_target, x[:, 0], v[:, 0])
+        om_t = self.turn_rate(np.ascontiguousarray(x_target, dtype=float), x[:, 0], v[:, 0])
         omega[:, 0] = np.where(leader_target, om_t, omega_leader)
         v_target = self.speed_upstream(x_target, x[:, 0], v[:, 0], r_d)
         if self.turn_rate_limit is not None:
             omega = np.clip(omega, -self.turn_rate_limit, self.turn_rate_limit)
         v = np.where(active, v, 0.0)
         omega = np.where(active, omega, 0.0)
+        return GuidanceCommands(v, omega, v_target)
+
+
+class _DownstreamChain:
+    """Algorithm 1 with the downstream law on fixed buffers: the fast path of ``commands``.
+
+    The same generated functions, in the same order, as the general path of
+    :meth:`Guidance.commands` (one ``guidance`` call per agent index, batched over the B
+    platoons, then ``turn_rate`` and ``speed_upstream`` for the leaders' virtual targets), but
+    bound once to preallocated buffers (:class:`platoon.loader.CallPlan`): the follower ``i``
+    reads its predecessor's speed straight from the output of the call for ``i - 1``. The
+    per-index clean-ups of the general path (non-finite speeds, speeds outside
+    ``[0, v_max]``) are checked once at the end over the active slots; when any would have
+    acted, :meth:`run` returns None and the general path computes the step. Valid without
+    events overriding speeds and without an acceleration limit.
+    """
+
+    def __init__(self, guidance, B, n):
+        self.g, self.B, self.n = guidance, B, n
+        self.XT = np.zeros((n, B, 4))  # agent index first: each x[:, i] contiguous
+        self.X_target = np.zeros((B, 4))
+        self.U = np.zeros((n, B, 2))  # [v, omega] of each index; row 0: the leaders
+        self.LOS = np.zeros((n, B, 3))
+        self.P = np.empty((B, 4))
+        self.P[:, 1:] = (guidance.k_target, guidance.k_attacker, guidance.v_max)
+        self.P_up = np.empty((B, 2))
+        self.P_up[:, 1] = guidance.v_max
+        self.OM = np.zeros((B, 1))
+        self.VT = np.zeros((B, 1))
+        U = self.U
+        self.plans = [
+            guidance._guidance.plan([self.XT[i - 1], self.XT[i], U[i - 1, :, 0:1], self.P],
+                                    [U[i], self.LOS[i]])
+            for i in range(1, n)
+        ]
+        self.turn = guidance._turn_rate.plan([self.X_target, self.XT[0], U[0, :, 0:1],
+                                              guidance._gains], [self.OM])
+        self.up = guidance._speed_upstream.plan([self.X_target, self.XT[0], U[0, :, 0:1], self.P_up],
+                                                [self.VT])
+
+    def run(self, x, active, r_d, v_d, leader_target, x_target, omega_leader):
+        g = self.g
+        v_max = g.v_max
+        XT, U = self.XT, self.U
+        np.copyto(XT, x.transpose(1, 0, 2))
+        np.copyto(self.X_target, x_target)
+        self.P[:, 0] = r_d
+        self.P_up[:, 0] = r_d
+        np.minimum(v_d, v_max, out=U[0, :, 0])
+        for plan in self.plans:
+            plan()
+        v = np.where(active, U[:, :, 0].T, 0.0)
+        if not (v.min() >= 0.0 and v.max() <= v_max):  # NaN fails both comparisons
+            return None
+        self.turn()
+        self.up()
+        omega = U[:, :, 1].T.copy()
+        omega[:, 0] = np.where(leader_target, g._sanitize_omega(self.OM[:, 0], None, None), omega_leader)
+        if g.turn_rate_limit is not None:
+            omega = np.clip(omega, -g.turn_rate_limit, g.turn_rate_limit)
+        omega = np.where(active, omega, 0.0)
+        if not np.isfinite(omega).all():
+            return None
+        v_target = _finite_speed(self.VT[:, 0].copy(), v_max)
         return GuidanceCommands(v, omega, v_target)

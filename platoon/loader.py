@@ -22,6 +22,11 @@ also reachable as attributes (``fns.motion_jacobian``), with ``.key`` (content h
 argument must be batched, or all are 1-D and n = 1). Returns a tuple with one array per output:
 ``(n, size)`` for vector outputs, ``(n, rows, cols)`` for matrix outputs (Jacobians).
 
+``BatchFunction.plan(inputs, outputs=None) -> CallPlan``: the fast path of hot loops (the
+simulation). The buffers are validated once; ``plan()`` then evaluates on their current content
+with no per-call checks or allocations (rows of an input may be strided, e.g. one column block
+of a wider array). ``__call__`` keeps validating every call.
+
 This module imports NumPy and CasADi only; :mod:`analysis.export` (standard library and CasADi)
 is imported inside :func:`load_functions`. SymPy is never imported.
 """
@@ -39,6 +44,7 @@ import numpy as np
 
 __all__ = [
     "BatchFunction",
+    "CallPlan",
     "GeneratedFunctions",
     "GeneratedCodeError",
     "CacheInfo",
@@ -143,6 +149,25 @@ class BatchFunction:
             raise RuntimeError(f"{self.name}: the compiled function reported an error")
         return tuple(outs)
 
+    def plan(self, inputs, outputs=None) -> "CallPlan":
+        """A prepared call on fixed buffers, for hot loops (see :class:`CallPlan`).
+
+        Parameters
+        ----------
+        inputs : sequence of numpy.ndarray
+            One per input: float64, shape ``(n, size)`` with a contiguous last axis (rows may be
+            strided, e.g. a column block of a wider array), or ``(size,)`` contiguous (broadcast
+            over the batch).
+        outputs : sequence of numpy.ndarray, optional
+            C-contiguous float64 arrays of shape ``(n, rows)`` / ``(n, rows, cols)`` to write
+            into; default freshly allocated.
+
+        Returns
+        -------
+        CallPlan
+        """
+        return CallPlan(self, inputs, outputs)
+
     def _mapped(self, n, broadcast):
         key = (n, broadcast)
         with self._lock:
@@ -169,6 +194,116 @@ class BatchFunction:
             buf.set_res(k, memoryview(o))
         evaluate()
         return tuple(o if o.ndim == 2 else np.ascontiguousarray(o.transpose(0, 2, 1)) for o in raw)
+
+
+class CallPlan:
+    """A call of a :class:`BatchFunction` bound once to fixed input and output buffers.
+
+    The shapes, dtypes and layouts are validated here, once; :meth:`__call__` then evaluates
+    the function on whatever the buffers hold at that time, with no per-call checks or
+    allocations (the compiled library is called through cached pointers and strides; the
+    serialized functions through one reused ``Function.buffer``). Write the inputs in place
+    (``plan.inputs[k][...] = value``) and read ``plan.outputs`` after the call; the buffers
+    must stay alive as long as the plan (the plan holds references to them).
+
+    Parameters
+    ----------
+    function : BatchFunction
+    inputs : sequence of numpy.ndarray
+        As :meth:`BatchFunction.plan`.
+    outputs : sequence of numpy.ndarray, optional
+        As :meth:`BatchFunction.plan`.
+
+    Attributes
+    ----------
+    n : int
+        Batch size.
+    inputs, outputs : tuple of numpy.ndarray
+        The bound buffers (outputs of matrices: ``(n, rows, cols)``).
+    """
+
+    __slots__ = ("function", "n", "inputs", "outputs", "_run", "_args", "_copies", "_raw",
+                 "_compiled")
+
+    def __init__(self, function, inputs, outputs=None):
+        if not isinstance(function, BatchFunction):
+            raise TypeError(f"function must be a BatchFunction, got {type(function).__name__}")
+        inputs = tuple(inputs)
+        name = function.name
+        if len(inputs) != len(function.input_sizes):
+            raise TypeError(f"{name} takes {len(function.input_sizes)} inputs {function.input_names}, "
+                            f"got {len(inputs)}")
+        n = max((a.shape[0] for a in inputs if isinstance(a, np.ndarray) and a.ndim == 2), default=1)
+        broadcast = []
+        for a, size, iname in zip(inputs, function.input_sizes, function.input_names):
+            if not isinstance(a, np.ndarray) or a.dtype != np.float64:
+                raise TypeError(f"{name}: input {iname} of a plan must be a float64 numpy array, "
+                                f"got {getattr(a, 'dtype', type(a).__name__)}")
+            if a.ndim == 1 and a.shape == (size,) and a.flags.c_contiguous:
+                broadcast.append(True)
+            elif (a.ndim == 2 and a.shape == (n, size)
+                  and (n == 0 or ((a.strides[1] == 8 or size == 1)
+                                  and a.strides[0] % 8 == 0 and a.strides[0] >= 0))):
+                broadcast.append(False)
+            else:
+                raise ValueError(f"{name}: input {iname} of a plan must have shape ({n}, {size}) with "
+                                 f"a contiguous last axis, or ({size},) contiguous; got shape "
+                                 f"{a.shape}, strides {a.strides}")
+        shapes = [(n, r) if c == 1 else (n, r, c) for r, c in function.output_shapes]
+        if outputs is None:
+            outputs = [np.empty(sh) for sh in shapes]
+        outputs = tuple(outputs)
+        if len(outputs) != len(shapes):
+            raise TypeError(f"{name} has {len(shapes)} outputs, got {len(outputs)} buffers")
+        for o, sh, oname in zip(outputs, shapes, function.output_names):
+            if not (isinstance(o, np.ndarray) and o.dtype == np.float64 and o.shape == sh
+                    and o.flags.c_contiguous):
+                raise ValueError(f"{name}: output {oname} of a plan must be a C-contiguous float64 "
+                                 f"array of shape {sh}, got {getattr(o, 'shape', type(o).__name__)}")
+        self.function, self.n, self.inputs, self.outputs = function, n, inputs, outputs
+        self._copies, self._raw = (), ()
+        self._compiled = function._batch is not None and n > 0
+        if n == 0:
+            self._run, self._args = None, ()
+        elif self._compiled:
+            args = [n]
+            for a, size, b in zip(inputs, function.input_sizes, broadcast):
+                args += [a.ctypes.data, 0 if b else a.strides[0] // 8]
+            args += [o.ctypes.data for o in outputs]
+            self._run, self._args = function._batch, tuple(args)
+        else:
+            buf, evaluate = function._mapped(n, tuple(broadcast)).buffer()
+            copies = []
+            for i, a in enumerate(inputs):
+                if not a.flags.c_contiguous:
+                    c = np.ascontiguousarray(a)
+                    copies.append((a, c))
+                    a = c
+                buf.set_arg(i, memoryview(a))
+            raw = []
+            for k, (o, (r, c)) in enumerate(zip(outputs, function.output_shapes)):
+                t = o if c == 1 else np.empty((n, c, r))
+                if c > 1:
+                    raw.append((t, o))
+                buf.set_res(k, memoryview(t))
+            self._copies, self._raw = tuple(copies), tuple(raw)
+            self._args = (buf,)  # keeps the buffer alive
+            self._run = evaluate
+
+    def __call__(self):
+        """Evaluate on the current content of the input buffers into the output buffers."""
+        if self._compiled:
+            if self._run(*self._args):
+                raise RuntimeError(f"{self.function.name}: the compiled function reported an error")
+            return self.outputs
+        if self._run is None:  # empty batch
+            return self.outputs
+        for a, c in self._copies:
+            np.copyto(c, a)
+        self._run()
+        for t, o in self._raw:
+            np.copyto(o, t.transpose(0, 2, 1))
+        return self.outputs
 
 
 def _dense_outputs(function):

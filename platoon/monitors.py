@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from platoon.airspace import CHECKS, ZoneArrays, conformance
+from platoon.airspace import CHECKS, ConformanceCheck, ZoneArrays
 
 __all__ = ["IntervalTracker", "SeparationMonitor", "ConformanceMonitor", "monitors_for"]
 
@@ -103,6 +103,13 @@ def _slot_names(shape, platoon_of, index_of):
     return platoon_of, index_of
 
 
+_R45 = 0.5 ** 0.5
+#: Horizontal coordinates of the broad phase: the plane in two frames (the second rotated by
+#: 45 degrees, so that platoons flying diagonally get tight boxes too).
+_FRAMES = np.array([[1.0, 0.0, _R45, -_R45],
+                    [0.0, 1.0, _R45, _R45]])
+
+
 class SeparationMonitor:
     """Loss of separation between agents of different platoons (SPEC section 7, Lowry 2018).
 
@@ -164,14 +171,17 @@ class SeparationMonitor:
             self._names = _slot_names(active.shape, self._platoon_of, self._index_of)
         platoon_of, index_of = self._names
         self._checks += 1
+        sel = self._selection(active, platoon_of, index_of)
         p = x[active]
-        group = platoon_of[active]
-        idx = index_of[active]
+        group, idx = sel["group"], sel["index"]
         keys, values = [], []
         if len(p) > 1:
-            pairs = cKDTree(p[:, :2]).query_pairs(self.lateral_m, output_type="ndarray")
-            if len(pairs):
-                i, j = pairs[:, 0], pairs[:, 1]
+            pairs = self._cached_candidates(p, sel)
+            if pairs is None:  # many close platoons: the k-d tree over all agents
+                pairs = cKDTree(p[:, :2]).query_pairs(self.lateral_m, output_type="ndarray")
+                pairs = (pairs[:, 0], pairs[:, 1])
+            if len(pairs[0]):
+                i, j = pairs
                 lat = np.hypot(p[i, 0] - p[j, 0], p[i, 1] - p[j, 1])
                 vert = np.abs(p[i, 2] - p[j, 2])
                 loss = (group[i] != group[j]) & (lat < self.lateral_m) & (vert < self.vertical_m)
@@ -183,6 +193,107 @@ class SeparationMonitor:
                     keys = [tuple(sorted(pair)) for pair in zip(a, b)]
                     values = lat.tolist()
         self._tracker.update(t, keys, values)
+
+    def _selection(self, active, platoon_of, index_of):
+        """Platoon and index of the active agents, and their grouping by platoon (cached)."""
+        sel = getattr(self, "_sel", None)
+        if sel is not None and np.array_equal(sel["active"], active):
+            return sel
+        group = platoon_of[active]
+        order = np.argsort(group, kind="stable")
+        g_sorted = group[order]
+        starts = np.flatnonzero(np.r_[True, g_sorted[1:] != g_sorted[:-1]]) if group.size else np.zeros(0, int)
+        G = starts.size
+        ends = np.r_[starts[1:], group.size].astype(int)
+        sel = {"active": active.copy(), "group": group, "index": index_of[active], "order": order,
+               "starts": starts, "sizes": ends - starts,
+               "members": [order[a:b] for a, b in zip(starts, ends)],
+               "upper": np.triu(np.ones((G, G), dtype=bool), 1), "pairs": {}}
+        self._sel = sel
+        return sel
+
+    #: Broad phase only up to this many platoons (G^2 box pairs) ...
+    _MAX_BOX_GROUPS = 64
+    #: ... and while the agent pairs of the close platoons number at most this many times
+    #: the agents; beyond, the k-d tree over all agents.
+    _MAX_PAIRS_PER_AGENT = 4
+
+    #: Margin (m) by which the broad phase widens the lateral minimum, so that its candidate
+    #: pairs stay a superset of the losses until some agent has moved a quarter of it.
+    _MARGIN_M = 100.0
+
+    def _cached_candidates(self, p, sel):
+        """Candidate pairs of the broad phase, recomputed only when agents have moved enough.
+
+        The candidates are found with the lateral minimum widened by :attr:`_MARGIN_M` (the
+        vertical one is not widened). A horizontal coordinate change of at most ``d`` per
+        agent moves every box bound by at most ``d`` (``sqrt(2) d`` in the rotated frame), so
+        horizontal box gaps shrink by at most ``4 d``: while ``4 d <= margin`` and no agent
+        has changed altitude since the candidates were found, every pair that could be in
+        loss is still among them (a Verlet list; in the simulation altitudes are constant,
+        Eq. 4). Exact distances of the candidates are checked every step by the caller.
+        """
+        cache = sel.get("verlet")
+        if cache is not None:
+            p_ref, pairs = cache
+            d = np.abs(p[:, :3] - p_ref)
+            if d[:, :2].max() * 4.0 <= self._MARGIN_M and d[:, 2].max() == 0.0:  # NaN: recompute
+                return pairs
+        pairs = self._candidates(p, sel, self._MARGIN_M)
+        sel["verlet"] = None if pairs is None else (p[:, :3].copy(), pairs)
+        return pairs
+
+    def _candidates(self, p, sel, margin=0.0):
+        """Broad phase over platoon bounding boxes: candidate pairs ``(i, j)`` or None.
+
+        A loss needs two agents of different platoons closer than ``lateral_m`` horizontally
+        and ``vertical_m`` vertically; the gaps between their platoons' bounding boxes (in x-y
+        and in x-y rotated by 45 degrees, and in z) are lower bounds of those distances. The
+        horizontal test has a slack of 1e-9 relative to the coordinates (rounding of squares
+        and of the rotation can only add candidates, never lose one) plus ``margin`` (m); the
+        vertical one is exact as is (a box gap is a difference of two coordinates, rounded
+        monotonically, so it never exceeds the rounded distance of two agents). Returns every
+        agent pair of every two platoons whose boxes are that close (often none: no pair
+        search at all), or None when there are too many platoons or candidates for this to
+        pay (then the caller uses the k-d tree).
+        """
+        starts = sel["starts"]
+        G = starts.size
+        empty = (np.zeros(0, np.intp), np.zeros(0, np.intp))
+        if G < 2:
+            return empty
+        if G > self._MAX_BOX_GROUPS:
+            return None
+        ps = p[sel["order"]]
+        c = np.empty((len(ps), 5))
+        np.matmul(ps[:, :2], _FRAMES, out=c[:, :4])  # x, y, x and y rotated by 45 deg
+        c[:, 4] = ps[:, 2]
+        lo = np.minimum.reduceat(c, starts, axis=0)
+        hi = np.maximum.reduceat(c, starts, axis=0)
+        gap = np.maximum(lo[None, :, :] - hi[:, None, :], lo[:, None, :] - hi[None, :, :])
+        np.maximum(gap, 0.0, out=gap)
+        g2 = gap[..., :4] ** 2
+        slack = 1e-9 * (1.0 + float(np.abs(c[:, :4]).max()))
+        lat2 = (self.lateral_m * (1.0 + 1e-9) + slack + margin) ** 2
+        close = ((g2[..., 0] + g2[..., 1] <= lat2) & (g2[..., 2] + g2[..., 3] <= lat2)
+                 & (gap[..., 4] < self.vertical_m) & sel["upper"])
+        if not close.any():
+            return empty
+        gi, gj = np.nonzero(close)
+        sizes = sel["sizes"]
+        if int((sizes[gi] * sizes[gj]).sum()) > self._MAX_PAIRS_PER_AGENT * len(p):
+            return None
+        cache = sel["pairs"]
+        parts = []
+        for a, b in zip(gi.tolist(), gj.tolist()):
+            ij = cache.get((a, b))
+            if ij is None:
+                m = sel["members"]
+                ij = cache[(a, b)] = (np.repeat(m[a], sizes[b]), np.tile(m[b], sizes[a]))
+            parts.append(ij)
+        if len(parts) == 1:
+            return parts[0]
+        return np.concatenate([q[0] for q in parts]), np.concatenate([q[1] for q in parts])
 
     def report(self) -> dict:
         """Losses of separation, one per interval.
@@ -273,9 +384,12 @@ class ConformanceMonitor:
             self._names = (platoon_of, index_of)
         platoon_of, index_of = self._names
         self._checks += 1
-        group = platoon_of[active]
-        idx = index_of[active]
-        res = conformance(x[active], self.zones, group)
+        prep = getattr(self, "_prep", None)
+        if prep is None or not np.array_equal(prep[0], active):
+            group = platoon_of[active]
+            prep = self._prep = (active.copy(), group, index_of[active], ConformanceCheck(self.zones, group))
+        _, group, idx, check = prep
+        res = check(x[active])
         keys, values = [], []
         for name, (bad, val) in res.items():
             if bad.any():

@@ -127,6 +127,119 @@ class _Events:
         return self.override
 
 
+class _PathBatch:
+    """Points, headings and curvatures of every platoon's path at once.
+
+    Straight paths (the fleet scenarios) are evaluated together in one vectorized expression,
+    the same one as :meth:`platoon.paths.Straight.point`; every other path with one call per
+    distinct path object.
+    """
+
+    def __init__(self, groups, B):
+        from platoon.paths import Straight
+
+        self.B = B
+        straight = [(p, bs) for p, bs in groups if type(p) is Straight]
+        self.others = [(p, bs) for p, bs in groups if type(p) is not Straight]
+        if straight:
+            self.sb = np.concatenate([bs for _, bs in straight])
+            self.start = np.concatenate([np.repeat(p.start[None, :], len(bs), axis=0) for p, bs in straight])
+            self.direction = np.concatenate([np.repeat(p.direction[None, :], len(bs), axis=0)
+                                             for p, bs in straight])
+            self.angle = np.concatenate([np.full(len(bs), p.angle) for p, bs in straight])
+            self.all_straight = not self.others and np.array_equal(self.sb, np.arange(B))
+        else:
+            self.sb = None
+            self.all_straight = False
+
+    def point_heading(self, s):
+        """``[px, py, 0, heading]`` of each platoon's path at arclength ``s (B,)``: (B, 4)."""
+        xt = np.zeros((self.B, 4))
+        if self.sb is not None:
+            if self.all_straight:
+                xt[:, :2] = self.start + s[:, None] * self.direction
+                xt[:, 3] = self.angle
+            else:
+                sb = self.sb
+                xt[sb, :2] = self.start + s[sb][:, None] * self.direction
+                xt[sb, 3] = self.angle
+        for path, bs in self.others:
+            xt[bs, :2] = path.point(s[bs])
+            xt[bs, 3] = path.heading(s[bs])
+        return xt
+
+    def curvature(self, s):
+        """Signed curvature (1/m) of each platoon's path at ``s (B,)``: (B,)."""
+        kappa = np.zeros(self.B)
+        for path, bs in self.others:
+            kappa[bs] = path.curvature(s[bs])
+        return kappa
+
+
+def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt, chunk=1024):
+    """Complete the records after the loop (vectorized over time); returns the collisions.
+
+    Masks the inactive slots (NaN), splits the covariance entries into ``variance_px``,
+    ``variance_py``, ``covariance_pxpy`` and derives ``nees_xy`` (the quantity of
+    :meth:`platoon.ekf.CentralizedEKF.nees_xy`, ``e^T P_xy^-1 e``), ``separation`` (3-D
+    distance to the predecessor), ``min_separation`` and the first time of each collision (a
+    pair closer than ``collision_distance`` m).
+    """
+    T1, B, n, _ = rec["x_true"].shape
+    x_true, x_est = rec["x_true"], rec["x_est"]
+    cov = cov_rec.reshape(T1, 3, B, n) if cov_rec.shape[1] == 1 else cov_rec.reshape(T1, B, 3, n).transpose(0, 2, 1, 3)
+    inactive = ~active
+    var_px = np.where(active, cov[:, 0], np.nan)
+    var_py = np.where(active, cov[:, 1], np.nan)
+    cov_xy = np.where(active, cov[:, 2], np.nan)
+    nees = np.empty((T1, B, n))
+    sep = np.full((T1, B, n), np.nan)
+    min_sep = np.full((T1, B), np.nan)
+    iu = np.triu_indices(n, 1)
+    pair_active = active[:, iu[0]] & active[:, iu[1]]
+    first = np.full((B, iu[0].size), -1, dtype=np.int64)
+    for t0 in range(0, T1, chunk):
+        sl = slice(t0, min(T1, t0 + chunk))
+        xt = x_true[sl]
+        ex = xt[..., 0] - x_est[sl, ..., 0]
+        ey = xt[..., 1] - x_est[sl, ..., 1]
+        vx, vy, cxy = cov[sl, 0], cov[sl, 1], cov[sl, 2]
+        # e^T P_xy^-1 e with the inverse of the symmetric 2x2 block in closed form.
+        nees[sl] = (vy * ex * ex - 2.0 * cxy * ex * ey + vx * ey * ey) / (vx * vy - cxy * cxy)
+        d_prev = np.linalg.norm(xt[:, :, 1:, :3] - xt[:, :, :-1, :3], axis=-1)
+        sep[sl, :, 1:] = np.where(active[:, 1:], d_prev, np.nan)
+        if n > 1:
+            diff = np.empty(xt.shape[:2] + (iu[0].size, 3))
+            p0 = 0
+            for i in range(n - 1):  # pairs (i, i+1..n-1): the order of triu_indices
+                diff[:, :, p0:p0 + n - 1 - i] = xt[:, :, i:i + 1, :3] - xt[:, :, i + 1:, :3]
+                p0 += n - 1 - i
+            dist = np.sqrt(np.einsum("tbpi,tbpi->tbp", diff, diff))
+            dist = np.where(pair_active, dist, np.inf)
+            mins = dist.min(axis=2)
+            min_sep[sl] = np.where(np.isfinite(mins), mins, np.nan)
+            hit = dist < collision_distance
+            new = hit.any(axis=0) & (first < 0)
+            if new.any():
+                first[new] = t0 + hit.argmax(axis=0)[new]
+    nees[:, inactive] = np.nan
+    x_est[:, inactive] = np.nan
+    rec["x_target"][:, ~leader_target] = np.nan
+    rec.update(variance_px=var_px, variance_py=var_py, covariance_pxpy=cov_xy, nees_xy=nees,
+               separation=sep, min_separation=min_sep)
+    rec["v_cmd"][:-1, inactive] = np.nan
+    rec["omega_cmd"][:-1, inactive] = np.nan
+    collided = np.zeros((B, n, n), bool)
+    t_first = np.full((B, n, n), np.nan)
+    bb, pp = np.nonzero(first >= 0)
+    collided[bb, iu[0][pp], iu[1][pp]] = True
+    t_first[bb, iu[0][pp], iu[1][pp]] = first[bb, pp] * dt
+    return [
+        {"platoon": int(b), "agents": [int(i), int(j)], "t_s": float(t_first[b, i, j])}
+        for b, i, j in zip(*np.nonzero(collided))
+    ]
+
+
 def _check_monitors(monitors):
     monitors = tuple(monitors)
     for m in monitors:
@@ -194,11 +307,10 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     s_target = s_leader + r_d
     s_flown = s_leader.copy()
 
+    target = _PathBatch(groups, B)
+
     def target_states(s):
-        xt = np.zeros((B, 4))
-        for path, bs in groups:
-            xt[bs, :2] = path.point(s[bs])
-            xt[bs, 3] = path.heading(s[bs])
+        xt = target.point_heading(s)
         xt[:, 2] = x[:, 0, 2]
         return xt
 
@@ -222,59 +334,47 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     leader_mask = np.zeros((B, n), bool)
     leader_mask[:, 0] = True
     leader_mask &= active
-    diag = 4 * np.arange(ne)
     midpoint = config.truth_integrator == "midpoint"
 
     # ---- preallocated records (time first) ---------------------------------------------------
+    # Per step only what the loop produces (states, commands, the covariance entries, r_d,
+    # the target); NEES, separations and collisions are computed from them after the loop.
     rec = {
-        "x_true": np.full((T + 1, B, n, 4), np.nan),
-        "x_est": np.full((T + 1, B, n, 4), np.nan),
+        "x_true": np.empty((T + 1, B, n, 4)),
+        "x_est": np.empty((T + 1, B, n, 4)),
         "v_cmd": np.full((T + 1, B, n), np.nan),
         "omega_cmd": np.full((T + 1, B, n), np.nan),
-        "variance_px": np.full((T + 1, B, n), np.nan),
-        "variance_py": np.full((T + 1, B, n), np.nan),
-        "covariance_pxpy": np.full((T + 1, B, n), np.nan),
-        "nees_xy": np.full((T + 1, B, n), np.nan),
-        "separation": np.full((T + 1, B, n), np.nan),
-        "min_separation": np.full((T + 1, B), np.nan),
         "r_d": np.full((T + 1, B), np.nan),
-        "x_target": np.full((T + 1, B, 4), np.nan),
+        "x_target": np.empty((T + 1, B, 4)),
         "nis": np.full((n_upd, Be), np.nan),
         "nis_dof": np.zeros((n_upd, Be), np.int64),
         "gps": np.zeros((n_upd,), bool),
     }
-    collided = np.zeros((B, n, n), bool)
-    first_collision = np.full((B, n, n), np.nan)
-    iu = np.triu_indices(n, 1)
-    pair_active = active[:, iu[0]] & active[:, iu[1]]
-    cd = config.collision_distance_m
+    N = 4 * ne
+    diag = 4 * np.arange(ne)
+    # Flat indices into P (Be, N*N) of var px, var py and cov px-py of every slot.
+    cov_index = np.concatenate([diag * N + diag, (diag + 1) * N + diag + 1, diag * N + diag + 1])
+    cov_rec = np.empty((T + 1, Be, 3 * ne))
+    x_true_rec, x_est_rec, x_target_rec, r_d_rec = rec["x_true"], rec["x_est"], rec["x_target"], rec["r_d"]
 
     def record(k, x_t, x_target, r_d_now):
-        xe = ekf.x.reshape(B, n, 4)
-        P = ekf.P
-        rec["x_true"][k] = x_t
-        rec["x_est"][k] = np.where(active[..., None], xe, np.nan)
-        var = np.stack([P[:, diag, diag], P[:, diag + 1, diag + 1], P[:, diag, diag + 1]], axis=-1)
-        var = var.reshape(B, n, 3)
-        rec["variance_px"][k] = np.where(active, var[..., 0], np.nan)
-        rec["variance_py"][k] = np.where(active, var[..., 1], np.nan)
-        rec["covariance_pxpy"][k] = np.where(active, var[..., 2], np.nan)
-        rec["nees_xy"][k] = ekf.nees_xy(x_t.reshape(Be, ne, 4)).reshape(B, n)
-        d_prev = np.linalg.norm(x_t[:, 1:, :3] - x_t[:, :-1, :3], axis=-1)
-        rec["separation"][k, :, 1:] = np.where(active[:, 1:], d_prev, np.nan)
-        if n > 1:
-            diff = x_t[:, iu[0], :3] - x_t[:, iu[1], :3]
-            dist = np.sqrt(np.einsum("bpi,bpi->bp", diff, diff))
-            dist = np.where(pair_active, dist, np.inf)
-            mins = dist.min(axis=1)
-            rec["min_separation"][k] = np.where(np.isfinite(mins), mins, np.nan)
-            hit = dist < cd
-            if hit.any():
-                bb, pp = np.nonzero(hit & ~collided[:, iu[0], iu[1]])
-                collided[bb, iu[0][pp], iu[1][pp]] = True
-                first_collision[bb, iu[0][pp], iu[1][pp]] = k * dt
-        rec["r_d"][k] = r_d_now
-        rec["x_target"][k] = np.where(leader_target[:, None], x_target, np.nan)
+        x_true_rec[k] = x_t
+        x_est_rec[k] = ekf.x.reshape(B, n, 4)
+        np.take(ekf.P.reshape(Be, N * N), cov_index, axis=1, out=cov_rec[k])
+        r_d_rec[k] = r_d_now
+        x_target_rec[k] = x_target
+
+    # Truth integration on fixed buffers (one plan per motion call).
+    X_buf = np.empty((B * n, 4))
+    U_buf = np.empty((B * n, 2))
+    motion1 = fns.motion.plan([X_buf, U_buf])
+    (K1,) = motion1.outputs
+    if midpoint:
+        X_mid = np.empty((B * n, 4))
+        motion2 = fns.motion.plan([X_mid, U_buf])
+        (K2,) = motion2.outputs
+    inactive_u = ~np.broadcast_to(active[..., None], (B, n, 2)).reshape(B * n, 2)
+    half_dt = 0.5 * dt
 
     x_target = target_states(s_target)
     record(0, x, x_target, r_d)
@@ -286,33 +386,41 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
         bar = tqdm(total=T, desc=config.name, unit="step", file=sys.stderr, leave=False)
     eps = 1e-9 * dt
     upd = 0
+    feedback_truth = ec.feedback == "truth"
+    dynamic = g.separation == "dynamic"
+    active3 = active[..., None]
+    v_cmd_rec, omega_cmd_rec = rec["v_cmd"], rec["omega_cmd"]
     for k in range(T):
         t = k * dt
-        x_ctrl = x if ec.feedback == "truth" else ekf.x.reshape(B, n, 4)
-        x_ctrl = np.where(active[..., None], x_ctrl, x)
-        if g.separation == "dynamic":
+        x_ctrl = x if feedback_truth else ekf.x.reshape(B, n, 4)
+        x_ctrl = np.where(active3, x_ctrl, x)
+        if dynamic:
             var = ekf.position_variance().reshape(B, n, 2)
-            P_plat = np.where(active[..., None], var, 0.0).max(axis=(1, 2))
+            P_plat = np.where(active3, var, 0.0).max(axis=(1, 2))
             r_d = dynamic_separation(P_plat, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
-            rec["r_d"][k] = r_d
-        kappa = np.zeros(B)
-        for path, bs in groups:
-            kappa[bs] = path.curvature(s_flown[bs])
+            r_d_rec[k] = r_d
+        kappa = target.curvature(s_flown)
         omega_leader = np.where(omega_from_path, v_d * kappa, omega_const)
         cmd = guidance.commands(
             x_ctrl, active, r_d=r_d, v_d=v_d, leader_target=leader_target, x_target=x_target,
             omega_leader=omega_leader, override=events.apply(t, eps), v_now=v_now, dt=dt,
         )
-        rec["v_cmd"][k] = np.where(active, cmd.v, np.nan)
-        rec["omega_cmd"][k] = np.where(active, cmd.omega, np.nan)
+        v_cmd_rec[k] = cmd.v
+        omega_cmd_rec[k] = cmd.omega
         u = np.stack([cmd.v, cmd.omega], axis=-1)
         zeta = rng.standard_normal((B, n, 2)) * q_std
-        u_true = np.where(active[..., None], u + zeta, 0.0)
-        flat = x.reshape(B * n, 4)
-        uf = u_true.reshape(B * n, 2)
-        (k1,) = fns.motion(flat, uf)
-        (k2,) = fns.motion(flat + 0.5 * dt * k1, uf) if midpoint else (k1,)
-        x = (flat + dt * k2).reshape(B, n, 4)
+        np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2), out=U_buf)
+        U_buf[inactive_u] = 0.0
+        np.copyto(X_buf, x.reshape(B * n, 4))
+        motion1()
+        if midpoint:
+            np.multiply(K1, half_dt, out=X_mid)
+            X_mid += X_buf
+            motion2()
+            x = X_buf + dt * K2
+        else:
+            x = X_buf + dt * K1
+        x = x.reshape(B, n, 4)
         x[..., 3] = np.pi - np.mod(np.pi - x[..., 3], 2 * np.pi)
         v_now = cmd.v
         s_target = s_target + cmd.v_target * dt
@@ -344,15 +452,12 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
             bar.update(k + 1 - bar.n)
     if bar is not None:
         bar.close()
-    if g.separation == "dynamic":
+    if dynamic:
         var = ekf.position_variance().reshape(B, n, 2)
-        P_plat = np.where(active[..., None], var, 0.0).max(axis=(1, 2))
+        P_plat = np.where(active3, var, 0.0).max(axis=(1, 2))
         rec["r_d"][T] = dynamic_separation(P_plat, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
+    collisions = _finish_records(rec, cov_rec, active, leader_target, config.collision_distance_m, dt)
     wall = time.perf_counter() - wall0
-    collisions = [
-        {"platoon": int(b), "agents": [int(i), int(j)], "t_s": float(first_collision[b, i, j])}
-        for b, i, j in zip(*np.nonzero(collided))
-    ]
     return SimulationResult.from_records(
         config, rec, seed=int(seed), paths=paths, active=active, collisions=collisions,
         wall_time_s=wall, monitors=[{"monitor": type(m).__name__, "report": m.report()} for m in monitors],

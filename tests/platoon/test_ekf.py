@@ -209,3 +209,56 @@ def test_input_errors_named():
         ekf.update({"gps": 1})
     with pytest.raises(ValueError, match="outside"):
         ekf.update(Measurements(alt_b=np.array([0]), alt_agent=np.array([5]), alt_y=np.array([1.0])))
+
+
+@pytest.mark.parametrize("dense_rows", [True, False])
+def test_information_form_assemblies_match_dense(rng, monkeypatch, dense_rows):
+    # C^T R^-1 C from a dense C (small estimators) and from the scattered 4x4 blocks (large
+    # ones) both give the dense reference's update.
+    from platoon import ekf as ekf_mod
+
+    monkeypatch.setattr(ekf_mod, "_DENSE_ROWS_MAX_STATES", 10**6 if dense_rows else 0)
+    x, active = _scene(rng, B=2, n=4)
+    x0 = x + rng.normal(0, 1, x.shape) * [2, 2, 1, 0.03]
+    P = np.broadcast_to(P0, x.shape[:2] + (4, 4))
+    fast = CentralizedEKF(x0, P, **Q, active=active, functions=FNS, form="information")
+    dense = DenseEKF(x0, P, **Q, active=active, functions=FNS)
+    meas = _all_kinds(rng, x, active)
+    a, b = fast.update(meas), dense.update(meas)
+    assert a.form == "information"
+    assert_allclose(fast.x, dense.x, rtol=1e-9, atol=1e-9)
+    assert_allclose(fast.P, dense.P, rtol=1e-8, atol=1e-10)
+    assert_allclose(a.nis, b.nis, rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize("k, B", [(4, 3), (12, 5), (40, 2), (40, 100), (60, 2)])
+def test_spd_inverse_every_branch(rng, k, B):
+    from platoon.ekf import _spd_inverse
+
+    A = rng.normal(size=(B, k, k))
+    M = A @ A.transpose(0, 2, 1) + k * np.eye(k)
+    inv = _spd_inverse(M)
+    assert_allclose(inv, np.linalg.inv(M), rtol=1e-9, atol=1e-12)
+    assert_allclose(inv, inv.transpose(0, 2, 1), rtol=0, atol=0)
+    assert_allclose(inv @ M, np.broadcast_to(np.eye(k), M.shape), rtol=1e-9, atol=1e-9)
+    with pytest.raises(np.linalg.LinAlgError):
+        _spd_inverse(-M)
+
+
+def test_predict_leaves_earlier_covariance_untouched(rng):
+    # predict works on preallocated buffers; the arrays it hands out are never rewritten.
+    x, active = _scene(rng)
+    P = np.broadcast_to(P0, x.shape[:2] + (4, 4))
+    fast = CentralizedEKF(x, P, **Q, active=active, functions=FNS)
+    dense = DenseEKF(x, P, **Q, active=active, functions=FNS)
+    u = np.zeros(x.shape[:2] + (2,))
+    u[..., 0], u[..., 1] = 30.0, 0.05
+    P_before, x_before = fast.P, fast.x
+    P_copy = P_before.copy()
+    for f in (fast, dense):
+        for substeps in (1, 3):
+            f.predict(u, 0.1, substeps)
+    assert_allclose(P_before, P_copy, rtol=0, atol=0)
+    assert x_before is not fast.x
+    assert_allclose(fast.P, dense.P, rtol=1e-12, atol=1e-12)
+    assert_allclose(fast.x, dense.x, rtol=1e-12, atol=1e-12)

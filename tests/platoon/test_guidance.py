@@ -163,3 +163,39 @@ def test_bad_law_names(fns):
         Guidance(fns, lateral="cosine")
     with pytest.raises(ValueError, match="velocity must be"):
         Guidance(fns, velocity="sideways")
+
+
+class _NoFastPath:
+    def run(self, *args):
+        return None
+
+
+@pytest.mark.parametrize("turn_limit", [None, 0.05])
+def test_fast_chain_equals_general_path(fns, rng, turn_limit):
+    # The preallocated downstream chain gives the commands of the general per-index path,
+    # with padded slots, a coincident pair (handled by the general path), direct leaders
+    # and the turn-rate limit.
+    B, n = 6, 7
+    for trial in range(6):
+        g = Guidance(fns, turn_rate_limit=turn_limit)
+        ref = Guidance(fns, turn_rate_limit=turn_limit)
+        ref._chain = lambda B, n: _NoFastPath()
+        x = np.zeros((B, n, 4))
+        x[..., 0] = -50.0 * np.arange(n) + rng.normal(0, 8, (B, n))
+        x[..., 1] = rng.normal(0, 8, (B, n))
+        x[..., 2] = 100 + rng.normal(0, 1, (B, n))
+        x[..., 3] = rng.normal(0, 0.3, (B, n))
+        active = np.ones((B, n), bool)
+        active[1, 5:] = False
+        active[2, 2:] = False
+        x[~active] = 0.0
+        if trial == 1:
+            x[0, 3] = x[0, 2]  # a collision: r_LoS = 0
+        kw = dict(r_d=rng.uniform(40, 60, B), v_d=rng.uniform(20, 45, B),
+                  leader_target=rng.uniform(size=B) > 0.3,
+                  x_target=x[:, 0] + [60.0, 0.0, 0.0, 0.0] + rng.normal(0, 5, (B, 4)),
+                  omega_leader=rng.normal(0, 0.1, B))
+        a, b = g.commands(x, active, **kw), ref.commands(x, active, **kw)
+        for name in ("v", "omega", "v_target"):
+            assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-15, atol=1e-15, err_msg=name)
+        assert np.isfinite(a.v).all() and np.isfinite(a.omega).all()

@@ -407,3 +407,51 @@ def test_edit_after_import_is_not_stale(tmp_path):
     changed, gps0 = _run(code, _env(tmp_path / "cache", (copy, ROOT)), tmp_path).split()
     assert changed == "True"
     assert_allclose(float(gps0), 8.0, rtol=1e-15, atol=1e-15)
+
+
+def test_call_plan_matches_the_checked_call(cache, rng):
+    # A plan bound to strided views, broadcast parameters and preallocated outputs gives the
+    # numbers of the validating __call__, again after the buffers are rewritten in place.
+    for source in ("auto", "serialized"):
+        fns = load_functions(cache_dir=cache, source=source)
+        wide = rng.normal(size=(N, 9)) + 3.0       # columns: v_prev | x_prev | x_k
+        v_prev, x_prev, x_k = wide[:, 0:1], wide[:, 1:5], wide[:, 5:9]
+        p = np.array([50.0, 2.0, 4.0, 40.0])
+        u_out, los_out = np.empty((N, 2)), np.empty((N, 3))
+        plan = fns.guidance.plan([x_prev, x_k, v_prev, p], [u_out, los_out])
+        assert plan.n == N and plan.outputs[0] is u_out
+        for _ in range(2):
+            got = plan()
+            ref = _reference("guidance", [np.ascontiguousarray(x_prev), np.ascontiguousarray(x_k),
+                                          np.ascontiguousarray(v_prev), p])
+            for g, r, c in zip(got, ref, fns.guidance(x_prev, x_k, v_prev, p)):
+                assert_allclose(g, c, rtol=0, atol=0)
+                assert_allclose(g, r, rtol=1e-12, atol=1e-12)
+            wide[...] = rng.normal(size=wide.shape) + 3.0
+        # Matrix outputs are row-major per item, as from __call__.
+        x = rng.normal(size=(N, 4))
+        u = np.array([30.0, 0.1])
+        jac = fns.radar_jacobian.plan([x, x + 2.0])
+        for g, c in zip(jac(), fns.radar_jacobian(x, x + 2.0)):
+            assert_allclose(g, c, rtol=0, atol=0)
+        mj = fns.motion_jacobian.plan([x, u])
+        assert_allclose(mj()[0], fns.motion_jacobian(x, u)[0], rtol=0, atol=0)
+        empty = fns.motion.plan([np.zeros((0, 4)), u])
+        assert empty()[0].shape == (0, 4)
+
+
+def test_call_plan_rejects_bad_buffers(cache):
+    fns = load_functions(cache_dir=cache)
+    x, u = np.zeros((3, 4)), np.zeros((3, 2))
+    with pytest.raises(TypeError, match="takes 2 inputs"):
+        fns.motion.plan([x])
+    with pytest.raises(TypeError, match="float64"):
+        fns.motion.plan([x.astype(np.float32), u])
+    with pytest.raises(ValueError, match="contiguous last axis"):
+        fns.motion.plan([np.zeros((4, 3)).T, u])
+    with pytest.raises(ValueError, match=r"input u of a plan must have shape \(3, 2\)"):
+        fns.motion.plan([x, np.zeros((2, 2))])
+    with pytest.raises(ValueError, match="output xdot"):
+        fns.motion.plan([x, u], [np.zeros((3, 3))])
+    with pytest.raises(TypeError, match="1 outputs"):
+        fns.motion.plan([x, u], [np.zeros((3, 4)), np.zeros((3, 4))])

@@ -160,3 +160,69 @@ def test_monitor_argument_errors():
     mon = ConformanceMonitor(air.zone_arrays(asg))
     with pytest.raises(ValueError, match="has no zone"):
         mon.step(0.0, np.zeros((3, 1, 4)), np.ones((3, 1), bool))
+
+
+def _walk(rng, B, n, steps, step_m, area_m=400.0, converge=0.0, z_step_m=2.0):
+    """Platoons in lines on three altitudes, drifting to the centre of the area while they
+    random-walk: far apart first, then into each other's way."""
+    x = np.zeros((B, n, 4))
+    x[..., 0] = rng.uniform(0, area_m, B)[:, None] + 30.0 * np.arange(n) * rng.choice([-1, 1], B)[:, None]
+    x[..., 1] = rng.uniform(0, area_m, B)[:, None] + 30.0 * np.arange(n)
+    x[..., 2] = rng.choice([150.0, 300.0, 400.0], B)[:, None]
+    drift = converge * (0.5 * area_m - x[:, :1, :2]) / steps
+    out = []
+    for _ in range(steps):
+        x = x.copy()
+        x[..., :2] += drift + rng.normal(0, step_m, (B, n, 2))
+        x[..., 2] += rng.normal(0, z_step_m, (B, 1))
+        out.append(x)
+    return out
+
+
+@pytest.mark.parametrize("step_m, area_m, converge, z_step_m", [
+    (0.5, 400.0, 0.0, 2.0), (3.0, 400.0, 0.0, 2.0), (12.0, 400.0, 0.0, 2.0), (0.5, 3000.0, 1.0, 2.0),
+    (3.0, 1500.0, 0.5, 0.0), (0.5, 1200.0, 0.6, 0.0),
+])
+def test_separation_broad_phase_equals_kd_tree(rng, step_m, area_m, converge, z_step_m):
+    # The box broad phase with its cached candidates (small moves: reused, large: rebuilt)
+    # reports exactly what the k-d tree over all agents reports, step by step.
+    B, n = 9, 6
+    active = np.ones((B, n), bool)
+    active[4, 3:] = False
+    fast = SeparationMonitor()
+    tree = SeparationMonitor()
+    tree._MAX_BOX_GROUPS = 0  # always the k-d tree
+    fleet = SeparationMonitor(platoon_of=np.repeat(np.arange(B), n).reshape(1, B * n),
+                              index_of=np.tile(np.arange(n), B).reshape(1, B * n))
+    for k, x in enumerate(_walk(rng, B, n, 60, step_m, area_m, converge, z_step_m)):
+        for mon in (fast, tree):
+            mon.step(0.1 * k, x, active)
+        fleet.step(0.1 * k, x.reshape(1, B * n, 4), active.reshape(1, B * n))
+    ref = tree.report()
+    assert ref["losses"] > 0, "the walk should produce losses"
+    assert fast.report() == ref
+    assert fleet.report() == ref
+    assert_allclose(fast.min_lateral_m, tree.min_lateral_m, rtol=0, atol=0)
+
+
+def test_conformance_check_matches_per_call_function(rng):
+    # The prepared check (layers only: the ring/radial branch skipped) gives the values of
+    # the general branch and of conformance().
+    air, asg = A.build_assignments({"type": "layers", "platoons": 5, "agents": [3]})
+    zones = air.zone_arrays(asg)
+    platoon = np.repeat(np.arange(5), 3)
+    x = np.column_stack([rng.uniform(-500, 500, 15), rng.uniform(-500, 500, 15),
+                         zones.altitude[platoon] + rng.normal(0, 60, 15), rng.uniform(-np.pi, np.pi, 15)])
+    check = A.ConformanceCheck(zones, platoon)
+    assert not check.any_zone
+    general = A.ConformanceCheck(zones, platoon)
+    general.any_zone = True
+    got, ref, fun = check(x), general(x), A.conformance(x, zones, platoon)
+    assert set(got) == set(A.CHECKS)
+    for name in A.CHECKS:
+        for a, b, c in zip(got[name], ref[name], fun[name]):
+            assert_allclose(a, b, rtol=0, atol=0)
+            assert_allclose(a, c, rtol=0, atol=0)
+    assert got["heading"][0].any() and got["altitude"][0].any()
+    with pytest.raises(ValueError, match=r"x must have shape \(15, 4\)"):
+        check(x[:3])

@@ -155,3 +155,38 @@ def test_progress_bar_goes_to_stderr(capsys):
     res = simulate(_small(duration_s=1.0), progress=True)
     err = capsys.readouterr().err
     assert "step" in err and res.dataset.sizes["time"] == 11
+
+
+def test_records_derived_after_the_loop_match_direct_computation():
+    # NEES, separations, minimum separation and collision times are computed from the
+    # recorded states after the loop; here recomputed per step, independently.
+    platoons = (PlatoonSpec(agents=4, path=PathSpec("circle", radius_m=200.0)),
+                PlatoonSpec(agents=2, spacing_m=0.5, path=PathSpec("circle", radius_m=260.0)))
+    cfg = _small(platoons=platoons, duration_s=3.0, collision_distance_m=1.0)
+    res = simulate(cfg, seed=2)
+    ds = res.dataset
+    active = ds.active.values.astype(bool)
+    xt, xe = ds.x_true.values, ds.x_est.values
+    T1, B, n, _ = xt.shape
+    for k in (0, 7, T1 - 1):
+        for b in range(B):
+            for i in range(n):
+                if not active[b, i]:
+                    assert np.isnan(ds.nees_xy.values[k, b, i]) and np.isnan(xe[k, b, i]).all()
+                    continue
+                P = np.array([[ds.variance_px.values[k, b, i], ds.covariance_pxpy.values[k, b, i]],
+                              [ds.covariance_pxpy.values[k, b, i], ds.variance_py.values[k, b, i]]])
+                e = xt[k, b, i, :2] - xe[k, b, i, :2]
+                assert_allclose(ds.nees_xy.values[k, b, i], e @ np.linalg.solve(P, e), rtol=1e-9, atol=1e-12)
+                if i:
+                    assert_allclose(ds.separation.values[k, b, i],
+                                    np.linalg.norm(xt[k, b, i, :3] - xt[k, b, i - 1, :3]), rtol=1e-12, atol=1e-12)
+            m = int(active[b].sum())
+            d = [np.linalg.norm(xt[k, b, i, :3] - xt[k, b, j, :3]) for i in range(m) for j in range(i + 1, m)]
+            assert_allclose(ds.min_separation.values[k, b], min(d), rtol=1e-12, atol=1e-12)
+    # The close pair of platoon 1 collides at t = 0; platoon 0 never.
+    dist = np.linalg.norm(xt[:, 1, 0, :3] - xt[:, 1, 1, :3], axis=-1)
+    first = int(np.argmax(dist < 1.0))
+    assert res.collisions == [{"platoon": 1, "agents": [0, 1], "t_s": first * cfg.dt_s}]
+    assert np.isnan(ds.v_cmd.values[:, 1, 2:]).all() and np.isnan(ds.v_cmd.values[-1]).all()
+    assert np.isfinite(ds.v_cmd.values[:-1, 0]).all()
