@@ -61,7 +61,7 @@ def run(args) -> int:
         print(json.dumps(summary, indent=2, default=float))
     else:
         print(f"wrote {out}/ (result.nc, summary.json); collisions: {summary['collisions']}, "
-              f"min separation {summary['min_separation_m']} m, "
+              f"min separation {_fmt_m(summary['min_separation_m'])}, "
               f"wall time {summary['wall_time_s']:.1f} s")
     return 0
 
@@ -93,3 +93,11 @@ def _plots(result, out, gif=False):
         plotting.animate_platoon(result, out / "platoon.gif")
         figures.append("platoon.gif")
     return figures
+
+
+def _fmt_m(value):
+    """A distance for the one-line report (m), or "n/a" for a single agent (no pair)."""
+    try:
+        return f"{float(value):.2f} m"
+    except (TypeError, ValueError):
+        return "n/a"
