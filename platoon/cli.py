@@ -6,7 +6,7 @@ import heavy packages inside ``func`` only, so ``platoon --help`` is fast.
 
 A mistake in the user's input (``ValueError`` or ``TypeError`` raised while validating, or
 :class:`UsageError`) prints one line ``platoon: error: ...`` and exits with status 2, no
-traceback.
+traceback; ``platoon --traceback COMMAND ...`` shows the full traceback instead.
 """
 from __future__ import annotations
 
@@ -30,6 +30,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="platoon",
         description="Stability analysis and simulation of aerial platoons under "
         "trajectory-shaping guidance with cooperative localization.",
+    )
+    parser.add_argument(
+        "--traceback", action="store_true",
+        help="show the full traceback of an error instead of the one-line message",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -62,7 +66,7 @@ def main(argv=None) -> int:
     try:
         status = args.func(args)
     except (UsageError, ValueError, TypeError) as exc:
-        if not getattr(exc, "user_facing", True) or _is_internal(exc):
+        if args.traceback or not getattr(exc, "user_facing", True) or _is_internal(exc):
             raise
         print(f"platoon: error: {exc}", file=sys.stderr)
         return 2

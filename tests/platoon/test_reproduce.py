@@ -58,3 +58,12 @@ def test_cli_reproduce_stability_section(tmp_path):
     for c in table["claims"]:
         if c["figure"]:
             assert (tmp_path / c["figure"]).is_file()
+
+
+def test_cli_traceback_flag_shows_the_error(capsys):
+    from platoon.cli import main
+
+    assert main(["analyze", "equilibrium", "--v", "-1", "--r-d", "50", "--omega-deg", "3"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    with pytest.raises(ValueError, match="--v must be"):
+        main(["--traceback", "analyze", "equilibrium", "--v", "-1", "--r-d", "50", "--omega-deg", "3"])
