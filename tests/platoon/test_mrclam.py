@@ -9,7 +9,10 @@ import pytest
 
 from platoon.mrclam import estimate_noise, load_mrclam, run_mrclam
 
-ARCHIVE = Path("/work/shared/data/mrclam/MRCLAM_Dataset6.tar.xz")
+_RELATIVE = Path("shared/data/mrclam/MRCLAM_Dataset6.tar.xz")
+# The shared folder lies beside the repository (SPEC 8), in CI as on a developer's machine.
+_CANDIDATES = [Path(__file__).resolve().parents[3] / _RELATIVE, Path("/work") / _RELATIVE]
+ARCHIVE = next((c for c in _CANDIDATES if c.exists()), _CANDIDATES[0])
 needs_data = pytest.mark.skipif(not ARCHIVE.exists(), reason=f"MR.CLAM archive {ARCHIVE} not present")
 
 
