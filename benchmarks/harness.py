@@ -1,0 +1,371 @@
+"""Shared timing harness of the benchmarks: toolkit and reference, same process, interleaved.
+
+:func:`compare` times two callables alternately (toolkit, reference, toolkit, reference, ...)
+over ``repeats`` rounds after ``warmup`` untimed rounds, so that a change of machine load
+affects both alike, and returns a :class:`Result`: the median and the spread (min-max) of each
+one's wall time and of their per-round ratio, with the target the ratio is held to.
+:func:`environment` describes what the timings depend on: the BLAS library and its thread
+count (threadpoolctl), the toolkit's own thread pool, the CPU count, the load average and the
+versions of python, numpy and casadi.
+
+Every benchmark script calls :func:`print_environment` once, :func:`compare` per measurement,
+prints each result (``Result.line()``), and returns its results from ``run(args)`` so that
+``run_all.py`` can collect them into one table; ``--json`` prints them for machines.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+#: Environment variables that set thread counts of BLAS / OpenMP libraries.
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+@dataclass
+class Result:
+    """One measured figure held to a target.
+
+    Parameters
+    ----------
+    name : str
+        What is measured, e.g. ``"gain map 10^6 pts, omega=0: lambdify+eigvals / toolkit"``.
+    target : float
+        The figure ``value`` must reach (``sense=">="``) or stay under (``sense="<="``).
+    sense : str
+        ``">="`` or ``"<="``.
+    value : float
+        The measured figure: the median per-round ratio (``unit="x"``) or a throughput.
+    spread : tuple of float
+        (min, max) of the per-round figure.
+    unit : str
+        ``"x"`` for a ratio, else the unit of the figure (e.g. ``"points/s"``).
+    medians : dict
+        Median wall time (s) of each timed callable, by label.
+    spreads : dict
+        (min, max) wall time (s) of each timed callable, by label.
+    repeats : int
+        Timed rounds.
+    note : str
+        Anything the reader needs (agreement check, sizes).
+    """
+
+    name: str
+    target: float
+    sense: str
+    value: float
+    spread: tuple
+    unit: str = "x"
+    medians: dict = field(default_factory=dict)
+    spreads: dict = field(default_factory=dict)
+    repeats: int = 0
+    note: str = ""
+
+    @property
+    def passed(self):
+        """bool: whether the median figure meets the target."""
+        return self.value >= self.target if self.sense == ">=" else self.value <= self.target
+
+    def line(self):
+        """str: one human-readable summary line of the result."""
+        times = "; ".join(f"{k} median {_fmt_s(m)} [{_fmt_s(self.spreads[k][0])}, "
+                          f"{_fmt_s(self.spreads[k][1])}]" for k, m in self.medians.items())
+        lo, hi = self.spread
+        verdict = "met" if self.passed else "NOT met"
+        out = (f"{self.name}: {_fmt_v(self.value, self.unit)} (median of {self.repeats}; "
+               f"range {_fmt_v(lo, self.unit)} - {_fmt_v(hi, self.unit)}); target "
+               f"{self.sense} {_fmt_v(self.target, self.unit)}: {verdict}")
+        if times:
+            out += f"\n    {times}"
+        if self.note:
+            out += f"\n    {self.note}"
+        return out
+
+    def to_dict(self):
+        """dict: the result as JSON-serializable data (``passed`` included)."""
+        d = asdict(self)
+        d["passed"] = self.passed
+        return d
+
+
+def _fmt_s(t):
+    return f"{t * 1e3:.2f} ms" if t < 1.0 else f"{t:.3f} s"
+
+
+def _fmt_v(v, unit):
+    if unit == "x":
+        return f"{v:.2f}x"
+    return f"{v:.3g} {unit}"
+
+
+def _time(fn, setup):
+    arg = setup() if setup is not None else None
+    t0 = time.perf_counter()
+    fn() if setup is None else fn(arg)
+    return time.perf_counter() - t0
+
+
+def time_interleaved(fns, *, repeats=5, warmup=1, setups=None):
+    """Wall times of several callables, timed in turn within each round.
+
+    Parameters
+    ----------
+    fns : dict
+        Label -> callable. Called with no argument, or with the return value of its setup.
+    repeats : int
+        Timed rounds (>= 1).
+    warmup : int
+        Untimed rounds before (>= 0).
+    setups : dict, optional
+        Label -> untimed callable run before each call; its return value is passed in.
+
+    Returns
+    -------
+    dict
+        Label -> list of ``repeats`` wall times (s).
+    """
+    if not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be an int >= 1, got {repeats!r}")
+    if not isinstance(warmup, int) or warmup < 0:
+        raise ValueError(f"warmup must be an int >= 0, got {warmup!r}")
+    setups = setups or {}
+    for _ in range(warmup):
+        for k, fn in fns.items():
+            _time(fn, setups.get(k))
+    times = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            times[k].append(_time(fn, setups.get(k)))
+    return times
+
+
+def compare(name, toolkit, reference, *, target, sense=">=", repeats=5, warmup=1,
+            setup_toolkit=None, setup_reference=None, labels=("toolkit", "reference"),
+            ratio="reference/toolkit", note=""):
+    """Time ``toolkit`` and ``reference`` interleaved and hold their per-round ratio to a target.
+
+    Parameters
+    ----------
+    name : str
+        What is measured.
+    toolkit, reference : callable
+        The two timed callables (no argument, or the return value of their setup).
+    target : float
+        Target of the median ratio.
+    sense : str
+        ``">="`` (the ratio must reach ``target``) or ``"<="`` (stay under it).
+    repeats, warmup : int
+        Timed rounds (>= 1) and untimed rounds before them (>= 0).
+    setup_toolkit, setup_reference : callable, optional
+        Untimed callables run before each call (e.g. building a fresh filter).
+    labels : tuple of str
+        Names of the two callables in the printout.
+    ratio : str
+        ``"reference/toolkit"`` (a speed-up) or ``"toolkit/reference"`` (a slow-down).
+    note : str
+        Printed under the result.
+
+    Returns
+    -------
+    Result
+    """
+    if sense not in (">=", "<="):
+        raise ValueError(f"sense must be '>=' or '<=', got {sense!r}")
+    if ratio not in ("reference/toolkit", "toolkit/reference"):
+        raise ValueError(f"ratio must be 'reference/toolkit' or 'toolkit/reference', got {ratio!r}")
+    a, b = labels
+    times = time_interleaved({a: toolkit, b: reference}, repeats=repeats, warmup=warmup,
+                             setups={a: setup_toolkit, b: setup_reference})
+    num, den = (b, a) if ratio == "reference/toolkit" else (a, b)
+    ratios = [n / d for n, d in zip(times[num], times[den])]
+    return Result(name=name, target=float(target), sense=sense,
+                  value=statistics.median(ratios), spread=(min(ratios), max(ratios)), unit="x",
+                  medians={k: statistics.median(v) for k, v in times.items()},
+                  spreads={k: (min(v), max(v)) for k, v in times.items()},
+                  repeats=repeats, note=note)
+
+
+def throughput(name, result, label, amount, *, target, unit):
+    """A throughput figure (``amount`` per second of one callable of ``result``) held to a target.
+
+    Parameters
+    ----------
+    name : str
+        What is measured.
+    result : Result
+        A result of :func:`compare` that timed ``label``.
+    label : str
+        Which timed callable.
+    amount : float
+        Work done per call (e.g. grid points).
+    target : float
+        Floor of the median throughput.
+    unit : str
+        Unit of the throughput (e.g. ``"points/s"``).
+
+    Returns
+    -------
+    Result
+        ``value`` is ``amount`` over the median time, ``spread`` over the slowest and fastest.
+    """
+    lo, hi = result.spreads[label]
+    return Result(name=name, target=float(target), sense=">=", value=amount / result.medians[label],
+                  spread=(amount / hi, amount / lo), unit=unit,
+                  medians={label: result.medians[label]}, spreads={label: (lo, hi)},
+                  repeats=result.repeats)
+
+
+def toolkit_threads():
+    """int: worker threads of the toolkit's own pool (the stability map's fast path)."""
+    try:
+        from analysis import stability as sm
+    except ImportError:
+        from analysis import stability_map as sm
+    threads = getattr(sm, "THREADS", None)
+    return int(threads) if threads else (os.cpu_count() or 1)
+
+
+def environment():
+    """What the timings depend on.
+
+    Returns
+    -------
+    dict
+        ``python``, ``numpy``, ``casadi``, ``platform``, ``cpu_count``, ``loadavg`` (1, 5,
+        15 min), ``blas`` (threadpoolctl's list of loaded thread pools: library, API, threads),
+        ``toolkit_threads`` and the thread environment variables that are set.
+    """
+    import numpy as np
+
+    try:
+        import casadi
+        casadi_version = casadi.__version__
+    except ImportError:  # pragma: no cover - casadi is a dependency
+        casadi_version = None
+    try:
+        from threadpoolctl import threadpool_info
+        blas = [{k: d.get(k) for k in ("internal_api", "user_api", "num_threads", "version",
+                                       "prefix", "threading_layer")} for d in threadpool_info()]
+    except ImportError:
+        blas = "threadpoolctl not installed (pip install threadpoolctl)"
+    try:
+        threads = toolkit_threads()
+    except Exception as exc:  # noqa: BLE001 - informational only
+        threads = f"unknown ({exc})"
+    try:
+        load = list(os.getloadavg())
+    except OSError:  # pragma: no cover - not on Windows
+        load = None
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "casadi": casadi_version,
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "loadavg": load,
+        "blas": blas,
+        "toolkit_threads": threads,
+        "thread_env": {k: os.environ[k] for k in THREAD_VARS if k in os.environ},
+    }
+
+
+def format_environment(env):
+    """str: :func:`environment` as a few readable lines."""
+    load = env["loadavg"]
+    lines = [f"python {env['python']}, numpy {env['numpy']}, casadi {env['casadi']}; "
+             f"{env['platform']}",
+             f"CPUs {env['cpu_count']}; load average "
+             + ("n/a" if load is None else " / ".join(f"{x:.2f}" for x in load))
+             + " (1/5/15 min); toolkit thread pool "
+             f"{env['toolkit_threads']}"
+             + (f"; {env['thread_env']}" if env["thread_env"] else "")]
+    if isinstance(env["blas"], str):
+        lines.append(f"thread pools: {env['blas']}")
+    else:
+        for d in env["blas"]:
+            lines.append(f"thread pool: {d['internal_api']} {d['version']} ({d['user_api']}, "
+                         f"{d['prefix']}, {d.get('threading_layer')}): {d['num_threads']} threads")
+    return "\n".join(lines)
+
+
+def print_environment(env=None):
+    """Print :func:`environment` (or ``env``); return it."""
+    env = environment() if env is None else env
+    print(format_environment(env))
+    return env
+
+
+def add_common_args(parser, *, repeats=5):
+    """Add ``--repeats``, ``--warmup``, ``--quick`` and ``--json`` to a benchmark's parser."""
+    parser.add_argument("--repeats", "--repeat", type=int, default=repeats,
+                        help=f"timed rounds of each, interleaved (default {repeats})")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed rounds before (default 1)")
+    parser.add_argument("--quick", action="store_true",
+                        help="fewer repeats, smaller sizes: checks that the script runs")
+    parser.add_argument("--json", action="store_true", help="print the results as JSON")
+    return parser
+
+
+def check_args(parser, args):
+    """Reject non-positive ``--repeats`` / negative ``--warmup`` with a usage error."""
+    if args.repeats < 1 or args.warmup < 0:
+        parser.error(f"--repeats must be >= 1 and --warmup >= 0, got {args.repeats} and "
+                     f"{args.warmup}")
+
+
+def main_for(description, build_parser, run, argv=None):
+    """Parse arguments, run a benchmark, print its results (text, or JSON with ``--json``).
+
+    Parameters
+    ----------
+    description : str
+        The parser's description.
+    build_parser : callable
+        Adds the script's own arguments to an :class:`argparse.ArgumentParser`.
+    run : callable
+        ``run(args, log) -> (list of Result, ok)``; ``log`` prints (silenced by ``--json``).
+    argv : list of str, optional
+        Arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 when every agreement check passed, else 1 (targets are informational).
+    """
+    parser = argparse.ArgumentParser(description=description)
+    add_common_args(parser)
+    build_parser(parser)
+    args = parser.parse_args(argv)
+    check_args(parser, args)
+    log = (lambda *a, **k: None) if args.json else print
+    results, ok = run(args, log)
+    env = environment()
+    if args.json:
+        print(json.dumps({"environment": env, "results": [r.to_dict() for r in results],
+                          "agreement": bool(ok)}, indent=1))
+    else:
+        print(format_environment(env))
+        for r in results:
+            print(r.line())
+        print("agreement checks:", "PASS" if ok else "FAIL")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":  # a self-check on two trivial functions
+    import numpy as np
+
+    a = np.random.default_rng(0).normal(size=200_000)
+    res = compare("np.sort vs sorted (200k floats)", lambda: np.sort(a), lambda: sorted(a),
+                  target=10)
+    print_environment()
+    print(res.line())
