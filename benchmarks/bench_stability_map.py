@@ -1,77 +1,127 @@
-"""Benchmark: fast stability map vs the reference implementation, same grid, same run.
+"""Benchmark: the gain stability map (spectral abscissa over k_target x k_attacker) vs a reference.
 
-Default: a 1000 x 1000 grid of k_target x k_attacker in [0.1, 10] at v = 30 m/s, r_d = 50 m,
-omega = 3 deg/s (sine lateral law, downstream velocity law). Checks that both give the same
-NaN mask and spectral abscissae within 1e-9 relative to the eigenvalue scale v / r_d, and prints
-points per second of each and the speed-up.
+Default: a 1000 x 1000 grid (10^6 points) of k_target x k_attacker in [0.1, 10] at v = 30 m/s,
+r_d = 50 m (sine lateral law, downstream velocity law), at omega = 0 and at omega = 3 deg/s.
+The toolkit (``stability_map``) and the reference are timed interleaved in the same process
+(:mod:`harness`); the NaN masks must agree and the spectral abscissae agree to ``--tol``
+relative to the eigenvalue scale v / r_d (the max difference is printed).
 
-With ``--repeat R`` each implementation is timed R times (alternating) and the best time of
-each is used; the default is one run of each, fast first. The 1-minute load average is printed
-before and after, since other processes on the machine change both times.
+References (the strongest simple thing a user would write):
 
-Usage: python benchmarks/bench_stability_map.py [--n 1000] [--velocity downstream]
-       [--lateral sine] [--kmin 0.1] [--kmax 10] [--omega-deg 3] [--repeat 1]
+- omega = 0: the equilibrium is known, [0, 0, r_d]; the user lambdifies the SymPy Jacobian
+  (``RelativeModel.sympy_jacobian``, ``cse=True``), evaluates it on the whole grid at once and
+  takes one batched ``numpy.linalg.eigvals`` of the (n, m, 3, 3) stack.
+- omega != 0: no closed-form equilibrium; the user finds it on the whole grid at once from all
+  roots of the equilibrium polynomial (batched companion matrices, ``numpy.linalg.eigvals``),
+  picks the nominal root and takes one batched ``eigvals`` of the lambdified Jacobian there:
+  ``stability_map_reference``, which does exactly this.
+
+Targets: toolkit >= 10x the reference at the median; >= 3e7 points/s at omega = 0 and >= 1e7
+points/s at omega != 0.
+
+Usage: python benchmarks/bench_stability_map.py [--n 1000] [--omega-deg 0 3] [--repeats 5]
+       [--lateral sine] [--velocity downstream] [--kmin 0.1] [--kmax 10] [--quick] [--json]
 """
-import argparse
-import os
-import pathlib
+from __future__ import annotations
+
 import sys
-import time
+from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import harness  # noqa: E402
+
+try:  # the module's new name, then its old one
+    from analysis import stability as _sm  # noqa: E402
+except ImportError:  # pragma: no cover - before the rename
+    from analysis import stability_map as _sm  # noqa: E402
 from analysis.relative import RelativeModel  # noqa: E402
-from analysis.stability_map import stability_map, stability_map_reference  # noqa: E402
+
+SPEEDUP_TARGET = 10.0
+FLOOR_ZERO, FLOOR_TURN = 3e7, 1e7
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=1000, help="grid points per axis")
+def add_args(ap):
+    ap.add_argument("--n", type=int, default=None, help="grid points per axis (1000; 60 quick)")
+    ap.add_argument("--omega-deg", type=float, nargs="+", default=[0.0, 3.0],
+                    help="turn rates to measure (deg/s)")
     ap.add_argument("--lateral", default="sine")
     ap.add_argument("--velocity", default="downstream")
     ap.add_argument("--kmin", type=float, default=0.1)
     ap.add_argument("--kmax", type=float, default=10.0)
-    ap.add_argument("--omega-deg", type=float, default=3.0)
     ap.add_argument("--v", type=float, default=30.0)
     ap.add_argument("--r-d", type=float, default=50.0)
-    ap.add_argument("--repeat", type=int, default=1, help="timed runs of each (best is used)")
-    a = ap.parse_args(argv)
-    if a.repeat < 1 or a.n < 1:
-        ap.error(f"--repeat and --n must be >= 1, got {a.repeat} and {a.n}")
-    model = RelativeModel(lateral=a.lateral, velocity=a.velocity)
-    grid = {"k_target": np.linspace(a.kmin, a.kmax, a.n), "k_attacker": np.linspace(a.kmin, a.kmax, a.n)}
-    kw = dict(v=a.v, r_d=a.r_d, omega=np.deg2rad(a.omega_deg))
-    # warm up (SymPy derivation and lambdification happen once per law variant)
-    small = {k: v[:3] for k, v in grid.items()}
-    stability_map(model, small, **kw)
-    stability_map_reference(model, small, **kw)
-    load0 = os.getloadavg()[0]
-    t_fast = t_ref = float("inf")
-    for _ in range(a.repeat):
-        t0 = time.perf_counter()
-        fast = stability_map(model, grid, **kw)
-        t_fast = min(t_fast, time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        ref = stability_map_reference(model, grid, **kw)
-        t_ref = min(t_ref, time.perf_counter() - t0)
-    load1 = os.getloadavg()[0]
-    F, R = fast.values, ref.values
-    same_mask = bool(np.array_equal(np.isnan(F), np.isnan(R)))
-    scale = a.v / a.r_d
-    diff = float(np.nanmax(np.abs(F - R)) / scale) if np.isfinite(F).any() else 0.0
-    npts = F.size
-    print(f"grid {a.n}x{a.n} = {npts} points, {a.lateral}/{a.velocity}, omega = {a.omega_deg} deg/s, "
-          f"best of {a.repeat}; load average {load0:.2f} -> {load1:.2f} on {os.cpu_count()} CPUs")
-    print(f"fast:      {t_fast:8.3f} s  {npts / t_fast:12.0f} points/s  (fallback points: {fast.attrs['fallback_points']})")
-    print(f"reference: {t_ref:8.3f} s  {npts / t_ref:12.0f} points/s")
-    print(f"speed-up (reference time / fast time): {t_ref / t_fast:.2f}x")
-    print(f"NaN masks identical: {same_mask}; NaN points: {int(np.isnan(F).sum())}")
-    print(f"max |fast - reference| / (v / r_d): {diff:.3e}")
-    ok = same_mask and diff <= 1e-9
-    print("CHECK", "PASS" if ok else "FAIL")
-    return 0 if ok else 1
+    ap.add_argument("--tol", type=float, default=1e-9,
+                    help="agreement tolerance, relative to v / r_d (default 1e-9)")
+
+
+def lambdify_at_zero_turn(model):
+    """The omega = 0 reference: lambdified Jacobian at [0, 0, r_d] on the grid, batched eigvals."""
+    import sympy as sp
+
+    x, p, _ = model.sympy_rhs()
+    args = [*x, p["v"], p["r_d"], p["omega"], p["k_target"], p["k_attacker"]]
+    jac = sp.lambdify(args, model.sympy_jacobian().tolist(), "numpy", cse=True)
+
+    def reference(kt, ka, v, r_d):
+        KT, KA = np.meshgrid(kt, ka, indexing="ij")
+        rows = jac(0.0, 0.0, r_d, v, r_d, 0.0, KT, KA)
+        A = np.stack([np.stack([np.broadcast_to(e, KT.shape) for e in r], -1) for r in rows], -2)
+        return np.linalg.eigvals(A).real.max(axis=-1)
+
+    return reference
+
+
+def run(args, log=print):
+    n = harness.pick(args.n, 1000, 60, args)
+    if n < 1:
+        raise ValueError(f"--n must be >= 1, got {n}")
+    model = RelativeModel(lateral=args.lateral, velocity=args.velocity)
+    kt = np.linspace(args.kmin, args.kmax, n)
+    ka = np.linspace(args.kmin, args.kmax, n)
+    grid = {"k_target": kt, "k_attacker": ka}
+    zero_ref = lambdify_at_zero_turn(model)
+    scale = args.v / args.r_d
+    results, ok = [], True
+    for omega_deg in args.omega_deg:
+        omega = float(np.deg2rad(omega_deg))
+        kw = dict(v=args.v, r_d=args.r_d, omega=omega)
+        if omega == 0.0:
+            label = "lambdify+eigvals at [0, 0, r_d]"
+
+            def reference():
+                return zero_ref(kt, ka, args.v, args.r_d)
+        else:
+            label = "stability_map_reference (companion roots + lambdify+eigvals)"
+
+            def reference(kw=kw):
+                return _sm.stability_map_reference(model, grid, **kw).values
+        fast = _sm.stability_map(model, grid, **kw).values
+        ref = reference()
+        same_mask = bool(np.array_equal(np.isnan(fast), np.isnan(ref)))
+        both = np.isfinite(fast) & np.isfinite(ref)
+        diff = float(np.max(np.abs(fast[both] - ref[both])) / scale) if both.any() else 0.0
+        good = same_mask and diff <= args.tol
+        ok &= good
+        note = (f"{n}x{n} = {n * n} points, {args.lateral}/{args.velocity}, omega = {omega_deg:g} "
+                f"deg/s; reference: {label}; NaN masks agree: {same_mask} "
+                f"({int(np.isnan(fast).sum())} NaN); max |toolkit - reference| / (v/r_d) = "
+                f"{diff:.2e} ({'<=' if diff <= args.tol else '>'} {args.tol:g})")
+        res = harness.compare(
+            f"gain map {n}x{n}, omega={omega_deg:g} deg/s: reference / toolkit",
+            lambda kw=kw: _sm.stability_map(model, grid, **kw), reference,
+            target=SPEEDUP_TARGET, repeats=args.repeats, warmup=args.warmup, note=note)
+        floor = FLOOR_ZERO if omega == 0.0 else FLOOR_TURN
+        tp = harness.throughput(f"gain map {n}x{n}, omega={omega_deg:g} deg/s: toolkit points/s",
+                                res, "toolkit", n * n, target=floor, unit="points/s")
+        results += [res, tp]
+    return results, ok
+
+
+def main(argv=None):
+    return harness.main_for(__doc__.splitlines()[0], add_args, run, argv)
 
 
 if __name__ == "__main__":

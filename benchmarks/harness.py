@@ -83,7 +83,7 @@ class Result:
         lo, hi = self.spread
         verdict = "met" if self.passed else "NOT met"
         out = (f"{self.name}: {_fmt_v(self.value, self.unit)} (median of {self.repeats}; "
-               f"range {_fmt_v(lo, self.unit)} - {_fmt_v(hi, self.unit)}); target "
+               f"range {_fmt_v(lo, self.unit).split()[0]} - {_fmt_v(hi, self.unit)}); target "
                f"{self.sense} {_fmt_v(self.target, self.unit)}: {verdict}")
         if times:
             out += f"\n    {times}"
@@ -262,10 +262,7 @@ def environment():
         threads = toolkit_threads()
     except Exception as exc:  # noqa: BLE001 - informational only
         threads = f"unknown ({exc})"
-    try:
-        load = list(os.getloadavg())
-    except OSError:  # pragma: no cover - not on Windows
-        load = None
+    load = _loadavg()
     return {
         "python": platform.python_version(),
         "numpy": np.__version__,
@@ -279,13 +276,24 @@ def environment():
     }
 
 
+def _loadavg():
+    try:
+        return list(os.getloadavg())
+    except OSError:  # pragma: no cover - not on Windows
+        return None
+
+
+def _fmt_load(load):
+    return "n/a" if load is None else " / ".join(f"{x:.2f}" for x in load)
+
+
 def format_environment(env):
     """str: :func:`environment` as a few readable lines."""
     load = env["loadavg"]
     lines = [f"python {env['python']}, numpy {env['numpy']}, casadi {env['casadi']}; "
              f"{env['platform']}",
              f"CPUs {env['cpu_count']}; load average "
-             + ("n/a" if load is None else " / ".join(f"{x:.2f}" for x in load))
+             + _fmt_load(load)
              + " (1/5/15 min); toolkit thread pool "
              f"{env['toolkit_threads']}"
              + (f"; {env['thread_env']}" if env["thread_env"] else "")]
@@ -305,10 +313,10 @@ def print_environment(env=None):
     return env
 
 
-def add_common_args(parser, *, repeats=5):
+def add_common_args(parser):
     """Add ``--repeats``, ``--warmup``, ``--quick`` and ``--json`` to a benchmark's parser."""
-    parser.add_argument("--repeats", "--repeat", type=int, default=repeats,
-                        help=f"timed rounds of each, interleaved (default {repeats})")
+    parser.add_argument("--repeats", "--repeat", type=int, default=None,
+                        help="timed rounds of each, interleaved (default 5; 3 with --quick)")
     parser.add_argument("--warmup", type=int, default=1, help="untimed rounds before (default 1)")
     parser.add_argument("--quick", action="store_true",
                         help="fewer repeats, smaller sizes: checks that the script runs")
@@ -316,21 +324,52 @@ def add_common_args(parser, *, repeats=5):
     return parser
 
 
-def check_args(parser, args):
-    """Reject non-positive ``--repeats`` / negative ``--warmup`` with a usage error."""
+def make_parser(description, add_args):
+    """An :class:`argparse.ArgumentParser` with the common and the script's own arguments.
+
+    Parameters
+    ----------
+    description : str
+        The parser's description.
+    add_args : callable
+        Adds the script's own arguments to the parser.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
+    parser = argparse.ArgumentParser(description=description)
+    add_common_args(parser)
+    add_args(parser)
+    return parser
+
+
+def parse(parser, argv=None):
+    """Parse ``argv``; resolve ``--repeats`` (5, or 3 with ``--quick``); reject bad counts."""
+    args = parser.parse_args(argv)
+    if args.repeats is None:
+        args.repeats = 3 if args.quick else 5
     if args.repeats < 1 or args.warmup < 0:
         parser.error(f"--repeats must be >= 1 and --warmup >= 0, got {args.repeats} and "
                      f"{args.warmup}")
+    return args
 
 
-def main_for(description, build_parser, run, argv=None):
+def pick(value, full, quick, args):
+    """``value`` if given on the command line, else the full-size or the ``--quick`` default."""
+    if value is not None:
+        return value
+    return quick if args.quick else full
+
+
+def main_for(description, add_args, run, argv=None):
     """Parse arguments, run a benchmark, print its results (text, or JSON with ``--json``).
 
     Parameters
     ----------
     description : str
         The parser's description.
-    build_parser : callable
+    add_args : callable
         Adds the script's own arguments to an :class:`argparse.ArgumentParser`.
     run : callable
         ``run(args, log) -> (list of Result, ok)``; ``log`` prints (silenced by ``--json``).
@@ -342,22 +381,20 @@ def main_for(description, build_parser, run, argv=None):
     int
         0 when every agreement check passed, else 1 (targets are informational).
     """
-    parser = argparse.ArgumentParser(description=description)
-    add_common_args(parser)
-    build_parser(parser)
-    args = parser.parse_args(argv)
-    check_args(parser, args)
+    args = parse(make_parser(description, add_args), argv)
     log = (lambda *a, **k: None) if args.json else print
-    results, ok = run(args, log)
     env = environment()
+    log(format_environment(env))
+    results, ok = run(args, log)
+    env["loadavg_after"] = _loadavg()
     if args.json:
         print(json.dumps({"environment": env, "results": [r.to_dict() for r in results],
                           "agreement": bool(ok)}, indent=1))
     else:
-        print(format_environment(env))
         for r in results:
             print(r.line())
-        print("agreement checks:", "PASS" if ok else "FAIL")
+        print(f"load average after: {_fmt_load(env['loadavg_after'])}; agreement checks: "
+              f"{'PASS' if ok else 'FAIL'}")
     return 0 if ok else 1
 
 
