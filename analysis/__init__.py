@@ -11,6 +11,7 @@ __all__ = [
     "stability_map",
     "stability_map_reference",
     "equilibrium_map",
+    "spectral_abscissa",
     "check_paper_equations",
     "find_phase_portrait",
 ]
@@ -18,9 +19,10 @@ __all__ = [
 _LAZY = {
     "RelativeModel": "analysis.relative",
     "Equilibrium": "analysis.relative",
-    "stability_map": "analysis.stability_map",
-    "stability_map_reference": "analysis.stability_map",
-    "equilibrium_map": "analysis.stability_map",
+    "stability_map": "analysis.stability",
+    "stability_map_reference": "analysis.stability",
+    "equilibrium_map": "analysis.stability",
+    "spectral_abscissa": "analysis.stability",
     "check_paper_equations": "analysis.paper",
     "find_phase_portrait": "analysis.portrait",
 }

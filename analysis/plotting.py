@@ -1,7 +1,7 @@
 """Plots of the analysis data objects: phase portraits, stability maps, eigenvalues.
 
 Plotting only draws data computed beforehand (:mod:`analysis.portrait`,
-:mod:`analysis.stability_map`, :mod:`analysis.relative`). Every ``plot_*`` takes the data
+:mod:`analysis.stability`, :mod:`analysis.relative`). Every ``plot_*`` takes the data
 first, an optional ``ax`` keyword, and returns a handle (a small dataclass of the artists).
 Radians inside, degrees at the edge: angles are converted to degrees for the axes only.
 matplotlib is imported here and nowhere else in :mod:`analysis`; no ``plt.show()``, no rcParams
@@ -355,7 +355,7 @@ def plot_stability_map(da, *, ax=None, cmap: str = "RdBu_r", title: str | None =
     Parameters
     ----------
     da : xarray.DataArray, shape (n0, n1)
-        From :func:`analysis.stability_map.stability_map`: the spectral abscissa (1/s) of
+        From :func:`analysis.stability.stability_map`: the spectral abscissa (1/s) of
         the nominal equilibrium on a grid of two parameters, NaN where no equilibrium exists.
         ``da.dims[0]`` goes on the horizontal axis, ``da.dims[1]`` on the vertical one
         (angular rates in rad/s inside, drawn in deg/s).

@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from analysis.relative import RelativeModel  # noqa: E402
-from analysis.stability_map import stability_map, stability_map_reference  # noqa: E402
+from analysis.stability import stability_map, stability_map_reference  # noqa: E402
 
 
 def main(argv=None):

@@ -38,7 +38,7 @@ def section(out_dir: Path, *, quick: bool) -> list:
 
     Uses :func:`analysis.paper.check_paper_equations` (Eq. 17-19 as printed vs derived),
     :func:`analysis.portrait.find_phase_portrait` (Fig. 11) and
-    :func:`analysis.stability_map.stability_map` (gain map, ``K_T`` -6..10 x ``K_A`` -3..10).
+    :func:`analysis.stability.stability_map` (gain map, ``K_T`` -6..10 x ``K_A`` -3..10).
 
     Parameters
     ----------
@@ -63,7 +63,7 @@ def section(out_dir: Path, *, quick: bool) -> list:
     from analysis.plotting import plot_eigenvalues, plot_phase_portrait, plot_stability_map
     from analysis.portrait import find_phase_portrait
     from analysis.relative import RelativeModel
-    from analysis.stability_map import stability_map
+    from analysis.stability import stability_map
 
     claims = []
     model = RelativeModel(k_target=2.0, k_attacker=4.0, lateral="sine", velocity="downstream")

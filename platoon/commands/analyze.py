@@ -239,7 +239,7 @@ def run_map(args) -> int:
     import numpy as np
 
     from analysis.plotting import plot_stability_map
-    from analysis.stability_map import stability_map
+    from analysis.stability import stability_map
 
     grid = {}
     for axis in ("x", "y"):

@@ -159,7 +159,7 @@ def test_stability_map_omega_in_degrees_no_boundary_without_sign_change():
 
 
 def test_stability_map_from_real_stability_map():
-    from analysis.stability_map import stability_map
+    from analysis.stability import stability_map
 
     da = stability_map(RelativeModel(), grid={"k_target": np.linspace(0.5, 4, 5),
                                               "k_attacker": np.linspace(0.2, 6, 6)},

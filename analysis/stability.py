@@ -46,7 +46,8 @@ import numpy as np
 
 from analysis.relative import RelativeModel, _derivation
 
-__all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "cubic_roots", "GRID_NAMES"]
+__all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "spectral_abscissa", "cubic_roots",
+           "GRID_NAMES"]
 
 #: Names that may be put on a grid axis.
 GRID_NAMES = ("k_target", "k_attacker", "v", "r_d", "omega")
@@ -791,6 +792,30 @@ def _evaluate_fast(model, grid, fixed, full):
     return names, axes, fixed_values, sa, eig, x, nfall
 
 
+def _evaluate_points(model, params):
+    """Fast path on flat parameter columns (dict of ``(N,)`` arrays): the spectral abscissa."""
+    N = params["v"].size
+    _derivation(model.lateral, model.velocity)
+    tile_fun = _flat_tile
+    if model.lateral == "sine":
+        _char_kernel(model.lateral, model.velocity)
+        tile_fun = _sine_tile
+    sa = np.empty(N)
+    tiles = [slice(i, min(N, i + CHUNK)) for i in range(0, N, CHUNK)]
+
+    def run(sl):
+        P = {k: x[sl] for k, x in params.items()}
+        sa[sl] = tile_fun(model, P, (sl.stop - sl.start,), False)[0]
+
+    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
+    if nthreads > 1:
+        with ThreadPoolExecutor(max_workers=nthreads) as pool:
+            list(pool.map(run, tiles))
+    else:
+        list(map(run, tiles))
+    return sa
+
+
 def _evaluate_block(model, cols, fast):
     """Eigenvalues ``(N, 3)`` and states ``(N, 3)`` on flat columns: the reference path
     (``fast=False``: eigvals of the lambdified Jacobian) or the small-angle fast path
@@ -879,6 +904,73 @@ def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k
     da = _wrap_output(model, names, axes, fv, sa, "fast")
     da.attrs["fallback_points"] = int(nfall)
     return da
+
+
+def spectral_abscissa(model: RelativeModel, *, v, r_d, omega, k_target=None, k_attacker=None) -> np.ndarray:
+    """Spectral abscissa at the nominal equilibrium, pointwise (fast path of the map).
+
+    The parameters are broadcast together (numpy rules) and every resulting point is one
+    sample, e.g. Monte Carlo samples of gains and speeds, not the axes of a grid (see
+    :func:`stability_map` for a grid). Same computation as :func:`stability_map`: the nominal
+    equilibrium (forward branch, separation closest to ``r_d``, cf. Eq. 16) and the largest
+    real part of the roots of ``det(sI - A)`` (Eq. 17-19).
+
+    Parameters
+    ----------
+    model : RelativeModel
+        Law variant; its gains are the defaults for ``k_target`` and ``k_attacker``.
+    v : float or array_like
+        Speed (m/s), > 0.
+    r_d : float or array_like
+        Desired separation (m), > 0.
+    omega : float or array_like
+        Predecessor's turn rate (rad/s).
+    k_target, k_attacker : float or array_like, optional
+        Gains (-); default the model's.
+
+    Returns
+    -------
+    numpy.ndarray, float, the broadcast shape of the parameters (1/s)
+        NaN where no nominal equilibrium exists.
+
+    Raises
+    ------
+    TypeError
+        ``model`` not a :class:`RelativeModel`, or a parameter not numeric.
+    ValueError
+        Parameters that do not broadcast, are not finite, or ``v``/``r_d`` not positive.
+
+    Examples
+    --------
+    >>> m = RelativeModel()
+    >>> sa = spectral_abscissa(m, v=30.0, r_d=50.0, omega=0.0, k_target=[1.0, 2.0])
+    >>> sa.shape, bool((sa < 0).all())
+    ((2,), True)
+    """
+    if not isinstance(model, RelativeModel):
+        raise TypeError(f"model must be an analysis.relative.RelativeModel, got {type(model).__name__}")
+    raw = {"v": v, "r_d": r_d, "omega": omega,
+           "k_target": model.k_target if k_target is None else k_target,
+           "k_attacker": model.k_attacker if k_attacker is None else k_attacker}
+    arrays = {}
+    for n, val in raw.items():
+        try:
+            a = np.asarray(val, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{n} must be a real number or an array of them, got {val!r:.100}") from exc
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{n} must be finite, got {val!r:.100}")
+        if n in ("v", "r_d") and np.any(a <= 0):
+            raise ValueError(f"{n} must be > 0, got min {a.min()}")
+        arrays[n] = a
+    try:
+        b = np.broadcast_arrays(*arrays.values())
+    except ValueError as exc:
+        shapes = {n: a.shape for n, a in arrays.items()}
+        raise ValueError(f"v, r_d, omega, k_target, k_attacker must broadcast together, got shapes {shapes}") from exc
+    shape = b[0].shape
+    cols = {n: np.ascontiguousarray(x.reshape(-1)) for n, x in zip(arrays, b)}
+    return _evaluate_points(model, cols).reshape(shape)
 
 
 def stability_map_reference(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):

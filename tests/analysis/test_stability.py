@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-import analysis.stability_map as sm
+import analysis.stability as sm
 from analysis.relative import RelativeModel
-from analysis.stability_map import cubic_roots, equilibrium_map, stability_map, stability_map_reference
+from analysis.stability import cubic_roots, equilibrium_map, stability_map, stability_map_reference
 
 VARIANTS = [(lat, vel) for lat in ("sine", "small_angle") for vel in ("downstream", "upstream")]
 SCALE = 30.0 / 50.0  # eigenvalue scale v / r_d (1/s)
@@ -236,3 +236,47 @@ def test_bad_grid():
         stability_map(m, {"k_target": [1.0], "k_attacker": [1.0]}, v=30.0, r_d=-1.0, omega=0.0)
     with pytest.raises(ValueError, match="accepted names"):
         stability_map_reference(m, {"k_target": [1.0], "gain": [1.0]}, v=30.0, r_d=50.0, omega=0.0)
+
+
+def test_package_attribute_is_the_function_on_every_call():
+    import subprocess
+    import sys
+
+    code = ("import analysis, numpy as np\n"
+            "g = {'k_target': [1.0, 2.0], 'k_attacker': [3.0, 4.0]}\n"
+            "a = analysis.stability_map(analysis.RelativeModel(), g, v=30.0, r_d=50.0, omega=0.0)\n"
+            "b = analysis.stability_map(analysis.RelativeModel(), g, v=30.0, r_d=50.0, omega=0.0)\n"
+            "from analysis import stability_map, spectral_abscissa\n"
+            "assert callable(stability_map) and callable(spectral_abscissa)\n"
+            "assert stability_map is analysis.stability.stability_map\n"
+            "print(float(abs(a - b).max()))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert float(out.stdout) == 0.0
+
+
+@pytest.mark.parametrize("lateral,velocity", VARIANTS)
+def test_spectral_abscissa_pointwise_matches_equilibrium(rng, lateral, velocity):
+    n = 12
+    kt = rng.uniform(0.5, 5.0, n)
+    ka = kt + rng.uniform(0.5, 4.0, n)
+    v = rng.uniform(5.0, 60.0, n)
+    r_d = rng.uniform(10.0, 150.0, n)
+    omega = rng.uniform(-0.3, 0.3, n) * v / r_d  # |w| = |omega r_d / v| <= 0.3
+    m = RelativeModel(lateral=lateral, velocity=velocity)
+    got = sm.spectral_abscissa(m, v=v, r_d=r_d, omega=omega, k_target=kt, k_attacker=ka)
+    assert got.shape == (n,)
+    want = [np.max(RelativeModel(kt[i], ka[i], lateral, velocity).equilibrium(
+        v=v[i], r_d=r_d[i], omega=omega[i]).eigenvalues.real) for i in range(n)]
+    assert_allclose(got, want, rtol=1e-9, atol=1e-10 * np.max(v / r_d))
+
+
+def test_spectral_abscissa_broadcasts_and_uses_model_gains():
+    m = RelativeModel()
+    om = np.deg2rad(np.array([0.0, 3.0, 10.0]))
+    got = sm.spectral_abscissa(m, v=np.array([[20.0], [30.0]]), r_d=50.0, omega=om)
+    assert got.shape == (2, 3)
+    ref = stability_map_reference(m, {"v": [20.0, 30.0], "omega": om}, r_d=50.0)
+    _same_map(got, ref.values)
+    assert np.ndim(sm.spectral_abscissa(m, v=30.0, r_d=50.0, omega=0.0)) == 0
+    with pytest.raises(ValueError, match="broadcast"):
+        sm.spectral_abscissa(m, v=[1.0, 2.0], r_d=[1.0, 2.0, 3.0], omega=0.0)
