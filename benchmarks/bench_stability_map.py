@@ -33,10 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import harness  # noqa: E402
 
-try:  # the module's new name, then its old one
-    from analysis import stability as _sm  # noqa: E402
-except ImportError:  # pragma: no cover - before the rename
-    from analysis import stability_map as _sm  # noqa: E402
+from analysis import stability as _sm  # noqa: E402
 from analysis.relative import RelativeModel  # noqa: E402
 
 SPEEDUP_TARGET = 10.0

@@ -227,10 +227,7 @@ def throughput(name, result, label, amount, *, target, unit):
 
 def toolkit_threads():
     """int: worker threads of the toolkit's own pool (the stability map's fast path)."""
-    try:
-        from analysis import stability as sm
-    except ImportError:
-        from analysis import stability_map as sm
+    from analysis import stability as sm
     threads = getattr(sm, "THREADS", None)
     return int(threads) if threads else (os.cpu_count() or 1)
 
