@@ -1,40 +1,52 @@
-"""Benchmark of one EKF step: the toolkit's estimator vs filterpy vs a dense numpy EKF.
+"""Benchmark of one EKF step: the toolkit's estimator vs filterpy (and a dense numpy EKF).
 
 One step = prediction over 1 s with 10 Euler substeps (Eq. 2), then one update with every
 measurement (leader GPS, an altimeter per agent, radar ``predecessor_successor`` within 55 m;
-Eq. 3, 5-7), for a platoon line of 9 and of 108 agents (one estimator, ``B = 1``). The three
-filters start from the same state, are fed the same measurements, and must agree to 1e-9
-(relative to the largest entry) on ``x`` and ``P`` before any time is printed.
+Eq. 3, 5-7), for a platoon line of 9 and of 108 agents (one estimator, ``B = 1``). Construction
+of the filters is not timed (an untimed setup builds a fresh filter before each timed step);
+the filters are timed interleaved in the same process (:mod:`harness`).
 
-filterpy is used as intended: ``ExtendedKalmanFilter`` with ``predict_x`` overridden for the
-nonlinear state prediction (its documented extension point), ``F`` and ``Q`` set per substep,
-``predict()``, then ``update(z, HJacobian, Hx, R, residual=...)`` with a residual that wraps
-the angle rows. filterpy's ``predict`` computes ``F P F^T + Q``; Eq. 2b's Euler step
-``P + h (A P + P A^T + Q)`` is obtained exactly with ``F = I + h A`` and
-``Q_filterpy = h Q - h^2 A P A^T``.
+Reference: filterpy's ``ExtendedKalmanFilter`` used as its documentation intends, which is
+what a user of filterpy would write: ``predict_x`` overridden for the nonlinear state
+prediction, ``F = I + h A`` and ``Q = h G q G^T`` built per substep as vectorized
+block-diagonal scatters (no per-agent loop), ``predict()``, then ``update(z, HJacobian, Hx, R,
+residual=...)`` with a residual that wraps the angle rows. Its covariance prediction
+``F P F^T + Q`` differs from Eq. 2b's Euler step ``P + h (A P + P A^T + Q)`` by the
+``h^2 A P A^T`` term, so the agreement check (1e-9 relative to the largest entry, on ``x`` and
+``P``, before any time is printed) runs filterpy with ``Q = h Q - h^2 A P A^T`` (exact), the
+toolkit and a dense numpy EKF; the timed filterpy step is the plain one (one dense product
+fewer per substep: the stronger reference).
+
+Toolkit: ``CentralizedEKF`` with its defaults. When the filter accepts ``kind=`` and
+``prediction=`` (the consistent-estimation change), its defaults are the consistent estimator
+and the step of the original filter is ``kind="ekf", prediction="euler"``: the script then also
+prints the ratio default / original (target <= 1.5x) and checks agreement on the original.
+
+Targets: filterpy / toolkit >= 10x at 108 agents (median); default / original <= 1.5x.
 
 Run::
 
-    python benchmarks/bench_ekf.py [--repeat 5] [--sizes 9 108] [--fleet]
+    python benchmarks/bench_ekf.py [--repeats 5] [--sizes 9 108] [--fleet] [--quick] [--json]
 
-``--fleet`` also times the toolkit on 12 platoons of 9 (``B = 12``) against 12 sequential
-single-platoon filterpy filters.
+``--fleet`` also times the toolkit on 12 platoons of 9 (``B = 12``, one batched filter) against
+12 single-platoon toolkit filters stepped one after the other.
 """
 from __future__ import annotations
 
-import argparse
+import inspect
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import harness  # noqa: E402
 
 from platoon.ekf import CentralizedEKF, DenseEKF  # noqa: E402
 from platoon.loader import load_functions  # noqa: E402
 from platoon.sensors import (  # noqa: E402
-    SensorNoise, find_radar_pairs, simulate_measurements, wrap_angle,
+    Measurements, SensorNoise, find_radar_pairs, simulate_measurements, wrap_angle,
 )
 
 Q_V, Q_OMEGA = 0.25, 0.0065**2
@@ -126,148 +138,158 @@ def make_filterpy(x0, P0, meas, noise, fns):
     return kf, (z[:, None], HJacobian, Hx, R, residual)
 
 
-def filterpy_step(kf, u, upd, fns, q):
+def filterpy_step(kf, u, upd, fns, q, exact=False):
+    """One step of the filterpy filter: 10 Euler substeps of prediction, one update.
+
+    ``exact``: ``Q = h Q - h^2 A P A^T`` so that ``F P F^T + Q`` is Eq. 2b's Euler step exactly
+    (for the agreement check); otherwise the usual ``Q = h G q G^T``.
+    """
     n = u.shape[0]
     N = 4 * n
     h = DT / SUBSTEPS
     kf._u, kf._h = u, h
     e1 = np.tile([1.0, 0.0], (n, 1))
     e2 = np.tile([0.0, 1.0], (n, 1))
+    k = np.arange(n)
+    eye = np.eye(N)
     for _ in range(SUBSTEPS):
         X = kf.x.reshape(n, 4)
         (A,) = fns.motion_jacobian(X, u)
         (g1,) = fns.motion(X, e1)
         (g2,) = fns.motion(X, e2)
+        G = np.stack([g1, g2], axis=-1)  # (n, 4, 2)
         Ad = np.zeros((N, N))
         Qd = np.zeros((N, N))
-        for k in range(n):
-            s = slice(4 * k, 4 * k + 4)
-            Ad[s, s] = A[k]
-            G = np.column_stack([g1[k], g2[k]])
-            Qd[s, s] = G @ np.diag(q) @ G.T
-        kf.F = np.eye(N) + h * Ad
-        kf.Q = h * Qd - h * h * (Ad @ kf.P @ Ad.T)
+        Ad.reshape(n, 4, n, 4)[k, :, k, :] = A  # block-diagonal scatter
+        Qd.reshape(n, 4, n, 4)[k, :, k, :] = (G * q) @ G.transpose(0, 2, 1)
+        kf.F = eye + h * Ad
+        kf.Q = h * Qd - h * h * (Ad @ kf.P @ Ad.T) if exact else h * Qd
         kf.predict()
     z, HJ, Hx, R, res = upd
     kf.update(z, HJ, Hx, R=R, residual=res)
     kf.P = 0.5 * (kf.P + kf.P.T)
 
 
-def best_time(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+def has_consistency_keywords():
+    """bool: whether ``CentralizedEKF`` and ``DenseEKF`` take ``kind=`` and ``prediction=``."""
+    return all({"kind", "prediction"} <= set(inspect.signature(cls).parameters)
+               for cls in (CentralizedEKF, DenseEKF))
 
 
-def bench(n, repeat, fns):
+def add_args(ap):
+    ap.add_argument("--sizes", type=int, nargs="+", default=None,
+                    help="agents per platoon line (9 108; 9 36 with --quick)")
+    ap.add_argument("--fleet", action="store_true", help="also B = 12 platoons of 9")
+
+
+def _step(f, u, meas):
+    f.predict(u, DT, SUBSTEPS)
+    return f.update(meas)
+
+
+def bench(n, args, fns, log):
     x0, P0, u, meas = scenario(1, n)
     noise = SensorNoise()
+    q = np.array([Q_V, Q_OMEGA])
     kw = dict(q_v=Q_V, q_omega=Q_OMEGA, noise=noise, functions=fns)
+    consistent = has_consistency_keywords()
+    original = dict(kind="ekf", prediction="euler") if consistent else {}
 
-    def run_toolkit():
-        f = CentralizedEKF(x0, P0, **kw)
-        f.predict(u, DT, SUBSTEPS)
-        info = f.update(meas)
-        return f, info
+    def fresh_filterpy():
+        return make_filterpy(x0, DenseEKF(x0, P0, **kw, **original).P[0], meas, noise, fns)
 
-    def run_dense():
-        f = DenseEKF(x0, P0, **kw)
-        f.predict(u, DT, SUBSTEPS)
-        f.update(meas)
-        return f
-
-    def run_filterpy():
-        kf, upd = make_filterpy(x0, DenseEKF(x0, P0, **kw).P[0], meas, noise, fns)
-        filterpy_step(kf, u[0], upd, fns, np.array([Q_V, Q_OMEGA]))
-        return kf
-
-    tk, info = run_toolkit()
-    de = run_dense()
-    fp = run_filterpy()
-    scale_x = np.abs(de.x).max()
-    scale_P = np.abs(de.P).max()
-    dx = max(np.abs(tk.x - de.x).max(), np.abs(fp.x.reshape(1, n, 4) - de.x).max()) / scale_x
-    dP = max(np.abs(tk.P - de.P).max(), np.abs(fp.P[None] - de.P).max()) / scale_P
-    ok = dx < 1e-9 and dP < 1e-9
+    # Agreement (before any timing): the original toolkit step, the dense EKF, exact filterpy.
+    tk = CentralizedEKF(x0, P0, **kw, **original)
+    info = _step(tk, u, meas)
+    de = DenseEKF(x0, P0, **kw, **original)
+    _step(de, u, meas)
+    kf, upd = fresh_filterpy()
+    filterpy_step(kf, u[0], upd, fns, q, exact=True)
+    kf_plain, upd_plain = fresh_filterpy()
+    filterpy_step(kf_plain, u[0], upd_plain, fns, q)
+    sx, sP = np.abs(de.x).max(), np.abs(de.P).max()
+    dx = max(np.abs(tk.x - de.x).max(), np.abs(kf.x.reshape(1, n, 4) - de.x).max()) / sx
+    dP = max(np.abs(tk.P - de.P).max(), np.abs(kf.P[None] - de.P).max()) / sP
+    dP_plain = np.abs(kf_plain.P[None] - de.P).max() / sP
+    ok = bool(dx < 1e-9 and dP < 1e-9)
     rows = int(info.dof[0])
-    # Time only the step (construction excluded): rebuild outside the timed region.
-    t_tk = _time_step(lambda: CentralizedEKF(x0, P0, **kw), u, meas, repeat)
-    t_de = _time_step(lambda: DenseEKF(x0, P0, **kw), u, meas, repeat)
+    desc = (f"{n} agents ({4 * n} states, {rows} rows, {info.form} form); toolkit, dense, exact "
+            f"filterpy agree: max rel. diff x {dx:.1e}, P {dP:.1e} "
+            f"{'(<= 1e-9)' if ok else '(DISAGREE)'}; timed filterpy (plain Q) P differs by "
+            f"{dP_plain:.1e} (the h^2 A P A^T term)")
+    log(desc)
+    target = 10.0 if n >= 108 else None
+    results = [harness.compare(
+        f"EKF step, {n} agents: filterpy / toolkit", _step_timed(u, meas),
+        lambda a: filterpy_step(a[0], u[0], a[1], fns, q),
+        setup_toolkit=lambda: CentralizedEKF(x0, P0, **kw), setup_reference=fresh_filterpy,
+        labels=("toolkit", "filterpy"), target=target, repeats=args.repeats,
+        warmup=args.warmup, note=desc)]
+    results.append(harness.compare(
+        f"EKF step, {n} agents: dense numpy EKF / toolkit", _step_timed(u, meas),
+        _step_timed(u, meas), setup_toolkit=lambda: CentralizedEKF(x0, P0, **kw),
+        setup_reference=lambda: DenseEKF(x0, P0, **kw), labels=("toolkit", "dense"),
+        target=None, repeats=args.repeats, warmup=args.warmup))
+    if consistent:
+        results.append(harness.compare(
+            f"EKF step, {n} agents: default (consistent) / original (kind=ekf, euler)",
+            _step_timed(u, meas), _step_timed(u, meas),
+            setup_toolkit=lambda: CentralizedEKF(x0, P0, **kw),
+            setup_reference=lambda: CentralizedEKF(x0, P0, **kw, **original),
+            labels=("default", "original"), ratio="toolkit/reference", sense="<=",
+            target=1.5, repeats=args.repeats, warmup=args.warmup))
+    elif n >= 108:
+        log("  CentralizedEKF has no kind=/prediction= keywords yet: the default / original "
+            "ratio is not measured")
+    return results, ok
 
-    def fp_once():
-        kf, upd = make_filterpy(x0, DenseEKF(x0, P0, **kw).P[0], meas, noise, fns)
-        t0 = time.perf_counter()
-        filterpy_step(kf, u[0], upd, fns, np.array([Q_V, Q_OMEGA]))
-        return time.perf_counter() - t0
 
-    t_fp = min(fp_once() for _ in range(repeat))
-    print(f"n={n:4d} agents ({4 * n} states, {rows} rows, {info.form} form): "
-          f"toolkit {t_tk * 1e3:8.2f} ms | filterpy {t_fp * 1e3:8.2f} ms | dense numpy "
-          f"{t_de * 1e3:8.2f} ms | filterpy/toolkit {t_fp / t_tk:6.1f}x | dense/toolkit "
-          f"{t_de / t_tk:6.1f}x | max rel. diff x {dx:.1e}, P {dP:.1e} "
-          f"{'(agree to 1e-9)' if ok else '(DISAGREE)'}")
-    return ok, t_fp / t_tk
+def _step_timed(u, meas):
+    return lambda f: _step(f, u, meas)
 
 
-def _time_step(make, u, meas, repeat):
-    best = np.inf
-    for _ in range(repeat):
-        f = make()
-        t0 = time.perf_counter()
-        f.predict(u, DT, SUBSTEPS)
-        f.update(meas)
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
-def bench_fleet(B, n, repeat, fns):
+def bench_fleet(B, n, args, fns):
     x0, P0, u, meas = scenario(B, n, seed=1)
     kw = dict(q_v=Q_V, q_omega=Q_OMEGA, functions=fns)
-    t_tk = _time_step(lambda: CentralizedEKF(x0, P0, **kw), u, meas, repeat)
-    t_seq = np.inf
-    for _ in range(repeat):
-        fs = []
-        for b in range(B):
-            sel = lambda arr, name: arr[getattr(meas, name + "_b") == b]  # noqa: E731
-            from platoon.sensors import Measurements
+    parts = []
+    for b in range(B):
+        keep = {k: getattr(meas, k + "_b") == b for k in ("gps", "alt", "radar")}
+        parts.append(Measurements(
+            gps_b=np.zeros(keep["gps"].sum(), int), gps_agent=meas.gps_agent[keep["gps"]],
+            gps_y=meas.gps_y[keep["gps"]],
+            alt_b=np.zeros(keep["alt"].sum(), int), alt_agent=meas.alt_agent[keep["alt"]],
+            alt_y=meas.alt_y[keep["alt"]],
+            radar_b=np.zeros(keep["radar"].sum(), int), radar_i=meas.radar_i[keep["radar"]],
+            radar_j=meas.radar_j[keep["radar"]], radar_y=meas.radar_y[keep["radar"]]))
 
-            mb = Measurements(
-                gps_b=np.zeros(sel(meas.gps_b, "gps").size, int), gps_agent=sel(meas.gps_agent, "gps"),
-                gps_y=sel(meas.gps_y, "gps"),
-                alt_b=np.zeros(sel(meas.alt_b, "alt").size, int), alt_agent=sel(meas.alt_agent, "alt"),
-                alt_y=sel(meas.alt_y, "alt"),
-                radar_b=np.zeros(sel(meas.radar_b, "radar").size, int), radar_i=sel(meas.radar_i, "radar"),
-                radar_j=sel(meas.radar_j, "radar"), radar_y=sel(meas.radar_y, "radar"))
-            fs.append((CentralizedEKF(x0[b:b + 1], P0[b:b + 1], **kw), mb))
-        t0 = time.perf_counter()
-        for f, mb in fs:
-            f.predict(u[:1], DT, SUBSTEPS)
-            f.update(mb)
-        t_seq = min(t_seq, time.perf_counter() - t0)
-    print(f"fleet B={B} platoons of {n}: batched toolkit {t_tk * 1e3:.2f} ms | {B} sequential "
-          f"toolkit filters {t_seq * 1e3:.2f} ms | sequential/batched {t_seq / t_tk:.1f}x")
+    def sequential(fs):
+        for f, mb in zip(fs, parts):
+            _step(f, u[:1], mb)
+
+    return harness.compare(
+        f"EKF fleet step, B={B} platoons of {n}: {B} sequential filters / one batched",
+        _step_timed(u, meas), sequential, setup_toolkit=lambda: CentralizedEKF(x0, P0, **kw),
+        setup_reference=lambda: [CentralizedEKF(x0[b:b + 1], P0[b:b + 1], **kw) for b in range(B)],
+        labels=("batched", "sequential"), target=None, repeats=args.repeats, warmup=args.warmup)
+
+
+def run(args, log=print):
+    sizes = harness.pick(args.sizes, [9, 108], [9, 36], args)
+    if min(sizes) < 2:
+        raise ValueError(f"--sizes must be >= 2 agents, got {sizes}")
+    fns = load_functions()
+    results, ok = [], True
+    for n in sizes:
+        res, good = bench(n, args, fns, log)
+        results += res
+        ok &= good
+    if args.fleet:
+        results.append(bench_fleet(12, 9, args, fns))
+    return results, ok
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[9, 108])
-    ap.add_argument("--fleet", action="store_true")
-    args = ap.parse_args(argv)
-    fns = load_functions()
-    all_ok = True
-    for n in args.sizes:
-        ok, ratio = bench(n, args.repeat, fns)
-        all_ok &= ok
-        if n >= 108:
-            print(f"  target at {n} agents: toolkit >= 10x filterpy: "
-                  f"{'met' if ratio >= 10 else 'NOT met'} ({ratio:.1f}x)")
-    if args.fleet:
-        bench_fleet(12, 9, args.repeat, fns)
-    return 0 if all_ok else 1
+    return harness.main_for(__doc__.splitlines()[0], add_args, run, argv)
 
 
 if __name__ == "__main__":

@@ -40,8 +40,9 @@ class Result:
     ----------
     name : str
         What is measured, e.g. ``"gain map 10^6 pts, omega=0: lambdify+eigvals / toolkit"``.
-    target : float
-        The figure ``value`` must reach (``sense=">="``) or stay under (``sense="<="``).
+    target : float or None
+        The figure ``value`` must reach (``sense=">="``) or stay under (``sense="<="``);
+        None for an informational figure without a target.
     sense : str
         ``">="`` or ``"<="``.
     value : float
@@ -61,7 +62,7 @@ class Result:
     """
 
     name: str
-    target: float
+    target: float | None
     sense: str
     value: float
     spread: tuple
@@ -73,7 +74,9 @@ class Result:
 
     @property
     def passed(self):
-        """bool: whether the median figure meets the target."""
+        """bool or None: whether the median figure meets the target (None: no target)."""
+        if self.target is None:
+            return None
         return self.value >= self.target if self.sense == ">=" else self.value <= self.target
 
     def line(self):
@@ -81,15 +84,21 @@ class Result:
         times = "; ".join(f"{k} median {_fmt_s(m)} [{_fmt_s(self.spreads[k][0])}, "
                           f"{_fmt_s(self.spreads[k][1])}]" for k, m in self.medians.items())
         lo, hi = self.spread
-        verdict = "met" if self.passed else "NOT met"
         out = (f"{self.name}: {_fmt_v(self.value, self.unit)} (median of {self.repeats}; "
-               f"range {_fmt_v(lo, self.unit).split()[0]} - {_fmt_v(hi, self.unit)}); target "
-               f"{self.sense} {_fmt_v(self.target, self.unit)}: {verdict}")
+               f"range {_fmt_v(lo, self.unit).split()[0]} - {_fmt_v(hi, self.unit)}); "
+               + self.target_text())
         if times:
             out += f"\n    {times}"
         if self.note:
             out += f"\n    {self.note}"
         return out
+
+    def target_text(self):
+        """str: the target and whether it is met, e.g. ``"target >= 10.00x: met"``."""
+        if self.target is None:
+            return "no target (informational)"
+        verdict = "met" if self.passed else "NOT met"
+        return f"target {self.sense} {_fmt_v(self.target, self.unit)}: {verdict}"
 
     def to_dict(self):
         """dict: the result as JSON-serializable data (``passed`` included)."""
@@ -151,7 +160,7 @@ def time_interleaved(fns, *, repeats=5, warmup=1, setups=None):
 
 def compare(name, toolkit, reference, *, target, sense=">=", repeats=5, warmup=1,
             setup_toolkit=None, setup_reference=None, labels=("toolkit", "reference"),
-            ratio="reference/toolkit", note=""):
+            ratio="reference/toolkit", work=(1.0, 1.0), note=""):
     """Time ``toolkit`` and ``reference`` interleaved and hold their per-round ratio to a target.
 
     Parameters
@@ -160,8 +169,8 @@ def compare(name, toolkit, reference, *, target, sense=">=", repeats=5, warmup=1
         What is measured.
     toolkit, reference : callable
         The two timed callables (no argument, or the return value of their setup).
-    target : float
-        Target of the median ratio.
+    target : float or None
+        Target of the median ratio (None: informational).
     sense : str
         ``">="`` (the ratio must reach ``target``) or ``"<="`` (stay under it).
     repeats, warmup : int
@@ -172,6 +181,9 @@ def compare(name, toolkit, reference, *, target, sense=">=", repeats=5, warmup=1
         Names of the two callables in the printout.
     ratio : str
         ``"reference/toolkit"`` (a speed-up) or ``"toolkit/reference"`` (a slow-down).
+    work : tuple of float
+        Work done by one call of ``toolkit`` and of ``reference`` (e.g. agents evaluated):
+        the ratio compares time per unit of work (the printed times stay per call).
     note : str
         Printed under the result.
 
@@ -186,9 +198,12 @@ def compare(name, toolkit, reference, *, target, sense=">=", repeats=5, warmup=1
     a, b = labels
     times = time_interleaved({a: toolkit, b: reference}, repeats=repeats, warmup=warmup,
                              setups={a: setup_toolkit, b: setup_reference})
+    if len(work) != 2 or min(work) <= 0:
+        raise ValueError(f"work must be two positive numbers, got {work!r}")
+    per = {a: [t / work[0] for t in times[a]], b: [t / work[1] for t in times[b]]}
     num, den = (b, a) if ratio == "reference/toolkit" else (a, b)
-    ratios = [n / d for n, d in zip(times[num], times[den])]
-    return Result(name=name, target=float(target), sense=sense,
+    ratios = [n / d for n, d in zip(per[num], per[den])]
+    return Result(name=name, target=None if target is None else float(target), sense=sense,
                   value=statistics.median(ratios), spread=(min(ratios), max(ratios)), unit="x",
                   medians={k: statistics.median(v) for k, v in times.items()},
                   spreads={k: (min(v), max(v)) for k, v in times.items()},
@@ -318,6 +333,8 @@ def add_common_args(parser):
     parser.add_argument("--quick", action="store_true",
                         help="fewer repeats, smaller sizes: checks that the script runs")
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
+    parser.add_argument("--blas-threads", type=int, default=None,
+                        help="limit BLAS/OpenMP threads (threadpoolctl) while timing")
     return parser
 
 
@@ -359,6 +376,29 @@ def pick(value, full, quick, args):
     return quick if args.quick else full
 
 
+def blas_limit(threads):
+    """Context manager limiting BLAS/OpenMP threads to ``threads`` (None: no limit).
+
+    Parameters
+    ----------
+    threads : int or None
+        Thread count (>= 1).
+
+    Returns
+    -------
+    contextlib.AbstractContextManager
+    """
+    import contextlib
+
+    if threads is None:
+        return contextlib.nullcontext()
+    if threads < 1:
+        raise ValueError(f"BLAS threads must be >= 1, got {threads}")
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=threads)
+
+
 def main_for(description, add_args, run, argv=None):
     """Parse arguments, run a benchmark, print its results (text, or JSON with ``--json``).
 
@@ -380,9 +420,10 @@ def main_for(description, add_args, run, argv=None):
     """
     args = parse(make_parser(description, add_args), argv)
     log = (lambda *a, **k: None) if args.json else print
-    env = environment()
-    log(format_environment(env))
-    results, ok = run(args, log)
+    with blas_limit(args.blas_threads):
+        env = environment()
+        log(format_environment(env))
+        results, ok = run(args, log)
     env["loadavg_after"] = _loadavg()
     if args.json:
         print(json.dumps({"environment": env, "results": [r.to_dict() for r in results],
