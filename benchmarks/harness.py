@@ -234,10 +234,44 @@ def throughput(name, result, label, amount, *, target, unit):
         ``value`` is ``amount`` over the median time, ``spread`` over the slowest and fastest.
     """
     lo, hi = result.spreads[label]
-    return Result(name=name, target=float(target), sense=">=", value=amount / result.medians[label],
+    return Result(name=name, target=None if target is None else float(target), sense=">=",
+                  value=amount / result.medians[label],
                   spread=(amount / hi, amount / lo), unit=unit,
                   medians={label: result.medians[label]}, spreads={label: (lo, hi)},
                   repeats=result.repeats)
+
+
+def rate(name, fn, amount, *, target, unit, repeats=5, warmup=1, label="toolkit", note=""):
+    """Time one callable (no reference) and hold its throughput ``amount / time`` to a floor.
+
+    Parameters
+    ----------
+    name : str
+        What is measured.
+    fn : callable
+        The timed callable (no argument).
+    amount : float
+        Work done per call (e.g. simulated seconds).
+    target : float or None
+        Floor of the median throughput (None: informational).
+    unit : str
+        Unit of the throughput (e.g. ``"sim s/s"``).
+    repeats, warmup : int
+        Timed rounds (>= 1) and untimed rounds before them (>= 0).
+    label : str
+        Name of the callable in the printout.
+    note : str
+        Printed under the result.
+
+    Returns
+    -------
+    Result
+    """
+    t = time_interleaved({label: fn}, repeats=repeats, warmup=warmup)[label]
+    med, lo, hi = statistics.median(t), min(t), max(t)
+    return Result(name=name, target=None if target is None else float(target), sense=">=",
+                  value=amount / med, spread=(amount / hi, amount / lo), unit=unit,
+                  medians={label: med}, spreads={label: (lo, hi)}, repeats=repeats, note=note)
 
 
 def toolkit_threads():
