@@ -178,7 +178,7 @@ def has_consistency_keywords():
 
 def add_args(ap):
     ap.add_argument("--sizes", type=int, nargs="+", default=None,
-                    help="agents per platoon line (9 108; 9 36 with --quick)")
+                    help="agents per platoon line (default 9 108)")
     ap.add_argument("--fleet", action="store_true", help="also B = 12 platoons of 9")
 
 
@@ -274,7 +274,7 @@ def bench_fleet(B, n, args, fns):
 
 
 def run(args, log=print):
-    sizes = harness.pick(args.sizes, [9, 108], [9, 36], args)
+    sizes = harness.pick(args.sizes, [9, 108], [9, 108], args)
     if min(sizes) < 2:
         raise ValueError(f"--sizes must be >= 2 agents, got {sizes}")
     fns = load_functions()

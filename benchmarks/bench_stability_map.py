@@ -41,7 +41,7 @@ FLOOR_ZERO, FLOOR_TURN = 3e7, 1e7
 
 
 def add_args(ap):
-    ap.add_argument("--n", type=int, default=None, help="grid points per axis (1000; 60 quick)")
+    ap.add_argument("--n", type=int, default=None, help="grid points per axis (1000; 300 quick)")
     ap.add_argument("--omega-deg", type=float, nargs="+", default=[0.0, 3.0],
                     help="turn rates to measure (deg/s)")
     ap.add_argument("--lateral", default="sine")
@@ -72,7 +72,7 @@ def lambdify_at_zero_turn(model):
 
 
 def run(args, log=print):
-    n = harness.pick(args.n, 1000, 60, args)
+    n = harness.pick(args.n, 1000, 300, args)
     if n < 1:
         raise ValueError(f"--n must be >= 1, got {n}")
     model = RelativeModel(lateral=args.lateral, velocity=args.velocity)

@@ -1,0 +1,109 @@
+"""benchmarks/: the harness's arithmetic (on a fake clock) and that run_all.py runs every script.
+
+Nothing here times anything: the harness is driven by a fake ``perf_counter`` whose readings
+the timed callables set, and ``run_all.py --tiny`` only has to run and print its table.
+"""
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+
+import harness  # noqa: E402
+import run_all  # noqa: E402
+
+
+class FakeClock:
+    """``perf_counter`` replacement: the timed callables advance it by known amounts."""
+
+    def __init__(self):
+        self.now = 0.0
+        self.calls = []
+
+    def __call__(self):
+        return self.now
+
+    def advance(self, label, dt):
+        def fn(*args):
+            self.calls.append(label)
+            self.now += dt
+        return fn
+
+
+@pytest.fixture
+def clock(monkeypatch):
+    c = FakeClock()
+    monkeypatch.setattr(harness.time, "perf_counter", c)
+    return c
+
+
+def test_compare_interleaves_and_takes_the_median_ratio(clock):
+    steps = iter([1.0, 2.0, 1.0, 4.0, 1.0])  # toolkit times per call: median 1, max 4
+    state = {"dt": 1.0}
+
+    def toolkit():
+        state["dt"] = next(steps, 1.0)
+        clock.now += state["dt"]
+        clock.calls.append("t")
+
+    res = harness.compare("x", toolkit, clock.advance("r", 10.0), target=5.0, repeats=4, warmup=1)
+    assert clock.calls == ["t", "r"] * 5  # one warm-up round, then 4 timed, interleaved
+    # timed toolkit times 2, 1, 4, 1 -> per-round ratios 5, 10, 2.5, 10
+    assert res.medians["toolkit"] == pytest.approx(1.5, rel=1e-12, abs=0)
+    assert res.spreads["toolkit"] == pytest.approx((1.0, 4.0), rel=1e-12, abs=0)
+    assert res.medians["reference"] == pytest.approx(10.0, rel=1e-12, abs=0)
+    assert res.value == pytest.approx(7.5, rel=1e-12, abs=0)
+    assert res.spread == pytest.approx((2.5, 10.0), rel=1e-12, abs=0)
+    assert res.passed is True and res.repeats == 4
+    assert "7.50x" in res.line() and "target >= 5.00x: met" in res.line()
+
+
+def test_compare_slowdown_work_setup_and_no_target(clock):
+    built = []
+    res = harness.compare("y", clock.advance("t", 3.0), clock.advance("r", 2.0), target=1.4,
+                          sense="<=", ratio="toolkit/reference", work=(1.0, 2.0), repeats=5,
+                          warmup=0, setup_toolkit=lambda: built.append(1))
+    assert len(built) == 5  # setup before every (untimed) call
+    assert res.value == pytest.approx(3.0, rel=1e-12, abs=0)  # 3 s / (2 s / 2 units)
+    assert res.passed is False
+    info = harness.compare("z", clock.advance("t", 1.0), clock.advance("r", 2.0), target=None)
+    assert info.passed is None and "informational" in info.line()
+    tp = harness.throughput("tp", info, "toolkit", 100.0, target=50.0, unit="points/s")
+    assert tp.value == pytest.approx(100.0, rel=1e-12, abs=0) and tp.passed is True
+    assert json.loads(json.dumps(tp.to_dict()))["passed"] is True
+
+
+@pytest.mark.parametrize("kw", [dict(repeats=0), dict(warmup=-1), dict(sense=">"),
+                                dict(ratio="a/b"), dict(work=(1.0, 0.0))])
+def test_compare_rejects_bad_arguments(kw):
+    with pytest.raises(ValueError):
+        harness.compare("bad", lambda: None, lambda: None, **{"target": 1.0, **kw})
+
+
+def test_environment_names_what_timings_depend_on():
+    env = harness.environment()
+    assert {"python", "numpy", "casadi", "cpu_count", "loadavg", "blas",
+            "toolkit_threads"} <= set(env)
+    text = harness.format_environment(env)
+    assert "load average" in text and "toolkit thread pool" in text
+
+
+def test_run_all_tiny_runs_every_script_and_prints_the_table(capsys):
+    assert run_all.main(["--tiny"]) == 0
+    out = capsys.readouterr().out
+    table = out[out.index("script "):]
+    for name in run_all.SCRIPTS:
+        assert f"\n{name} " in table, name
+    assert "ERROR" not in table and "agreement FAIL" not in table
+    assert "target" in table and "status" in table
+
+
+def test_run_all_json(capsys):
+    assert run_all.main(["--tiny", "--only", "simulate", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    (res, *_) = data["scripts"]["simulate"]["results"]
+    assert data["scripts"]["simulate"]["error"] is None
+    assert {"name", "target", "value", "spread", "medians", "passed"} <= set(res)
