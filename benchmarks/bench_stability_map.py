@@ -6,15 +6,17 @@ The toolkit (``stability_map``) and the reference are timed interleaved in the s
 (:mod:`harness`); the NaN masks must agree and the spectral abscissae agree to ``--tol``
 relative to the eigenvalue scale v / r_d (the max difference is printed).
 
-References (the strongest simple thing a user would write):
+References (the strongest simple thing a user would write; SymPy work done once, untimed):
 
 - omega = 0: the equilibrium is known, [0, 0, r_d]; the user lambdifies the SymPy Jacobian
   (``RelativeModel.sympy_jacobian``, ``cse=True``), evaluates it on the whole grid at once and
   takes one batched ``numpy.linalg.eigvals`` of the (n, m, 3, 3) stack.
-- omega != 0: no closed-form equilibrium; the user finds it on the whole grid at once from all
-  roots of the equilibrium polynomial (batched companion matrices, ``numpy.linalg.eigvals``),
-  picks the nominal root and takes one batched ``eigvals`` of the lambdified Jacobian there:
-  ``stability_map_reference``, which does exactly this.
+- omega != 0: the equilibrium is not known; the user runs Newton's method on the whole grid at
+  once from [0, 0, r_d] (lambdified right-hand side and Jacobian, one batched
+  ``numpy.linalg.solve`` per iteration on the points whose last step was not yet below 1e-13,
+  at most 50 iterations), marks NaN where the residual is not below 1e-9, then
+  takes one batched ``eigvals`` of the Jacobian there. (``stability_map_reference``, the tested
+  reference with companion-matrix roots of the equilibrium polynomial, is slower.)
 
 Targets: toolkit >= 10x the reference at the median; >= 3e7 points/s at omega = 0 and >= 1e7
 points/s at omega != 0.
@@ -54,19 +56,61 @@ def add_args(ap):
                     help="agreement tolerance, relative to v / r_d (default 1e-9)")
 
 
-def lambdify_at_zero_turn(model):
-    """The omega = 0 reference: lambdified Jacobian at [0, 0, r_d] on the grid, batched eigvals."""
+def _lambdified(model):
+    """The SymPy right-hand side and Jacobian, lambdified once into one call on grid arrays."""
     import sympy as sp
 
-    x, p, _ = model.sympy_rhs()
+    x, p, f = model.sympy_rhs()
     args = [*x, p["v"], p["r_d"], p["omega"], p["k_target"], p["k_attacker"]]
-    jac = sp.lambdify(args, model.sympy_jacobian().tolist(), "numpy", cse=True)
+    both = sp.lambdify(args, [list(f), model.sympy_jacobian().tolist()], "numpy", cse=True)
+
+    def evaluate(X, v, r_d, omega, KT, KA):
+        F, J = both(X[..., 0], X[..., 1], X[..., 2], v, r_d, omega, KT, KA)
+        F = np.stack([np.broadcast_to(e, KT.shape) for e in F], -1)
+        A = np.stack([np.stack([np.broadcast_to(e, KT.shape) for e in r], -1) for r in J], -2)
+        return F, A
+
+    return evaluate
+
+
+def lambdify_at_zero_turn(model):
+    """The omega = 0 reference: lambdified Jacobian at [0, 0, r_d] on the grid, batched eigvals."""
+    evaluate = _lambdified(model)
 
     def reference(kt, ka, v, r_d):
         KT, KA = np.meshgrid(kt, ka, indexing="ij")
-        rows = jac(0.0, 0.0, r_d, v, r_d, 0.0, KT, KA)
-        A = np.stack([np.stack([np.broadcast_to(e, KT.shape) for e in r], -1) for r in rows], -2)
+        X = np.zeros(KT.shape + (3,))
+        X[..., 2] = r_d
+        _, A = evaluate(X, v, r_d, 0.0, KT, KA)
         return np.linalg.eigvals(A).real.max(axis=-1)
+
+    return reference
+
+
+def newton_lambdify(model, tol=1e-13, max_iter=50):
+    """The omega != 0 reference: batched Newton from [0, 0, r_d], then batched eigvals."""
+    evaluate = _lambdified(model)
+
+    def reference(kt, ka, v, r_d, omega):
+        KT, KA = (a.ravel() for a in np.meshgrid(kt, ka, indexing="ij"))
+        X = np.zeros((KT.size, 3))
+        X[:, 2] = r_d
+        scale = np.array([1.0, 1.0, r_d])
+        todo = np.arange(KT.size)  # points whose Newton step is not yet below tol
+        with np.errstate(all="ignore"):
+            for _ in range(max_iter):
+                F, A = evaluate(X[todo], v, r_d, omega, KT[todo], KA[todo])
+                dx = np.linalg.solve(A, F[..., None])[..., 0]
+                X[todo] -= dx
+                todo = todo[~(np.max(np.abs(dx) / scale, axis=-1) < tol)]
+                if todo.size == 0:
+                    break
+            F, A = evaluate(X, v, r_d, omega, KT, KA)
+            ok = np.max(np.abs(F), axis=-1) <= 1e-9
+            A[~ok] = 0.0
+        sa = np.linalg.eigvals(A).real.max(axis=-1)
+        sa[~ok] = np.nan
+        return sa.reshape(kt.size, ka.size)
 
     return reference
 
@@ -80,6 +124,7 @@ def run(args, log=print):
     ka = np.linspace(args.kmin, args.kmax, n)
     grid = {"k_target": kt, "k_attacker": ka}
     zero_ref = lambdify_at_zero_turn(model)
+    turn_ref = newton_lambdify(model)
     scale = args.v / args.r_d
     results, ok = [], True
     for omega_deg in args.omega_deg:
@@ -91,10 +136,10 @@ def run(args, log=print):
             def reference():
                 return zero_ref(kt, ka, args.v, args.r_d)
         else:
-            label = "stability_map_reference (companion roots + lambdify+eigvals)"
+            label = "batched Newton from [0, 0, r_d] + lambdify+eigvals"
 
-            def reference(kw=kw):
-                return _sm.stability_map_reference(model, grid, **kw).values
+            def reference(omega=omega):
+                return turn_ref(kt, ka, args.v, args.r_d, omega)
         fast = _sm.stability_map(model, grid, **kw).values
         ref = reference()
         same_mask = bool(np.array_equal(np.isnan(fast), np.isnan(ref)))
