@@ -19,7 +19,8 @@ fewer per substep: the stronger reference).
 
 Toolkit: ``CentralizedEKF`` with its defaults. When the filter accepts ``kind=`` and
 ``prediction=`` (the consistent-estimation change), its defaults are the consistent estimator
-and the step of the original filter is ``kind="ekf", prediction="euler"``: the script then also
+and the step of the original filter is ``kind="ekf", prediction="euler"`` (and no gating, if
+the filter takes ``gate_probability=``): the script then also
 prints the ratio default / original (target <= 1.5x) and checks agreement on the original.
 
 Targets: filterpy / toolkit >= 10x at 108 agents (median); default / original <= 1.5x.
@@ -170,6 +171,27 @@ def filterpy_step(kf, u, upd, fns, q, exact=False):
     kf.P = 0.5 * (kf.P + kf.P.T)
 
 
+def original_keywords(x0, P0, kw):
+    """Keywords that make ``CentralizedEKF`` the original filter (Euler EKF, no gating).
+
+    ``{}`` when the filter has no ``kind=`` / ``prediction=`` keywords (it is the original);
+    ``gate_probability`` is switched off (``"off"``, else ``None``) when the filter takes it.
+    """
+    if not has_consistency_keywords():
+        return {}
+    out = dict(kind="ekf", prediction="euler")
+    params = inspect.signature(CentralizedEKF).parameters
+    if "gate_probability" in params:
+        for off in ("off", None):
+            try:
+                CentralizedEKF(x0, P0, **kw, **out, gate_probability=off)
+            except (TypeError, ValueError):
+                continue
+            out["gate_probability"] = off
+            break
+    return out
+
+
 def has_consistency_keywords():
     """bool: whether ``CentralizedEKF`` and ``DenseEKF`` take ``kind=`` and ``prediction=``."""
     return all({"kind", "prediction"} <= set(inspect.signature(cls).parameters)
@@ -193,7 +215,7 @@ def bench(n, args, fns, log):
     q = np.array([Q_V, Q_OMEGA])
     kw = dict(q_v=Q_V, q_omega=Q_OMEGA, noise=noise, functions=fns)
     consistent = has_consistency_keywords()
-    original = dict(kind="ekf", prediction="euler") if consistent else {}
+    original = original_keywords(x0, P0, kw)
 
     def fresh_filterpy():
         return make_filterpy(x0, DenseEKF(x0, P0, **kw, **original).P[0], meas, noise, fns)
@@ -232,7 +254,8 @@ def bench(n, args, fns, log):
         target=None, repeats=args.repeats, warmup=args.warmup))
     if consistent:
         results.append(harness.compare(
-            f"EKF step, {n} agents: default (consistent) / original (kind=ekf, euler)",
+            f"EKF step, {n} agents: default (consistent) / original "
+            f"({', '.join(f'{k}={v}' for k, v in original.items())})",
             _step_timed(u, meas), _step_timed(u, meas),
             setup_toolkit=lambda: CentralizedEKF(x0, P0, **kw),
             setup_reference=lambda: CentralizedEKF(x0, P0, **kw, **original),

@@ -107,3 +107,45 @@ def test_run_all_json(capsys):
     (res, *_) = data["scripts"]["simulate"]["results"]
     assert data["scripts"]["simulate"]["error"] is None
     assert {"name", "target", "value", "spread", "medians", "passed"} <= set(res)
+
+
+def test_bench_ekf_uses_the_consistency_keywords_when_the_filter_takes_them(monkeypatch):
+    import bench_ekf
+    from platoon.ekf import CentralizedEKF, DenseEKF
+
+    seen = []
+
+    def keyworded(cls):
+        class Filter(cls):
+            def __init__(self, x0, P0, *, kind="oc-ekf", prediction="exact",
+                         gate_probability=0.999, **kw):
+                if gate_probability not in ("off", 0.999):
+                    raise ValueError(f"bad gate_probability {gate_probability!r}")
+                seen.append((cls.__name__, kind, prediction, gate_probability))
+                super().__init__(x0, P0, **kw)
+        return Filter
+
+    monkeypatch.setattr(bench_ekf, "CentralizedEKF", keyworded(CentralizedEKF))
+    monkeypatch.setattr(bench_ekf, "DenseEKF", keyworded(DenseEKF))
+    args = harness.parse(harness.make_parser("t", bench_ekf.add_args),
+                         ["--sizes", "3", "--repeats", "1", "--warmup", "0"])
+    results, ok = bench_ekf.run(args, log=lambda *a: None)
+    assert ok
+    (slow,) = [r for r in results if "default (consistent) / original" in r.name]
+    assert slow.sense == "<=" and slow.target == 1.5 and "gate_probability=off" in slow.name
+    # the agreement check and the 'original' side ran the Euler EKF without gating
+    assert ("CentralizedEKF", "ekf", "euler", "off") in seen
+    assert ("DenseEKF", "ekf", "euler", "off") in seen
+    # the timed toolkit side against filterpy ran the defaults
+    assert ("CentralizedEKF", "oc-ekf", "exact", 0.999) in seen
+
+
+def test_bench_ekf_without_the_keywords_measures_no_slowdown_ratio():
+    import bench_ekf
+
+    if bench_ekf.has_consistency_keywords():
+        pytest.skip("the filter takes kind=/prediction= (h-ekf merged)")
+    args = harness.parse(harness.make_parser("t", bench_ekf.add_args),
+                         ["--sizes", "3", "--repeats", "1", "--warmup", "0"])
+    results, ok = bench_ekf.run(args, log=lambda *a: None)
+    assert ok and not any("original" in r.name for r in results)
