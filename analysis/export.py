@@ -133,7 +133,7 @@ def expected_signatures(models=None) -> dict:
     """Input and output names and shapes of every exported function, from the model table.
 
     Derived from :data:`analysis.models.MODELS` without building anything (the Jacobian of the
-    first output with respect to each input whose name starts with ``x``, as
+    first output with respect to each input of ``ModelDef.jacobian_inputs()``, as
     :func:`analysis.models.build_casadi` does; :func:`build_functions` checks the two agree).
 
     Parameters
@@ -153,7 +153,7 @@ def expected_signatures(models=None) -> dict:
         inputs = [[n, [s, 1]] for n, s in m.inputs]
         sig[name] = {"inputs": inputs, "outputs": [[n, [s, 1]] for n, s in m.outputs]}
         out0, size0 = m.outputs[0]
-        jac = [[f"d{out0}_d{n}", [size0, s]] for n, s in m.inputs if n.startswith("x")]
+        jac = [[f"d{out0}_d{m.inputs[i][0]}", [size0, m.inputs[i][1]]] for i in m.jacobian_inputs()]
         sig[name + "_jacobian"] = {"inputs": inputs, "outputs": jac}
     return sig
 

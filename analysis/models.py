@@ -51,13 +51,16 @@ RELATIVE_PARAMETERS = ("v", "r_d", "omega", "k_target", "k_attacker")
 class _Ops:
     """Operator namespace: the elementary functions a model body may use."""
 
-    def __init__(self, name, sin, cos, atan2, sqrt, fmin):
+    def __init__(self, name, sin, cos, atan2, sqrt, fmin, fabs, if_else):
         self.name = name
         self.sin = sin
         self.cos = cos
         self.atan2 = atan2
         self.sqrt = sqrt
         self.fmin = fmin
+        self.fabs = fabs
+        #: ``if_else(condition, a, b)``: ``a`` where the condition holds, else ``b``.
+        self.if_else = if_else
 
     def wrap(self, a):
         """Angle wrapped to (-pi, pi] as ``atan2(sin a, cos a)`` (rad)."""
@@ -68,14 +71,15 @@ def sympy_ops() -> _Ops:
     """Operator namespace building SymPy expressions."""
     import sympy as sp
 
-    return _Ops("sympy", sp.sin, sp.cos, sp.atan2, sp.sqrt, sp.Min)
+    return _Ops("sympy", sp.sin, sp.cos, sp.atan2, sp.sqrt, sp.Min, sp.Abs,
+                lambda c, a, b: sp.Piecewise((a, c), (b, True)))
 
 
 def casadi_ops() -> _Ops:
     """Operator namespace building CasADi expressions."""
     import casadi as ca
 
-    return _Ops("casadi", ca.sin, ca.cos, ca.atan2, ca.sqrt, ca.fmin)
+    return _Ops("casadi", ca.sin, ca.cos, ca.atan2, ca.sqrt, ca.fmin, ca.fabs, ca.if_else)
 
 
 @dataclass(frozen=True)
@@ -94,6 +98,9 @@ class ModelDef:
         ``body(ops, *inputs) -> list of outputs``, each a list of scalar expressions.
     doc : str
         One line saying what it is, with the paper's equation number.
+    wrt : tuple of str
+        Inputs the ``<name>_jacobian`` function differentiates the first output by; empty (the
+        default) means every input whose name starts with ``x``.
     """
 
     name: str
@@ -101,6 +108,12 @@ class ModelDef:
     outputs: tuple
     body: Callable
     doc: str
+    wrt: tuple = ()
+
+    def jacobian_inputs(self) -> list:
+        """Indices of the inputs of ``<name>_jacobian`` (see ``wrt``), in input order."""
+        names = self.wrt or tuple(n for n, _ in self.inputs if n.startswith("x"))
+        return [i for i, (n, _) in enumerate(self.inputs) if n in names]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -113,6 +126,82 @@ def _motion(ops, x, u):
     _, _, _, psi = x
     v, omega = u
     return [[v * ops.cos(psi), v * ops.sin(psi), 0 * v, omega]]
+
+
+#: Below this |omega h| (rad) the arc functions S(a) = sin(a)/a and C(a) = (1 - cos a)/a are
+#: evaluated by their Taylor series (next term below 1e-17 relative), above it in closed form
+#: (cancellation error below 1e-14): no loss of precision as omega -> 0.
+ARC_TAYLOR_BELOW = 0.1
+
+#: Gauss-Legendre nodes and weights on [0, 1] (5 points: exact for polynomials of degree 9) of
+#: the process-noise integrals along the exact arc.
+_GL_NODES = (0.04691007703066800, 0.23076534494715845, 0.5, 0.76923465505284155, 0.95308992296933200)
+_GL_WEIGHTS = (0.11846344252809454, 0.23931433524968324, 0.28444444444444444, 0.23931433524968324,
+               0.11846344252809454)
+
+
+def _arc(ops, a):
+    """``S(a) = sin(a)/a`` and ``C(a) = (1 - cos a)/a``, Taylor series below |a| < 0.1."""
+    a2 = a * a
+    s_series = 1 - a2 / 6 * (1 - a2 / 20 * (1 - a2 / 42 * (1 - a2 / 72)))
+    c_series = a / 2 * (1 - a2 / 12 * (1 - a2 / 30 * (1 - a2 / 56 * (1 - a2 / 90))))
+    small = ops.fabs(a) < ARC_TAYLOR_BELOW
+    safe = ops.if_else(small, 1 + 0 * a, a)  # the closed form never divides by a small a
+    return (ops.if_else(small, s_series, ops.sin(safe) / safe),
+            ops.if_else(small, c_series, (1 - ops.cos(safe)) / safe))
+
+
+def _displacement(ops, psi, v, omega, t):
+    """Displacement ``[dx, dy]`` along Eq. 4 over ``t`` for constant ``v``, ``omega``.
+
+    ``[dx, dy] = v t R(psi) [S(a), C(a)]`` with ``a = omega t``: the exact arc.
+    """
+    S, C = _arc(ops, omega * t)
+    c, s = ops.cos(psi), ops.sin(psi)
+    return v * t * (c * S - s * C), v * t * (s * S + c * C)
+
+
+def _motion_exact(ops, x, u, h, q):
+    # Eq. 4 integrated in closed form over a substep h for constant (v, omega), and the
+    # discretized process noise Q_d = int_0^h Phi(h, s) G(s) diag(q) G(s)^T Phi(h, s)^T ds along
+    # the exact arc (5-point Gauss-Legendre in s; G = df/du, the noise enters added to u).
+    px, py, pz, psi = x
+    v, omega = u
+    (h,) = h
+    q_v, q_omega = q
+    dx, dy = _displacement(ops, psi, v, omega, h)
+    x_next = [px + dx, py + dy, pz, psi + omega * h]
+    qd = [0 * h] * 16
+    qi = [0 * h] * 16
+    for node, weight in zip(_GL_NODES, _GL_WEIGHTS):
+        s = node * h
+        sx, sy = _displacement(ops, psi, v, omega, s)
+        psi_s = psi + omega * s
+        # Columns of Phi(h, s) G(s): the speed noise moves along the heading at s; a turn-rate
+        # impulse at s rotates the rest of the arc, x(h) - x(s), about x(s) (d/dpsi of
+        # R(psi) d is J R(psi) d), and turns the heading.
+        g_v = [ops.cos(psi_s), ops.sin(psi_s), 0, 0]
+        g_w = [-(dy - sy), dx - sx, 0, 1]
+        # Right-invariant error (X = exp(delta) X_hat on SE(2)): delta' = Ad_{X_hat} n, n the
+        # body-frame noise twist (zeta_omega, [zeta_v, 0]); Ad(w, v) = (w, R v - w J p).
+        i_w = [py + sy, -(px + sx), 0, 1]
+        for r in range(4):
+            for c in range(4):
+                qd[4 * r + c] = qd[4 * r + c] + weight * h * (
+                    q_v * g_v[r] * g_v[c] + q_omega * g_w[r] * g_w[c])
+                qi[4 * r + c] = qi[4 * r + c] + weight * h * (
+                    q_v * g_v[r] * g_v[c] + q_omega * i_w[r] * i_w[c])
+    return [x_next, qd, qi]
+
+
+def _se2_retract(ops, x, d):
+    # X <- exp(d) X on SE(2) x altitude: d = [dp_x, dp_y, dz, dtheta] (m, m, m, rad) in the
+    # right-invariant error coordinates; p <- R(dtheta) p + V(dtheta) dp, psi <- psi + dtheta.
+    px, py, pz, psi = x
+    ex, ey, ez, eth = d
+    S, C = _arc(ops, eth)
+    c, s = ops.cos(eth), ops.sin(eth)
+    return [[c * px - s * py + S * ex - C * ey, s * px + c * py + C * ex + S * ey, pz + ez, psi + eth]]
 
 
 def _gps(ops, x):
@@ -241,6 +330,20 @@ def _registry() -> dict:
             "motion", (("x", 4), ("u", 2)), (("xdot", 4),), _motion,
             "Inertial kinematics f(x, u) (Eq. 4): x = [px, py, pz, psi], u = [v, omega].",
         ),
+        "motion_exact": ModelDef(
+            "motion_exact", (("x", 4), ("u", 2), ("h", 1), ("q", 2)),
+            (("x_next", 4), ("qd", 16), ("qd_invariant", 16)), _motion_exact,
+            "Eq. 4 integrated exactly over h (s) for constant u = [v, omega]; qd: the "
+            "discretized process noise (row-major 4x4) for q = [q_v (m^2/s), q_omega (rad^2/s)]; "
+            "qd_invariant: the same in right-invariant SE(2) error coordinates.",
+            wrt=("x", "u"),
+        ),
+        "se2_retract": ModelDef(
+            "se2_retract", (("x", 4), ("d", 4)), (("x_new", 4),), _se2_retract,
+            "Retraction X <- exp(d) X on SE(2) x altitude, d = [dp_x, dp_y, dz, dtheta] "
+            "(right-invariant EKF); its Jacobian in d at 0 maps error to state coordinates.",
+            wrt=("d",),
+        ),
         "gps": ModelDef("gps", (("x", 4),), (("y", 3),), _gps, "GPS [px, py, psi] (Eq. 5)."),
         "altimeter": ModelDef(
             "altimeter", (("x", 4), ("c", 2)), (("y", 1),), _altimeter,
@@ -342,7 +445,8 @@ def build_casadi(name: str, jacobian: bool = False):
         If true, return instead the function ``{name}_jacobian`` whose outputs are the
         Jacobians of the first output with respect to each state-like input (``x`` for
         ``motion``/``gps``/``altimeter``/relative models, both ``x_i`` and ``x_j`` for radar,
-        ``x_prev`` and ``x_k`` for guidance), named ``d{output}_d{input}``.
+        ``x_prev`` and ``x_k`` for guidance; ``ModelDef.wrt`` where given), named
+        ``d{output}_d{input}``.
 
     Returns
     -------
@@ -357,7 +461,7 @@ def build_casadi(name: str, jacobian: bool = False):
     in_names = [n for n, _ in model.inputs]
     if not jacobian:
         return ca.Function(name, syms, outs, in_names, [n for n, _ in model.outputs])
-    wrt = [i for i, (n, _) in enumerate(model.inputs) if n.startswith("x")]
+    wrt = model.jacobian_inputs()
     out0 = model.outputs[0][0]
     jacs = [ca.jacobian(outs[0], syms[i]) for i in wrt]
     return ca.Function(

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from platoon import ekf as _ekf
+
 __all__ = [
     "ConfigError",
     "PathSpec",
@@ -55,6 +57,10 @@ SEPARATION = ("fixed", "dynamic")
 TOPOLOGIES = ("predecessor", "predecessor_successor", "all")
 FEEDBACK = ("estimate", "truth")
 SCOPES = ("platoon", "fleet")
+#: Estimator kinds (:mod:`platoon.ekf`): the standard EKF, the observability-constrained EKF
+#: (Huang, Mourikis, Roumeliotis 2011) and the right-invariant EKF (Barrau, Bonnabel 2017);
+#: predictions: Eq. 4 integrated in closed form, or Eq. 2's Euler substeps.
+ESTIMATOR_KINDS, PREDICTIONS = _ekf.KINDS, _ekf.PREDICTIONS
 EVENT_ACTIONS = ("stop", "speed", "resume")
 
 
@@ -131,6 +137,16 @@ def _choice(obj, name, choices):
     v = getattr(obj, name)
     if v not in choices:
         raise ConfigError(name, v, "one of " + ", ".join(repr(c) for c in choices))
+
+
+def _probability_or_off(obj, name):
+    v = getattr(obj, name)
+    if v == "off":
+        return
+    desc = 'a probability strictly between 0 and 1, or "off"'
+    if not _is_number(v) or not math.isfinite(v) or not 0 < v < 1:
+        raise ConfigError(name, v, desc)
+    object.__setattr__(obj, name, float(v))
 
 
 def _boolean(obj, name):
@@ -477,6 +493,18 @@ class EstimatorConfig:
         plus a sample of it.
     process_noise : bool
         Fly the truth with the noises of Eq. 4 (default true).
+    kind : str
+        ``"ekf"`` (the paper's filter), ``"oc-ekf"`` (observability-constrained: global x-y
+        translation and rotation stay unobservable between GPS fixes) or ``"invariant"``
+        (right-invariant EKF on SE(2) x altitude per agent); see :mod:`platoon.ekf`.
+    prediction : str
+        ``"exact"`` (default: Eq. 4 integrated in closed form over each substep, covariance
+        through the discrete transition and a discretized Q) or ``"euler"`` (Eq. 2 as printed).
+    gate_probability : float or str
+        Chi-square gate of each measurement (a GPS fix, an altimeter reading, a radar pair, a
+        landmark): a measurement whose NIS exceeds the ``gate_probability`` quantile of
+        chi-square(rows) is not used (counted in the results); a probability in (0, 1), or
+        ``"off"``.
     """
 
     q_v_m2ps: float = 0.25
@@ -488,6 +516,9 @@ class EstimatorConfig:
     initial_sigma_m: float = 1.0
     initial_sigma_heading_deg: float = 1.0
     process_noise: bool = True
+    kind: str = _ekf.DEFAULT_KIND
+    prediction: str = _ekf.DEFAULT_PREDICTION
+    gate_probability: Any = _ekf.DEFAULT_GATE_PROBABILITY
 
     def __post_init__(self):
         _number(self, "q_v_m2ps", low=0, low_open=False, unit="m^2/s")
@@ -499,6 +530,9 @@ class EstimatorConfig:
         _number(self, "initial_sigma_m", low=0, unit="m")
         _number(self, "initial_sigma_heading_deg", low=0, unit="deg")
         _boolean(self, "process_noise")
+        _choice(self, "kind", ESTIMATOR_KINDS)
+        _choice(self, "prediction", PREDICTIONS)
+        _probability_or_off(self, "gate_probability")
 
 
 @dataclass(frozen=True)

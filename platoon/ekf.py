@@ -1,52 +1,72 @@
-"""Centralized extended Kalman filter for cooperative localization (SPEC section 3, Eq. 1-3).
+"""Centralized extended Kalman filters for cooperative localization (SPEC section 3, Eq. 1-3).
 
 One estimator code serves one platoon, many platoons batched, and a fleet-wide filter: ``B``
 independent estimators of ``n`` agent slots each, joint state ``x (B, n, 4)`` and covariance
-``P (B, 4n, 4n)``.
+``P (B, 4n, 4n)``. Three kinds share it (``kind``):
 
-Prediction (Eq. 2), ``N`` Euler substeps of ``h = dt / N``::
+* ``"ekf"``: the paper's filter, linearized at the current estimate;
+* ``"oc-ekf"``: observability-constrained EKF (Huang, Mourikis, Roumeliotis, Autonomous Robots
+  2011): each agent's transition is evaluated with the displacement between successive
+  *propagated* estimates ``p_{k+1|k} - p_{k|k-1}`` instead of starting from the posterior, so
+  that ``H_k Phi_{k,1} N_1 = 0`` for the nullspace ``N`` of global x-y translation and rotation
+  about z: between GPS fixes the filter gains no spurious information about them;
+* ``"invariant"``: right-invariant EKF (Barrau, Bonnabel 2017) on SE(2) x altitude per agent.
+  The covariance is that of ``delta`` with ``X = exp(delta) X_hat``, ``X = (R(psi), p_xy)``,
+  ``delta = [dp_x, dp_y, dz, dtheta]``: with body-frame inputs the error dynamics are
+  autonomous (transition identity, noise through ``Ad_{X_hat}``), a relative radar measurement
+  depends on the error only through ``delta_i - delta_j`` (a common global transform is exactly
+  unobservable), the update retracts ``X_hat <- exp(K nu) X_hat`` (generated ``se2_retract``)
+  and every read-out (``P``, the x-y variances, NEES) is pushed forward to the state coordinates
+  ``[px, py, pz, psi]`` with the retraction's Jacobian ``T`` (``P_state = T P T^T``).
 
-    x += h f(x, u)                      f: Eq. 4 (generated ``motion``)
-    P += h (A P + P A^T + Q)            A = df/dx (generated ``motion_jacobian``), block diagonal
+Prediction (``prediction``), ``N`` substeps of ``h = dt / N``:
+
+* ``"exact"``: Eq. 4 integrated in closed form for constant inputs (generated ``motion_exact``,
+  Taylor series near ``omega h = 0``), ``P <- Phi P Phi^T + Q_d`` with the exact transition
+  ``Phi`` and ``Q_d`` the integral of the process noise along the exact arc; invariant:
+  ``P <- P + Q_d`` (identity transition);
+* ``"euler"``: Eq. 2 as printed, ``x += h f``, ``P += h (A P + P A^T + Q)``.
 
 ``A P`` is a batched product of each agent's 4x4 block with its 4 rows of ``P``; no dense
-``4n x 4n`` ``A`` is formed. The noises ``zeta_v``, ``zeta_omega`` of Eq. 4 enter added to the
-inputs, with spectral densities ``q_v`` (m^2/s) and ``q_omega`` (rad^2/s):
-``Q = G diag(q_v, q_omega) G^T`` with ``G = df/du``. Eq. 4 is affine in ``u``, so the columns of
-``G`` are exactly ``f(x, e_k) - f(x, 0)``, taken from the generated ``motion`` in the same call
-as ``f(x, u)``.
+``4n x 4n`` transition is formed. The noises ``zeta_v``, ``zeta_omega`` of Eq. 4 enter added to
+the inputs, with spectral densities ``q_v`` (m^2/s) and ``q_omega`` (rad^2/s).
 
 Update (Eq. 3), all rows of a step at once per estimator, rows gathered from the one or two
-agents they touch (``C`` is never formed densely). Two exact forms, chosen per call:
+agents they touch (``C`` is never formed densely). Before it, each measurement (a GPS fix, an
+altimeter reading, a radar pair, a landmark) gets its marginal NIS ``nu_i^T S_i^-1 nu_i``,
+``S_i = H_i P H_i^T + R_i``; with ``gate_probability`` a measurement above the chi-square
+quantile of its rows is not used (counted in :class:`UpdateInfo`). Two exact forms:
 
 * covariance form (rows ``m <= 4n``): ``S = C P C^T + R``, ``K = P C^T S^-1``, Joseph update
   ``P = (I - K C) P (I - K C)^T + K R K^T`` evaluated with structured products;
-* information form (rows ``m > 4n``, e.g. all altimeters and radars of a platoon):
-  ``P+ = (P^-1 + C^T R^-1 C)^-1`` through the Cholesky factor ``L`` of the bracket,
-  ``P+ = L^-T L^-1`` (a Gram matrix: symmetric positive semi-definite by construction),
-  ``x += P+ C^T R^-1 nu``, ``NIS = nu^T R^-1 nu - g^T P+ g`` with ``g = C^T R^-1 nu``
-  (Woodbury), so the ``m x m`` innovation covariance is never factorized.
+* information form (rows ``m > 4n``): ``P+ = (P^-1 + C^T R^-1 C)^-1`` through Cholesky factors
+  (a Gram matrix: symmetric positive semi-definite by construction), ``x += P+ C^T R^-1 nu``,
+  ``NIS = nu^T R^-1 nu - g^T P+ g`` with ``g = C^T R^-1 nu`` (Woodbury) and
+  ``log det S = log det R + log det P + log det (P^-1 + C^T R^-1 C)`` (determinant lemma), so
+  the ``m x m`` innovation covariance is never factorized.
 
 Angle innovations (GPS heading, radar azimuth and elevation) are wrapped to (-pi, pi]. Radar
 rows whose estimated horizontal distance is below :data:`platoon.sensors.RADAR_MIN_RANGE_M`
 (where the bearing Jacobian is singular) or whose Jacobian is not finite are dropped and
-counted in :attr:`UpdateInfo.dropped`, never divided by.
+counted in :attr:`UpdateInfo.dropped`, never divided by. A measurement value that is not finite
+is refused (``ValueError`` naming the kind and row) before any work: drop it upstream.
 
 A padded (inactive) slot carries a unit covariance block, uncorrelated with every other slot;
 it is never propagated, never measured and reported as zero variance / NaN NEES.
 
-:class:`DenseEKF` is the same math with dense ``A`` and ``C`` and the textbook Joseph form, a
-reference for tests and benchmarks.
+:class:`DenseEKF` is the same math of each kind with dense transition and ``C`` and the
+textbook Joseph form, a reference for tests and benchmarks.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from platoon.sensors import RADAR_MIN_RANGE_M, Measurements, SensorNoise, wrap_angle
 
-__all__ = ["CentralizedEKF", "DenseEKF", "UpdateInfo", "FORMS"]
+__all__ = ["CentralizedEKF", "DenseEKF", "UpdateInfo", "CovarianceError", "FORMS", "KINDS", "PREDICTIONS",
+           "MEASUREMENT_KINDS", "DEFAULT_KIND", "DEFAULT_PREDICTION", "DEFAULT_GATE_PROBABILITY"]
 
 #: Estimators of at most this many states (4 per slot) assemble the information-form
 #: ``C^T R^-1 C`` from a dense ``C`` (one batched product); larger ones scatter the rows'
@@ -55,6 +75,21 @@ _DENSE_ROWS_MAX_STATES = 64
 
 #: Update forms: ``"auto"`` picks the information form when there are more rows than states.
 FORMS = ("auto", "covariance", "information")
+#: Estimator kinds (module docstring).
+KINDS = ("ekf", "oc-ekf", "invariant")
+#: Predictions: Eq. 4 in closed form, or Eq. 2's Euler substeps.
+PREDICTIONS = ("exact", "euler")
+#: Measurement kinds, the keys of the per-kind dictionaries of :class:`UpdateInfo`.
+MEASUREMENT_KINDS = ("gps", "alt", "radar", "radar2d", "landmark")
+#: Default kind, prediction and gate (chosen from the seeded Monte Carlo of the README section
+#: "Simulation and the estimator").
+DEFAULT_KIND = "invariant"
+DEFAULT_PREDICTION = "exact"
+DEFAULT_GATE_PROBABILITY = 0.9999
+
+
+class CovarianceError(ValueError):
+    """The covariance of an estimator lost positive definiteness (a result is never written)."""
 
 
 @dataclass
@@ -64,7 +99,8 @@ class UpdateInfo:
     Attributes
     ----------
     nis : numpy.ndarray, shape (B,)
-        Normalized innovation squared ``nu^T S^-1 nu`` of each estimator (0 without rows).
+        Normalized innovation squared ``nu^T S^-1 nu`` of each estimator over the rows used
+        (0 without rows).
     dof : numpy.ndarray of int, shape (B,)
         Number of scalar rows used by each estimator (the chi-square degrees of freedom of
         ``nis``).
@@ -79,7 +115,22 @@ class UpdateInfo:
     dropped_rows : dict of str to numpy.ndarray of bool
         Per radar kind, which rows were dropped.
     form : str
-        ``"covariance"``, ``"information"`` or ``"none"`` (no rows).
+        ``"covariance"``, ``"information"``, ``"dense"`` or ``"none"`` (no rows).
+    gated : dict of str to numpy.ndarray of int, shape (B,)
+        Per measurement kind, measurements (vectors) of each estimator not used because their
+        NIS exceeded the gate.
+    gated_rows : dict of str to numpy.ndarray of bool
+        Per measurement kind, which measurements were gated (shape (rows,)).
+    measurement_nis : dict of str to numpy.ndarray
+        Per measurement kind, ``nu_i^T S_i^-1 nu_i`` of each measurement with its marginal
+        ``S_i = H_i P H_i^T + R_i`` at the prior (the gated quantity; NaN on dropped rows).
+    nis_by_kind : dict of str to numpy.ndarray, shape (B,)
+        Per measurement kind, the sum of ``measurement_nis`` over the measurements used.
+    dof_by_kind : dict of str to numpy.ndarray of int, shape (B,)
+        Per measurement kind, the scalar rows used (the expected value of ``nis_by_kind``).
+    loglik : numpy.ndarray, shape (B,)
+        Gaussian log-likelihood of the innovations used,
+        ``-0.5 (m log 2 pi + log det S + nis)`` (0 without rows).
     """
 
     nis: np.ndarray
@@ -88,6 +139,12 @@ class UpdateInfo:
     innovation: dict
     dropped_rows: dict
     form: str
+    gated: dict = field(default_factory=dict)
+    gated_rows: dict = field(default_factory=dict)
+    measurement_nis: dict = field(default_factory=dict)
+    nis_by_kind: dict = field(default_factory=dict)
+    dof_by_kind: dict = field(default_factory=dict)
+    loglik: np.ndarray = None
 
 
 def _block_diag_index(n):
@@ -99,7 +156,17 @@ def _block_diag_index(n):
     return (4 * k + i) * N + 4 * k + j
 
 
-def _spd_inverse(M):
+_UPPER_MASKS: dict = {}
+
+
+def _upper_mask(k):
+    m = _UPPER_MASKS.get(k)
+    if m is None:
+        m = _UPPER_MASKS[k] = np.triu(np.ones((k, k), bool))
+    return m
+
+
+def _spd_inverse(M, *, logdet=False, symmetric=True):
     """Inverse of a batch of symmetric positive definite matrices, through their Cholesky factor.
 
     The result ``L^-T L^-1`` is a Gram matrix, symmetric positive semi-definite by construction.
@@ -109,10 +176,17 @@ def _spd_inverse(M):
     Parameters
     ----------
     M : numpy.ndarray, shape (B, k, k)
+        Only the upper triangle is read by the LAPACK branch.
+    logdet : bool
+        Also return ``log det M`` (B,).
+    symmetric : bool
+        If false, the LAPACK branch may return only the upper triangle valid (the lower one is
+        garbage): enough for a matrix that is passed on to this function again.
 
     Returns
     -------
     numpy.ndarray, shape (B, k, k)
+        (and ``log det M``, shape (B,), if ``logdet``).
 
     Raises
     ------
@@ -124,17 +198,23 @@ def _spd_inverse(M):
         from scipy.linalg import lapack
 
         out = np.empty_like(M)
+        ld = np.empty(B)
+        upper = _upper_mask(k)
         for b in range(B):
             c, info = lapack.dpotrf(M[b], lower=False, clean=False)
             if info != 0:
                 raise np.linalg.LinAlgError(f"matrix {b} is not positive definite (potrf info {info})")
+            ld[b] = 2.0 * np.log(np.diagonal(c)).sum()
             inv, info = lapack.dpotri(c, lower=False)
             if info != 0:
                 raise np.linalg.LinAlgError(f"matrix {b} is singular (potri info {info})")
-            upper = np.triu(inv)
-            out[b] = upper + np.triu(inv, 1).T
-        return out
+            if symmetric:
+                np.copyto(out[b], np.where(upper, inv, inv.T))
+            else:
+                out[b] = inv
+        return (out, ld) if logdet else out
     L = np.linalg.cholesky(M)
+    ld = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
     if 8 <= k and B <= 64:
         # The inverse of a triangular factor by LAPACK trtri, a third of the work of the
         # general inverse (LU) numpy would do.
@@ -147,7 +227,8 @@ def _spd_inverse(M):
                 raise np.linalg.LinAlgError(f"matrix {b} has a singular Cholesky factor (trtri info {info})")
     else:
         Linv = np.linalg.inv(L)
-    return Linv.transpose(0, 2, 1) @ Linv
+    out = Linv.transpose(0, 2, 1) @ Linv
+    return (out, ld) if logdet else out
 
 
 def _as_float_array(name, a, shape=None):
@@ -158,6 +239,30 @@ def _as_float_array(name, a, shape=None):
     if shape is not None and a.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
     return a
+
+
+def _block_transform(P, T, Tr=None):
+    """``T P Tr^T`` for block-diagonal ``T``, ``Tr`` given by their (B, n, 4, 4) blocks.
+
+    ``P`` has shape (B, 4n, 4n); ``Tr`` defaults to ``T``. Two batched products of each agent's
+    4x4 block with its 4 rows (columns) of ``P``.
+    """
+    B, n = T.shape[:2]
+    N = 4 * n
+    Tr = T if Tr is None else Tr
+    TP = np.matmul(T, P.reshape(B, n, 4, N)).reshape(B, N, N)  # T P
+    out = np.matmul(Tr, TP.transpose(0, 2, 1).reshape(B, n, 4, N))  # Tr (T P)^T = Tr P T^T
+    return out.reshape(B, N, N).transpose(0, 2, 1)
+
+
+def _check_gate(gate_probability):
+    if isinstance(gate_probability, str) and gate_probability == "off":
+        return None
+    if (isinstance(gate_probability, bool) or not isinstance(gate_probability, (int, float, np.floating))
+            or not np.isfinite(gate_probability) or not 0 < gate_probability < 1):
+        raise ValueError(f'gate_probability must be a probability strictly between 0 and 1, or "off", '
+                         f"got {gate_probability!r}")
+    return float(gate_probability)
 
 
 @dataclass
@@ -175,13 +280,24 @@ class _Rows:
     innovation: dict
     dropped_rows: dict
     dropped: np.ndarray  # (B,)
+    gated: dict
+    gated_rows: dict
+    measurement_nis: dict
+    nis_by_kind: dict
+    dof_by_kind: dict
 
 
 class _Base:
-    """Validation, state and measurement-row assembly shared by both filters."""
+    """Validation, state, prediction terms and measurement-row assembly shared by both filters."""
 
-    def __init__(self, x0, P0, *, q_v, q_omega, noise=None, active=None, functions=None,
-                 form="auto"):
+    def __init__(self, x0, P0, *, q_v: float, q_omega: float, noise: SensorNoise | None = None,
+                 active=None, functions=None, form: str = "auto", kind: str = DEFAULT_KIND,
+                 prediction: str = DEFAULT_PREDICTION, gate_probability=DEFAULT_GATE_PROBABILITY):
+        if kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+        if prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
+        gate = _check_gate(gate_probability)
         x0 = _as_float_array("x0", x0)
         if x0.ndim != 3 or x0.shape[2] != 4:
             raise ValueError(f"x0 must have shape (B, n, 4), got {x0.shape}")
@@ -221,6 +337,12 @@ class _Base:
 
             functions = load_functions()
         self.B, self.n, self.N = B, n, N
+        self.kind, self.prediction, self.gate_probability = kind, prediction, gate
+        self._gate_thresholds = {}
+        if gate is not None:
+            from scipy.special import chdtri
+
+            self._gate_thresholds = {k: float(chdtri(k, 1.0 - gate)) for k in (1, 2, 3)}
         self.q = np.array([float(q_v), float(q_omega)])
         self.noise = noise
         self.active = active.copy()
@@ -232,8 +354,48 @@ class _Base:
         P *= self._amask[:, :, None] * self._amask[:, None, :]
         eye_inactive = np.repeat(~active, 4, axis=1).astype(float)
         P[:, np.arange(N), np.arange(N)] += eye_inactive
+        P = 0.5 * (P + P.transpose(0, 2, 1))
+        w = np.linalg.eigvalsh(P)
+        scale = np.abs(w).max(axis=1)
+        bad = w.min(axis=1) < -1e-10 * scale
+        if bad.any():
+            b = int(np.argmax(bad))
+            raise ValueError(f"P0 must be positive semi-definite: estimator {b} has eigenvalue "
+                             f"{w[b].min():.3g} (largest {w[b].max():.3g})")
         self.x = x0.copy()
-        self.P = 0.5 * (P + P.transpose(0, 2, 1))
+        # Oc-ekf: the prior (propagated) positions the next transition starts from, when an
+        # update has moved the estimate since (B, n, 2); None: the current estimate.
+        self._p_prior = None
+        if kind == "invariant":
+            P = _block_transform(P, np.linalg.inv(self._retraction_jacobian()))
+            P = 0.5 * (P + P.transpose(0, 2, 1))
+        self._P = P
+
+    # -- covariance in state coordinates -------------------------------------------------------
+
+    def _retraction_jacobian(self, x=None):
+        """``T = d x / d delta`` of ``X = exp(delta) X_hat`` at ``delta = 0``, (B, n, 4, 4).
+
+        Identity on inactive slots.
+        """
+        x = self.x if x is None else x
+        B, n = self.B, self.n
+        (T,) = self.functions.se2_retract_jacobian(x.reshape(B * n, 4), np.zeros(4))
+        T = T.reshape(B, n, 4, 4)
+        T[~self.active] = np.eye(4)
+        return T
+
+    @property
+    def P(self) -> np.ndarray:
+        """Covariance of ``[px, py, pz, psi]`` of every slot (m^2, m rad, rad^2), (B, 4n, 4n).
+
+        For the invariant kind, the push-forward ``T P_delta T^T`` of the error covariance
+        (computed on each access).
+        """
+        if self.kind != "invariant":
+            return self._P
+        P = _block_transform(self._P, self._retraction_jacobian())
+        return 0.5 * (P + P.transpose(0, 2, 1))
 
     # -- shared pieces -------------------------------------------------------------------------
 
@@ -248,7 +410,7 @@ class _Base:
         return u
 
     def _motion_terms(self, x, u):
-        """f (B,n,4), A (B,n,4,4), G (B,n,4,2) at x, from the generated functions."""
+        """f (B,n,4), A (B,n,4,4), G (B,n,4,2) at x, from the generated functions (Eq. 2)."""
         B, n = self.B, self.n
         X = x.reshape(B * n, 4)
         U = u.reshape(B * n, 2)
@@ -272,12 +434,67 @@ class _Base:
         return h * ((G[..., :, None, 0] * q[0]) * G[..., None, :, 0]
                     + (G[..., :, None, 1] * q[1]) * G[..., None, :, 1])
 
+    def _substep_terms(self, x, u, h):
+        """One substep of every kind: next state (B,n,4), transition blocks (B,n,4,4) or None
+        (identity), and either process-noise blocks (B,n,4,4) added after ``Phi P Phi^T``
+        (exact) or the Euler increment pieces.
+
+        Returns ``(x_next, Phi, Qd, euler)`` where for ``prediction == "euler"`` ``Phi`` holds
+        ``A`` (continuous Jacobian) and ``euler`` is true: ``P += h (A P + P A^T) + Qd``.
+        """
+        B, n = self.B, self.n
+        m4 = self.active[:, :, None, None]
+        fns = self.functions
+        X = x.reshape(B * n, 4)
+        if self.prediction == "exact":
+            U = u.reshape(B * n, 2)
+            hh = np.array([h])
+            x_next, qd, qi = fns.motion_exact(X, U, hh, self.q)
+            x_next = np.where(self.active[..., None], x_next.reshape(B, n, 4), x)
+            if self.kind == "invariant":
+                return x_next, None, qi.reshape(B, n, 4, 4) * m4, False
+            (Phi, _) = fns.motion_exact_jacobian(X, U, hh, self.q)
+            Phi = Phi.reshape(B, n, 4, 4)
+            if self.kind == "oc-ekf" and self._p_prior is not None:
+                # Eq. 4's transition depends on the linearization point only through its heading
+                # column J (p_{k+1} - p_k); OC-EKF takes p_k from the prior, not the posterior.
+                d = x[..., :2] - self._p_prior
+                Phi[..., 0, 3] -= d[..., 1]
+                Phi[..., 1, 3] += d[..., 0]
+            Phi = np.where(m4, Phi, np.eye(4))
+            return x_next, Phi, qd.reshape(B, n, 4, 4) * m4, False
+        f, A, G = self._motion_terms(x, u)
+        x_next = x + h * f
+        if self.kind == "invariant":
+            # Euler on the invariant error: delta' = Ad_{X_hat} n, P += h G_inv q G_inv^T at
+            # x_hat (the exact arc's integral with the arc frozen: u = 0).
+            _, _, qi = fns.motion_exact(X, np.zeros(2), np.array([h]), self.q)
+            return x_next, None, qi.reshape(B, n, 4, 4) * m4, False
+        if self.kind == "oc-ekf" and self._p_prior is not None:
+            d = (x[..., :2] - self._p_prior) / h
+            A = A.copy()
+            A[..., 0, 3] -= d[..., 1]
+            A[..., 1, 3] += d[..., 0]
+            A = A * m4
+        return x_next, A, self._process_block(G, h), True
+
+    def _check_values(self, meas):
+        for kind, (_, y_name, _) in Measurements._KINDS.items():
+            y = getattr(meas, y_name)
+            if y.size and not np.isfinite(y).all():
+                row = int(np.nonzero(~np.isfinite(y.reshape(y.shape[0], -1)).all(axis=1))[0][0])
+                raise ValueError(
+                    f"Measurements.{y_name} row {row} is not finite ({y[row]}): the estimator does "
+                    "not use non-finite measurements; drop the row before the update")
+        if meas.landmark_pos.size and not np.isfinite(meas.landmark_pos).all():
+            raise ValueError("Measurements.landmark_pos must be finite")
+
     def _rows(self, meas):
-        """Scalar rows of all measurement kinds at the current estimate."""
+        """Measurement blocks of all kinds at the current estimate, gated, flattened to rows."""
         if not isinstance(meas, Measurements):
             raise TypeError(f"meas must be a Measurements, got {type(meas).__name__}")
         B, n, fns, noise, x = self.B, self.n, self.functions, self.noise, self.x
-        parts = []
+        blocks = []  # (kind, b, a1, a2, H1 (M,k,4), H2 (M,k,4) or None, nu (M,k), var (k,), valid)
         innovation, dropped_rows = {}, {}
         dropped = np.zeros(B, dtype=np.intp)
 
@@ -292,37 +509,39 @@ class _Base:
                 if not self.active[b, a].all():
                     raise ValueError(f"Measurements of kind {kind} touch an inactive slot")
 
-        def add(b, a1, a2, H1, H2, nu, var, valid):
-            k = nu.shape[1]
-            parts.append((
-                np.repeat(b, k), np.repeat(a1, k), np.repeat(a2, k),
-                H1.reshape(-1, 4), H2.reshape(-1, 4), nu.reshape(-1),
-                np.broadcast_to(var, nu.shape).reshape(-1), np.repeat(valid, k),
-            ))
+        check("gps", meas.gps_b, meas.gps_agent)
+        check("alt", meas.alt_b, meas.alt_agent)
+        check("radar", meas.radar_b, meas.radar_i, meas.radar_j)
+        check("radar2d", meas.radar2d_b, meas.radar2d_i, meas.radar2d_j)
+        check("landmark", meas.landmark_b, meas.landmark_i)
+        for kind in ("radar", "radar2d"):
+            i, j = getattr(meas, kind + "_i"), getattr(meas, kind + "_j")
+            if i.size and (i == j).any():
+                raise ValueError(f"Measurements.{kind}_i and {kind}_j must differ (an agent does not observe itself)")
+        self._check_values(meas)
 
         # GPS (Eq. 5)
         b, a = meas.gps_b, meas.gps_agent
-        check("gps", b, a)
         if b.size:
             xa = x[b, a]
             (yh,) = fns.gps(xa)
             (H,) = fns.gps_jacobian(xa)
             nu = meas.gps_y - yh
             nu[:, 2] = wrap_angle(nu[:, 2])
-            add(b, a, a, H, np.zeros_like(H), nu, noise.gps_var, np.ones(b.size, bool))
+            blocks.append(("gps", b, a, a, H, None, nu, noise.gps_var, np.ones(b.size, bool)))
             innovation["gps"] = nu
         else:
             innovation["gps"] = np.zeros((0, 3))
         # Altimeter (Eq. 6)
         b, a = meas.alt_b, meas.alt_agent
-        check("alt", b, a)
         if b.size:
             xa = x[b, a]
             c = noise.altimeter_constants
             (yh,) = fns.altimeter(xa, c)
             (H,) = fns.altimeter_jacobian(xa, c)
             nu = meas.alt_y[:, None] - yh
-            add(b, a, a, H, np.zeros_like(H), nu, noise.altimeter_var, np.ones(b.size, bool))
+            blocks.append(("alt", b, a, a, H, None, nu, np.array([noise.altimeter_var]),
+                           np.ones(b.size, bool)))
             innovation["alt"] = nu[:, 0]
         else:
             innovation["alt"] = np.zeros(0)
@@ -334,26 +553,20 @@ class _Base:
             b = getattr(meas, kind + "_b")
             i = getattr(meas, kind + "_i")
             if kind == "landmark":
-                check(kind, b, i)
                 j = i
                 xi = x[b, i]
                 xj = np.zeros((b.size, 4))
                 xj[:, :2] = meas.landmark_pos
             else:
                 j = getattr(meas, kind + "_j")
-                check(kind, b, i, j)
-                if b.size and (i == j).any():
-                    raise ValueError(f"Measurements.{kind}_i and {kind}_j must differ (an agent does not observe itself)")
                 xi, xj = x[b, i], x[b, j]
             y = getattr(meas, kind + "_y")
             if b.size == 0:
                 innovation[kind] = np.zeros((0, k))
                 dropped_rows[kind] = np.zeros(0, bool)
                 continue
-            (yh,) = fns.__getattr__(fname)(xi, xj)
-            Hi, Hj = fns.__getattr__(fname + "_jacobian")(xi, xj)
-            if kind == "landmark":
-                Hj = np.zeros_like(Hi)
+            (yh,) = getattr(fns, fname)(xi, xj)
+            Hi, Hj = getattr(fns, fname + "_jacobian")(xi, xj)
             horizontal = np.hypot(xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1])
             valid = (horizontal >= RADAR_MIN_RANGE_M) & np.isfinite(Hi).all(axis=(1, 2)) \
                 & np.isfinite(Hj).all(axis=(1, 2)) & np.isfinite(yh).all(axis=1)
@@ -365,33 +578,125 @@ class _Base:
                 Hi[bad] = 0.0
                 Hj[bad] = 0.0
                 dropped += np.bincount(b[bad], minlength=B)
-            add(b, i, j, Hi, Hj, nu, var, valid)
+            blocks.append((kind, b, i, j, Hi, None if kind == "landmark" else Hj, nu, var, valid))
             shown = nu.copy()
             shown[bad] = np.nan
             innovation[kind] = shown
             dropped_rows[kind] = bad
+        return self._gate_and_flatten(blocks, innovation, dropped_rows, dropped)
+
+    def _gate_and_flatten(self, blocks, innovation, dropped_rows, dropped):
+        B = self.B
+        T = self._retraction_jacobian() if self.kind == "invariant" and blocks else None
+        P4 = self._P.reshape(B, self.n, 4, self.n, 4)
+        gated, gated_rows, mnis, nis_k, dof_k = {}, {}, {}, {}, {}
+        parts = []
+        for kind in MEASUREMENT_KINDS:
+            gated[kind] = np.zeros(B, np.intp)
+            gated_rows[kind] = np.zeros(0, bool)
+            mnis[kind] = np.zeros(0)
+            nis_k[kind] = np.zeros(B)
+            dof_k[kind] = np.zeros(B, np.intp)
+        for kind, b, a1, a2, H1, H2, nu, var, valid in blocks:
+            M, k, _ = H1.shape
+            if T is not None:
+                # Rows in the invariant error coordinates: dh/dx T(x_hat).
+                H1 = H1 @ T[b, a1]
+                if H2 is not None:
+                    H2 = H2 @ T[b, a2]
+            # Marginal innovation covariance of each measurement from its agents' blocks.
+            S = H1 @ P4[b, a1, :, a1] @ H1.transpose(0, 2, 1)
+            if H2 is not None:
+                C12 = H1 @ P4[b, a1, :, a2] @ H2.transpose(0, 2, 1)
+                S += C12 + C12.transpose(0, 2, 1) + H2 @ P4[b, a2, :, a2] @ H2.transpose(0, 2, 1)
+            S[:, np.arange(k), np.arange(k)] += var
+            nis = np.einsum("mi,mi->m", nu, np.linalg.solve(S, nu[..., None])[..., 0])
+            nis = np.where(valid, nis, np.nan)
+            g = np.zeros(M, bool)
+            if self.gate_probability is not None:
+                g = valid & ~(nis <= self._gate_thresholds[k])
+                valid = valid & ~g
+            gated[kind] = np.bincount(b[g], minlength=B).astype(np.intp)
+            gated_rows[kind] = g
+            mnis[kind] = nis
+            nis_k[kind] = np.bincount(b[valid], weights=nis[valid], minlength=B)
+            dof_k[kind] = k * np.bincount(b[valid], minlength=B).astype(np.intp)
+            if H2 is None:
+                H2 = np.zeros_like(H1)
+            parts.append((
+                np.repeat(b, k), np.repeat(a1, k), np.repeat(a2, k),
+                H1.reshape(-1, 4), H2.reshape(-1, 4), nu.reshape(-1),
+                np.broadcast_to(var, nu.shape).reshape(-1), np.repeat(valid, k),
+            ))
         if parts:
             cols = [np.concatenate(c) for c in zip(*parts)]
         else:
             cols = [np.zeros(0, np.intp)] * 3 + [np.zeros((0, 4))] * 2 + [np.zeros(0)] * 2 + [np.zeros(0, bool)]
         b, a1, a2, H1, H2, nu, var, valid = cols
         return _Rows(b, a1, a2, H1, H2, nu, np.ascontiguousarray(var), valid, innovation,
-                     dropped_rows, dropped)
+                     dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
+
+    def _info(self, rows, nis, dof, form, logdet_S=None):
+        """The :class:`UpdateInfo` of an update (``logdet_S`` (B,) of the rows used)."""
+        if logdet_S is None:
+            loglik = np.zeros(self.B)
+        else:
+            loglik = -0.5 * (dof * np.log(2.0 * np.pi) + logdet_S + nis)
+        return UpdateInfo(nis, dof, rows.dropped, rows.innovation, rows.dropped_rows, form,
+                          rows.gated, rows.gated_rows, rows.measurement_nis, rows.nis_by_kind,
+                          rows.dof_by_kind, loglik)
+
+    def _correct(self, dx):
+        """Apply the correction ``dx (B, n, 4)``: added, or retracted on SE(2) (invariant)."""
+        if self.kind == "oc-ekf" and self._p_prior is None:
+            self._p_prior = self.x[..., :2].copy()
+        if self.kind == "invariant":
+            B, n = self.B, self.n
+            (xn,) = self.functions.se2_retract(self.x.reshape(B * n, 4), dx.reshape(B * n, 4))
+            self.x = np.where(self.active[..., None], xn.reshape(B, n, 4), self.x)
+        else:
+            self.x = self.x + dx
 
     # -- read-outs -----------------------------------------------------------------------------
 
     def _blocks(self):
-        return self.P.reshape(self.B, -1)[:, self._diag_idx].reshape(self.B, self.n, 4, 4)
+        """Per-agent 4x4 covariance blocks in state coordinates, (B, n, 4, 4)."""
+        blocks = self._P.reshape(self.B, -1)[:, self._diag_idx].reshape(self.B, self.n, 4, 4)
+        if self.kind == "invariant":
+            T = self._retraction_jacobian()
+            blocks = T @ blocks @ T.transpose(0, 1, 3, 2)
+        return blocks
+
+    def xy_covariance(self) -> np.ndarray:
+        """``[var px, var py, cov px-py]`` of each slot (m^2), shape (B, n, 3).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, n, 3)
+            In state coordinates for every kind (the invariant kind's push-forward); inactive
+            slots carry the unit block's ``[1, 1, 0]``.
+        """
+        if self.kind == "invariant":
+            # Rows 0-1 of T: [I2, 0, J p]: the x-y block of T P T^T from four entries per slot.
+            blk = self._P.reshape(self.B, -1)[:, self._diag_idx].reshape(self.B, self.n, 4, 4)
+            p = np.where(self.active[..., None], self.x[..., :2], 0.0)
+            t = np.zeros((self.B, self.n, 2, 4))
+            t[..., 0, 0] = t[..., 1, 1] = 1.0
+            t[..., 0, 3] = -p[..., 1]
+            t[..., 1, 3] = p[..., 0]
+            c = t @ blk @ t.transpose(0, 1, 3, 2)
+        else:
+            c = self._P.reshape(self.B, -1)[:, self._diag_idx].reshape(self.B, self.n, 4, 4)[..., :2, :2]
+        return np.stack([c[..., 0, 0], c[..., 1, 1], c[..., 0, 1]], axis=-1)
 
     def position_variance(self) -> np.ndarray:
-        """Variances of px and py of each agent (m^2), shape (B, n); 0 for inactive slots.
+        """Variances of px and py of each agent (m^2); 0 for inactive slots.
 
         Returns
         -------
         numpy.ndarray, shape (B, n, 2)
         """
-        blocks = self._blocks()
-        var = np.stack([blocks[..., 0, 0], blocks[..., 1, 1]], axis=-1)
+        var = self.xy_covariance()[..., :2]
         return var * self.active[..., None]
 
     def nees_xy(self, x_true) -> np.ndarray:
@@ -409,21 +714,20 @@ class _Base:
         """
         x_true = _as_float_array("x_true", x_true, (self.B, self.n, 4))
         e = x_true[..., :2] - self.x[..., :2]
-        Pxy = self._blocks()[..., :2, :2]
+        c = self.xy_covariance()
+        Pxy = np.stack([c[..., 0], c[..., 2], c[..., 2], c[..., 1]], axis=-1).reshape(self.B, self.n, 2, 2)
         nees = np.einsum("bni,bni->bn", e, np.linalg.solve(Pxy, e[..., None])[..., 0])
         return np.where(self.active, nees, np.nan)
 
 
-class CentralizedEKF(_Base):
-    """Batched centralized EKF with block-structured prediction and row-gathered update.
-
+_PARAMETERS_DOC = """
     Parameters
     ----------
     x0 : array_like, shape (B, n, 4)
         Initial estimates ``[px, py, pz, psi]`` (m, m, m, rad) of ``B`` estimators of ``n`` slots.
     P0 : array_like, shape (B, 4n, 4n) or (B, n, 4, 4)
-        Initial covariance (m^2, rad^2, ...), full or as per-agent blocks (block diagonal);
-        symmetric positive definite on the active slots.
+        Initial covariance of ``[px, py, pz, psi]`` (m^2, rad^2, ...), full or as per-agent
+        blocks (block diagonal); symmetric positive semi-definite (``ValueError`` otherwise).
     q_v : float
         Spectral density of the speed noise ``zeta_v`` (m^2/s), Eq. 4.
     q_omega : float
@@ -437,15 +741,31 @@ class CentralizedEKF(_Base):
     form : {"auto", "covariance", "information"}
         Update form; ``"auto"`` takes the information form when an estimator has more scalar
         rows than states and falls back to the covariance form if ``P`` is not positive definite.
+    kind : {"ekf", "oc-ekf", "invariant"}
+        Estimator kind (module docstring); default :data:`DEFAULT_KIND`.
+    prediction : {"exact", "euler"}
+        Eq. 4 in closed form with the discrete transition and discretized Q, or Eq. 2's Euler
+        substeps; default :data:`DEFAULT_PREDICTION`.
+    gate_probability : float or "off"
+        Chi-square gate per measurement (a probability in (0, 1)); default
+        :data:`DEFAULT_GATE_PROBABILITY`.
+"""
 
+
+class CentralizedEKF(_Base):
+    __doc__ = """Batched centralized EKF with block-structured prediction and row-gathered update.
+""" + _PARAMETERS_DOC + """
     Attributes
     ----------
     x : numpy.ndarray, shape (B, n, 4)
     P : numpy.ndarray, shape (B, 4n, 4n)
+        Covariance in state coordinates (read-only).
+    kind, prediction : str
+    gate_probability : float or None
     """
 
-    def predict(self, u, dt, substeps=10):
-        """Propagate estimates and covariance over ``dt`` (Eq. 2, ``substeps`` Euler steps).
+    def predict(self, u, dt: float, substeps: int = 10) -> None:
+        """Propagate estimates and covariance over ``dt`` in ``substeps`` substeps.
 
         Parameters
         ----------
@@ -454,17 +774,44 @@ class CentralizedEKF(_Base):
         dt : float
             Step length (s), >= 0.
         substeps : int
-            Number ``N`` of Euler substeps (>= 1).
+            Number ``N`` of substeps (>= 1): Euler substeps of Eq. 2, or closed-form substeps.
         """
         u = self._check_u(u, dt, substeps)
         if dt == 0:
             return
+        if self.prediction == "euler" and self.kind == "ekf":
+            self._predict_euler_planned(u, dt, substeps)
+            return
+        h = dt / substeps
+        B, n, N = self.B, self.n, self.N
+        P = self._P
+        flat_diag = self._diag_idx
+        for step in range(substeps):
+            x_next, Phi, Qd, euler = self._substep_terms(self.x, u, h)
+            if Phi is None:
+                P = P.copy() if step == 0 else P
+            elif euler:
+                AP = np.matmul(Phi, P.reshape(B, n, 4, N)).reshape(B, N, N)
+                S = AP + AP.transpose(0, 2, 1)
+                S *= h
+                P = P + S
+            else:
+                P = _block_transform(P, Phi)
+            P.reshape(B, -1)[:, flat_diag] += Qd.reshape(B, -1)
+            self.x = x_next
+            self._p_prior = None
+        Pn = np.add(P, P.transpose(0, 2, 1))
+        Pn *= 0.5
+        self._P = Pn
+
+    def _predict_euler_planned(self, u, dt, substeps):
+        """Eq. 2 for the standard EKF on preallocated buffers and call plans."""
         h = dt / substeps
         B, n, N = self.B, self.n, self.N
         w = self._predict_work()
         AP4, AP, S = w["AP4"], w["AP"], w["S"]
         flat_diag = self._diag_idx
-        P = self.P
+        P = self._P
         for step in range(substeps):
             f, A, G = self._motion_terms_planned(w, self.x, u)
             np.matmul(A, P.reshape(B, n, 4, N), out=AP4)
@@ -478,10 +825,10 @@ class CentralizedEKF(_Base):
             self.x = self.x + h * f
         Pn = np.add(P, P.transpose(0, 2, 1))
         Pn *= 0.5
-        self.P = Pn
+        self._P = Pn
 
     def _predict_work(self):
-        """Buffers and generated-function plans of :meth:`predict` (built once)."""
+        """Buffers and generated-function plans of :meth:`_predict_euler_planned` (built once)."""
         w = getattr(self, "_work", None)
         if w is not None:
             return w
@@ -555,40 +902,42 @@ class CentralizedEKF(_Base):
         bi = np.arange(B)[:, None]
         return np.einsum("bmk,bmkc->bmc", H1, Mr[bi, a1]) + np.einsum("bmk,bmkc->bmc", H2, Mr[bi, a2])
 
-    def update(self, meas) -> UpdateInfo:
-        """Correct the estimates with all measurements of a step (Eq. 3).
+    def update(self, meas: Measurements) -> UpdateInfo:
+        """Correct the estimates with all measurements of a step (Eq. 3), after gating.
 
         Parameters
         ----------
         meas : Measurements
-            Rows for any of the ``B`` estimators; they must touch active slots only.
+            Rows for any of the ``B`` estimators; they must touch active slots only and hold
+            finite values.
 
         Returns
         -------
         UpdateInfo
         """
         rows = self._rows(meas)
-        B, n, N = self.B, self.n, self.N
+        B, N = self.B, self.N
         dof = np.bincount(rows.b[rows.valid], minlength=B).astype(np.intp)
         if not rows.valid.any():
-            return UpdateInfo(np.zeros(B), dof, rows.dropped, rows.innovation, rows.dropped_rows, "none")
+            return self._info(rows, np.zeros(B), dof, "none")
         pad, m = self._padded(rows)
         form = self.form
         if form == "auto":
             form = "information" if m > N else "covariance"
         if form == "information":
             try:
-                nis = self._update_information(pad)
+                nis, dx, ld = self._update_information(pad)
             except np.linalg.LinAlgError:
                 if self.form == "information":
                     raise
                 form = "covariance"
         if form == "covariance":
-            nis = self._update_covariance(pad)
-        return UpdateInfo(nis, dof, rows.dropped, rows.innovation, rows.dropped_rows, form)
+            nis, dx, ld = self._update_covariance(pad)
+        self._correct(dx.reshape(B, self.n, 4))
+        return self._info(rows, nis, dof, form, ld)
 
     def _update_covariance(self, r):
-        P = self.P
+        P = self._P
         wnu = r["nu"] * r["valid"]
         var = np.where(r["valid"], r["var"], 1.0)
         CP = self._gather(P, r["a1"], r["H1"], r["a2"], r["H2"])  # (B, m, N)
@@ -596,15 +945,18 @@ class CentralizedEKF(_Base):
         S = 0.5 * (S + S.transpose(0, 2, 1))
         m = S.shape[1]
         S[:, np.arange(m), np.arange(m)] += var
+        L = np.linalg.cholesky(S)
+        logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1) \
+            - np.where(r["valid"], 0.0, np.log(var)).sum(axis=1)
         KT = np.linalg.solve(S, CP)  # K^T, (B, m, N)
         nis = np.einsum("bm,bm->b", wnu, np.linalg.solve(S, wnu[..., None])[..., 0])
-        self.x = self.x + np.einsum("bmN,bm->bN", KT, wnu).reshape(self.B, self.n, 4)
+        dx = np.einsum("bmN,bm->bN", KT, wnu)
         K = KT.transpose(0, 2, 1)
         MP = P - K @ CP  # (I - K C) P
         CMPt = self._gather(MP.transpose(0, 2, 1), r["a1"], r["H1"], r["a2"], r["H2"])  # C (MP)^T
         Pn = MP - CMPt.transpose(0, 2, 1) @ KT + K @ (var[..., None] * KT)
-        self.P = 0.5 * (Pn + Pn.transpose(0, 2, 1))
-        return nis
+        self._P = 0.5 * (Pn + Pn.transpose(0, 2, 1))
+        return nis, dx, logdet
 
     def _update_information(self, r):
         B, n, N = self.B, self.n, self.N
@@ -641,31 +993,34 @@ class CentralizedEKF(_Base):
                 idx = ((bidx * N + 4 * ap)[..., None] + k).ravel()
                 g += np.bincount(idx, weights=(wnu[..., None] * Hp).ravel(), minlength=B * N)
             g = g.reshape(B, N)
-        Y = _spd_inverse(self.P) + J
-        Pn = _spd_inverse(Y)
+        Pinv, ld_P = _spd_inverse(self._P, logdet=True, symmetric=False)
+        Y = Pinv + J
+        Pn, ld_Y = _spd_inverse(Y, logdet=True)
         dx = np.einsum("bij,bj->bi", Pn, g)
         nis = np.einsum("bm,bm->b", wnu, r["nu"]) - np.einsum("bi,bi->b", g, dx)
-        self.x = self.x + dx.reshape(B, n, 4)
-        self.P = 0.5 * (Pn + Pn.transpose(0, 2, 1))
-        return nis
+        # det S = det R det P det(P^-1 + C^T R^-1 C) (matrix determinant lemma), rows used only.
+        logdet = np.where(r["valid"], np.log(np.where(r["valid"], r["var"], 1.0)), 0.0).sum(axis=1) \
+            + ld_P + ld_Y
+        self._P = 0.5 * (Pn + Pn.transpose(0, 2, 1))
+        return nis, dx, logdet
 
 
 class DenseEKF(_Base):
-    """The same filter with dense ``4n x 4n`` ``A`` and dense ``C``: the reference.
+    __doc__ = """The same filters with dense ``4n x 4n`` transition and dense ``C``: the reference.
 
-    Textbook Eq. 2-3: ``P += h (A P + P A^T + Q)`` with dense block-diagonal ``A`` and ``Q``;
-    ``K = P C^T (C P C^T + R)^-1``, ``x += K nu``, Joseph form
-    ``P = (I - K C) P (I - K C)^T + K R K^T``. Parameters as :class:`CentralizedEKF`
-    (``form`` is ignored). Slow at fleet size by design.
-    """
+    Textbook forms: ``P <- Phi P Phi^T + Q_d`` (exact), ``P += h (A P + P A^T) + h Q``
+    (Euler, Eq. 2) or ``P <- P + Q_d`` (invariant) with dense block-diagonal matrices;
+    ``K = P C^T (C P C^T + R)^-1``, ``x += K nu`` (or retracted), Joseph form
+    ``P = (I - K C) P (I - K C)^T + K R K^T``. ``form`` is ignored. Slow at fleet size by design.
+""" + _PARAMETERS_DOC
 
-    def dense_A(self, A_blocks):
+    def dense_A(self, A_blocks) -> np.ndarray:
         """Dense block-diagonal matrix from per-agent blocks.
 
         Parameters
         ----------
         A_blocks : ndarray, shape (B, n, 4, 4)
-            Motion Jacobian blocks (1/s).
+            Per-agent blocks (transition, Jacobian or noise).
 
         Returns
         -------
@@ -675,7 +1030,7 @@ class DenseEKF(_Base):
         D[:, self._diag_idx] = A_blocks.reshape(self.B, -1)
         return D.reshape(self.B, self.N, self.N)
 
-    def predict(self, u, dt, substeps=10):
+    def predict(self, u, dt: float, substeps: int = 10) -> None:
         """As :meth:`CentralizedEKF.predict`, with dense matrices.
 
         Parameters
@@ -685,27 +1040,39 @@ class DenseEKF(_Base):
         dt : float
             Time to propagate over (s).
         substeps : int
-            Number ``N`` of Euler substeps (Eq. 2).
+            Number ``N`` of substeps.
         """
         u = self._check_u(u, dt, substeps)
         if dt == 0:
             return
         h = dt / substeps
+        P = self._P
         for _ in range(substeps):
-            f, A, G = self._motion_terms(self.x, u)
-            Ad = self.dense_A(A)
-            Qd = self.dense_A(self._process_block(G, 1.0))
-            self.P = self.P + h * (Ad @ self.P + self.P @ Ad.transpose(0, 2, 1) + Qd)
-            self.x = self.x + h * f
-        self.P = 0.5 * (self.P + self.P.transpose(0, 2, 1))
+            x_next, Phi, Qd, euler = self._substep_terms(self.x, u, h)
+            Qdd = self.dense_A(Qd)
+            if Phi is None:
+                P = P + Qdd
+            elif euler:
+                Ad = self.dense_A(Phi)
+                P = P + h * (Ad @ P + P @ Ad.transpose(0, 2, 1)) + Qdd
+            else:
+                Ad = self.dense_A(Phi)
+                P = Ad @ P @ Ad.transpose(0, 2, 1) + Qdd
+            self.x = x_next
+            self._p_prior = None
+        self._P = 0.5 * (P + P.transpose(0, 2, 1))
 
-    def dense_C(self, rows):
+    def dense_C(self, rows) -> tuple:
         """Dense ``C`` (B, m, 4n), ``R`` (B, m, m) and innovations (B, m), padded rows zero.
 
         Parameters
         ----------
         rows : object
             Gathered measurement rows (internal), as built from a :class:`Measurements`.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
         """
         B, N = self.B, self.N
         keep = rows.valid
@@ -726,7 +1093,7 @@ class DenseEKF(_Base):
         nu[b, slot] = rows.nu[keep][order]
         return C, R, nu
 
-    def update(self, meas) -> UpdateInfo:
+    def update(self, meas: Measurements) -> UpdateInfo:
         """As :meth:`CentralizedEKF.update`, with dense ``C`` and the textbook Joseph form.
 
         Parameters
@@ -742,14 +1109,16 @@ class DenseEKF(_Base):
         B, N = self.B, self.N
         dof = np.bincount(rows.b[rows.valid], minlength=B).astype(np.intp)
         if not rows.valid.any():
-            return UpdateInfo(np.zeros(B), dof, rows.dropped, rows.innovation, rows.dropped_rows, "none")
+            return self._info(rows, np.zeros(B), dof, "none")
         C, R, nu = self.dense_C(rows)
-        P = self.P
+        P = self._P
         S = C @ P @ C.transpose(0, 2, 1) + R
         K = np.linalg.solve(S, C @ P).transpose(0, 2, 1)
         nis = np.einsum("bm,bm->b", nu, np.linalg.solve(S, nu[..., None])[..., 0])
-        self.x = self.x + np.einsum("bNm,bm->bN", K, nu).reshape(self.B, self.n, 4)
+        logdet = np.linalg.slogdet(S)[1]
+        dx = np.einsum("bNm,bm->bN", K, nu).reshape(self.B, self.n, 4)
         M = np.eye(N) - K @ C
         Pn = M @ P @ M.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
-        self.P = 0.5 * (Pn + Pn.transpose(0, 2, 1))
-        return UpdateInfo(nis, dof, rows.dropped, rows.innovation, rows.dropped_rows, "dense")
+        self._P = 0.5 * (Pn + Pn.transpose(0, 2, 1))
+        self._correct(dx)
+        return self._info(rows, nis, dof, "dense", logdet)

@@ -110,6 +110,7 @@ class SimulationResult:
                                "scalar measurement rows of the update"),
                 "gps_fix": var(rec["gps"].astype(np.int8), ("update_time",), "1",
                                "1 when the leaders had a GPS fix"),
+                **_estimator_variables(rec, var),
                 "active": var(active.astype(np.int8), ("platoon", "agent"), "1", "slot in use"),
             },
             coords={
@@ -135,6 +136,9 @@ class SimulationResult:
                 "collisions": json.dumps(collisions),
                 "monitors": json.dumps(monitors, default=_json_default),
                 "feedback": config.estimator.feedback,
+                "estimator_kind": config.estimator.kind,
+                "estimator_prediction": config.estimator.prediction,
+                "gate_probability": str(config.estimator.gate_probability),
             },
         )
         return cls(ds)
@@ -178,7 +182,9 @@ class SimulationResult:
         dict
             ``scenario``, ``seed``, ``duration_s``, ``wall_time_s``, ``real_time_factor``,
             ``collisions`` (int, agent pairs), ``collision_events`` (list), ``min_separation_m``,
-            ``nis_mean``, ``nis_dof_mean``, ``functions_key``, ``feedback`` and ``agents``: one
+            ``nis_mean``, ``nis_dof_mean``, ``functions_key``, ``feedback``, ``estimator_kind``,
+            ``estimator_prediction``, ``gated_rows`` (measurements rejected by the chi-square
+            gate over the run, per kind) and ``agents``: one
             entry per active agent with ``platoon``, ``index``, ``rmse_x_m``, ``rmse_y_m``,
             ``max_sigma_x_m``, ``max_sigma_y_m``, ``nees_xy_mean``, ``path_rms_m`` (RMS
             cross-track error of the truth), ``max_variance_x_m2``, ``max_variance_y_m2``.
@@ -220,6 +226,10 @@ class SimulationResult:
             "nis_mean": float(np.nanmean(nis)) if np.isfinite(nis).any() else None,
             "nis_dof_mean": float(np.mean(ds.nis_dof.values)) if ds.nis_dof.size else None,
             "feedback": ds.attrs["feedback"],
+            "estimator_kind": ds.attrs.get("estimator_kind", "ekf"),
+            "estimator_prediction": ds.attrs.get("estimator_prediction", "euler"),
+            "gated_rows": {k[len("gated_"):]: int(ds[k].values.sum()) for k in ds.data_vars
+                           if k.startswith("gated_")},
             "functions_key": ds.attrs["functions_key"],
             "agents": agents,
         }
@@ -258,6 +268,25 @@ class SimulationResult:
         from platoon.plotting import plot_trajectories
 
         return plot_trajectories(self, ax=ax, **kwargs)
+
+
+def _estimator_variables(rec, var):
+    """Per update time and estimator: log-likelihood, and NIS, rows and gated count per kind."""
+    from platoon.ekf import MEASUREMENT_KINDS
+
+    D = ("update_time", "estimator")
+    out = {}
+    if "loglik" in rec:
+        out["loglik"] = var(rec["loglik"], D, "1", "Gaussian log-likelihood of the update's innovations")
+    for kind in MEASUREMENT_KINDS:
+        if f"nis_{kind}" not in rec:
+            continue
+        out[f"nis_{kind}"] = var(rec[f"nis_{kind}"], D, "1",
+                                 f"sum of the marginal NIS of the {kind} measurements used")
+        out[f"dof_{kind}"] = var(rec[f"dof_{kind}"], D, "1", f"scalar {kind} rows used")
+        out[f"gated_{kind}"] = var(rec[f"gated_{kind}"], D, "1",
+                                   f"{kind} measurements rejected by the chi-square gate")
+    return out
 
 
 def _nanreduce(func, a):

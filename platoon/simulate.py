@@ -176,6 +176,21 @@ class _PathBatch:
         return kappa
 
 
+def _check_positive_definite(cov, active, dt):
+    """Refuse a run whose x-y covariance stopped being positive definite (never written)."""
+    vx, vy, cxy = cov[:, 0], cov[:, 1], cov[:, 2]
+    bad = active & ~((vx > 0) & (vy > 0) & (vx * vy - cxy * cxy > 0))
+    if bad.any():
+        t, b, i = (int(v[0]) for v in np.nonzero(bad))
+        from platoon.ekf import CovarianceError
+
+        raise CovarianceError(
+            f"the estimator's x-y covariance lost positive definiteness at t = {t * dt:g} s "
+            f"(estimator {b}, slot {i}: var px {vx[t, b, i]:.3g} m^2, var py {vy[t, b, i]:.3g} m^2, "
+            f"cov {cxy[t, b, i]:.3g} m^2); nothing was written. Eq. 2's Euler step does this with a "
+            'large heading variance: use estimator.prediction = "exact" or more substeps')
+
+
 def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt, chunk=1024):
     """Complete the records after the loop (vectorized over time); returns the collisions.
 
@@ -189,6 +204,7 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
     x_true, x_est = rec["x_true"], rec["x_est"]
     cov = cov_rec.reshape(T1, 3, B, n) if cov_rec.shape[1] == 1 else cov_rec.reshape(T1, B, 3, n).transpose(0, 2, 1, 3)
     inactive = ~active
+    _check_positive_definite(cov, active, dt)
     var_px = np.where(active, cov[:, 0], np.nan)
     var_py = np.where(active, cov[:, 1], np.nan)
     cov_xy = np.where(active, cov[:, 2], np.nan)
@@ -278,7 +294,7 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     monitors = _check_monitors(monitors)
-    from platoon.ekf import CentralizedEKF
+    from platoon.ekf import MEASUREMENT_KINDS, CentralizedEKF
     from platoon.loader import load_functions
     from platoon.results import SimulationResult
     from platoon.sensors import find_radar_pairs, gps_due, simulate_measurements
@@ -325,7 +341,8 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     x_hat0 = x + rng.standard_normal(x.shape) * std0 * active[..., None]
     P0 = np.broadcast_to(np.diag(std0**2), (Be, ne, 4, 4)).copy()
     ekf = CentralizedEKF(x_hat0.reshape(Be, ne, 4), P0, q_v=ec.q_v_m2ps, q_omega=ec.q_omega_rad2ps,
-                         noise=noise, active=active_e, functions=fns)
+                         noise=noise, active=active_e, functions=fns, kind=ec.kind,
+                         prediction=ec.prediction, gate_probability=ec.gate_probability)
     upd_every = int(round(ec.update_interval_s / dt))
     substeps = max(1, math.ceil(ec.substeps * dt / ec.update_interval_s - 1e-9))
     n_upd = T // upd_every
@@ -349,18 +366,20 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
         "nis": np.full((n_upd, Be), np.nan),
         "nis_dof": np.zeros((n_upd, Be), np.int64),
         "gps": np.zeros((n_upd,), bool),
+        "loglik": np.full((n_upd, Be), np.nan),
     }
-    N = 4 * ne
-    diag = 4 * np.arange(ne)
-    # Flat indices into P (Be, N*N) of var px, var py and cov px-py of every slot.
-    cov_index = np.concatenate([diag * N + diag, (diag + 1) * N + diag + 1, diag * N + diag + 1])
+    for kind in MEASUREMENT_KINDS:
+        rec[f"nis_{kind}"] = np.full((n_upd, Be), np.nan)
+        rec[f"dof_{kind}"] = np.zeros((n_upd, Be), np.int64)
+        rec[f"gated_{kind}"] = np.zeros((n_upd, Be), np.int64)
+    # var px, var py and cov px-py of every slot, in state coordinates (every kind).
     cov_rec = np.empty((T + 1, Be, 3 * ne))
     x_true_rec, x_est_rec, x_target_rec, r_d_rec = rec["x_true"], rec["x_est"], rec["x_target"], rec["r_d"]
 
     def record(k, x_t, x_target, r_d_now):
         x_true_rec[k] = x_t
         x_est_rec[k] = ekf.x.reshape(B, n, 4)
-        np.take(ekf.P.reshape(Be, N * N), cov_index, axis=1, out=cov_rec[k])
+        cov_rec[k] = ekf.xy_covariance().transpose(0, 2, 1).reshape(Be, 3 * ne)
         r_d_rec[k] = r_d_now
         x_target_rec[k] = x_target
 
@@ -444,6 +463,12 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
             rec["nis"][upd] = np.where(info.dof > 0, info.nis, np.nan)
             rec["nis_dof"][upd] = info.dof
             rec["gps"][upd] = bool(due)
+            rec["loglik"][upd] = np.where(info.dof > 0, info.loglik, np.nan)
+            for kind in MEASUREMENT_KINDS:
+                d = info.dof_by_kind[kind]
+                rec[f"nis_{kind}"][upd] = np.where(d > 0, info.nis_by_kind[kind], np.nan)
+                rec[f"dof_{kind}"][upd] = d
+                rec[f"gated_{kind}"][upd] = info.gated[kind]
             upd += 1
         for m in monitors:
             m.step((k + 1) * dt, x, active)

@@ -11,6 +11,8 @@ from platoon.sensors import (
 
 FNS = load_functions()
 Q = dict(q_v=0.25, q_omega=0.0065**2)
+#: The paper's filter as it was before the kinds, the prediction choice and gating.
+PAPER = dict(kind="ekf", prediction="euler", gate_probability="off")
 P0 = np.diag([4.0, 4.0, 1.0, np.deg2rad(2.0) ** 2])
 
 
@@ -113,7 +115,7 @@ def test_prediction_covariance_one_substep_closed_form(rng):
     x = np.array([[[1.0, 2.0, 3.0, 0.7]]])
     u = np.array([[[12.0, 0.1]]])
     P = np.diag([1.0, 2.0, 3.0, 0.04]) + 0.01
-    ekf = CentralizedEKF(x, P[None], **Q, functions=FNS)
+    ekf = CentralizedEKF(x, P[None], **Q, **PAPER, functions=FNS)
     ekf.predict(u, 0.5, 1)
     psi, v = 0.7, 12.0
     A = np.zeros((4, 4))
@@ -177,16 +179,17 @@ def test_inactive_slot_has_no_influence(rng):
         full.update(Measurements(alt_b=np.array([0]), alt_agent=np.array([2]), alt_y=np.array([1.0])))
 
 
-def test_nees_and_variance_readouts(rng):
+@pytest.mark.parametrize("kind", ["ekf", "oc-ekf", "invariant"])
+def test_nees_and_variance_readouts(rng, kind):
     x = rng.normal(0, 1, (2, 3, 4))
     Pb = np.broadcast_to(P0, (2, 3, 4, 4)).copy()
     Pb[1, 2, 0, 1] = Pb[1, 2, 1, 0] = 1.5
-    ekf = CentralizedEKF(x, Pb, **Q, functions=FNS)
+    ekf = CentralizedEKF(x, Pb, **Q, functions=FNS, kind=kind)
     xt = x + rng.normal(0, 1, x.shape)
     e = (xt - x)[..., :2]
     ref = np.einsum("bni,bnij,bnj->bn", e, np.linalg.inv(Pb[..., :2, :2]), e)
     assert_allclose(ekf.nees_xy(xt), ref, rtol=1e-12, atol=1e-12)
-    assert_allclose(ekf.position_variance(), np.stack([Pb[..., 0, 0], Pb[..., 1, 1]], -1), rtol=0, atol=0)
+    assert_allclose(ekf.position_variance(), np.stack([Pb[..., 0, 0], Pb[..., 1, 1]], -1), rtol=1e-12, atol=1e-12)
 
 
 def test_input_errors_named():

@@ -16,7 +16,11 @@ Q_V, Q_OMEGA = 0.25, 0.0065**2  # m^2/s, rad^2/s (SPEC 6 calibrated defaults)
 P0 = np.diag([4.0, 4.0, 1.0, np.deg2rad(1.0) ** 2])
 
 
-def monte_carlo(seed, runs, T, *, n=4, gps_until=None, omega_deg=1.0, record=()):
+#: The paper's filter: standard EKF, Eq. 2's Euler prediction, no gate.
+PAPER = dict(kind="ekf", prediction="euler", gate_probability="off")
+
+
+def monte_carlo(seed, runs, T, *, n=4, gps_until=None, omega_deg=1.0, record=(), **filter_kw):
     """Run ``runs`` independent truths and filters for ``T`` steps of 1 s.
 
     Returns per step: per-agent NEES summed over runs (n,), NIS summed over runs, dof summed
@@ -33,7 +37,7 @@ def monte_carlo(seed, runs, T, *, n=4, gps_until=None, omega_deg=1.0, record=())
     active = np.ones((runs, n), bool)
     x0 = x + rng.standard_normal(x.shape) * np.sqrt(np.diag(P0))
     ekf = CentralizedEKF(x0, np.broadcast_to(P0, (runs, n, 4, 4)), q_v=Q_V, q_omega=Q_OMEGA,
-                         noise=noise)
+                         noise=noise, **filter_kw)
     dtf, nf = 0.01, 100
     out = []
     for k in range(1, T + 1):
@@ -88,7 +92,7 @@ def test_overconfident_after_long_gap_documented():
     runs is above the upper 95 % chi-square bound (measured 13-44 against 2.41 with this seed):
     the filter is overconfident. The bound is not widened; this test fails if that changes."""
     runs = 100
-    out, _ = monte_carlo(3, runs, 130, gps_until=10)
+    out, _ = monte_carlo(3, runs, 130, gps_until=10, **PAPER)
     hi = chi2.ppf(0.975, 2 * runs) / runs
     nees_avg = out[-1][0] / runs
     print(f"NEES after a 120 s GPS gap, per agent: {np.round(nees_avg, 2)}; upper bound {hi:.2f}")
