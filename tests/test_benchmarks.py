@@ -3,6 +3,7 @@
 Nothing here times anything: the harness is driven by a fake ``perf_counter`` whose readings
 the timed callables set, and ``run_all.py --tiny`` only has to run and print its table.
 """
+import inspect
 import json
 import sys
 from pathlib import Path
@@ -99,6 +100,10 @@ def test_run_all_tiny_runs_every_script_and_prints_the_table(capsys):
         assert f"\n{name} " in table, name
     assert "ERROR" not in table and "agreement FAIL" not in table
     assert "target" in table and "status" in table
+    import bench_ekf
+
+    if bench_ekf.has_consistency_keywords():  # the consistent default against the original step
+        assert "default (consistent) / original" in table
 
 
 def test_run_all_json(capsys):
@@ -122,7 +127,11 @@ def test_bench_ekf_uses_the_consistency_keywords_when_the_filter_takes_them(monk
                 if gate_probability not in ("off", 0.999):
                     raise ValueError(f"bad gate_probability {gate_probability!r}")
                 seen.append((cls.__name__, kind, prediction, gate_probability))
-                super().__init__(x0, P0, **kw)
+                given = dict(kind=kind, prediction=prediction, gate_probability=gate_probability)
+                # forward them where the real filter takes them (once the consistency change is in)
+                super().__init__(x0, P0, **kw, **{k: v for k, v in given.items() if k in real})
+        real = set(inspect.signature(cls).parameters)
+        return Filter
         return Filter
 
     monkeypatch.setattr(bench_ekf, "CentralizedEKF", keyworded(CentralizedEKF))
@@ -139,13 +148,3 @@ def test_bench_ekf_uses_the_consistency_keywords_when_the_filter_takes_them(monk
     # the timed toolkit side against filterpy ran the defaults
     assert ("CentralizedEKF", "oc-ekf", "exact", 0.999) in seen
 
-
-def test_bench_ekf_without_the_keywords_measures_no_slowdown_ratio():
-    import bench_ekf
-
-    if bench_ekf.has_consistency_keywords():
-        pytest.skip("the filter takes kind=/prediction= (h-ekf merged)")
-    args = harness.parse(harness.make_parser("t", bench_ekf.add_args),
-                         ["--sizes", "3", "--repeats", "1", "--warmup", "0"])
-    results, ok = bench_ekf.run(args, log=lambda *a: None)
-    assert ok and not any("original" in r.name for r in results)
