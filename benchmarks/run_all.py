@@ -7,7 +7,9 @@ the repeats. The exit status is 0 whatever the figures (they are informational; 
 agreement check shows in the table), and 1 only if a script raised.
 
 Usage: python benchmarks/run_all.py [--quick] [--repeats R] [--only stability_map ekf ...]
-       [--json] [--verbose]
+       [--json] [--markdown] [--verbose]
+
+``--markdown`` prints the table with each figure's command, as the README quotes it.
 """
 from __future__ import annotations
 
@@ -53,6 +55,8 @@ def _parser():
     ap.add_argument("--only", nargs="+", choices=list(SCRIPTS), default=None,
                     help="run only these scripts")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
+    ap.add_argument("--markdown", action="store_true",
+                    help="print the table as Markdown, with each figure's command (for the README)")
     ap.add_argument("--verbose", action="store_true", help="also print each result in full")
     return ap
 
@@ -84,11 +88,23 @@ def run_script(name, args, log):
         return [], False, traceback.format_exc(), time.perf_counter() - t0
 
 
-def table(rows):
-    """str: the results table (one row per figure: script, figure, median, range, target, status)."""
+def command(name, args):
+    """str: the command line that runs script ``name`` as ``run_all`` ran it."""
+    return " ".join(["python", f"benchmarks/bench_{name}.py"] + script_argv(name, args))
+
+
+def table(rows, markdown=False, commands=None):
+    """str: the results table (one row per figure: script, figure, median, range, target, status).
+
+    ``markdown``: a Markdown table whose first column is the command (``commands[script]``).
+    """
     head = ("script", "figure", "median", "range", "target", "status")
+    if markdown:
+        head = ("command",) + head[1:]
     body = []
     for script, r, ok in rows:
+        if markdown:
+            script = f"`{commands[script]}`"
         if r is None:
             body.append((script, "(script raised, see above)", "-", "-", "-", "ERROR"))
             continue
@@ -99,6 +115,9 @@ def table(rows):
         target = "-" if r.target is None else f"{r.sense} {fmt(r.target, r.unit)}"
         body.append((script, r.name, fmt(r.value, r.unit),
                      f"{fmt(r.spread[0], r.unit).split()[0]} - {fmt(r.spread[1], r.unit).split()[0]}", target, status))
+    if markdown:
+        return "\n".join("| " + " | ".join(map(str, cells)) + " |"
+                         for cells in [head, ["---"] * len(head)] + body)
     widths = [max(len(str(x[i])) for x in [head] + body) for i in range(len(head))]
     line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
     return "\n".join([line(head), line(["-" * w for w in widths])] + [line(b) for b in body])
@@ -134,7 +153,7 @@ def main(argv=None):
         print(json.dumps({"environment": env, "scripts": report}, indent=1))
     else:
         print()
-        print(table(rows))
+        print(table(rows, markdown=args.markdown, commands={n: command(n, args) for n in names}))
         sizes = "tiny" if args.tiny else "quick" if args.quick else "full"
         print(f"\nfigures: medians over each script's interleaved repeats ({sizes} sizes); "
               f"range: min - max over the repeats; load average after: "

@@ -148,3 +148,10 @@ def test_bench_ekf_uses_the_consistency_keywords_when_the_filter_takes_them(monk
     # the timed toolkit side against filterpy ran the defaults
     assert ("CentralizedEKF", "oc-ekf", "exact", 0.999) in seen
 
+
+
+def test_run_all_markdown_names_each_command(capsys):
+    assert run_all.main(["--tiny", "--only", "simulate", "--markdown"]) == 0
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("| `python benchmarks/")]
+    assert rows and all("bench_simulate.py" in r and r.count("|") == 7 for r in rows)
