@@ -84,8 +84,8 @@ class Result:
         times = "; ".join(f"{k} median {_fmt_s(m)} [{_fmt_s(self.spreads[k][0])}, "
                           f"{_fmt_s(self.spreads[k][1])}]" for k, m in self.medians.items())
         lo, hi = self.spread
-        out = (f"{self.name}: {_fmt_v(self.value, self.unit)} (median of {self.repeats}; "
-               f"range {_fmt_v(lo, self.unit).split()[0]} - {_fmt_v(hi, self.unit)}); "
+        out = (f"{self.name}: {fmt_value(self.value, self.unit)} (median of {self.repeats}; "
+               f"range {fmt_value(lo, self.unit).split()[0]} - {fmt_value(hi, self.unit)}); "
                + self.target_text())
         if times:
             out += f"\n    {times}"
@@ -98,7 +98,7 @@ class Result:
         if self.target is None:
             return "no target (informational)"
         verdict = "met" if self.passed else "NOT met"
-        return f"target {self.sense} {_fmt_v(self.target, self.unit)}: {verdict}"
+        return f"target {self.sense} {fmt_value(self.target, self.unit)}: {verdict}"
 
     def to_dict(self):
         """dict: the result as JSON-serializable data (``passed`` included)."""
@@ -111,7 +111,8 @@ def _fmt_s(t):
     return f"{t * 1e3:.2f} ms" if t < 1.0 else f"{t:.3f} s"
 
 
-def _fmt_v(v, unit):
+def fmt_value(v, unit):
+    """str: a figure with its unit (``"12.30x"`` for a ratio, else 3 significant digits)."""
     if unit == "x":
         return f"{v:.2f}x"
     return f"{v:.3g} {unit}"
@@ -308,7 +309,7 @@ def environment():
         threads = toolkit_threads()
     except Exception as exc:  # noqa: BLE001 - informational only
         threads = f"unknown ({exc})"
-    load = _loadavg()
+    load = loadavg()
     return {
         "python": platform.python_version(),
         "numpy": np.__version__,
@@ -322,14 +323,16 @@ def environment():
     }
 
 
-def _loadavg():
+def loadavg():
+    """list of float or None: the 1, 5 and 15 minute load averages (None where unavailable)."""
     try:
         return list(os.getloadavg())
     except OSError:  # pragma: no cover - not on Windows
         return None
 
 
-def _fmt_load(load):
+def fmt_load(load):
+    """str: load averages as ``"a / b / c"``."""
     return "n/a" if load is None else " / ".join(f"{x:.2f}" for x in load)
 
 
@@ -339,7 +342,7 @@ def format_environment(env):
     lines = [f"python {env['python']}, numpy {env['numpy']}, casadi {env['casadi']}; "
              f"{env['platform']}",
              f"CPUs {env['cpu_count']}; load average "
-             + _fmt_load(load)
+             + fmt_load(load)
              + " (1/5/15 min); toolkit thread pool "
              f"{env['toolkit_threads']}"
              + (f"; {env['thread_env']}" if env["thread_env"] else "")]
@@ -458,14 +461,14 @@ def main_for(description, add_args, run, argv=None):
         env = environment()
         log(format_environment(env))
         results, ok = run(args, log)
-    env["loadavg_after"] = _loadavg()
+    env["loadavg_after"] = loadavg()
     if args.json:
         print(json.dumps({"environment": env, "results": [r.to_dict() for r in results],
                           "agreement": bool(ok)}, indent=1))
     else:
         for r in results:
             print(r.line())
-        print(f"load average after: {_fmt_load(env['loadavg_after'])}; agreement checks: "
+        print(f"load average after: {fmt_load(env['loadavg_after'])}; agreement checks: "
               f"{'PASS' if ok else 'FAIL'}")
     return 0 if ok else 1
 

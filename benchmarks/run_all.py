@@ -108,7 +108,7 @@ def table(rows, markdown=False, commands=None):
         if r is None:
             body.append((script, "(script raised, see above)", "-", "-", "-", "ERROR"))
             continue
-        fmt = harness._fmt_v
+        fmt = harness.fmt_value
         status = "-" if r.passed is None else ("pass" if r.passed else "FAIL")
         if not ok:
             status += " (agreement FAIL)"
@@ -148,7 +148,7 @@ def main(argv=None):
             report[name] = {"results": [r.to_dict() for r in results], "agreement": ok,
                             "error": err, "seconds": secs}
             log(f"   ({secs:.1f} s)")
-    env["loadavg_after"] = harness._loadavg()
+    env["loadavg_after"] = harness.loadavg()
     if args.json:
         print(json.dumps({"environment": env, "scripts": report}, indent=1))
     else:
@@ -157,7 +157,7 @@ def main(argv=None):
         sizes = "tiny" if args.tiny else "quick" if args.quick else "full"
         print(f"\nfigures: medians over each script's interleaved repeats ({sizes} sizes); "
               f"range: min - max over the repeats; load average after: "
-              f"{harness._fmt_load(env['loadavg_after'])}")
+              f"{harness.fmt_load(env['loadavg_after'])}")
     return 1 if crashed else 0
 
 
