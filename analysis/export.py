@@ -19,8 +19,12 @@ The key is the sha256 of a format version, the CasADi version and the bytes of
 any edit gets a new one, so stale code is never reused. The folder lives under the cache root
 (:func:`cache_root`: ``PLATOON_CACHE_DIR``, else ``$XDG_CACHE_HOME/platoon-toolkit``, else
 ``~/.cache/platoon-toolkit``), at ``<root>/generated/<key[:16]>``; it is written in a temporary
-sibling folder and renamed into place, so a reader never sees a half-written folder and, of two
-concurrent writers, the one that loses the rename discards its copy.
+sibling folder and renamed into place, so a reader never sees a half-written folder. A folder
+is reused only after :func:`verify_folder` (the one integrity check, also run by the loader) has
+found every file's sha256 equal to its manifest's; a damaged folder (truncated or missing file,
+manifest that is not valid JSON) is generated again and swapped in. Generation, repair and the
+addition of a library run under a per-key lock file (``<root>/locks/<key[:16]>.lock``), so of
+concurrent processes one rebuilds and the others then find the folder sound.
 
 Traps this module avoids (and the tests check):
 
@@ -37,6 +41,7 @@ SymPy, so :mod:`platoon.loader` can use it.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -49,6 +54,8 @@ import types
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+
+from analysis.files import check_output_dir, copy_atomic, sha256_file, write_json_atomic
 
 __all__ = [
     "FORMAT_VERSION",
@@ -68,6 +75,8 @@ __all__ = [
     "export_functions",
     "compile_library",
     "read_manifest",
+    "verify_folder",
+    "out_files",
     "load_external",
 ]
 
@@ -100,6 +109,9 @@ class ExportResult:
         True if this call generated the folder, False if it reused a valid one.
     out : pathlib.Path or None
         The copy written for ``out``, if any.
+    repaired : tuple of str
+        What was wrong with the folder this call found and generated again (empty if it was
+        sound or absent).
     """
 
     folder: Path
@@ -107,6 +119,7 @@ class ExportResult:
     manifest: dict
     created: bool
     out: Path | None = None
+    repaired: tuple = ()
 
     @property
     def compiled(self) -> bool:
@@ -446,14 +459,6 @@ def compile_library(folder, compiler: str | None = None, *, extra_flags=()) -> t
 # ---------------------------------------------------------------------------------------------
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def read_manifest(folder) -> dict:
     """Read ``manifest.json`` of a generated folder.
 
@@ -470,19 +475,16 @@ def read_manifest(folder) -> dict:
     FileNotFoundError
         If the folder has no manifest.
     ValueError
-        If the manifest is not valid JSON.
+        If the manifest is not valid JSON (or not an object).
     """
     path = Path(folder) / MANIFEST_NAME
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+        manifest = json.loads(path.read_bytes().decode("utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path} is not valid JSON ({exc}); delete {Path(folder)} to rebuild it") from None
-
-
-def _write_json_atomic(path: Path, data: dict):
-    tmp = path.with_name(path.name + f".{os.getpid()}.part")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=False) + "\n")
-    os.replace(tmp, path)
+    if not isinstance(manifest, dict):
+        raise ValueError(f"{path} is not a JSON object; delete {Path(folder)} to rebuild it")
+    return manifest
 
 
 def _manifest(folder: Path, functions: dict, key: str, compiled: bool, build: dict) -> dict:
@@ -510,7 +512,7 @@ def _manifest(folder: Path, functions: dict, key: str, compiled: bool, build: di
             }
             for name, f in functions.items()
         ],
-        "files": {name: _sha256(folder / name) for name in files},
+        "files": {name: sha256_file(folder / name) for name in files},
     }
 
 
@@ -531,18 +533,107 @@ def _generate(folder: Path, key: str, compile: bool, casadi_real: str = "double"
             warnings.warn(f"{exc}; the serialized functions will be used", RuntimeWarning, stacklevel=3)
             build = {"error": str(exc)[-500:]}
     manifest = _manifest(folder, functions, key, compiled, build)
-    _write_json_atomic(folder / MANIFEST_NAME, manifest)
+    write_json_atomic(folder / MANIFEST_NAME, manifest)
     return manifest
 
 
-def _valid_existing(folder: Path, key: str) -> dict | None:
+def verify_folder(folder, key: str | None = None) -> list:
+    """Check a generated folder against its manifest and against what this toolkit expects.
+
+    The one integrity check of generated code, run by :func:`export_functions` before it
+    reuses a folder and by :func:`platoon.loader.load_functions` before it loads one.
+
+    Parameters
+    ----------
+    folder : path-like
+        A generated folder.
+    key : str, optional
+        Expected key (default :func:`compute_key` of the running code).
+
+    Returns
+    -------
+    list of str
+        What is wrong, empty for a sound folder: a missing or unreadable manifest; a format
+        version, key, CasADi version, ``casadi_real`` or function signature other than
+        expected; a function without its file; a file listed in the manifest that is missing
+        or whose sha256 differs (a truncated ``motion.casadi``, a damaged library).
+    """
+    import casadi
+
+    folder = Path(folder)
+    key = compute_key() if key is None else key
     try:
         manifest = read_manifest(folder)
-    except (FileNotFoundError, ValueError, OSError):
-        return None
-    if manifest.get("key") != key or manifest.get("format_version") != FORMAT_VERSION:
-        return None
-    return manifest
+    except FileNotFoundError:
+        return [f"{folder / MANIFEST_NAME} is missing"]
+    except (ValueError, OSError) as exc:
+        return [str(exc).split("; delete")[0]]
+    problems = []
+    checks = (("format_version", FORMAT_VERSION), ("key", key),
+              ("casadi_version", casadi.__version__), ("casadi_real", "double"))
+    for name, want in checks:
+        got = manifest.get(name)
+        if got != want:
+            shown = (lambda v: f"{str(v)[:16]}...") if name == "key" else repr
+            problems.append(f"{name} {shown(got)} != expected {shown(want)}")
+    expected = expected_signatures()
+    functions = manifest.get("functions")
+    files = manifest.get("files")
+    if not isinstance(functions, list) or not all(isinstance(f, dict) for f in functions):
+        return problems + ["the manifest lists no functions"]
+    if not isinstance(files, dict):
+        return problems + ["the manifest lists no file hashes"]
+    listed = {f.get("name"): f for f in functions}
+    missing = sorted(set(expected) - set(listed))
+    extra = sorted(set(listed) - set(expected), key=str)
+    if missing:
+        problems.append(f"functions missing: {missing}")
+    if extra:
+        problems.append(f"unexpected functions: {extra}")
+    for name in sorted(set(expected) & set(listed)):
+        for part in ("inputs", "outputs"):
+            try:
+                got = [[n, list(s)] for n, s in listed[name].get(part, [])]
+            except (TypeError, ValueError):
+                got = listed[name].get(part)
+            if got != expected[name][part]:
+                problems.append(f"{name} {part} {got} != expected {expected[name][part]}")
+        if listed[name].get("file") not in files:
+            problems.append(f"{name}: its file {listed[name].get('file')!r} has no hash in the manifest")
+    if manifest.get("compiled") and LIBRARY_NAME not in files:
+        problems.append(f"{LIBRARY_NAME} has no hash in the manifest")
+    for name, digest in sorted(files.items()):
+        path = folder / str(name)
+        if Path(str(name)).name != name:
+            problems.append(f"file {name!r} is not a plain file name")
+        elif not path.is_file():
+            problems.append(f"{path} is missing")
+        elif sha256_file(path) != digest:
+            problems.append(f"{path} does not match the sha256 in its manifest")
+    return problems
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path):
+    """Exclusive lock of one key's folder, across processes (POSIX ``flock``).
+
+    Held while a folder is checked and, if needed, generated, repaired or given its library:
+    of two processes finding the same damaged folder, one rebuilds it and the other then finds
+    it sound. The lock files live in ``<root>/locks/``, beside the folders, never inside one.
+    """
+    locks = folder.parent.parent / "locks"
+    locks.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: the rename race below still holds
+        yield
+        return
+    with open(locks / f"{folder.name}.lock", "a+b") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
 def _clean_stale_temporaries(parent: Path, max_age: float = 3600.0):
@@ -555,15 +646,33 @@ def _clean_stale_temporaries(parent: Path, max_age: float = 3600.0):
             pass
 
 
+def out_files() -> tuple:
+    """Names of the files an export copies into ``out`` (for the check of the ``--out`` folder).
+
+    Returns
+    -------
+    tuple of str
+    """
+    return tuple(f"{n}.casadi" for n in function_names()) + (
+        C_SOURCE, C_HEADER, BATCH_SOURCE, LIBRARY_NAME, MANIFEST_NAME)
+
+
 def export_functions(out=None, *, cache_dir=None, compile: bool | None = None,
                      force: bool = False, casadi_real: str = "double") -> ExportResult:
     """Export every generated function (the one call behind ``platoon export``).
 
+    A folder that exists is reused only if :func:`verify_folder` finds it sound (every file's
+    sha256 as in its manifest); a damaged one (a truncated file, a missing file, a manifest that
+    is not valid JSON) is generated again in a temporary folder and swapped in, under a lock, so
+    that concurrent processes rebuild it once and never see half of it.
+
     Parameters
     ----------
     out : path-like, optional
-        Also copy the folder's files here (a folder the user can take away; created if
-        missing, files of the same names overwritten).
+        Also copy the folder's files here (a folder the user can take away). It is checked
+        before any work (:func:`analysis.files.check_output_dir`): it must be empty or hold an
+        earlier export only (replaced); each file is copied atomically and its sha256 checked
+        against the manifest, so a damaged file is never copied.
     cache_dir : path-like, optional
         Cache root; default :func:`cache_root`.
     compile : bool, optional
@@ -582,7 +691,8 @@ def export_functions(out=None, *, cache_dir=None, compile: bool | None = None,
     Raises
     ------
     ValueError
-        If ``casadi_real`` is not ``"double"``, or ``compile=True`` and no compiler is found.
+        If ``casadi_real`` is not ``"double"``, ``compile=True`` and no compiler is found, or
+        ``out`` cannot be written (:class:`analysis.files.OutputPathError`).
     TypeError
         If ``compile`` or ``force`` is not a bool.
     """
@@ -599,6 +709,8 @@ def export_functions(out=None, *, cache_dir=None, compile: bool | None = None,
         raise TypeError(f"out must be a path, got {type(out).__name__}")
     if compile is True and find_compiler() is None:
         raise ValueError("compile=True but no C compiler was found (set CC or put cc/gcc on PATH)")
+    if out is not None:
+        out = check_output_dir(out, owned=out_files(), command="platoon export", what="out")
     want_compile = compile if compile is not None else find_compiler() is not None
 
     sources = _default_sources()
@@ -607,42 +719,55 @@ def export_functions(out=None, *, cache_dir=None, compile: bool | None = None,
     folder = folder_for(key, cache_dir)
     parent = folder.parent
     parent.mkdir(parents=True, exist_ok=True)
-    manifest = None if force else _valid_existing(folder, key)
-    created = False
-    if manifest is not None and want_compile and not manifest.get("compiled"):
-        manifest = _add_library(folder, manifest)
-    if manifest is None:
-        _clean_stale_temporaries(parent)
-        tmp = Path(tempfile.mkdtemp(prefix=f"{_TMP_PREFIX}{key[:16]}-", dir=parent))
-        try:
-            models = _models_from_bytes(contents["models.py"], str(sources[0]))
-            manifest = _generate(tmp, key, want_compile, models=models)
-            if force and folder.exists():
-                old = Path(tempfile.mkdtemp(prefix=f"{_TMP_PREFIX}old-", dir=parent))
-                os.replace(folder, old / "folder")
-                shutil.rmtree(old, ignore_errors=True)
-            try:
-                os.rename(tmp, folder)
-                created = True
-            except OSError:
-                # Another writer won the race: its folder is as good as ours; discard ours.
-                shutil.rmtree(tmp, ignore_errors=True)
-                manifest = _valid_existing(folder, key)
-                if manifest is None:
-                    raise RuntimeError(
-                        f"{folder} exists but holds no valid manifest for key {key[:16]}; "
-                        "delete it or run `platoon export --force`"
-                    ) from None
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
+    with _folder_lock(folder):
+        problems = ["regeneration forced"] if force else verify_folder(folder, key)
+        repaired = tuple(problems) if folder.exists() and problems else ()
+        manifest = None if problems else read_manifest(folder)
+        created = False
+        if manifest is not None and want_compile and not manifest.get("compiled"):
+            manifest = _add_library(folder, manifest)
+        if manifest is None:
+            manifest, created = _generate_into(folder, key, contents, sources, want_compile)
     copied = None
     if out is not None:
-        copied = Path(out).expanduser().resolve()
-        copied.mkdir(parents=True, exist_ok=True)
-        for name in sorted(manifest["files"]) + [MANIFEST_NAME]:
-            shutil.copy2(folder / name, copied / name)
-    return ExportResult(folder=folder, key=key, manifest=manifest, created=created, out=copied)
+        copied = out
+        for name in sorted(manifest["files"]):
+            copy_atomic(folder / name, copied / name, sha256=manifest["files"][name])
+        write_json_atomic(copied / MANIFEST_NAME, manifest)
+    return ExportResult(folder=folder, key=key, manifest=manifest, created=created, out=copied,
+                        repaired=repaired)
+
+
+def _generate_into(folder: Path, key: str, contents: dict, sources: list,
+                   want_compile: bool) -> tuple:
+    """Generate in a temporary sibling, then swap it in place of ``folder`` (absent or damaged)."""
+    parent = folder.parent
+    _clean_stale_temporaries(parent)
+    tmp = Path(tempfile.mkdtemp(prefix=f"{_TMP_PREFIX}{key[:16]}-", dir=parent))
+    try:
+        models = _models_from_bytes(contents["models.py"], str(sources[0]))
+        manifest = _generate(tmp, key, want_compile, models=models)
+        if folder.exists():  # damaged, or regeneration forced: set it aside, then remove it
+            old = Path(tempfile.mkdtemp(prefix=f"{_TMP_PREFIX}old-", dir=parent))
+            os.replace(folder, old / "folder")
+            shutil.rmtree(old, ignore_errors=True)
+        try:
+            os.rename(tmp, folder)
+            return manifest, True
+        except OSError:
+            # Another writer (one that took no lock) won the race: its folder is as good as
+            # ours if it is sound; discard ours.
+            shutil.rmtree(tmp, ignore_errors=True)
+            problems = verify_folder(folder, key)
+            if problems:
+                raise RuntimeError(
+                    f"{folder} exists but is not sound ({'; '.join(problems)}); "
+                    "delete it or run `platoon export --force`"
+                ) from None
+            return read_manifest(folder), False
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _add_library(folder: Path, manifest: dict) -> dict:
@@ -657,9 +782,9 @@ def _add_library(folder: Path, manifest: dict) -> dict:
     manifest["library"] = LIBRARY_NAME
     manifest["build"] = build
     files = dict(manifest["files"])
-    files[LIBRARY_NAME] = _sha256(folder / LIBRARY_NAME)
+    files[LIBRARY_NAME] = sha256_file(folder / LIBRARY_NAME)
     manifest["files"] = files
-    _write_json_atomic(folder / MANIFEST_NAME, manifest)
+    write_json_atomic(folder / MANIFEST_NAME, manifest)
     return manifest
 
 

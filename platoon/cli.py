@@ -70,6 +70,11 @@ def main(argv=None) -> int:
             raise
         print(f"platoon: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # e.g. platoon.loader.GeneratedCodeError: one line with the fix
+        if args.traceback or not getattr(exc, "user_facing", False):
+            raise
+        print(f"platoon: error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("platoon: interrupted", file=sys.stderr)
         return 130

@@ -5,11 +5,13 @@ on first use if missing). The loader takes the compiled library when the folder 
 wrappers called through :mod:`ctypes` on the NumPy buffers, zero copy) and the serialized
 CasADi functions otherwise (mapped over the batch, evaluated through ``Function.buffer`` on the
 NumPy buffers), so everything runs on a machine with no C compiler. Before using a folder it
-checks the manifest against what it expects (key, format, CasADi version, every function's
-input/output names and shapes, file hashes) and raises :class:`GeneratedCodeError` saying what
-differs and how to fix it. A library that cannot be trusted (hash mismatch, not loadable, wrong
-``casadi_real``, other key) is not used: the loader warns and falls back to the serialized
-functions (or raises with ``source="compiled"``).
+runs the one integrity check, :func:`analysis.export.verify_folder` (key, format, CasADi
+version, every function's input/output names and shapes, the sha256 of every file): a damaged
+folder (truncated or missing file, manifest that is not valid JSON) is generated again,
+atomically and under the export's lock, with a warning; where that is impossible (a read-only
+cache) :class:`GeneratedCodeError` says what is wrong and how to fix it. A sound library that
+cannot be used (not loadable, wrong ``casadi_real``, other key) is not used: the loader warns
+and falls back to the serialized functions (or raises with ``source="compiled"``).
 
 API
 ---
@@ -33,7 +35,6 @@ is imported inside :func:`load_functions`. SymPy is never imported.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import threading
 import warnings
 from collections import OrderedDict
@@ -58,7 +59,13 @@ _MAX_MAPS = 64
 
 
 class GeneratedCodeError(RuntimeError):
-    """A generated folder does not match what this version of the toolkit expects."""
+    """A generated folder does not match what this version of the toolkit expects.
+
+    The message is one line naming the folder, what is wrong and the fix; the command line
+    prints it without a traceback (``user_facing``) and exits with status 2.
+    """
+
+    user_facing = True
 
 
 class BatchFunction:
@@ -433,8 +440,8 @@ def load_functions(names=None, *, cache_dir=None, source: str = "auto") -> Gener
     ValueError
         Unknown function name or ``source``.
     GeneratedCodeError
-        The folder's manifest or files disagree with what is expected (the message names the
-        folder, what differs and the fix: ``platoon export --force`` or deleting the folder).
+        The folder is damaged and cannot be generated again here, or disagrees with what is
+        expected after that (the message names the folder, what differs and the fix).
     """
     if source not in _SOURCES:
         raise ValueError(f"source must be one of {_SOURCES}, got {source!r}")
@@ -466,40 +473,38 @@ def _fix(folder) -> str:
     return f"run `platoon export --force` or delete {folder} to rebuild it"
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def _sound_manifest(ex, folder: Path, key: str, source: str, cache_dir) -> dict:
+    """The manifest of a folder that :func:`analysis.export.verify_folder` finds sound.
 
-
-def _check_manifest(ex, manifest: dict, folder: Path, key: str):
-    import casadi
-
-    problems = []
-    if manifest.get("format_version") != ex.FORMAT_VERSION:
-        problems.append(f"format_version {manifest.get('format_version')!r} != {ex.FORMAT_VERSION}")
-    if manifest.get("key") != key:
-        problems.append(f"key {str(manifest.get('key'))[:16]}... != expected {key[:16]}...")
-    if manifest.get("casadi_version") != casadi.__version__:
-        problems.append(f"casadi_version {manifest.get('casadi_version')!r} != installed {casadi.__version__!r}")
-    if manifest.get("casadi_real") != "double":
-        problems.append(f"casadi_real {manifest.get('casadi_real')!r} != 'double'")
-    expected = ex.expected_signatures()
-    listed = {f.get("name"): f for f in manifest.get("functions", [])}
-    missing = sorted(set(expected) - set(listed))
-    extra = sorted(set(listed) - set(expected))
-    if missing:
-        problems.append(f"functions missing: {missing}")
-    if extra:
-        problems.append(f"unexpected functions: {extra}")
-    for name in sorted(set(expected) & set(listed)):
-        for part in ("inputs", "outputs"):
-            got = [[n, list(s)] for n, s in listed[name].get(part, [])]
-            if got != expected[name][part]:
-                problems.append(f"{name} {part} {got} != expected {expected[name][part]}")
+    A missing folder is exported; a damaged one (any file whose sha256 differs from the
+    manifest's, a missing file, a manifest that is not valid JSON or disagrees with this toolkit)
+    is generated again by :func:`analysis.export.export_functions` (atomically, under its lock)
+    with a warning saying what was wrong. If that is impossible (a read-only cache), or the
+    rebuilt folder is still not sound, :class:`GeneratedCodeError` says what and how to fix it.
+    """
+    problems = ex.verify_folder(folder, key)
     if problems:
-        raise GeneratedCodeError(
-            f"generated folder {folder} does not match this toolkit: " + "; ".join(problems)
-            + f"; {_fix(folder)}"
-        )
+        existed = folder.exists()
+        try:
+            result = ex.export_functions(cache_dir=cache_dir,
+                                         compile=False if source == "serialized" else None)
+        except OSError as exc:
+            state = f"damaged ({problems[0]})" if existed else "missing"
+            raise GeneratedCodeError(
+                f"generated folder {folder} is {state} and cannot be rebuilt there "
+                f"({exc.strerror or exc}); set PLATOON_CACHE_DIR to a writable folder, or run "
+                f"`platoon export --force` where {folder.parent} is writable"
+            ) from None
+        if result.repaired:
+            warnings.warn(f"generated folder {folder} was damaged ({'; '.join(result.repaired)}); "
+                          "it was generated again", RuntimeWarning, stacklevel=4)
+        problems = ex.verify_folder(folder, key)
+        if problems:
+            raise GeneratedCodeError(
+                f"generated folder {folder} does not match this toolkit: " + "; ".join(problems)
+                + f"; {_fix(folder)}"
+            )
+    return ex.read_manifest(folder)
 
 
 def _open_library(ex, folder: Path, manifest: dict, key: str):
@@ -507,9 +512,6 @@ def _open_library(ex, folder: Path, manifest: dict, key: str):
     lib_path = (folder / ex.LIBRARY_NAME).resolve()  # dlopen needs an absolute path
     if not lib_path.is_file():
         return None, f"{lib_path} is missing"
-    expected_sha = manifest.get("files", {}).get(ex.LIBRARY_NAME)
-    if expected_sha != _sha256(lib_path):
-        return None, f"{lib_path} does not match the sha256 in its manifest"
     try:
         lib = ctypes.CDLL(str(lib_path))
         lib.platoon_real_size.restype = ctypes.c_int
@@ -542,14 +544,7 @@ def _batch_symbol(lib, entry):
 def _load_folder(ex, folder: Path, key: str, source: str, cache_dir) -> GeneratedFunctions:
     import casadi
 
-    if not (folder / ex.MANIFEST_NAME).is_file():
-        ex.export_functions(cache_dir=cache_dir, compile=None if source != "serialized" else False)
-    try:
-        manifest = ex.read_manifest(folder)
-    except ValueError as exc:
-        raise GeneratedCodeError(f"{exc}; {_fix(folder)}") from None
-    _check_manifest(ex, manifest, folder, key)
-    files = manifest.get("files", {})
+    manifest = _sound_manifest(ex, folder, key, source, cache_dir)
     lib = None
     if source != "serialized":
         if manifest.get("compiled"):
@@ -564,11 +559,11 @@ def _load_folder(ex, folder: Path, key: str, source: str, cache_dir) -> Generate
     fns = GeneratedFunctions()
     for entry in manifest["functions"]:
         path = (folder / entry["file"]).resolve()
-        if not path.is_file() or files.get(entry["file"]) != _sha256(path):
-            raise GeneratedCodeError(
-                f"{path} is missing or does not match the sha256 in its manifest; {_fix(folder)}"
-            )
-        f = casadi.Function.load(str(path))
+        try:
+            f = casadi.Function.load(str(path))
+        except RuntimeError as exc:  # hash-checked above: only a file changed since then
+            raise GeneratedCodeError(f"{path} cannot be loaded ({str(exc).strip()[:200]}); "
+                                     f"{_fix(folder)}") from None
         fns[entry["name"]] = BatchFunction(f, batch=_batch_symbol(lib, entry) if lib else None)
     fns.key = key
     fns.source = "compiled" if lib is not None else "serialized"

@@ -13,6 +13,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from analysis import export as ex
+from analysis.files import sha256_file
 from analysis.models import MODELS, build_casadi
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -92,7 +93,7 @@ def test_folder_layout_and_manifest(exported):
     for name in (ex.C_SOURCE, ex.C_HEADER, ex.BATCH_SOURCE):
         assert name in manifest["files"]
     for name, digest in manifest["files"].items():
-        assert ex._sha256(folder / name) == digest
+        assert sha256_file(folder / name) == digest
     assert manifest["compiled"] is HAS_CC
     assert (folder / ex.LIBRARY_NAME).is_file() is HAS_CC
     assert not list(folder.parent.glob(".tmp-*"))
@@ -161,7 +162,7 @@ def test_out_writes_a_self_contained_copy(exported, tmp_path, rng):
     assert res.out == out.resolve() and res.created is False
     assert json.loads((out / ex.MANIFEST_NAME).read_text()) == exported.manifest
     for name, digest in exported.manifest["files"].items():
-        assert ex._sha256(out / name) == digest
+        assert sha256_file(out / name) == digest
     f = ca.Function.load(str(out / "motion.casadi"))
     x, u = rng.normal(size=4), rng.normal(size=2)
     want = [u[0] * np.cos(x[3]), u[0] * np.sin(x[3]), 0.0, u[1]]
@@ -206,7 +207,7 @@ def test_two_concurrent_writers(tmp_path):
     assert [p.name for p in entries] == [Path(folders.pop()).name]
     manifest = ex.read_manifest(entries[0])
     for name, digest in manifest["files"].items():
-        assert ex._sha256(entries[0] / name) == digest
+        assert sha256_file(entries[0] / name) == digest
 
 
 def test_failed_compilation_falls_back_to_serialized(tmp_path, monkeypatch):
@@ -231,7 +232,7 @@ def test_library_added_to_an_uncompiled_folder(tmp_path):
     assert first.compiled is False
     second = ex.export_functions(cache_dir=tmp_path, compile=True)
     assert second.folder == first.folder and second.compiled
-    assert ex._sha256(second.folder / ex.LIBRARY_NAME) == second.manifest["files"][ex.LIBRARY_NAME]
+    assert sha256_file(second.folder / ex.LIBRARY_NAME) == second.manifest["files"][ex.LIBRARY_NAME]
     assert second.manifest["build"]["seconds"] > 0
 
 

@@ -1,4 +1,4 @@
-"""The loader: round trip in a fresh process, cache hit and miss, fallbacks, manifest checks."""
+"""The loader: round trip in a fresh process, cache hit and miss, fallbacks, integrity and repair."""
 import ctypes
 import json
 import os
@@ -15,6 +15,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from analysis import export as ex
+from analysis.files import sha256_file
 from analysis.models import build_casadi
 from platoon import loader
 from platoon.loader import GeneratedCodeError, cache_info, clear_loaded, load_functions
@@ -206,59 +207,135 @@ def _edit_manifest(folder, change):
     path.write_text(json.dumps(manifest))
 
 
+def _truncate(path):
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
 @pytest.mark.parametrize(
-    "change, expect",
+    "damage, expect",
     [
-        (lambda m: m.update(casadi_version="3.0.0"), "casadi_version"),
-        (lambda m: m.update(key="0" * 64), "key"),
-        (lambda m: m["functions"][0]["inputs"][0].__setitem__(1, [5, 1]), "motion inputs"),
-        (lambda m: m["functions"].pop(), "functions missing"),
-        (lambda m: m.update(casadi_real="float"), "casadi_real"),
+        (lambda f: _edit_manifest(f, lambda m: m.update(casadi_version="3.0.0")), "casadi_version"),
+        (lambda f: _edit_manifest(f, lambda m: m.update(key="0" * 64)), "key"),
+        (lambda f: _edit_manifest(f, lambda m: m["functions"][0]["inputs"][0].__setitem__(1, [5, 1])),
+         "motion inputs"),
+        (lambda f: _edit_manifest(f, lambda m: m["functions"].pop()), "functions missing"),
+        (lambda f: _edit_manifest(f, lambda m: m.update(casadi_real="float")), "casadi_real"),
+        (lambda f: _truncate(f / "motion.casadi"), "motion.casadi does not match the sha256"),
+        (lambda f: (f / "radar.casadi").write_bytes(b"not a casadi function"), "radar.casadi"),
+        (lambda f: (f / "gps_jacobian.casadi").unlink(), "gps_jacobian.casadi is missing"),
+        (lambda f: (f / ex.MANIFEST_NAME).write_text('{"key": '), "not valid JSON"),
+        (lambda f: (f / ex.MANIFEST_NAME).write_bytes(b"\xff\xfe\x00"), "not valid JSON"),
     ],
 )
-def test_manifest_mismatch_fails_clearly(cache, tmp_path, change, expect):
+def test_damaged_folder_is_regenerated(cache, tmp_path, rng, damage, expect):
     folder = _private_copy(cache, tmp_path)
-    _edit_manifest(folder, change)
-    with pytest.raises(GeneratedCodeError, match=expect) as err:
+    damage(folder)
+    assert ex.verify_folder(folder) != []
+    with pytest.warns(RuntimeWarning, match=expect) as record:
+        fns = load_functions(cache_dir=tmp_path / "damaged", source="serialized")
+    assert any("was generated again" in str(w.message) for w in record)
+    assert ex.verify_folder(folder) == [] and fns.folder == folder
+    x, y = rng.normal(size=(N, 4)), rng.normal(size=(N, 4)) + 5.0
+    for got, want in zip(fns.radar_jacobian(x, y), _reference("radar_jacobian", [x, y])):
+        assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    u = rng.normal(size=(N, 2))
+    assert_allclose(fns.motion(x, u)[0], _reference("motion", [x, u])[0], rtol=1e-12, atol=1e-12)
+    leftovers = [p.name for p in folder.parent.iterdir() if p.name != folder.name]
+    assert leftovers == []
+
+
+def test_damaged_folder_that_cannot_be_rebuilt_fails_in_one_line(cache, tmp_path, monkeypatch):
+    # Tests run as root, which writes through permission bits: a read-only cache is simulated
+    # by making the export raise what a read-only file system raises (EROFS).
+    import errno
+
+    folder = _private_copy(cache, tmp_path)
+    _truncate(folder / "motion.casadi")
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(ex, "export_functions", read_only)
+    with pytest.raises(GeneratedCodeError) as err:
         load_functions(cache_dir=tmp_path / "damaged")
-    assert str(folder) in str(err.value) and "platoon export --force" in str(err.value)
+    msg = str(err.value)
+    assert "\n" not in msg and str(folder) in msg and "motion.casadi" in msg
+    assert "Read-only file system" in msg and "PLATOON_CACHE_DIR" in msg
 
 
-def test_corrupted_serialized_file_fails_clearly(cache, tmp_path):
+def test_damaged_folder_cli_is_one_line(cache, tmp_path, monkeypatch, capsys):
+    import errno
+
+    from platoon.cli import main
+
     folder = _private_copy(cache, tmp_path)
-    (folder / "radar.casadi").write_bytes(b"not a casadi function")
-    with pytest.raises(GeneratedCodeError, match="radar.casadi"):
-        load_functions(cache_dir=tmp_path / "damaged", source="serialized")
+    (folder / ex.MANIFEST_NAME).write_text("{")
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(ex, "export_functions", read_only)
+    monkeypatch.setenv("PLATOON_CACHE_DIR", str(tmp_path / "damaged"))
+    assert main(["simulate", "figure8", "--set", "duration_s=1", "--out", str(tmp_path / "o"),
+                 "--no-plots", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("platoon: error: generated folder") and "\n" not in err
+
+
+def test_two_processes_repair_a_damaged_folder_once(cache, tmp_path):
+    folder = _private_copy(cache, tmp_path)
+    _truncate(folder / "motion.casadi")
+    (folder / "radar.casadi").unlink()
+    code = """
+        import warnings
+        import numpy as np
+        warnings.simplefilter("always")
+        with warnings.catch_warnings(record=True) as w:
+            from platoon.loader import load_functions
+            f = load_functions(source="serialized")
+            (xdot,) = f.motion(np.array([0.0, 0.0, 0.0, 0.5]), np.array([3.0, 0.0]))
+        print(sum("was generated again" in str(x.message) for x in w), float(xdot[0, 0]))
+    """
+    env = _env(tmp_path / "damaged")
+    procs = [subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], env=env, cwd=tmp_path,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=180) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1] for o in outs]
+    repairs = [int(o[0].split()[0]) for o in outs]
+    assert sum(repairs) == 1  # one process rebuilt it (under the lock), the other found it sound
+    for o in outs:
+        assert_allclose(float(o[0].split()[1]), 3.0 * np.cos(0.5), rtol=1e-14, atol=1e-14)
+    assert ex.verify_folder(folder) == []
+    assert [p.name for p in folder.parent.iterdir()] == [folder.name]
 
 
 @needs_cc
-def test_serialized_path_does_not_need_the_library(cache, tmp_path, rng):
+def test_missing_library_is_rebuilt(cache, tmp_path, rng):
     folder = _private_copy(cache, tmp_path)
     (folder / ex.LIBRARY_NAME).unlink()
     with pytest.warns(RuntimeWarning, match="is missing"):
         fns = load_functions(cache_dir=tmp_path / "damaged")
-    assert fns.source == "serialized"
+    assert fns.source == "compiled" and ex.verify_folder(folder) == []
     x, y = rng.normal(size=(N, 4)), rng.normal(size=(N, 4)) + 5.0
     for got, want in zip(fns.radar_jacobian(x, y), _reference("radar_jacobian", [x, y])):
         assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-    clear_loaded()
-    with pytest.raises(GeneratedCodeError, match="is missing"):
-        load_functions(cache_dir=tmp_path / "damaged", source="compiled")
 
 
 @needs_cc
-@pytest.mark.parametrize("update_hash", [False, True])
-def test_corrupted_library_falls_back_with_a_warning(cache, tmp_path, rng, update_hash):
+def test_sound_but_unloadable_library_falls_back_with_a_warning(cache, tmp_path, rng):
     folder = _private_copy(cache, tmp_path)
     (folder / ex.LIBRARY_NAME).write_bytes(b"\x7fELF garbage")
-    if update_hash:
-        _edit_manifest(folder, lambda m: m["files"].__setitem__(
-            ex.LIBRARY_NAME, ex._sha256(folder / ex.LIBRARY_NAME)))
-    with pytest.warns(RuntimeWarning, match="cannot be loaded" if update_hash else "sha256"):
+    _edit_manifest(folder, lambda m: m["files"].__setitem__(
+        ex.LIBRARY_NAME, sha256_file(folder / ex.LIBRARY_NAME)))
+    with pytest.warns(RuntimeWarning, match="cannot be loaded"):
         fns = load_functions(cache_dir=tmp_path / "damaged")
     assert fns.source == "serialized"
     x, u = rng.normal(size=(N, 4)), rng.normal(size=(N, 2))
     assert_allclose(fns.motion(x, u)[0], _reference("motion", [x, u])[0], rtol=1e-12, atol=1e-12)
+    clear_loaded()
+    with pytest.raises(GeneratedCodeError, match="cannot be loaded"):
+        load_functions(cache_dir=tmp_path / "damaged", source="compiled")
 
 
 @needs_cc
@@ -276,7 +353,7 @@ def test_float_library_is_detected(cache, tmp_path, rng):
     lib.motion_batch(N, x.ctypes.data, 4, u.ctypes.data, 2, garbage.ctypes.data)
     assert not np.allclose(garbage, want, rtol=1e-6, atol=1e-6)
     _edit_manifest(folder, lambda m: m["files"].__setitem__(
-        ex.LIBRARY_NAME, ex._sha256(folder / ex.LIBRARY_NAME)))
+        ex.LIBRARY_NAME, sha256_file(folder / ex.LIBRARY_NAME)))
     with pytest.warns(RuntimeWarning, match=r"sizeof\(casadi_real\) = 4"):
         fns = load_functions(cache_dir=tmp_path / "damaged")
     assert fns.source == "serialized"
