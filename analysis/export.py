@@ -76,7 +76,7 @@ __all__ = [
     "compile_library",
     "read_manifest",
     "verify_folder",
-    "out_files",
+    "OUT_PATTERNS",
     "load_external",
 ]
 
@@ -91,6 +91,8 @@ BATCH_SOURCE = "platoon_batch.c"
 CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
 _HASHED_SOURCES = ("models.py", "export.py")
 _TMP_PREFIX = ".tmp-"
+#: Glob patterns of what an export copies into ``out`` (an earlier export there is replaced).
+OUT_PATTERNS = ("*.casadi", C_SOURCE, C_HEADER, BATCH_SOURCE, LIBRARY_NAME, MANIFEST_NAME)
 
 
 @dataclass(frozen=True)
@@ -646,17 +648,6 @@ def _clean_stale_temporaries(parent: Path, max_age: float = 3600.0):
             pass
 
 
-def out_files() -> tuple:
-    """Names of the files an export copies into ``out`` (for the check of the ``--out`` folder).
-
-    Returns
-    -------
-    tuple of str
-    """
-    return tuple(f"{n}.casadi" for n in function_names()) + (
-        C_SOURCE, C_HEADER, BATCH_SOURCE, LIBRARY_NAME, MANIFEST_NAME)
-
-
 def export_functions(out=None, *, cache_dir=None, compile: bool | None = None,
                      force: bool = False, casadi_real: str = "double") -> ExportResult:
     """Export every generated function (the one call behind ``platoon export``).
@@ -710,7 +701,7 @@ def export_functions(out=None, *, cache_dir=None, compile: bool | None = None,
     if compile is True and find_compiler() is None:
         raise ValueError("compile=True but no C compiler was found (set CC or put cc/gcc on PATH)")
     if out is not None:
-        out = check_output_dir(out, owned=out_files(), command="platoon export", what="out")
+        out = check_output_dir(out, owned=OUT_PATTERNS, command="platoon export", what="out")
     want_compile = compile if compile is not None else find_compiler() is not None
 
     sources = _default_sources()
@@ -742,12 +733,13 @@ def _generate_into(folder: Path, key: str, contents: dict, sources: list,
                    want_compile: bool) -> tuple:
     """Generate in a temporary sibling, then swap it in place of ``folder`` (absent or damaged)."""
     parent = folder.parent
+    replace = folder.exists()  # damaged, or regeneration forced: checked under the lock
     _clean_stale_temporaries(parent)
     tmp = Path(tempfile.mkdtemp(prefix=f"{_TMP_PREFIX}{key[:16]}-", dir=parent))
     try:
         models = _models_from_bytes(contents["models.py"], str(sources[0]))
         manifest = _generate(tmp, key, want_compile, models=models)
-        if folder.exists():  # damaged, or regeneration forced: set it aside, then remove it
+        if replace and folder.exists():  # set the damaged folder aside, then remove it
             old = Path(tempfile.mkdtemp(prefix=f"{_TMP_PREFIX}old-", dir=parent))
             os.replace(folder, old / "folder")
             shutil.rmtree(old, ignore_errors=True)

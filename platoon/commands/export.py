@@ -1,9 +1,10 @@
 """``platoon export [--out DIR] [--compile/--no-compile] [--force] [--json]``.
 
 Exports every function generated from the models (:mod:`analysis.export`) into the
-content-hashed cache folder (reused when the models are unchanged), and optionally copies it to
-``--out DIR``. Prints the folder, the key, the number of functions and whether a compiled
-library was built.
+content-hashed cache folder (reused when the models are unchanged and every file's sha256 matches
+the manifest; a damaged folder is generated again), and optionally copies it to ``--out DIR``
+(empty, or holding an earlier export, which is replaced; each file checked against its hash).
+Prints the folder, the key, the number of functions and whether a compiled library was built.
 """
 from __future__ import annotations
 
@@ -32,8 +33,11 @@ def register(sub):
 def run(args) -> int:
     import json
 
-    from analysis.export import export_functions
+    from analysis.export import OUT_PATTERNS, export_functions
+    from analysis.files import check_output_dir
 
+    if args.out is not None:  # before any work, named as on the command line
+        check_output_dir(args.out, owned=OUT_PATTERNS, command="platoon export")
     result = export_functions(args.out, compile=args.compile, force=args.force)
     info = {
         "folder": str(result.folder),
@@ -43,12 +47,15 @@ def run(args) -> int:
         "created": result.created,
         "out": str(result.out) if result.out else None,
         "casadi_version": result.manifest["casadi_version"],
+        "repaired": list(result.repaired),
     }
     if args.json:
         print(json.dumps(info, indent=1))
         return 0
     state = "generated" if result.created else "reused"
     print(f"{state} {result.folder}")
+    if result.repaired:
+        print(f"  (the folder was damaged and generated again: {'; '.join(result.repaired)})")
     print(f"  key       {result.key}")
     print(f"  functions {info['functions']}")
     print(f"  compiled  {'yes' if result.compiled else 'no (serialized functions only)'}")

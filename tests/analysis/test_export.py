@@ -280,3 +280,96 @@ def test_import_is_light(tmp_path):
                          env=_env(tmp_path), cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def _damaged_copy(exported, tmp_path):
+    root = tmp_path / "damaged-cache"
+    shutil.copytree(exported.folder, ex.folder_for(exported.key, root))
+    return root, ex.folder_for(exported.key, root)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "missing", "manifest"])
+def test_damaged_folder_is_regenerated_and_never_copied(exported, tmp_path, damage):
+    root, folder = _damaged_copy(exported, tmp_path)
+    motion = folder / "motion.casadi"
+    if damage == "truncate":
+        motion.write_bytes(motion.read_bytes()[:200])
+    elif damage == "missing":
+        motion.unlink()
+    else:
+        (folder / ex.MANIFEST_NAME).write_text("{not json")
+    out = tmp_path / "copy"
+    res = ex.export_functions(out, cache_dir=root, compile=False)
+    assert res.created is True and res.repaired and ex.verify_folder(folder) == []
+    want = {"truncate": "motion.casadi does not match", "missing": "motion.casadi is missing",
+            "manifest": "not valid JSON"}[damage]
+    assert want in "; ".join(res.repaired)
+    for name, digest in res.manifest["files"].items():
+        assert sha256_file(out / name) == digest
+    assert sha256_file(out / "motion.casadi") == exported.manifest["files"]["motion.casadi"]
+    assert [p.name for p in folder.parent.iterdir()] == [folder.name]  # no temporaries left
+
+
+def test_a_file_damaged_while_copying_is_not_copied(exported, tmp_path, monkeypatch):
+    root, folder = _damaged_copy(exported, tmp_path)
+    import analysis.files as files
+
+    real = shutil.copyfile
+
+    def damaging(src, dst, **kw):  # the source changes between the check and the copy
+        real(src, dst, **kw)
+        if Path(src).name == "radar.casadi":
+            Path(dst).write_bytes(b"truncated")
+        return dst
+
+    monkeypatch.setattr(files.shutil, "copyfile", damaging)
+    out = tmp_path / "copy"
+    with pytest.raises(ValueError, match="radar.casadi has sha256"):
+        ex.export_functions(out, cache_dir=root, compile=False)
+    assert not (out / "radar.casadi").exists()
+    assert not [p for p in out.iterdir() if ".tmp-" in p.name]
+
+
+@pytest.mark.parametrize("make, expect", [
+    (lambda p: p.write_text("x"), "is an existing file"),
+    (lambda p: (p.mkdir(), (p / "notes.txt").write_text("mine")), "notes.txt"),
+])
+def test_bad_out_is_refused_before_any_work(tmp_path, monkeypatch, make, expect):
+    out = tmp_path / "out"
+    make(out)
+    monkeypatch.setattr(ex, "_generate", lambda *a, **k: pytest.fail("generated before the check"))
+    with pytest.raises(ValueError, match=expect):
+        ex.export_functions(out, cache_dir=tmp_path / "cache", compile=False)
+    assert not (tmp_path / "cache").exists()
+
+
+def test_out_replaces_an_earlier_export(exported, tmp_path):
+    out = tmp_path / "copy"
+    root = exported.folder.parent.parent
+    ex.export_functions(out, cache_dir=root)
+    (out / "stale.casadi").write_text("an older export's function")
+    ex.export_functions(out, cache_dir=root)
+    names = {p.name for p in out.iterdir()} - {".platoon-out.json"}
+    assert names == set(exported.manifest["files"]) | {ex.MANIFEST_NAME}
+
+
+def test_two_processes_race_on_a_damaged_folder(exported, tmp_path):
+    root, folder = _damaged_copy(exported, tmp_path)
+    (folder / "motion_jacobian.casadi").write_bytes(b"")
+    code = textwrap.dedent(
+        """
+        from analysis.export import export_functions
+        r = export_functions(compile=False)
+        print(len(r.repaired))
+        """
+    )
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], env=_env(root), cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
+    outs = [p.communicate(timeout=180) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1] for o in outs]
+    assert sorted(int(o[0]) > 0 for o in outs) == [False, True]  # repaired once, under the lock
+    assert ex.verify_folder(folder) == []
+    assert [p.name for p in folder.parent.iterdir()] == [folder.name]
