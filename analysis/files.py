@@ -300,9 +300,10 @@ def check_output_dir(path: str | os.PathLike, *, kind: str = "folder",
     path : path-like
         The output: a folder (``kind="folder"``) or a file (``kind="file"``).
     kind : {"folder", "file"}
-        What ``path`` must be. ``"file"``: it must not be a folder; its folder is created if
-        missing and must be writable; an existing file is left in place (the writer replaces it
-        atomically at the end).
+        What ``path`` must be. ``"folder"``: created if missing. ``"file"``: it must not be a
+        folder, and its folder (or the nearest existing one above it, which the writer extends)
+        must be writable; nothing is created and an existing file is left in place (the writer
+        replaces it atomically at the end).
     owned : iterable of str, optional
         Only for ``kind="folder"``: the folder holds one run, and these glob patterns
         (``"result.nc"``, ``"*.png"``) are the files and folders that run writes. The folder
@@ -319,7 +320,7 @@ def check_output_dir(path: str | os.PathLike, *, kind: str = "folder",
     Returns
     -------
     pathlib.Path
-        The absolute path, with its folder created.
+        The absolute path (a folder: created).
 
     Raises
     ------
@@ -341,8 +342,8 @@ def check_output_dir(path: str | os.PathLike, *, kind: str = "folder",
     if kind == "file":
         if target.is_dir():
             raise OutputPathError(f"{what} {shown} is a folder; give a file name")
-        _make_folder(target.parent, what, shown)
-        _probe(target.parent, what, shown)
+        folder = target.parent if target.parent.is_dir() else _existing_ancestor(target, what, shown)
+        _probe(folder, what, shown)  # the writer creates the missing folders
         return target
     if target.exists() and not target.is_dir():
         raise OutputPathError(f"{what} {shown} is an existing file; give a folder")

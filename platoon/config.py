@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from analysis.checks import SEED_MAX
+
 __all__ = [
     "ConfigError",
     "PathSpec",
@@ -120,10 +122,13 @@ def _range_text(low, low_open, high, unit, optional):
     return text
 
 
-def _integer(obj, name, *, low=None):
+def _integer(obj, name, *, low=None, high=None):
     v = getattr(obj, name)
     desc = "an integer" + (f" >= {low}" if low is not None else "")
-    if not isinstance(v, int) or isinstance(v, bool) or (low is not None and v < low):
+    if high is not None:
+        desc = f"an integer from {low} to {high}" if low is not None else f"an integer <= {high}"
+    if (not isinstance(v, int) or isinstance(v, bool) or (low is not None and v < low)
+            or (high is not None and v > high)):
         raise ConfigError(name, v, desc)
 
 
@@ -268,7 +273,7 @@ class PlatoonSpec:
     name : str
         Label used in results and plots.
     altitude_m : float
-        Constant altitude of every agent (m).
+        Constant altitude of every agent (m, >= 0).
     v_d_mps : float
         Desired speed of the platoon (m/s), Algorithm 1 line 5.
     leader : str
@@ -307,7 +312,7 @@ class PlatoonSpec:
         if not isinstance(self.path, PathSpec):
             raise ConfigError("path", self.path, "a PathSpec (a [platoons.path] table)")
         _string(self, "name")
-        _number(self, "altitude_m", unit="m")
+        _number(self, "altitude_m", low=0, low_open=False, unit="m")
         _number(self, "v_d_mps", low=0, low_open=False, unit="m/s")
         _choice(self, "leader", LEADER_MODES)
         if self.omega_d_dps != "path":
@@ -568,11 +573,11 @@ class ScenarioConfig:
     name : str
     description : str
     duration_s : float
-        Simulated time (s).
+        Simulated time (s): a positive multiple of ``dt_s``; every event happens before it.
     dt_s : float
         Simulation (and control) step (s).
     seed : int
-        Default seed of the run.
+        Default seed of the run (0 .. 2**64 - 1).
     collision_distance_m : float
         A separation below this counts as a collision (m).
     truth_integrator : str
@@ -618,13 +623,18 @@ class ScenarioConfig:
         object.__setattr__(self, "events", tuple(self.events))
         _number(self, "duration_s", low=0, unit="s")
         _number(self, "dt_s", low=0, high=10.0, unit="s")
-        _integer(self, "seed", low=0)
+        _integer(self, "seed", low=0, high=SEED_MAX)
         _number(self, "collision_distance_m", low=0, low_open=False, unit="m")
         _choice(self, "truth_integrator", ("midpoint", "euler"))
         self._cross_checks()
 
     def _cross_checks(self):
         g, s, e = self.guidance, self.sensors, self.estimator
+        steps = self.duration_s / self.dt_s
+        if round(steps) < 1 or abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            raise ConfigError("duration_s", self.duration_s,
+                              f"a positive multiple of dt_s = {self.dt_s:g} (s), so that the "
+                              "run ends at duration_s")
         if g.separation == "dynamic" and g.r_d_max_m >= s.sensing_range_m:
             raise ConfigError(
                 "guidance.r_d_max_m", g.r_d_max_m,
@@ -645,6 +655,10 @@ class ScenarioConfig:
                     '(s) or "never"',
                 )
         for k, ev in enumerate(self.events):
+            if ev.t_s >= self.duration_s:
+                raise ConfigError(f"events[{k}].t_s", ev.t_s,
+                                  f"a time < duration_s = {self.duration_s:g} (s); an event at or "
+                                  "after the end never happens")
             if ev.platoon >= len(self.platoons):
                 raise ConfigError(f"events[{k}].platoon", ev.platoon,
                                   f"an index < {len(self.platoons)} (the number of platoons)")

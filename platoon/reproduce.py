@@ -9,16 +9,20 @@ raises is recorded as a row with verdict ``"error"`` while the others go on.
 from __future__ import annotations
 
 import importlib
-import json
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from analysis.files import check_output_dir, write_json_atomic, write_text_atomic
+
 __all__ = ["Claim", "SECTIONS", "reproduce", "write_claims"]
 
 #: Verdicts a claim may have.
 VERDICTS = ("reproduced", "partly reproduced", "not reproduced", "error")
+
+#: What a run writes into its folder: everything in it (the folder belongs to the job).
+OWNED = ("*",)
 
 #: Sections of the report: name -> "module:function".
 SECTIONS = {
@@ -86,9 +90,7 @@ def write_claims(out_dir: Path, claims: list, meta: dict) -> None:
     """
     out_dir = Path(out_dir)
     payload = {"meta": meta, "claims": [asdict(c) for c in claims]}
-    tmp = out_dir / "claims.json.tmp"
-    tmp.write_text(json.dumps(payload, indent=2, default=float))
-    tmp.replace(out_dir / "claims.json")
+    write_json_atomic(out_dir / "claims.json", payload, indent=2, default=float)
     lines = [
         "# The paper's claims beside the toolkit's values",
         "",
@@ -108,9 +110,7 @@ def write_claims(out_dir: Path, claims: list, meta: dict) -> None:
             f"| {cell(c.where)} | {cell(c.claim)} | {cell(c.paper)} | {cell(c.toolkit)} | "
             f"{cell(c.quantity)} | **{c.verdict}** | {fig} |"
         )
-    tmp = out_dir / "claims.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(out_dir / "claims.md")
+    write_text_atomic(out_dir / "claims.md", "\n".join(lines) + "\n")
 
 
 def reproduce(out_dir, *, sections=None, quick: bool = False, progress: bool = True) -> list:
@@ -119,7 +119,9 @@ def reproduce(out_dir, *, sections=None, quick: bool = False, progress: bool = T
     Parameters
     ----------
     out_dir : str or pathlib.Path
-        Folder to write into (created if missing).
+        Folder to write into: missing, empty, or holding an earlier run of this job (whose files
+        are removed first, so that the table and figures never mix two runs); anything else is
+        refused before any work (:func:`analysis.files.check_output_dir`).
     sections : sequence of str, optional
         Names from :data:`SECTIONS`; default all, in order.
     quick : bool
@@ -135,8 +137,9 @@ def reproduce(out_dir, *, sections=None, quick: bool = False, progress: bool = T
     unknown = [n for n in names if n not in SECTIONS]
     if unknown:
         raise ValueError(f"unknown section(s) {unknown}; expected some of {list(SECTIONS)}")
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    # The folder belongs to the main job (its marker file): a rerun clears the earlier run's
+    # files, so the table and the figures always come from one run; other content is refused.
+    out_dir = check_output_dir(out_dir, owned=OWNED, command="platoon reproduce", what="out")
     meta = {
         "mode": "quick" if quick else "full",
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),

@@ -10,7 +10,6 @@ other. Provenance attributes: ``scenario_json``, ``scenario_toml``, ``seed``, ``
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -236,10 +235,11 @@ class SimulationResult:
         -------
         pathlib.Path
         """
+        from analysis.files import atomic_path
+
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        self.dataset.to_netcdf(tmp, engine="netcdf4")
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:  # nothing half-written, no temporary left on failure
+            self.dataset.to_netcdf(tmp, engine="netcdf4")
         return path
 
     def plot(self, *, ax=None, **kwargs):

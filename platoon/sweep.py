@@ -55,6 +55,8 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.checks import check_seed
+from analysis.files import atomic_path, check_output_dir, write_json_atomic
 
 #: Folder of the shipped sweep specifications (``platoon sweep NAME`` finds them by name).
 SWEEP_DIR = Path(__file__).resolve().parent / "sweeps"
@@ -72,6 +74,8 @@ __all__ = [
     "run_sweep",
     "assemble",
     "parts_dir",
+    "check_sweep_out",
+    "check_scheduler",
 ]
 
 #: Scalar metrics collected per case, name -> (how it comes from ``summary()``, unit).
@@ -352,9 +356,10 @@ def load_sweep(spec, *, base_dir=None) -> SweepSpec:
     if seeds is None:
         seeds = (None,)
     else:
-        if (not isinstance(seeds, list) or not seeds
-                or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)):
-            raise ValueError(f"{where}: seeds must be a non-empty list of integers >= 0, got {seeds!r}")
+        if not isinstance(seeds, list) or not seeds:
+            raise ValueError(f"{where}: seeds must be a non-empty list of integers, got {seeds!r}")
+        for k, s in enumerate(seeds):
+            check_seed(s, f"{where}: seeds[{k}]")
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"{where}: seeds must be distinct, got {seeds!r}")
         seeds = tuple(seeds)
@@ -383,9 +388,7 @@ def load_sweep(spec, *, base_dir=None) -> SweepSpec:
         n = mc.get("n")
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"{where}: monte_carlo.n must be a positive integer, got {n!r}")
-        mc_seed = mc.get("seed", 0)
-        if isinstance(mc_seed, bool) or not isinstance(mc_seed, int) or mc_seed < 0:
-            raise ValueError(f"{where}: monte_carlo.seed must be an integer >= 0, got {mc_seed!r}")
+        mc_seed = check_seed(mc.get("seed", 0), f"{where}: monte_carlo.seed")
         params = mc.get("parameters", {})
         if not isinstance(params, dict) or not params:
             raise ValueError(f"{where}: [monte_carlo.parameters] must list at least one parameter")
@@ -484,9 +487,11 @@ def run_case(base: str, overrides: dict, seed) -> dict:
         ``SimulationResult.summary()``.
     """
     from platoon.config import load_scenario
+    from platoon.memory import check_memory
     from platoon.simulate import simulate
 
     config = load_scenario(base, overrides=dict(overrides))
+    check_memory(config)  # a case too large for the worker is a failed case, not a killed worker
     return simulate(config, seed=seed).summary()
 
 
@@ -503,12 +508,6 @@ def _execute(runner, case: Case, base: str) -> dict:
                       traceback=traceback.format_exc())
     record["elapsed_s"] = time.perf_counter() - t0
     return record
-
-
-def _write_json(path: Path, payload) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(payload, indent=1, default=_json_default))
-    os.replace(tmp, path)
 
 
 def _json_default(o):
@@ -632,14 +631,13 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
     runner = run_case if runner is None else runner
     if not callable(runner):
         raise TypeError(f"runner must be callable, got {runner!r}")
-    out = Path(out)
-    if out.suffix != ".nc":
-        raise ValueError(f"out must be a netCDF path ending in .nc, got {str(out)!r}")
+    out = check_sweep_out(out)
     if runner is run_case:
         _validate_keys(spec)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if scheduler is not None:
+        check_scheduler(scheduler)
     parts = parts_dir(out)
-    parts.mkdir(exist_ok=True)
+    parts.mkdir(parents=True, exist_ok=True)
     version = code_version()
     cases = spec.cases(version)
     stored = _stored(parts, cases, retry_failed)
@@ -657,6 +655,83 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
     return SweepOutcome(ds, out, parts, len(cases), computed, len(stored), n_failed, complete)
 
 
+def check_sweep_out(out, *, what: str = "out") -> Path:
+    """Check the output of a sweep before any work.
+
+    Parameters
+    ----------
+    out : str or pathlib.Path
+        The netCDF file to write (``.nc``). It must not be a folder and its folder must be
+        writable (:func:`analysis.files.check_output_dir`); if it exists it must be the result
+        of a sweep (its ``<out>.parts/`` folder beside it: the sweep resumes and rewrites it),
+        never another file.
+    what : str
+        How the path is named in messages (``"--out"`` on the command line).
+
+    Returns
+    -------
+    pathlib.Path
+        The absolute path.
+
+    Raises
+    ------
+    analysis.files.OutputPathError
+        A ``ValueError`` saying what is wrong.
+    """
+    from analysis.files import OutputPathError
+
+    if not isinstance(out, (str, os.PathLike)) or not str(out).endswith(".nc"):
+        raise OutputPathError(f"{what} must be a netCDF path ending in .nc, got {str(out)!r}")
+    path = check_output_dir(out, kind="file", what=what)
+    parts = parts_dir(path)
+    if parts.exists() and not parts.is_dir():
+        raise OutputPathError(f"{what} {out}: {parts} (the sweep's records) is a file, not a folder")
+    if path.exists() and not parts.is_dir():
+        raise OutputPathError(f"{what} {out} exists and is not the result of a sweep (no "
+                              f"{parts.name}/ beside it); remove it or choose another path")
+    return path
+
+
+def check_scheduler(address: str, *, timeout: float = 3.0) -> None:
+    """Check that a Dask scheduler answers at ``address``, quickly, before any work.
+
+    Parameters
+    ----------
+    address : str
+        ``tcp://host:port`` (or ``host:port``; port 8786 if omitted). Other protocols are not
+        probed here (the client's own connection timeout applies).
+    timeout : float
+        Seconds to wait for the connection.
+
+    Raises
+    ------
+    ValueError
+        One line naming the address, what happened and what to do.
+    """
+    import socket
+
+    if not isinstance(address, str) or not address.strip():
+        raise ValueError(f"--scheduler must be an address such as tcp://127.0.0.1:8786, got {address!r}")
+    rest = address.strip()
+    if "://" in rest:
+        proto, rest = rest.split("://", 1)
+        if proto != "tcp":
+            return
+    host, _, port = rest.rpartition(":") if ":" in rest else (rest, "", "8786")
+    host = host.strip("[]") or "127.0.0.1"
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--scheduler {address}: expected tcp://HOST:PORT, the port is {port!r}")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        reason = "no answer" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+        raise ValueError(
+            f"--scheduler {address}: no Dask scheduler reachable ({reason} within {timeout:g} s); "
+            "start one (`dask scheduler`) or leave out --scheduler for a local cluster"
+        ) from None
+
+
 def _validate_keys(spec: SweepSpec) -> None:
     # Unknown keys and malformed base files are user errors: raise before any work. Values
     # that a scenario rejects are case failures, recorded (e.g. a negative sensing range).
@@ -665,10 +740,13 @@ def _validate_keys(spec: SweepSpec) -> None:
     first = {**spec.overrides}
     first.update({k: v[0] for k, v in spec.grid.items()})
     first.update({k: v[0] for k, v in spec.samples.items()})
+    from platoon.memory import check_memory
+
     try:
-        load_scenario(spec.base, overrides=first)
+        config = load_scenario(spec.base, overrides=first)
     except (ValueError, TypeError) as exc:
         raise ValueError(f"{spec.source}: the first case does not load: {exc}") from None
+    check_memory(config)
 
 
 def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progress, runner, *,
@@ -681,7 +759,11 @@ def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progres
                                dashboard_address=None, silence_logs=40)
         client = Client(cluster)
     else:
-        client = Client(scheduler, timeout="20s")
+        try:
+            client = Client(scheduler, timeout="10s")
+        except Exception as exc:  # noqa: BLE001 - any failure to connect is one line
+            raise ValueError(f"--scheduler {scheduler}: cannot connect a Dask client "
+                             f"({type(exc).__name__}: {str(exc)[:200]})") from None
     bar = None
     n_failed_before = sum(1 for r in stored.values() if r.get("status") == "error")
     done = len(stored)
@@ -707,7 +789,7 @@ def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progres
                           "metrics": None, "error": f"{type(exc).__name__}: {exc}",
                           "traceback": traceback.format_exc()}
             record["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
-            _write_json(parts / f"{case.key}.json", record)
+            write_json_atomic(parts / f"{case.key}.json", record, default=_json_default)
             computed += 1
             done += 1
             if record["status"] != "ok":
@@ -819,6 +901,5 @@ def assemble(spec: SweepSpec, parts, *, version: str | None = None) -> "xarray.D
 
 
 def _write_netcdf(ds, out: Path) -> None:
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    ds.to_netcdf(tmp)
-    os.replace(tmp, out)
+    with atomic_path(out) as tmp:
+        ds.to_netcdf(tmp)

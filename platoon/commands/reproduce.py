@@ -18,8 +18,13 @@ def register(sub):
 
 
 def run(args) -> int:
-    from platoon.reproduce import reproduce
+    from analysis.files import check_output_dir
+    from platoon.reproduce import OWNED, SECTIONS, reproduce
 
+    unknown = [n for n in args.sections or () if n not in SECTIONS]
+    if unknown:
+        raise ValueError(f"--section must be among {', '.join(SECTIONS)}, got {', '.join(unknown)}")
+    check_output_dir(args.out, owned=OWNED, command="platoon reproduce")
     claims = reproduce(args.out, sections=args.sections, quick=args.quick)
     bad = [c for c in claims if c.verdict == "error"]
     print(f"wrote {args.out}/claims.md ({len(claims)} claims, {len(bad)} errors)")

@@ -5,7 +5,10 @@ Runs a scenario (a shipped name or a TOML file) and writes, under ``--out``:
 scenario, overrides applied) and the plots (``trajectories.png``, ``errors.png``,
 ``covariance.png``, ``separation.png``; ``platoon.gif`` with ``--gif``). ``--json`` prints
 the summary on stdout. A progress bar goes to stderr when it is a terminal (never with
-``--quiet``).
+``--quiet``). Before any work: the seed (0 .. 2**64 - 1), the scenario, the memory the run needs
+(:func:`platoon.memory.check_memory`) and ``--out`` (a folder: missing, empty, or holding an
+earlier ``platoon simulate`` run, whose files are removed first; anything else is refused) are
+checked; every file is written atomically.
 """
 from __future__ import annotations
 
@@ -32,31 +35,36 @@ def register(sub):
     p.set_defaults(func=run)
 
 
+#: What a run writes into its ``--out`` folder (a rerun into the same folder replaces them).
+OWNED = ("result.nc", "summary.json", "scenario.toml", "*.png", "*.gif", "*.json", "*.nc")
+
+
 def run(args) -> int:
     import json
     from pathlib import Path
 
-    from platoon.cli import UsageError
+    from analysis.checks import check_seed
+    from analysis.files import check_output_dir, write_json_atomic, write_text_atomic
     from platoon.config import load_scenario, parse_overrides
+    from platoon.memory import check_memory
 
-    if args.seed is not None and args.seed < 0:
-        raise UsageError(f"--seed must be an integer >= 0, got {args.seed}")
+    if args.seed is not None:
+        check_seed(args.seed, "--seed")
     config = load_scenario(args.scenario, parse_overrides(args.overrides))
+    check_memory(config)
     out = Path(args.out) if args.out else Path("results") / "simulate" / config.name
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(out, owned=OWNED, command="platoon simulate")
 
     from platoon.simulate import simulate
 
     progress = (not args.quiet) and sys.stderr.isatty()
     result = simulate(config, seed=args.seed, progress=progress)
     result.to_netcdf(out / "result.nc")
-    (out / "scenario.toml").write_text(config.to_toml())
+    write_text_atomic(out / "scenario.toml", config.to_toml())
     summary = result.summary()
     if not args.no_plots:
         summary["figures"] = _plots(result, out, gif=args.gif)
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, default=float))
-    tmp.replace(out / "summary.json")
+    write_json_atomic(out / "summary.json", summary, indent=2, default=float)
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
     else:
@@ -76,9 +84,12 @@ def _plots(result, out, gif=False):
 
     figures = []
 
+    from analysis.files import atomic_path
+
     def save(fig, name):
         fig.tight_layout()
-        fig.savefig(out / name, dpi=110)
+        with atomic_path(out / name) as tmp:
+            fig.savefig(tmp, dpi=110)
         plt.close(fig)
         figures.append(name)
 

@@ -1,5 +1,12 @@
-"""``platoon sweep SPEC.toml --out RESULTS.nc [--scheduler ADDRESS] [--workers N]``."""
+"""``platoon sweep SPEC.toml --out RESULTS.nc [--scheduler ADDRESS] [--workers N]``.
+
+Exit status: 0 when every case is stored and none failed; 1 when some cases failed (the count
+on stderr; their errors in the Dataset) or ``--max-cases`` left some to a later run; 2 for a
+usage error found before any work (a bad spec, ``--out``, or a scheduler that does not answer).
+"""
 from __future__ import annotations
+
+import sys
 
 
 def register(sub):
@@ -27,10 +34,13 @@ def register(sub):
 
 
 def run(args) -> int:
-    from platoon.sweep import run_sweep
+    from platoon.sweep import check_scheduler, check_sweep_out, run_sweep
 
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    check_sweep_out(args.out, what="--out")  # before any work, named as on the command line
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
     outcome = run_sweep(
         args.spec, args.out, scheduler=args.scheduler, workers=args.workers,
         retry_failed=not args.keep_failed, max_cases=args.max_cases,
@@ -41,4 +51,7 @@ def run(args) -> int:
         f"{outcome.skipped} already stored, {outcome.failed} failed"
         + ("" if outcome.complete else " (incomplete: run again to finish)")
     )
-    return 0 if outcome.complete else 1
+    if outcome.failed:
+        print(f"platoon: {outcome.failed} of {outcome.total} cases failed (their messages are in "
+              f"the 'error' variable of {outcome.out}); a rerun retries them", file=sys.stderr)
+    return 0 if outcome.complete and not outcome.failed else 1

@@ -103,6 +103,11 @@ def test_monte_carlo_samples_are_seeded_and_bounded(tmp_path):
     ({"base": "base.toml", "grid": {"a": [1, 1]}}, "repeated"),
     ({"base": "base.toml", "grid": {"seed": [1, 2]}}, "reserved"),
     ({"base": "base.toml", "seeds": [1, 1]}, "distinct"),
+    ({"base": "base.toml", "seeds": [1, 2**64]}, r"seeds\[1\] must be an integer from 0 to 2\*\*64 - 1"),
+    ({"base": "base.toml", "seeds": [-1]}, r"seeds\[0\] must be an integer from 0"),
+    ({"base": "base.toml", "seeds": [True]}, r"seeds\[0\] must be an integer"),
+    ({"base": "base.toml", "monte_carlo": {"n": 2, "seed": 2**64, "parameters": {
+        "a": {"distribution": "uniform", "low": 1.0, "high": 2.0}}}}, "monte_carlo.seed must be"),
     ({"base": "base.toml", "metrics": ["speed"]}, "metrics"),
     ({"base": "base.toml", "grid": {"a": [1]}, "overrides": {"a": 2}}, "more than one"),
     ({"base": "base.toml", "monte_carlo": {"n": 3, "parameters": {"a": {"distribution": "beta"}}}},
@@ -178,8 +183,10 @@ def test_cli_against_a_running_scheduler(spec_file, tmp_path, capsys):
                       dashboard_address=None) as cluster:
         status = main(["sweep", str(spec_file), "--out", str(out), "--scheduler",
                        cluster.scheduler_address, "--no-progress"])
-    assert status == 0
-    assert "8 cases, 8 computed now" in capsys.readouterr().out
+    assert status == 1  # the spec's four cases with a negative sensing range fail
+    captured = capsys.readouterr()
+    assert "8 cases, 8 computed now" in captured.out
+    assert "4 of 8 cases failed" in captured.err
     ds = xr.load_dataset(out)
     assert (ds["status"].values == "ok").sum() == 4
 
@@ -194,3 +201,52 @@ def test_cli_user_errors(spec_file, tmp_path, capsys):
     assert main(["sweep", str(bad), "--out", str(tmp_path / "x.nc")]) == 2
     assert "sensors.bogus" in capsys.readouterr().err
     assert not (tmp_path / "x.nc.parts").exists()
+
+
+def test_unreachable_scheduler_is_one_line_before_any_work(spec_file, tmp_path, capsys):
+    import socket
+
+    from platoon.cli import main
+
+    with socket.socket() as sock:  # a port that was free a moment ago: nothing listens there
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    out = tmp_path / "runs" / "x.nc"
+    for address in (f"tcp://127.0.0.1:{port}", f"127.0.0.1:{port}", "tcp://127.0.0.1:notaport"):
+        assert main(["sweep", str(spec_file), "--out", str(out), "--scheduler", address]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"platoon: error: --scheduler {address}") and "\n" not in err
+    assert not (tmp_path / "runs").exists()
+    with pytest.raises(ValueError, match="no Dask scheduler reachable"):
+        S.run_sweep(spec_file, out, scheduler=f"tcp://127.0.0.1:{port}")
+
+
+def test_all_cases_ok_exits_zero(tmp_path, capsys):
+    from platoon.cli import main
+
+    (tmp_path / "base.toml").write_text(BASE)
+    spec = tmp_path / "ok.toml"
+    spec.write_text('base = "base.toml"\nseeds = [1]\n[grid]\n"sensors.gps_interval_s" = [1.0]\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "ok.nc"), "--workers", "1",
+                 "--no-progress"]) == 0
+    assert "failed" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("make, expect", [
+    (lambda p: p.mkdir(parents=True), "is a folder"),
+    (lambda p: p.write_text("not mine"), "is not the result of a sweep"),
+    (lambda p: p.with_name(p.name + ".parts").write_text("x"), "is a file, not a folder"),
+    (lambda p: p.parent.with_name("file").write_text("x"), "is a file, not a folder"),
+])
+def test_bad_out_is_refused_before_any_work(spec_file, tmp_path, capsys, make, expect):
+    from platoon.cli import main
+
+    out = tmp_path / "o" / "r.nc"
+    (tmp_path / "o").mkdir()
+    make(out)
+    under_a_file = (tmp_path / "file").is_file()  # the last case: a path below a file
+    target = tmp_path / "file" / "r.nc" if under_a_file else out
+    assert main(["sweep", str(spec_file), "--out", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert expect in err and err.count("\n") == 1
+    assert not list(tmp_path.rglob("*.tmp*"))
