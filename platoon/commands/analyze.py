@@ -238,6 +238,7 @@ def run_map(args) -> int:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from analysis.files import atomic_path, check_output_dir
     from analysis.plotting import plot_stability_map
     from analysis.stability_map import stability_map
 
@@ -248,10 +249,9 @@ def run_map(args) -> int:
         values = np.linspace(lo, hi, n)
         grid[key] = np.radians(values) if key == "omega" else values
     fixed = {k: params[k] for k in ("v", "r_d", "omega") if k not in grid}
+    out = check_output_dir(args.out)  # before computing; files of other maps are left alone
     model = _model(args)
     da = stability_map(model, grid=grid, **fixed)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     stem = f"stability_map_{names['x']}_{names['y']}"
     ds_attrs = {}
     for k, v in da.attrs.items():
@@ -265,12 +265,12 @@ def run_map(args) -> int:
     saved = da.copy()
     saved.attrs = ds_attrs
     nc = out / f"{stem}.nc"
-    tmp = out / f"{stem}.nc.tmp"
-    saved.to_netcdf(tmp)
-    tmp.replace(nc)
+    with atomic_path(nc) as tmp:
+        saved.to_netcdf(tmp)
     art = plot_stability_map(da)
     png = out / f"{stem}.png"
-    art.figure.savefig(png, dpi=120)
+    with atomic_path(png) as tmp:
+        art.figure.savefig(tmp, dpi=120)
     plt.close(art.figure)
     values = np.asarray(da.values, dtype=float)
     finite = np.isfinite(values)
@@ -293,6 +293,7 @@ def run_portrait(args) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from analysis.files import atomic_path, check_output_dir
     from analysis.plotting import plot_phase_portrait
     from analysis.portrait import find_phase_portrait
 
@@ -300,17 +301,16 @@ def run_portrait(args) -> int:
     # The equilibrium is looked up first: no equilibrium is a user error, reported before
     # integrating anything.
     model.equilibrium(v=params["v"], r_d=params["r_d"], omega=params["omega"])
+    if Path(args.out).suffix.lower() == ".png":  # checked before computing
+        png = check_output_dir(args.out, kind="file")
+    else:
+        png = check_output_dir(args.out) / "phase_portrait.png"
     portrait = find_phase_portrait(model, v=params["v"], r_d=params["r_d"],
                                    omega=params["omega"], t_final=args.t_final)
-    out = Path(args.out)
-    if out.suffix.lower() == ".png":
-        out.parent.mkdir(parents=True, exist_ok=True)
-        png = out
-    else:
-        out.mkdir(parents=True, exist_ok=True)
-        png = out / "phase_portrait.png"
+    png.parent.mkdir(parents=True, exist_ok=True)
     art = plot_phase_portrait(portrait, kind=args.kind)
-    art.figure.savefig(png, dpi=120)
+    with atomic_path(png) as tmp:
+        art.figure.savefig(tmp, dpi=120)
     plt.close(art.figure)
     print(f"wrote {png}")
     n_conv = sum(tr.converged for tr in portrait.trajectories)
