@@ -49,6 +49,19 @@ path = { type = "straight" }
         (BASE.replace('type = "straight"', 'type = "straight", radius_m = 5.0'),
          "platoons[0].path.radius_m", "5.0", "for a straight path"),
         (BASE + "\n[[events]]\nt_s = 1.0\nagent = 7\n", "events[0].agent", "7", "an index < 3"),
+        # seeds, sizes and times: refused up front, never a traceback after the run
+        ("seed = 18446744073709551616\n" + BASE, "seed", "18446744073709551616",
+         "an integer from 0 to 18446744073709551615"),
+        ("seed = -1\n" + BASE, "seed", "-1", "an integer from 0"),
+        (BASE.replace("duration_s = 10.0", "duration_s = 10.05"), "duration_s", "10.05",
+         "a positive multiple of dt_s = 0.1"),
+        (BASE.replace("duration_s = 10.0", "duration_s = 0.05"), "duration_s", "0.05",
+         "a positive multiple of dt_s = 0.1"),
+        (BASE + "\n[[events]]\nt_s = 10.0\nagent = 1\n", "events[0].t_s", "10.0",
+         "a time < duration_s = 10"),
+        (BASE + "\n[[events]]\nt_s = 25.0\nagent = 1\n", "events[0].t_s", "25.0", "never happens"),
+        (BASE.replace("agents = 3", "agents = 3\naltitude_m = -100.0"), "platoons[0].altitude_m",
+         "-100.0", ">= 0"),
     ],
 )
 def test_validation_errors_name_file_key_given_accepted(tmp_path, text, key, given, accepted):
@@ -113,3 +126,11 @@ def test_airspace_table_without_known_type_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError) as info:
         load_scenario(path)
     assert "bad.toml" in str(info.value)
+
+
+def test_largest_seed_and_a_duration_of_whole_steps_are_accepted(tmp_path):
+    cfg = load_scenario(_write(tmp_path, "seed = 18446744073709551615\n" + BASE.replace(
+        "duration_s = 10.0", "duration_s = 0.3")))
+    assert cfg.seed == 2**64 - 1 and cfg.n_steps == 3  # 0.3 / 0.1 is 2.9999999999999996
+    with pytest.raises(ConfigError, match="platoons.0.altitude_m|altitude_m"):
+        with_overrides(cfg, {"platoons.0.altitude_m": -1.0})
