@@ -54,6 +54,7 @@ import types
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterable, Sequence
 
 from analysis.files import check_output_dir, copy_atomic, sha256_file, write_json_atomic
 
@@ -144,7 +145,7 @@ def function_names() -> tuple:
     return tuple(names)
 
 
-def expected_signatures(models=None) -> dict:
+def expected_signatures(models: types.ModuleType | None = None) -> dict:
     """Input and output names and shapes of every exported function, from the model table.
 
     Derived from :data:`analysis.models.MODELS` without building anything (the Jacobian of the
@@ -173,7 +174,8 @@ def expected_signatures(models=None) -> dict:
     return sig
 
 
-def compute_key(sources=None, casadi_version: str | None = None) -> str:
+def compute_key(sources: Iterable[str | os.PathLike] | None = None,
+                casadi_version: str | None = None) -> str:
     """Content hash of the generated functions.
 
     Parameters
@@ -231,7 +233,7 @@ def _models_from_bytes(data: bytes, filename: str):
     return module
 
 
-def cache_root(cache_dir=None) -> Path:
+def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
     """Root of the cache of generated functions.
 
     Parameters
@@ -257,7 +259,7 @@ def cache_root(cache_dir=None) -> Path:
     return Path(cache_dir).expanduser().resolve()
 
 
-def folder_for(key: str, cache_dir=None) -> Path:
+def folder_for(key: str, cache_dir: str | os.PathLike | None = None) -> Path:
     """Cache folder of a key.
 
     Parameters
@@ -275,7 +277,7 @@ def folder_for(key: str, cache_dir=None) -> Path:
     return cache_root(cache_dir) / "generated" / key[:16]
 
 
-def build_functions(models=None) -> dict:
+def build_functions(models: types.ModuleType | None = None) -> dict:
     """Build every exported function in memory, with dense outputs.
 
     Parameters
@@ -412,7 +414,8 @@ def _write_c_sources(functions: dict, folder: Path, key: str, casadi_real: str =
     (folder / BATCH_SOURCE).write_text("\n".join(parts))
 
 
-def compile_library(folder, compiler: str | None = None, *, extra_flags=()) -> tuple:
+def compile_library(folder: str | os.PathLike, compiler: str | None = None, *,
+                    extra_flags: Sequence[str] = ()) -> tuple:
     """Compile the C sources of a folder into its shared library.
 
     Parameters
@@ -461,7 +464,7 @@ def compile_library(folder, compiler: str | None = None, *, extra_flags=()) -> t
 # ---------------------------------------------------------------------------------------------
 
 
-def read_manifest(folder) -> dict:
+def read_manifest(folder: str | os.PathLike) -> dict:
     """Read ``manifest.json`` of a generated folder.
 
     Parameters
@@ -539,7 +542,7 @@ def _generate(folder: Path, key: str, compile: bool, casadi_real: str = "double"
     return manifest
 
 
-def verify_folder(folder, key: str | None = None) -> list:
+def verify_folder(folder: str | os.PathLike, key: str | None = None) -> list:
     """Check a generated folder against its manifest and against what this toolkit expects.
 
     The one integrity check of generated code, run by :func:`export_functions` before it
@@ -648,7 +651,8 @@ def _clean_stale_temporaries(parent: Path, max_age: float = 3600.0):
             pass
 
 
-def export_functions(out=None, *, cache_dir=None, compile: bool | None = None,
+def export_functions(out: str | os.PathLike | None = None, *,
+                     cache_dir: str | os.PathLike | None = None, compile: bool | None = None,
                      force: bool = False, casadi_real: str = "double") -> ExportResult:
     """Export every generated function (the one call behind ``platoon export``).
 
@@ -780,7 +784,7 @@ def _add_library(folder: Path, manifest: dict) -> dict:
     return manifest
 
 
-def load_external(name: str, folder):
+def load_external(name: str, folder: str | os.PathLike) -> "casadi.Function":  # noqa: F821
     """A compiled function as a ``casadi.external``, by absolute path.
 
     Parameters

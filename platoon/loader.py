@@ -35,11 +35,13 @@ is imported inside :func:`load_functions`. SymPy is never imported.
 from __future__ import annotations
 
 import ctypes
+import os
 import threading
 import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -91,7 +93,7 @@ class BatchFunction:
         ``"compiled"`` or ``"serialized"``.
     """
 
-    def __init__(self, function, *, batch=None):
+    def __init__(self, function: "casadi.Function", *, batch: Callable | None = None):  # noqa: F821
         function = _dense_outputs(function)
         self.function = function
         self.name = function.name()
@@ -156,7 +158,8 @@ class BatchFunction:
             raise RuntimeError(f"{self.name}: the compiled function reported an error")
         return tuple(outs)
 
-    def plan(self, inputs, outputs=None) -> "CallPlan":
+    def plan(self, inputs: Sequence[np.ndarray],
+             outputs: Sequence[np.ndarray] | None = None) -> "CallPlan":
         """A prepared call on fixed buffers, for hot loops (see :class:`CallPlan`).
 
         Parameters
@@ -232,7 +235,8 @@ class CallPlan:
     __slots__ = ("function", "n", "inputs", "outputs", "_run", "_args", "_copies", "_raw",
                  "_compiled")
 
-    def __init__(self, function, inputs, outputs=None):
+    def __init__(self, function: BatchFunction, inputs: Sequence[np.ndarray],
+                 outputs: Sequence[np.ndarray] | None = None):
         if not isinstance(function, BatchFunction):
             raise TypeError(f"function must be a BatchFunction, got {type(function).__name__}")
         inputs = tuple(inputs)
@@ -381,7 +385,7 @@ _LOADED: dict = {}
 _LOAD_LOCK = threading.Lock()
 
 
-def cache_info(cache_dir=None) -> CacheInfo:
+def cache_info(cache_dir: str | os.PathLike | None = None) -> CacheInfo:
     """Describe the cache folder the loader uses (for tests and ``platoon export``).
 
     Parameters
@@ -411,13 +415,15 @@ def cache_info(cache_dir=None) -> CacheInfo:
     )
 
 
-def clear_loaded():
+def clear_loaded() -> None:
     """Forget the functions loaded in this process (the next load reads the folder again)."""
     with _LOAD_LOCK:
         _LOADED.clear()
 
 
-def load_functions(names=None, *, cache_dir=None, source: str = "auto") -> GeneratedFunctions:
+def load_functions(names: Iterable[str] | str | None = None, *,
+                   cache_dir: str | os.PathLike | None = None,
+                   source: str = "auto") -> GeneratedFunctions:
     """Load the generated functions.
 
     Parameters

@@ -23,6 +23,10 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from platoon.config import ScenarioConfig
 
 __all__ = ["MemoryEstimate", "InsufficientMemoryError", "estimate_memory", "available_memory",
            "check_memory"]
@@ -73,7 +77,7 @@ class MemoryEstimate:
         return self.estimator + self.recording + self.pairs + self.baseline
 
 
-def estimate_memory(config) -> MemoryEstimate:
+def estimate_memory(config: ScenarioConfig) -> MemoryEstimate:
     """Memory a run of ``config`` needs (see the module docstring for the model).
 
     Parameters
@@ -143,7 +147,7 @@ def _gb(nbytes: int) -> str:
     return f"{nbytes / 1e9:.1f} GB" if nbytes >= 1e8 else f"{nbytes / 1e6:.0f} MB"
 
 
-def check_memory(config, *, available: int | None = None) -> MemoryEstimate:
+def check_memory(config: ScenarioConfig, *, available: int | None = None) -> MemoryEstimate:
     """Refuse a run whose memory estimate exceeds what the machine has, before any work.
 
     Parameters

@@ -9,10 +9,12 @@ raises is recorded as a row with verdict ``"error"`` while the others go on.
 from __future__ import annotations
 
 import importlib
+import os
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 from analysis.files import check_output_dir, write_json_atomic, write_text_atomic
 
@@ -113,7 +115,8 @@ def write_claims(out_dir: Path, claims: list, meta: dict) -> None:
     write_text_atomic(out_dir / "claims.md", "\n".join(lines) + "\n")
 
 
-def reproduce(out_dir, *, sections=None, quick: bool = False, progress: bool = True) -> list:
+def reproduce(out_dir: str | os.PathLike, *, sections: Sequence[str] | None = None,
+              quick: bool = False, progress: bool = True) -> list:
     """Run the report sections and write the claims table.
 
     Parameters

@@ -10,6 +10,7 @@ other. Provenance attributes: ``scenario_json``, ``scenario_toml``, ``seed``, ``
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -223,7 +224,7 @@ class SimulationResult:
             "agents": agents,
         }
 
-    def to_netcdf(self, path) -> Path:
+    def to_netcdf(self, path: str | os.PathLike) -> Path:
         """Write the dataset as netCDF, atomically (a temporary file renamed into place).
 
         Parameters
@@ -277,7 +278,7 @@ def _json_default(o):
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
-def load_result(path) -> SimulationResult:
+def load_result(path: str | os.PathLike) -> SimulationResult:
     """Read a result written by :meth:`SimulationResult.to_netcdf`.
 
     Parameters

@@ -18,12 +18,13 @@ A *sweep spec* (TOML) names a base scenario and the values to vary::
     n = 16
     seed = 7
     [monte_carlo.parameters]
-    "guidance.k_t" = { distribution = "uniform", low = 1.0, high = 3.0 }
-    "sensors.radar_sigma_bearing_deg" = { distribution = "loguniform", low = 0.1, high = 2.0 }
-    "guidance.velocity_law" = { distribution = "choice", values = ["downstream", "upstream"] }
+    "guidance.k_target" = { distribution = "uniform", low = 1.0, high = 3.0 }
+    "sensors.radar_azimuth_deg" = { distribution = "loguniform", low = 0.1, high = 2.0 }
+    "guidance.velocity" = { distribution = "choice", values = ["downstream", "upstream"] }
 
 Every key is a dotted scenario key understood by ``platoon.config.load_scenario(...,
-overrides=...)``. Cases are the product grid x samples x seeds.
+overrides=...)``. Cases are the product grid x samples x seeds. Seeds (and ``monte_carlo.seed``)
+are integers from 0 to 2**64 - 1.
 
 Execution (:func:`run_sweep`): each case is submitted with ``client.submit`` to a Dask
 ``distributed`` client (a ``LocalCluster`` of worker processes by default, or an existing
@@ -38,7 +39,9 @@ failure may come from a lost worker), unless ``retry_failed=False`` (``--keep-fa
 At the end the parts of the spec's cases are gathered into one :class:`xarray.Dataset` (a
 dimension per swept key, plus ``sample`` and ``seed``; the summary metrics as variables; an
 ``error`` string variable, empty for a case that succeeded, with NaN metrics otherwise),
-written atomically to netCDF.
+written atomically to netCDF. Before any work :func:`run_sweep` checks the spec, the first case
+(its keys and its memory, :func:`platoon.memory.check_memory`), ``out`` (:func:`check_sweep_out`)
+and that the scheduler answers (:func:`check_scheduler`, a 3 s connection timeout).
 """
 from __future__ import annotations
 
@@ -52,6 +55,7 @@ import tomllib
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -311,7 +315,8 @@ def _sample(name, dist: dict, n: int, rng, where):
     return tuple(int(v) for v in rng.integers(a, b + 1, n))
 
 
-def load_sweep(spec, *, base_dir=None) -> SweepSpec:
+def load_sweep(spec: str | os.PathLike | dict, *,
+               base_dir: str | os.PathLike | None = None) -> SweepSpec:
     """Read and validate a sweep spec.
 
     Parameters
@@ -469,7 +474,7 @@ def case_metrics(summary: dict) -> dict:
     return out
 
 
-def run_case(base: str, overrides: dict, seed) -> dict:
+def run_case(base: str, overrides: dict, seed: int | None) -> dict:
     """Load the base scenario with the case's overrides, simulate it, return its summary.
 
     Parameters
@@ -554,7 +559,7 @@ class SweepOutcome:
     complete: bool
 
 
-def parts_dir(out) -> Path:
+def parts_dir(out: str | os.PathLike) -> Path:
     """Folder of the per-case records of the sweep writing ``out``.
 
     Parameters
@@ -585,9 +590,9 @@ def _stored(parts: Path, cases, retry_failed: bool):
     return done
 
 
-def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
+def run_sweep(spec: "str | os.PathLike | dict | SweepSpec", out: str | os.PathLike, *, scheduler: str | None = None, workers: int = 2,
               processes: bool = True, retry_failed: bool = True, max_cases: int | None = None,
-              progress: bool = True, runner=None) -> SweepOutcome:
+              progress: bool = True, runner: Callable | None = None) -> SweepOutcome:
     """Run a sweep on Dask, storing each case as it finishes, and write the gathered Dataset.
 
     Parameters
@@ -655,7 +660,7 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
     return SweepOutcome(ds, out, parts, len(cases), computed, len(stored), n_failed, complete)
 
 
-def check_sweep_out(out, *, what: str = "out") -> Path:
+def check_sweep_out(out: str | os.PathLike, *, what: str = "out") -> Path:
     """Check the output of a sweep before any work.
 
     Parameters
@@ -807,7 +812,7 @@ def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progres
     return computed, failed_now
 
 
-def assemble(spec: SweepSpec, parts, *, version: str | None = None) -> "xarray.Dataset":  # noqa: F821
+def assemble(spec: SweepSpec, parts: str | os.PathLike, *, version: str | None = None) -> "xarray.Dataset":  # noqa: F821
     """Gather the stored records of a spec's cases into one Dataset.
 
     Parameters

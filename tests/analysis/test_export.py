@@ -185,21 +185,27 @@ def test_losing_the_rename_race_discards_the_copy(tmp_path, monkeypatch):
     assert sorted(p.name for p in (tmp_path / "generated").iterdir()) == [res.key[:16]]
 
 
-def test_two_concurrent_writers(tmp_path):
+def _two_processes(cache, cwd, printed):
+    """Run export_functions(compile=False) in two processes at once; their stdout lines."""
     code = textwrap.dedent(
-        """
+        f"""
         from analysis.export import export_functions
         r = export_functions(compile=False)
-        print(int(r.created), r.folder)
+        print({printed})
         """
     )
     procs = [
-        subprocess.Popen([sys.executable, "-c", code], env=_env(tmp_path), cwd=tmp_path,
+        subprocess.Popen([sys.executable, "-c", code], env=_env(cache), cwd=cwd,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for _ in range(2)
     ]
-    outs = [p.communicate(timeout=120) for p in procs]
+    outs = [p.communicate(timeout=180) for p in procs]
     assert all(p.returncode == 0 for p in procs), [o[1] for o in outs]
+    return outs
+
+
+def test_two_concurrent_writers(tmp_path):
+    outs = _two_processes(tmp_path, tmp_path, "int(r.created), r.folder")
     created = [int(o[0].split()[0]) for o in outs]
     folders = {o[0].split()[1] for o in outs}
     assert len(folders) == 1 and sum(created) >= 1
@@ -356,20 +362,7 @@ def test_out_replaces_an_earlier_export(exported, tmp_path):
 def test_two_processes_race_on_a_damaged_folder(exported, tmp_path):
     root, folder = _damaged_copy(exported, tmp_path)
     (folder / "motion_jacobian.casadi").write_bytes(b"")
-    code = textwrap.dedent(
-        """
-        from analysis.export import export_functions
-        r = export_functions(compile=False)
-        print(len(r.repaired))
-        """
-    )
-    procs = [
-        subprocess.Popen([sys.executable, "-c", code], env=_env(root), cwd=tmp_path,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for _ in range(2)
-    ]
-    outs = [p.communicate(timeout=180) for p in procs]
-    assert all(p.returncode == 0 for p in procs), [o[1] for o in outs]
+    outs = _two_processes(root, tmp_path, "len(r.repaired)")
     assert sorted(int(o[0]) > 0 for o in outs) == [False, True]  # repaired once, under the lock
     assert ex.verify_folder(folder) == []
     assert [p.name for p in folder.parent.iterdir()] == [folder.name]
