@@ -54,7 +54,7 @@ import types
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 from analysis.files import check_output_dir, copy_atomic, sha256_file, write_json_atomic
 

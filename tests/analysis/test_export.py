@@ -317,8 +317,8 @@ def test_damaged_folder_is_regenerated_and_never_copied(exported, tmp_path, dama
 
 
 def test_a_file_damaged_while_copying_is_not_copied(exported, tmp_path, monkeypatch):
-    root, folder = _damaged_copy(exported, tmp_path)
-    import analysis.files as files
+    root, _ = _damaged_copy(exported, tmp_path)
+    from analysis import files
 
     real = shutil.copyfile
 

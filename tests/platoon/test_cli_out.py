@@ -9,7 +9,7 @@ import errno
 
 import pytest
 
-import analysis.files as files
+from analysis import files
 from platoon.cli import main
 
 SPEC = 'base = "figure8"\nseeds = [1]\n[grid]\n"sensors.gps_interval_s" = [1.0, 2.0]\n'
