@@ -52,9 +52,9 @@ import tempfile
 import time
 import types
 import warnings
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Iterable, Sequence
 
 from analysis.files import check_output_dir, copy_atomic, sha256_file, write_json_atomic
 
@@ -563,8 +563,6 @@ def verify_folder(folder: str | os.PathLike, key: str | None = None) -> list:
         expected; a function without its file; a file listed in the manifest that is missing
         or whose sha256 differs (a truncated ``motion.casadi``, a damaged library).
     """
-    import casadi
-
     folder = Path(folder)
     key = compute_key() if key is None else key
     try:
@@ -573,6 +571,29 @@ def verify_folder(folder: str | os.PathLike, key: str | None = None) -> list:
         return [f"{folder / MANIFEST_NAME} is missing"]
     except (ValueError, OSError) as exc:
         return [str(exc).split("; delete")[0]]
+    problems = _header_problems(manifest, key)
+    functions, files = manifest.get("functions"), manifest.get("files")
+    if not isinstance(functions, list) or not all(isinstance(f, dict) for f in functions):
+        return problems + ["the manifest lists no functions"]
+    if not isinstance(files, dict):
+        return problems + ["the manifest lists no file hashes"]
+    problems += _function_problems(functions, files)
+    if manifest.get("compiled") and LIBRARY_NAME not in files:
+        problems.append(f"{LIBRARY_NAME} has no hash in the manifest")
+    for name, digest in sorted(files.items()):
+        path = folder / str(name)
+        if Path(str(name)).name != name:
+            problems.append(f"file {name!r} is not a plain file name")
+        elif not path.is_file():
+            problems.append(f"{path} is missing")
+        elif sha256_file(path) != digest:
+            problems.append(f"{path} does not match the sha256 in its manifest")
+    return problems
+
+
+def _header_problems(manifest: dict, key: str) -> list:
+    import casadi
+
     problems = []
     checks = (("format_version", FORMAT_VERSION), ("key", key),
               ("casadi_version", casadi.__version__), ("casadi_real", "double"))
@@ -581,14 +602,13 @@ def verify_folder(folder: str | os.PathLike, key: str | None = None) -> list:
         if got != want:
             shown = (lambda v: f"{str(v)[:16]}...") if name == "key" else repr
             problems.append(f"{name} {shown(got)} != expected {shown(want)}")
+    return problems
+
+
+def _function_problems(functions: list, files: dict) -> list:
     expected = expected_signatures()
-    functions = manifest.get("functions")
-    files = manifest.get("files")
-    if not isinstance(functions, list) or not all(isinstance(f, dict) for f in functions):
-        return problems + ["the manifest lists no functions"]
-    if not isinstance(files, dict):
-        return problems + ["the manifest lists no file hashes"]
     listed = {f.get("name"): f for f in functions}
+    problems = []
     missing = sorted(set(expected) - set(listed))
     extra = sorted(set(listed) - set(expected), key=str)
     if missing:
@@ -605,16 +625,6 @@ def verify_folder(folder: str | os.PathLike, key: str | None = None) -> list:
                 problems.append(f"{name} {part} {got} != expected {expected[name][part]}")
         if listed[name].get("file") not in files:
             problems.append(f"{name}: its file {listed[name].get('file')!r} has no hash in the manifest")
-    if manifest.get("compiled") and LIBRARY_NAME not in files:
-        problems.append(f"{LIBRARY_NAME} has no hash in the manifest")
-    for name, digest in sorted(files.items()):
-        path = folder / str(name)
-        if Path(str(name)).name != name:
-            problems.append(f"file {name!r} is not a plain file name")
-        elif not path.is_file():
-            problems.append(f"{path} is missing")
-        elif sha256_file(path) != digest:
-            problems.append(f"{path} does not match the sha256 in its manifest")
     return problems
 
 

@@ -33,8 +33,8 @@ import os
 import secrets
 import shutil
 import tempfile
-from pathlib import Path
 from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
 from typing import Any
 
 __all__ = [
@@ -165,8 +165,10 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
 
 def write_json_atomic(path: str | os.PathLike, obj: Any, *, indent: int | None = 1,
                       default: Callable | None = None, sort_keys: bool = False) -> Path:
-    """Write ``obj`` as JSON to ``path`` atomically (the text is built before the file is opened,
-    so an object that cannot be serialized leaves nothing behind).
+    """Write ``obj`` as JSON to ``path`` atomically.
+
+    The text is built before the file is opened, so an object that cannot be serialized leaves
+    nothing behind.
 
     Parameters
     ----------

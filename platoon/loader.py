@@ -39,9 +39,9 @@ import os
 import threading
 import warnings
 from collections import OrderedDict
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -140,7 +140,14 @@ class BatchFunction:
             prepared.append(np.ascontiguousarray(a))
         return n, prepared, tuple(broadcast)
 
-    def __call__(self, *args):
+    def __call__(self, *args) -> tuple:
+        """Evaluate over the batch (shapes as in the module docstring; checked every call).
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            One per output: ``(n, rows)`` or ``(n, rows, cols)``.
+        """
         n, arrays, broadcast = self._prepare(args)
         if n == 0:
             return tuple(np.zeros((0, r) if c == 1 else (0, r, c)) for r, c in self.output_shapes)
@@ -245,32 +252,8 @@ class CallPlan:
             raise TypeError(f"{name} takes {len(function.input_sizes)} inputs {function.input_names}, "
                             f"got {len(inputs)}")
         n = max((a.shape[0] for a in inputs if isinstance(a, np.ndarray) and a.ndim == 2), default=1)
-        broadcast = []
-        for a, size, iname in zip(inputs, function.input_sizes, function.input_names):
-            if not isinstance(a, np.ndarray) or a.dtype != np.float64:
-                raise TypeError(f"{name}: input {iname} of a plan must be a float64 numpy array, "
-                                f"got {getattr(a, 'dtype', type(a).__name__)}")
-            if a.ndim == 1 and a.shape == (size,) and a.flags.c_contiguous:
-                broadcast.append(True)
-            elif (a.ndim == 2 and a.shape == (n, size)
-                  and (n == 0 or ((a.strides[1] == 8 or size == 1)
-                                  and a.strides[0] % 8 == 0 and a.strides[0] >= 0))):
-                broadcast.append(False)
-            else:
-                raise ValueError(f"{name}: input {iname} of a plan must have shape ({n}, {size}) with "
-                                 f"a contiguous last axis, or ({size},) contiguous; got shape "
-                                 f"{a.shape}, strides {a.strides}")
-        shapes = [(n, r) if c == 1 else (n, r, c) for r, c in function.output_shapes]
-        if outputs is None:
-            outputs = [np.empty(sh) for sh in shapes]
-        outputs = tuple(outputs)
-        if len(outputs) != len(shapes):
-            raise TypeError(f"{name} has {len(shapes)} outputs, got {len(outputs)} buffers")
-        for o, sh, oname in zip(outputs, shapes, function.output_names):
-            if not (isinstance(o, np.ndarray) and o.dtype == np.float64 and o.shape == sh
-                    and o.flags.c_contiguous):
-                raise ValueError(f"{name}: output {oname} of a plan must be a C-contiguous float64 "
-                                 f"array of shape {sh}, got {getattr(o, 'shape', type(o).__name__)}")
+        broadcast = _plan_broadcast(function, inputs, n)
+        outputs = _plan_outputs(function, outputs, n)
         self.function, self.n, self.inputs, self.outputs = function, n, inputs, outputs
         self._copies, self._raw = (), ()
         self._compiled = function._batch is not None and n > 0
@@ -278,7 +261,7 @@ class CallPlan:
             self._run, self._args = None, ()
         elif self._compiled:
             args = [n]
-            for a, size, b in zip(inputs, function.input_sizes, broadcast):
+            for a, b in zip(inputs, broadcast):
                 args += [a.ctypes.data, 0 if b else a.strides[0] // 8]
             args += [o.ctypes.data for o in outputs]
             self._run, self._args = function._batch, tuple(args)
@@ -301,8 +284,14 @@ class CallPlan:
             self._args = (buf,)  # keeps the buffer alive
             self._run = evaluate
 
-    def __call__(self):
-        """Evaluate on the current content of the input buffers into the output buffers."""
+    def __call__(self) -> tuple:
+        """Evaluate on the current content of the input buffers into the output buffers.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            :attr:`outputs`.
+        """
         if self._compiled:
             if self._run(*self._args):
                 raise RuntimeError(f"{self.function.name}: the compiled function reported an error")
@@ -315,6 +304,44 @@ class CallPlan:
         for t, o in self._raw:
             np.copyto(o, t.transpose(0, 2, 1))
         return self.outputs
+
+
+def _plan_broadcast(function: BatchFunction, inputs: tuple, n: int) -> list:
+    """Which plan inputs are broadcast (1-D); raises for a buffer the plan cannot use."""
+    name = function.name
+    broadcast = []
+    for a, size, iname in zip(inputs, function.input_sizes, function.input_names):
+        if not isinstance(a, np.ndarray) or a.dtype != np.float64:
+            raise TypeError(f"{name}: input {iname} of a plan must be a float64 numpy array, "
+                            f"got {getattr(a, 'dtype', type(a).__name__)}")
+        if a.ndim == 1 and a.shape == (size,) and a.flags.c_contiguous:
+            broadcast.append(True)
+        elif (a.ndim == 2 and a.shape == (n, size)
+              and (n == 0 or ((a.strides[1] == 8 or size == 1)
+                              and a.strides[0] % 8 == 0 and a.strides[0] >= 0))):
+            broadcast.append(False)
+        else:
+            raise ValueError(f"{name}: input {iname} of a plan must have shape ({n}, {size}) with "
+                             f"a contiguous last axis, or ({size},) contiguous; got shape "
+                             f"{a.shape}, strides {a.strides}")
+    return broadcast
+
+
+def _plan_outputs(function: BatchFunction, outputs, n: int) -> tuple:
+    """The plan's output buffers, allocated or checked."""
+    name = function.name
+    shapes = [(n, r) if c == 1 else (n, r, c) for r, c in function.output_shapes]
+    if outputs is None:
+        outputs = [np.empty(sh) for sh in shapes]
+    outputs = tuple(outputs)
+    if len(outputs) != len(shapes):
+        raise TypeError(f"{name} has {len(shapes)} outputs, got {len(outputs)} buffers")
+    for o, sh, oname in zip(outputs, shapes, function.output_names):
+        if not (isinstance(o, np.ndarray) and o.dtype == np.float64 and o.shape == sh
+                and o.flags.c_contiguous):
+            raise ValueError(f"{name}: output {oname} of a plan must be a C-contiguous float64 "
+                             f"array of shape {sh}, got {getattr(o, 'shape', type(o).__name__)}")
+    return outputs
 
 
 def _dense_outputs(function):

@@ -12,9 +12,9 @@ import importlib
 import os
 import time
 import traceback
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from collections.abc import Sequence
 
 from analysis.files import check_output_dir, write_json_atomic, write_text_atomic
 

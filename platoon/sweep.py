@@ -53,9 +53,9 @@ import os
 import time
 import tomllib
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Callable
 
 import numpy as np
 
@@ -233,8 +233,9 @@ VERSIONED_SOURCES = (
 
 
 def code_version() -> str:
-    """Digest of the toolkit version and of the sources a case's numbers depend on
-    (:data:`VERSIONED_SOURCES`): editing one of them makes stored cases stale.
+    """Digest of the toolkit version and of the sources a case's numbers depend on.
+
+    The sources are :data:`VERSIONED_SOURCES`: editing one of them makes stored cases stale.
 
     Returns
     -------
@@ -331,43 +332,14 @@ def load_sweep(spec: str | os.PathLike | dict, *,
     -------
     SweepSpec
     """
-    if isinstance(spec, dict):
-        table, where = spec, "<sweep spec>"
-        spec_dir = Path(base_dir or ".")
-    elif isinstance(spec, (str, Path)):
-        path = Path(spec)
-        if not path.is_file() and (SWEEP_DIR / f"{spec}.toml").is_file():
-            path = SWEEP_DIR / f"{spec}.toml"  # a shipped sweep, by name
-        if not path.is_file():
-            shipped = sorted(q.stem for q in SWEEP_DIR.glob("*.toml"))
-            raise ValueError(
-                f"sweep spec {str(spec)!r} not found: give a TOML file or one of {shipped}"
-            )
-        try:
-            table = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{path}: not valid TOML: {exc}") from None
-        where = str(path)
-        spec_dir = Path(base_dir) if base_dir else path.resolve().parent
-    else:
-        raise TypeError(f"spec must be a path or a dict, got {type(spec).__name__}")
+    table, where, spec_dir = _read_spec(spec, base_dir)
     unknown = sorted(set(table) - _SPEC_KEYS)
     if unknown:
         raise ValueError(f"{where}: unknown key(s) {unknown}; accepted: {sorted(_SPEC_KEYS)}")
     if "base" not in table:
         raise ValueError(f"{where}: missing 'base' (the scenario to sweep over)")
     base, base_text = _resolve_base(table["base"], spec_dir)
-    seeds = table.get("seeds")
-    if seeds is None:
-        seeds = (None,)
-    else:
-        if not isinstance(seeds, list) or not seeds:
-            raise ValueError(f"{where}: seeds must be a non-empty list of integers, got {seeds!r}")
-        for k, s in enumerate(seeds):
-            check_seed(s, f"{where}: seeds[{k}]")
-        if len(set(seeds)) != len(seeds):
-            raise ValueError(f"{where}: seeds must be distinct, got {seeds!r}")
-        seeds = tuple(seeds)
+    seeds = _parse_seeds(table.get("seeds"), where)
     metrics = table.get("metrics", list(METRICS))
     if not isinstance(metrics, list) or not metrics or any(m not in METRICS for m in metrics):
         raise ValueError(f"{where}: metrics must be a non-empty list of {list(METRICS)}, got {metrics!r}")
@@ -375,7 +347,49 @@ def load_sweep(spec: str | os.PathLike | dict, *,
     if not isinstance(overrides, dict):
         raise TypeError(f"{where}: [overrides] must be a table, got {overrides!r}")
     overrides = _flatten(overrides)
-    grid_t = table.get("grid", {})
+    grid = _parse_grid(table.get("grid", {}), where)
+    samples = _parse_monte_carlo(table.get("monte_carlo"), where)
+    clash = (set(grid) & set(samples)) | ((set(grid) | set(samples)) & set(overrides))
+    if clash:
+        raise ValueError(f"{where}: key(s) {sorted(clash)} appear in more than one of grid, monte_carlo, overrides")
+    reserved = {"sample", "seed", "agent"} & set(grid)
+    if reserved:
+        raise ValueError(f"{where}: grid keys {sorted(reserved)} are reserved dimension names; use 'seeds'")
+    return SweepSpec(base, base_text, seeds, tuple(metrics), overrides, grid, samples, where)
+
+
+def _read_spec(spec, base_dir) -> tuple:
+    """``(table, where, spec_dir)`` of a spec given as a dict, a TOML path or a shipped name."""
+    if isinstance(spec, dict):
+        return spec, "<sweep spec>", Path(base_dir or ".")
+    if not isinstance(spec, (str, Path)):
+        raise TypeError(f"spec must be a path or a dict, got {type(spec).__name__}")
+    path = Path(spec)
+    if not path.is_file() and (SWEEP_DIR / f"{spec}.toml").is_file():
+        path = SWEEP_DIR / f"{spec}.toml"  # a shipped sweep, by name
+    if not path.is_file():
+        shipped = sorted(q.stem for q in SWEEP_DIR.glob("*.toml"))
+        raise ValueError(f"sweep spec {str(spec)!r} not found: give a TOML file or one of {shipped}")
+    try:
+        table = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return table, str(path), Path(base_dir) if base_dir else path.resolve().parent
+
+
+def _parse_seeds(seeds, where: str) -> tuple:
+    if seeds is None:
+        return (None,)
+    if not isinstance(seeds, list) or not seeds:
+        raise ValueError(f"{where}: seeds must be a non-empty list of integers, got {seeds!r}")
+    for k, s in enumerate(seeds):
+        check_seed(s, f"{where}: seeds[{k}]")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"{where}: seeds must be distinct, got {seeds!r}")
+    return tuple(seeds)
+
+
+def _parse_grid(grid_t, where: str) -> dict:
     if not isinstance(grid_t, dict):
         raise TypeError(f"{where}: [grid] must be a table, got {grid_t!r}")
     grid = {}
@@ -385,28 +399,24 @@ def load_sweep(spec: str | os.PathLike | dict, *,
         if len(set(map(repr, vals))) != len(vals):
             raise ValueError(f"{where}: grid.{k} has repeated values {vals!r}")
         grid[k] = tuple(vals)
-    samples = {}
-    mc = table.get("monte_carlo")
-    if mc is not None:
-        if not isinstance(mc, dict) or set(mc) - {"n", "seed", "parameters"}:
-            raise ValueError(f"{where}: [monte_carlo] takes n, seed and [monte_carlo.parameters], got {mc!r}")
-        n = mc.get("n")
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise ValueError(f"{where}: monte_carlo.n must be a positive integer, got {n!r}")
-        mc_seed = check_seed(mc.get("seed", 0), f"{where}: monte_carlo.seed")
-        params = mc.get("parameters", {})
-        if not isinstance(params, dict) or not params:
-            raise ValueError(f"{where}: [monte_carlo.parameters] must list at least one parameter")
-        rng = np.random.default_rng(mc_seed)
-        for k, dist in _flatten(params, leaf=lambda d: "distribution" in d).items():
-            samples[k] = _sample(k, dist, n, rng, where)
-    clash = (set(grid) & set(samples)) | ((set(grid) | set(samples)) & set(overrides))
-    if clash:
-        raise ValueError(f"{where}: key(s) {sorted(clash)} appear in more than one of grid, monte_carlo, overrides")
-    reserved = {"sample", "seed", "agent"} & set(grid)
-    if reserved:
-        raise ValueError(f"{where}: grid keys {sorted(reserved)} are reserved dimension names; use 'seeds'")
-    return SweepSpec(base, base_text, seeds, tuple(metrics), overrides, grid, samples, where)
+    return grid
+
+
+def _parse_monte_carlo(mc, where: str) -> dict:
+    if mc is None:
+        return {}
+    if not isinstance(mc, dict) or set(mc) - {"n", "seed", "parameters"}:
+        raise ValueError(f"{where}: [monte_carlo] takes n, seed and [monte_carlo.parameters], got {mc!r}")
+    n = mc.get("n")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"{where}: monte_carlo.n must be a positive integer, got {n!r}")
+    mc_seed = check_seed(mc.get("seed", 0), f"{where}: monte_carlo.seed")
+    params = mc.get("parameters", {})
+    if not isinstance(params, dict) or not params:
+        raise ValueError(f"{where}: [monte_carlo.parameters] must list at least one parameter")
+    rng = np.random.default_rng(mc_seed)
+    return {k: _sample(k, dist, n, rng, where)
+            for k, dist in _flatten(params, leaf=lambda d: "distribution" in d).items()}
 
 
 def _flatten(table, prefix="", leaf=None):

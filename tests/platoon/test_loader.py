@@ -416,7 +416,7 @@ def test_attributes(cache):
     assert f.output_names == ("dy_dx_i", "dy_dx_j") and f.output_shapes == ((3, 4), (3, 4))
     assert fns.key == ex.compute_key() and len(fns) == len(ex.function_names())
     with pytest.raises(AttributeError):
-        fns.no_such_function
+        _ = fns.no_such_function
 
 
 def test_bad_input(cache):
