@@ -287,6 +287,7 @@ def test_two_processes_repair_a_damaged_folder_once(cache, tmp_path):
     _truncate(folder / "motion.casadi")
     (folder / "radar.casadi").unlink()
     code = """
+        import sys
         import warnings
         import numpy as np
         warnings.simplefilter("always")
@@ -294,6 +295,7 @@ def test_two_processes_repair_a_damaged_folder_once(cache, tmp_path):
             from platoon.loader import load_functions
             f = load_functions(source="serialized")
             (xdot,) = f.motion(np.array([0.0, 0.0, 0.0, 0.5]), np.array([3.0, 0.0]))
+        assert "sympy" not in sys.modules  # the repair regenerates without SymPy
         print(sum("was generated again" in str(x.message) for x in w), float(xdot[0, 0]))
     """
     env = _env(tmp_path / "damaged")
