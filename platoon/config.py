@@ -26,8 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from analysis.checks import SEED_MAX
-
 __all__ = [
     "ConfigError",
     "PathSpec",
@@ -623,6 +621,8 @@ class ScenarioConfig:
         object.__setattr__(self, "events", tuple(self.events))
         _number(self, "duration_s", low=0, unit="s")
         _number(self, "dt_s", low=0, high=10.0, unit="s")
+        from analysis.checks import SEED_MAX
+
         _integer(self, "seed", low=0, high=SEED_MAX)
         _number(self, "collision_distance_m", low=0, low_open=False, unit="m")
         _choice(self, "truth_integrator", ("midpoint", "euler"))

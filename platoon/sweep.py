@@ -23,8 +23,7 @@ A *sweep spec* (TOML) names a base scenario and the values to vary::
     "guidance.velocity" = { distribution = "choice", values = ["downstream", "upstream"] }
 
 Every key is a dotted scenario key understood by ``platoon.config.load_scenario(...,
-overrides=...)``. Cases are the product grid x samples x seeds. Seeds (and ``monte_carlo.seed``)
-are integers from 0 to 2**64 - 1.
+overrides=...)``. Cases are the product grid x samples x seeds.
 
 Execution (:func:`run_sweep`): each case is submitted with ``client.submit`` to a Dask
 ``distributed`` client (a ``LocalCluster`` of worker processes by default, or an existing
@@ -41,7 +40,8 @@ dimension per swept key, plus ``sample`` and ``seed``; the summary metrics as va
 ``error`` string variable, empty for a case that succeeded, with NaN metrics otherwise),
 written atomically to netCDF. Before any work :func:`run_sweep` checks the spec, the first case
 (its keys and its memory, :func:`platoon.memory.check_memory`), ``out`` (:func:`check_sweep_out`)
-and that the scheduler answers (:func:`check_scheduler`, a 3 s connection timeout).
+and that the scheduler answers (:func:`check_scheduler`, a 3 s connection timeout); seeds (and
+``monte_carlo.seed``) are integers from 0 to 2**64 - 1.
 """
 from __future__ import annotations
 
