@@ -102,12 +102,13 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
     Examples
     --------
-    >>> import tempfile, pathlib
-    >>> target = pathlib.Path(tempfile.mkdtemp()) / "a.txt"
-    >>> with atomic_path(target) as tmp:
-    ...     _ = tmp.write_text("complete")
-    >>> target.read_text()
-    'complete'
+    >>> import pathlib, tempfile
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     target = pathlib.Path(folder) / "a.txt"
+    ...     with atomic_path(target) as tmp:
+    ...         _ = tmp.write_text("complete")
+    ...     print(target.read_text(), sorted(p.name for p in target.parent.iterdir()))
+    complete ['a.txt']
     """
     path = Path(path)
     tmp = _temporary_sibling(path)
