@@ -147,7 +147,8 @@ def _gb(nbytes: int) -> str:
     return f"{nbytes / 1e9:.1f} GB" if nbytes >= 1e8 else f"{nbytes / 1e6:.0f} MB"
 
 
-def check_memory(config: ScenarioConfig, *, available: int | None = None) -> MemoryEstimate:
+def check_memory(config: ScenarioConfig, *, available: int | None = None,
+                 parallel: int = 1) -> MemoryEstimate:
     """Refuse a run whose memory estimate exceeds what the machine has, before any work.
 
     Parameters
@@ -155,6 +156,9 @@ def check_memory(config: ScenarioConfig, *, available: int | None = None) -> Mem
     config : platoon.config.ScenarioConfig
     available : int, optional
         Bytes available; default :func:`available_memory` (no check if that is unknown).
+    parallel : int
+        Runs of this size at the same time (the local workers of a sweep): the estimate is
+        multiplied by it.
 
     Returns
     -------
@@ -165,9 +169,11 @@ def check_memory(config: ScenarioConfig, *, available: int | None = None) -> Mem
     InsufficientMemoryError
         With the estimate by term, the memory available and what to change.
     """
+    if isinstance(parallel, bool) or not isinstance(parallel, int) or parallel < 1:
+        raise ValueError(f"parallel must be a positive integer, got {parallel!r}")
     est = estimate_memory(config)
     available = available_memory() if available is None else available
-    if available is None or est.total <= available:
+    if available is None or est.total * parallel <= available:
         return est
     if est.estimator >= est.recording:
         way_out = (f"fewer agents per filter (platoons.agents; with estimator.scope = "
@@ -175,8 +181,11 @@ def check_memory(config: ScenarioConfig, *, available: int | None = None) -> Mem
                    + (", or estimator.scope = \"platoon\"" if config.estimator.scope == "fleet" else ""))
     else:
         way_out = "a shorter duration_s, a larger dt_s or fewer agents"
+    times = f" x {parallel} runs at once" if parallel > 1 else ""
+    if parallel > 1:
+        way_out += " (or fewer --workers)"
     raise InsufficientMemoryError(
-        f"{config.source}: this run needs about {_gb(est.total)} of memory (estimator "
+        f"{config.source}: this run needs about {_gb(est.total)} of memory{times} (estimator "
         f"{_gb(est.estimator)}: {est.filters} filter(s) of {est.states} states; recording "
         f"{_gb(est.recording)}) but {_gb(available)} is available; use {way_out}"
     )

@@ -648,7 +648,7 @@ def run_sweep(spec: "str | os.PathLike | dict | SweepSpec", out: str | os.PathLi
         raise TypeError(f"runner must be callable, got {runner!r}")
     out = check_sweep_out(out)
     if runner is run_case:
-        _validate_keys(spec)
+        _validate_keys(spec, parallel=workers if scheduler is None else 1)
     if scheduler is not None:
         check_scheduler(scheduler)
     parts = parts_dir(out)
@@ -747,7 +747,7 @@ def check_scheduler(address: str, *, timeout: float = 3.0) -> None:
         ) from None
 
 
-def _validate_keys(spec: SweepSpec) -> None:
+def _validate_keys(spec: SweepSpec, parallel: int = 1) -> None:
     # Unknown keys and malformed base files are user errors: raise before any work. Values
     # that a scenario rejects are case failures, recorded (e.g. a negative sensing range).
     from platoon.config import load_scenario
@@ -761,7 +761,7 @@ def _validate_keys(spec: SweepSpec) -> None:
         config = load_scenario(spec.base, overrides=first)
     except (ValueError, TypeError) as exc:
         raise ValueError(f"{spec.source}: the first case does not load: {exc}") from None
-    check_memory(config)
+    check_memory(config, parallel=parallel)  # the local workers run cases side by side
 
 
 def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progress, runner, *,

@@ -19,7 +19,8 @@ def register(sub):
         "($PLATOON_CACHE_DIR overrides the cache root).",
     )
     p.add_argument("--out", metavar="DIR", default=None,
-                   help="also copy the exported files into DIR")
+                   help="also copy the exported files into DIR (new, empty, or an earlier "
+                   "export, which is replaced)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--compile", dest="compile", action="store_const", const=True, default=None,
                        help="compile the C sources (error if there is no C compiler)")

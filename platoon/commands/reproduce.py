@@ -10,7 +10,9 @@ def register(sub):
         "a folder, with a claims table (claims.md, claims.json) putting each claim of the paper "
         "beside the toolkit's value and a verdict.",
     )
-    p.add_argument("--out", default="results/reproduce", help="output folder (default: %(default)s)")
+    p.add_argument("--out", default="results/reproduce",
+                   help="output folder: new, empty, or an earlier `platoon reproduce` run, which is "
+                   "replaced (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="smaller grids and Monte Carlo counts")
     p.add_argument("--section", action="append", dest="sections", metavar="NAME",
                    help="run only this section (repeatable)")

@@ -27,7 +27,9 @@ def register(sub):
     p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
     p.add_argument("--set", action="append", dest="overrides", default=[], metavar="KEY=VALUE",
                    help="override a scenario key, e.g. guidance.velocity=upstream (repeatable)")
-    p.add_argument("--out", default=None, help="output folder (default: results/simulate/NAME)")
+    p.add_argument("--out", default=None,
+                   help="output folder: new, empty, or an earlier `platoon simulate` run, which is "
+                   "replaced (default: results/simulate/NAME)")
     p.add_argument("--json", action="store_true", help="print summary.json on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")

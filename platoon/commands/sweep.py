@@ -20,7 +20,8 @@ def register(sub):
         "computes only the cases not yet stored.",
     )
     p.add_argument("spec", help="sweep spec (TOML)")
-    p.add_argument("--out", required=True, help="netCDF file to write (RESULTS.nc)")
+    p.add_argument("--out", required=True,
+                   help="netCDF file to write (RESULTS.nc; an existing one must be a sweep's result)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="address of an existing Dask scheduler (default: a local cluster)")
     p.add_argument("--workers", type=int, default=2,

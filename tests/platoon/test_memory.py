@@ -30,6 +30,10 @@ def test_refused_with_the_estimate_and_the_way_out(monkeypatch):
     with pytest.raises(InsufficientMemoryError, match="shorter duration_s") as err:
         check_memory(config)
     assert "is available" in str(err.value) and "\n" not in str(err.value)
+    monkeypatch.setattr(memory, "available_memory", lambda: 2 * need - 1)
+    assert check_memory(config).total == need
+    with pytest.raises(InsufficientMemoryError, match="x 2 runs at once.*fewer --workers"):
+        check_memory(config, parallel=2)  # a sweep's two local workers
     monkeypatch.setattr(memory, "available_memory", lambda: None)  # unknown: no refusal
     assert check_memory(config).total == need
 
