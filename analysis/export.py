@@ -636,14 +636,19 @@ def _folder_lock(folder: Path):
     of two processes finding the same damaged folder, one rebuilds it and the other then finds
     it sound. The lock files live in ``<root>/locks/``, beside the folders, never inside one.
     """
-    locks = folder.parent.parent / "locks"
-    locks.mkdir(parents=True, exist_ok=True)
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX: the rename race below still holds
         yield
         return
-    with open(locks / f"{folder.name}.lock", "a+b") as fh:
+    locks = folder.parent.parent / "locks"
+    try:
+        locks.mkdir(parents=True, exist_ok=True)
+        fh = open(locks / f"{folder.name}.lock", "a+b")  # noqa: SIM115 - closed below
+    except OSError:  # a read-only cache: nobody writes it through us, a sound folder is reused
+        yield
+        return
+    with fh:
         fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
         try:
             yield

@@ -39,7 +39,11 @@ def run(args) -> int:
 
     if args.out is not None:  # before any work, named as on the command line
         check_output_dir(args.out, owned=OUT_PATTERNS, command="platoon export")
-    result = export_functions(args.out, compile=args.compile, force=args.force)
+    try:
+        result = export_functions(args.out, compile=args.compile, force=args.force)
+    except OSError as exc:  # the cache cannot be written (read-only, full): one line, the fix
+        raise ValueError(f"cannot write the generated-code cache ({exc.strerror or exc}: "
+                         f"{exc.filename or ''}); set PLATOON_CACHE_DIR to a writable folder") from None
     info = {
         "folder": str(result.folder),
         "key": result.key,

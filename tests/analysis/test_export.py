@@ -366,3 +366,35 @@ def test_two_processes_race_on_a_damaged_folder(exported, tmp_path):
     assert sorted(int(o[0]) > 0 for o in outs) == [False, True]  # repaired once, under the lock
     assert ex.verify_folder(folder) == []
     assert [p.name for p in folder.parent.iterdir()] == [folder.name]
+
+
+def test_read_only_cache_reuses_a_sound_folder_and_explains_a_damaged_one(exported, tmp_path,
+                                                                          monkeypatch, capsys):
+    # Root writes through permission bits: the read-only cache is simulated by making every
+    # creation in it raise EROFS, as a read-only file system does.
+    import errno
+
+    from platoon.cli import main
+
+    root, folder = _damaged_copy(exported, tmp_path)
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system", str(root))
+
+    real_mkdir = ex.Path.mkdir
+
+    def mkdir(self, *args, **kwargs):  # an existing folder is fine, as on a read-only mount
+        if not self.is_dir():
+            read_only()
+        real_mkdir(self, *args, **kwargs)
+
+    monkeypatch.setattr(ex.Path, "mkdir", mkdir)
+    monkeypatch.setattr(ex.tempfile, "mkdtemp", read_only)
+    monkeypatch.setenv("PLATOON_CACHE_DIR", str(root))
+    res = ex.export_functions(cache_dir=root, compile=False)
+    assert res.created is False and res.repaired == ()
+    (folder / "gps.casadi").write_bytes(b"")
+    assert main(["export", "--no-compile"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("platoon: error: cannot write the generated-code cache (Read-only")
+    assert "PLATOON_CACHE_DIR" in err and "\n" not in err
