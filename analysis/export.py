@@ -730,9 +730,9 @@ def export_functions(out: str | os.PathLike | None = None, *,
     parent = folder.parent
     parent.mkdir(parents=True, exist_ok=True)
     with _folder_lock(folder):
-        problems = ["regeneration forced"] if force else verify_folder(folder, key)
-        repaired = tuple(problems) if folder.exists() and problems else ()
-        manifest = None if problems else read_manifest(folder)
+        problems = () if force else tuple(verify_folder(folder, key))
+        repaired = problems if folder.exists() else ()
+        manifest = None if force or problems else read_manifest(folder)
         created = False
         if manifest is not None and want_compile and not manifest.get("compiled"):
             manifest = _add_library(folder, manifest)
