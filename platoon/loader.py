@@ -5,11 +5,13 @@ on first use if missing). The loader takes the compiled library when the folder 
 wrappers called through :mod:`ctypes` on the NumPy buffers, zero copy) and the serialized
 CasADi functions otherwise (mapped over the batch, evaluated through ``Function.buffer`` on the
 NumPy buffers), so everything runs on a machine with no C compiler. Before using a folder it
-checks the manifest against what it expects (key, format, CasADi version, every function's
-input/output names and shapes, file hashes) and raises :class:`GeneratedCodeError` saying what
-differs and how to fix it. A library that cannot be trusted (hash mismatch, not loadable, wrong
-``casadi_real``, other key) is not used: the loader warns and falls back to the serialized
-functions (or raises with ``source="compiled"``).
+runs the one integrity check, :func:`analysis.export.verify_folder` (key, format, CasADi
+version, every function's input/output names and shapes, the sha256 of every file): a damaged
+folder (truncated or missing file, manifest that is not valid JSON) is generated again,
+atomically and under the export's lock, with a warning; where that is impossible (a read-only
+cache) :class:`GeneratedCodeError` says what is wrong and how to fix it. A sound library that
+cannot be used (not loadable, wrong ``casadi_real``, other key) is not used: the loader warns
+and falls back to the serialized functions (or raises with ``source="compiled"``).
 
 API
 ---
@@ -33,10 +35,11 @@ is imported inside :func:`load_functions`. SymPy is never imported.
 from __future__ import annotations
 
 import ctypes
-import hashlib
+import os
 import threading
 import warnings
 from collections import OrderedDict
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,7 +61,13 @@ _MAX_MAPS = 64
 
 
 class GeneratedCodeError(RuntimeError):
-    """A generated folder does not match what this version of the toolkit expects."""
+    """A generated folder does not match what this version of the toolkit expects.
+
+    The message is one line naming the folder, what is wrong and the fix; the command line
+    prints it without a traceback (``user_facing``) and exits with status 2.
+    """
+
+    user_facing = True
 
 
 class BatchFunction:
@@ -84,7 +93,7 @@ class BatchFunction:
         ``"compiled"`` or ``"serialized"``.
     """
 
-    def __init__(self, function, *, batch=None):
+    def __init__(self, function: "casadi.Function", *, batch: Callable | None = None):  # noqa: F821
         function = _dense_outputs(function)
         self.function = function
         self.name = function.name()
@@ -131,7 +140,14 @@ class BatchFunction:
             prepared.append(np.ascontiguousarray(a))
         return n, prepared, tuple(broadcast)
 
-    def __call__(self, *args):
+    def __call__(self, *args) -> tuple:
+        """Evaluate over the batch (shapes as in the module docstring; checked every call).
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            One per output: ``(n, rows)`` or ``(n, rows, cols)``.
+        """
         n, arrays, broadcast = self._prepare(args)
         if n == 0:
             return tuple(np.zeros((0, r) if c == 1 else (0, r, c)) for r, c in self.output_shapes)
@@ -149,7 +165,8 @@ class BatchFunction:
             raise RuntimeError(f"{self.name}: the compiled function reported an error")
         return tuple(outs)
 
-    def plan(self, inputs, outputs=None) -> "CallPlan":
+    def plan(self, inputs: Sequence[np.ndarray],
+             outputs: Sequence[np.ndarray] | None = None) -> "CallPlan":
         """A prepared call on fixed buffers, for hot loops (see :class:`CallPlan`).
 
         Parameters
@@ -225,7 +242,8 @@ class CallPlan:
     __slots__ = ("function", "n", "inputs", "outputs", "_run", "_args", "_copies", "_raw",
                  "_compiled")
 
-    def __init__(self, function, inputs, outputs=None):
+    def __init__(self, function: BatchFunction, inputs: Sequence[np.ndarray],
+                 outputs: Sequence[np.ndarray] | None = None):
         if not isinstance(function, BatchFunction):
             raise TypeError(f"function must be a BatchFunction, got {type(function).__name__}")
         inputs = tuple(inputs)
@@ -234,32 +252,8 @@ class CallPlan:
             raise TypeError(f"{name} takes {len(function.input_sizes)} inputs {function.input_names}, "
                             f"got {len(inputs)}")
         n = max((a.shape[0] for a in inputs if isinstance(a, np.ndarray) and a.ndim == 2), default=1)
-        broadcast = []
-        for a, size, iname in zip(inputs, function.input_sizes, function.input_names):
-            if not isinstance(a, np.ndarray) or a.dtype != np.float64:
-                raise TypeError(f"{name}: input {iname} of a plan must be a float64 numpy array, "
-                                f"got {getattr(a, 'dtype', type(a).__name__)}")
-            if a.ndim == 1 and a.shape == (size,) and a.flags.c_contiguous:
-                broadcast.append(True)
-            elif (a.ndim == 2 and a.shape == (n, size)
-                  and (n == 0 or ((a.strides[1] == 8 or size == 1)
-                                  and a.strides[0] % 8 == 0 and a.strides[0] >= 0))):
-                broadcast.append(False)
-            else:
-                raise ValueError(f"{name}: input {iname} of a plan must have shape ({n}, {size}) with "
-                                 f"a contiguous last axis, or ({size},) contiguous; got shape "
-                                 f"{a.shape}, strides {a.strides}")
-        shapes = [(n, r) if c == 1 else (n, r, c) for r, c in function.output_shapes]
-        if outputs is None:
-            outputs = [np.empty(sh) for sh in shapes]
-        outputs = tuple(outputs)
-        if len(outputs) != len(shapes):
-            raise TypeError(f"{name} has {len(shapes)} outputs, got {len(outputs)} buffers")
-        for o, sh, oname in zip(outputs, shapes, function.output_names):
-            if not (isinstance(o, np.ndarray) and o.dtype == np.float64 and o.shape == sh
-                    and o.flags.c_contiguous):
-                raise ValueError(f"{name}: output {oname} of a plan must be a C-contiguous float64 "
-                                 f"array of shape {sh}, got {getattr(o, 'shape', type(o).__name__)}")
+        broadcast = _plan_broadcast(function, inputs, n)
+        outputs = _plan_outputs(function, outputs, n)
         self.function, self.n, self.inputs, self.outputs = function, n, inputs, outputs
         self._copies, self._raw = (), ()
         self._compiled = function._batch is not None and n > 0
@@ -267,7 +261,7 @@ class CallPlan:
             self._run, self._args = None, ()
         elif self._compiled:
             args = [n]
-            for a, size, b in zip(inputs, function.input_sizes, broadcast):
+            for a, b in zip(inputs, broadcast):
                 args += [a.ctypes.data, 0 if b else a.strides[0] // 8]
             args += [o.ctypes.data for o in outputs]
             self._run, self._args = function._batch, tuple(args)
@@ -290,8 +284,14 @@ class CallPlan:
             self._args = (buf,)  # keeps the buffer alive
             self._run = evaluate
 
-    def __call__(self):
-        """Evaluate on the current content of the input buffers into the output buffers."""
+    def __call__(self) -> tuple:
+        """Evaluate on the current content of the input buffers into the output buffers.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            :attr:`outputs`.
+        """
         if self._compiled:
             if self._run(*self._args):
                 raise RuntimeError(f"{self.function.name}: the compiled function reported an error")
@@ -304,6 +304,44 @@ class CallPlan:
         for t, o in self._raw:
             np.copyto(o, t.transpose(0, 2, 1))
         return self.outputs
+
+
+def _plan_broadcast(function: BatchFunction, inputs: tuple, n: int) -> list:
+    """Which plan inputs are broadcast (1-D); raises for a buffer the plan cannot use."""
+    name = function.name
+    broadcast = []
+    for a, size, iname in zip(inputs, function.input_sizes, function.input_names):
+        if not isinstance(a, np.ndarray) or a.dtype != np.float64:
+            raise TypeError(f"{name}: input {iname} of a plan must be a float64 numpy array, "
+                            f"got {getattr(a, 'dtype', type(a).__name__)}")
+        if a.ndim == 1 and a.shape == (size,) and a.flags.c_contiguous:
+            broadcast.append(True)
+        elif (a.ndim == 2 and a.shape == (n, size)
+              and (n == 0 or ((a.strides[1] == 8 or size == 1)
+                              and a.strides[0] % 8 == 0 and a.strides[0] >= 0))):
+            broadcast.append(False)
+        else:
+            raise ValueError(f"{name}: input {iname} of a plan must have shape ({n}, {size}) with "
+                             f"a contiguous last axis, or ({size},) contiguous; got shape "
+                             f"{a.shape}, strides {a.strides}")
+    return broadcast
+
+
+def _plan_outputs(function: BatchFunction, outputs, n: int) -> tuple:
+    """The plan's output buffers, allocated or checked."""
+    name = function.name
+    shapes = [(n, r) if c == 1 else (n, r, c) for r, c in function.output_shapes]
+    if outputs is None:
+        outputs = [np.empty(sh) for sh in shapes]
+    outputs = tuple(outputs)
+    if len(outputs) != len(shapes):
+        raise TypeError(f"{name} has {len(shapes)} outputs, got {len(outputs)} buffers")
+    for o, sh, oname in zip(outputs, shapes, function.output_names):
+        if not (isinstance(o, np.ndarray) and o.dtype == np.float64 and o.shape == sh
+                and o.flags.c_contiguous):
+            raise ValueError(f"{name}: output {oname} of a plan must be a C-contiguous float64 "
+                             f"array of shape {sh}, got {getattr(o, 'shape', type(o).__name__)}")
+    return outputs
 
 
 def _dense_outputs(function):
@@ -374,7 +412,7 @@ _LOADED: dict = {}
 _LOAD_LOCK = threading.Lock()
 
 
-def cache_info(cache_dir=None) -> CacheInfo:
+def cache_info(cache_dir: str | os.PathLike | None = None) -> CacheInfo:
     """Describe the cache folder the loader uses (for tests and ``platoon export``).
 
     Parameters
@@ -404,13 +442,15 @@ def cache_info(cache_dir=None) -> CacheInfo:
     )
 
 
-def clear_loaded():
+def clear_loaded() -> None:
     """Forget the functions loaded in this process (the next load reads the folder again)."""
     with _LOAD_LOCK:
         _LOADED.clear()
 
 
-def load_functions(names=None, *, cache_dir=None, source: str = "auto") -> GeneratedFunctions:
+def load_functions(names: Iterable[str] | str | None = None, *,
+                   cache_dir: str | os.PathLike | None = None,
+                   source: str = "auto") -> GeneratedFunctions:
     """Load the generated functions.
 
     Parameters
@@ -433,8 +473,8 @@ def load_functions(names=None, *, cache_dir=None, source: str = "auto") -> Gener
     ValueError
         Unknown function name or ``source``.
     GeneratedCodeError
-        The folder's manifest or files disagree with what is expected (the message names the
-        folder, what differs and the fix: ``platoon export --force`` or deleting the folder).
+        The folder is damaged and cannot be generated again here, or disagrees with what is
+        expected after that (the message names the folder, what differs and the fix).
     """
     if source not in _SOURCES:
         raise ValueError(f"source must be one of {_SOURCES}, got {source!r}")
@@ -466,40 +506,38 @@ def _fix(folder) -> str:
     return f"run `platoon export --force` or delete {folder} to rebuild it"
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def _sound_manifest(ex, folder: Path, key: str, source: str, cache_dir) -> dict:
+    """The manifest of a folder that :func:`analysis.export.verify_folder` finds sound.
 
-
-def _check_manifest(ex, manifest: dict, folder: Path, key: str):
-    import casadi
-
-    problems = []
-    if manifest.get("format_version") != ex.FORMAT_VERSION:
-        problems.append(f"format_version {manifest.get('format_version')!r} != {ex.FORMAT_VERSION}")
-    if manifest.get("key") != key:
-        problems.append(f"key {str(manifest.get('key'))[:16]}... != expected {key[:16]}...")
-    if manifest.get("casadi_version") != casadi.__version__:
-        problems.append(f"casadi_version {manifest.get('casadi_version')!r} != installed {casadi.__version__!r}")
-    if manifest.get("casadi_real") != "double":
-        problems.append(f"casadi_real {manifest.get('casadi_real')!r} != 'double'")
-    expected = ex.expected_signatures()
-    listed = {f.get("name"): f for f in manifest.get("functions", [])}
-    missing = sorted(set(expected) - set(listed))
-    extra = sorted(set(listed) - set(expected))
-    if missing:
-        problems.append(f"functions missing: {missing}")
-    if extra:
-        problems.append(f"unexpected functions: {extra}")
-    for name in sorted(set(expected) & set(listed)):
-        for part in ("inputs", "outputs"):
-            got = [[n, list(s)] for n, s in listed[name].get(part, [])]
-            if got != expected[name][part]:
-                problems.append(f"{name} {part} {got} != expected {expected[name][part]}")
+    A missing folder is exported; a damaged one (any file whose sha256 differs from the
+    manifest's, a missing file, a manifest that is not valid JSON or disagrees with this toolkit)
+    is generated again by :func:`analysis.export.export_functions` (atomically, under its lock)
+    with a warning saying what was wrong. If that is impossible (a read-only cache), or the
+    rebuilt folder is still not sound, :class:`GeneratedCodeError` says what and how to fix it.
+    """
+    problems = ex.verify_folder(folder, key)
     if problems:
-        raise GeneratedCodeError(
-            f"generated folder {folder} does not match this toolkit: " + "; ".join(problems)
-            + f"; {_fix(folder)}"
-        )
+        existed = folder.exists()
+        try:
+            result = ex.export_functions(cache_dir=cache_dir,
+                                         compile=False if source == "serialized" else None)
+        except OSError as exc:
+            state = f"damaged ({problems[0]})" if existed else "missing"
+            raise GeneratedCodeError(
+                f"generated folder {folder} is {state} and cannot be rebuilt there "
+                f"({exc.strerror or exc}); set PLATOON_CACHE_DIR to a writable folder, or run "
+                f"`platoon export --force` where {folder.parent} is writable"
+            ) from None
+        if result.repaired:
+            warnings.warn(f"generated folder {folder} was damaged ({'; '.join(result.repaired)}); "
+                          "it was generated again", RuntimeWarning, stacklevel=4)
+        problems = ex.verify_folder(folder, key)
+        if problems:
+            raise GeneratedCodeError(
+                f"generated folder {folder} does not match this toolkit: " + "; ".join(problems)
+                + f"; {_fix(folder)}"
+            )
+    return ex.read_manifest(folder)
 
 
 def _open_library(ex, folder: Path, manifest: dict, key: str):
@@ -507,9 +545,6 @@ def _open_library(ex, folder: Path, manifest: dict, key: str):
     lib_path = (folder / ex.LIBRARY_NAME).resolve()  # dlopen needs an absolute path
     if not lib_path.is_file():
         return None, f"{lib_path} is missing"
-    expected_sha = manifest.get("files", {}).get(ex.LIBRARY_NAME)
-    if expected_sha != _sha256(lib_path):
-        return None, f"{lib_path} does not match the sha256 in its manifest"
     try:
         lib = ctypes.CDLL(str(lib_path))
         lib.platoon_real_size.restype = ctypes.c_int
@@ -542,14 +577,7 @@ def _batch_symbol(lib, entry):
 def _load_folder(ex, folder: Path, key: str, source: str, cache_dir) -> GeneratedFunctions:
     import casadi
 
-    if not (folder / ex.MANIFEST_NAME).is_file():
-        ex.export_functions(cache_dir=cache_dir, compile=None if source != "serialized" else False)
-    try:
-        manifest = ex.read_manifest(folder)
-    except ValueError as exc:
-        raise GeneratedCodeError(f"{exc}; {_fix(folder)}") from None
-    _check_manifest(ex, manifest, folder, key)
-    files = manifest.get("files", {})
+    manifest = _sound_manifest(ex, folder, key, source, cache_dir)
     lib = None
     if source != "serialized":
         if manifest.get("compiled"):
@@ -564,11 +592,11 @@ def _load_folder(ex, folder: Path, key: str, source: str, cache_dir) -> Generate
     fns = GeneratedFunctions()
     for entry in manifest["functions"]:
         path = (folder / entry["file"]).resolve()
-        if not path.is_file() or files.get(entry["file"]) != _sha256(path):
-            raise GeneratedCodeError(
-                f"{path} is missing or does not match the sha256 in its manifest; {_fix(folder)}"
-            )
-        f = casadi.Function.load(str(path))
+        try:
+            f = casadi.Function.load(str(path))
+        except RuntimeError as exc:  # hash-checked above: only a file changed since then
+            raise GeneratedCodeError(f"{path} cannot be loaded ({str(exc).strip()[:200]}); "
+                                     f"{_fix(folder)}") from None
         fns[entry["name"]] = BatchFunction(f, batch=_batch_symbol(lib, entry) if lib else None)
     fns.key = key
     fns.source = "compiled" if lib is not None else "serialized"
