@@ -19,6 +19,11 @@ __all__ = [
     "plot_separation",
     "plot_gps_gap",
     "plot_rd_curve",
+    "FleetAxes",
+    "plot_fleet",
+    "AgentErrorAxes",
+    "plot_agent_errors",
+    "plot_cross_track",
     "animate_platoon",
 ]
 
@@ -246,28 +251,70 @@ def plot_gps_gap(table, *, ax=None, quantity="sigma"):
     ----------
     table : dict
         ``agents`` (k,), ``interval_s`` (m,), ``p_max_m2`` (k, m): the largest px or py variance
-        over the run (Eq. 12's P), as written by :func:`platoon.claims.single.gps_gap_study`.
+        over the run (Eq. 12's P), and ``sigma_cross_max_m`` (k, m): the largest standard
+        deviation across the track, as returned by :func:`platoon.studies.gps_gap_study`.
     ax : matplotlib.axes.Axes, optional
-    quantity : {"sigma", "variance"}
-        Plot the standard deviation sqrt(P) (m) or the variance P (m^2).
+        Axes to draw on; default a new figure.
+    quantity : {"sigma", "variance", "sigma_cross"}
+        Plot the standard deviation sqrt(P) (m), the variance P (m^2), or the standard
+        deviation across the track (m).
 
     Returns
     -------
     matplotlib.axes.Axes
     """
-    if quantity not in ("sigma", "variance"):
-        raise ValueError(f"quantity must be 'sigma' or 'variance', got {quantity!r}")
+    labels = {"sigma": "largest standard deviation of px or py (m)",
+              "variance": "largest variance of px or py, $P_{max}$ (m$^2$)",
+              "sigma_cross": "largest standard deviation across the track (m)"}
+    if quantity not in labels:
+        raise ValueError(f"quantity must be one of {sorted(labels)}, got {quantity!r}")
     ax = _axes(ax)
     P = np.asarray(table["p_max_m2"], float)
     x = np.asarray(table["interval_s"], float)
     for k, n in enumerate(table["agents"]):
-        y = np.sqrt(P[k]) if quantity == "sigma" else P[k]
+        if quantity == "sigma_cross":
+            y = np.asarray(table["sigma_cross_max_m"], float)[k]
+        else:
+            y = np.sqrt(P[k]) if quantity == "sigma" else P[k]
         ax.plot(x, y, "o-", label=f"{n} agent{'s' if n > 1 else ''}")
     ax.set_xlabel("time without GPS (GPS interval, s)")
-    ax.set_ylabel("largest standard deviation of px or py (m)" if quantity == "sigma"
-                  else "largest variance of px or py, $P_{max}$ (m$^2$)")
+    ax.set_ylabel(labels[quantity])
     ax.set_yscale("log")
     ax.legend(fontsize="x-small", ncol=3)
+    return ax
+
+
+def plot_cross_track(result, *, ax=None, platoon=0, band_m=None):
+    """Absolute cross-track distance of each follower to the path against time (Fig. 6).
+
+    Parameters
+    ----------
+    result : SimulationResult or xarray.Dataset
+        A run.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; default a new figure.
+    platoon : int
+        Platoon index.
+    band_m : float, optional
+        Draw a dashed line at this distance (m), e.g. a convergence band.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        One line per follower, labelled ``"agent <i>"`` (agents numbered from 1).
+    """
+    ds = _dataset(result)
+    b = _check_platoon(ds, platoon)
+    ax = _axes(ax)
+    followers = [a for a in _agents(ds, b, None) if a > 0]
+    t = ds.time.values
+    for a in followers:
+        ax.plot(t, np.abs(ds.cross_track.values[:, b, a]), lw=1, label=f"agent {a + 1}")
+    if band_m is not None:
+        ax.axhline(float(band_m), color="k", lw=0.8, ls="--")
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("|cross-track distance| of each follower (m)")
     return ax
 
 
@@ -296,6 +343,162 @@ def plot_rd_curve(P, r_d, *, ax=None, samples=None):
     ax.set_ylabel("desired separation $r_d$ (m)")
     ax.legend(fontsize="small")
     return ax
+
+
+@dataclass
+class FleetAxes:
+    """Handles of :func:`plot_fleet`.
+
+    Attributes
+    ----------
+    top : matplotlib.axes.Axes
+        Top view (x, y in km).
+    altitude : matplotlib.axes.Axes
+        Altitude (m) against time (s).
+    lines : list
+        Trajectory lines of the top view, one per platoon.
+    """
+
+    top: object
+    altitude: object
+    lines: list
+
+
+def plot_fleet(result, *, axes=None, highlight: int | None = None, structure=None) -> FleetAxes:
+    """Fleet trajectories in its airspace: top view and altitude (Fig. 14 and 16).
+
+    Parameters
+    ----------
+    result : platoon.results.SimulationResult
+        A fleet run.
+    axes : pair of matplotlib.axes.Axes, optional
+        ``(top, altitude)``; default a new figure.
+    highlight : int, optional
+        Platoon drawn thick (the paper's turquoise platoon).
+    structure : LayersAirspace or ZonesAirspace, optional
+        Airspace whose rings and radial zones are drawn (default: from the result's scenario).
+
+    Returns
+    -------
+    FleetAxes
+    """
+    import matplotlib.pyplot as plt
+
+    from platoon.airspace import ZonesAirspace, build_airspace
+
+    ds = _dataset(result)
+    if axes is None:
+        fig, axes = plt.subplots(1, 2, figsize=(12, 5.2), gridspec_kw={"width_ratios": [1.3, 1]})
+    top, alt = axes
+    if structure is None and result.config.airspace:
+        structure = build_airspace(result.config.airspace)
+    if isinstance(structure, ZonesAirspace):
+        th = np.linspace(0, 2 * np.pi, 361)
+        cx, cy = structure.center
+        for ring in structure.rings:
+            for r in (ring.radius_m - ring.width_m / 2, ring.radius_m + ring.width_m / 2):
+                top.plot((cx + r * np.cos(th)) / 1e3, (cy + r * np.sin(th)) / 1e3, color="0.85", lw=0.8)
+        for rad in structure.radials:
+            u = np.array([np.cos(rad.angle_rad), np.sin(rad.angle_rad)])
+            seg = np.array([rad.r_inner_m, rad.r_outer_m])
+            top.plot((cx + seg * u[0]) / 1e3, (cy + seg * u[1]) / 1e3, color="0.85", lw=0.8, ls="--")
+    x = ds.x_true.values  # (time, platoon, agent, state)
+    active = ds.active.values.astype(bool)
+    t = ds.time.values
+    names = list(ds.platoon_name.values)
+    cmap = plt.get_cmap("tab20")
+    lines = []
+    for b in range(x.shape[1]):
+        hl = highlight is not None and b == highlight
+        color = "c" if hl else cmap(b % 20)
+        lw = 2.5 if hl else 1.0
+        agents = np.flatnonzero(active[b])
+        (ln,) = top.plot(x[:, b, 0, 0] / 1e3, x[:, b, 0, 1] / 1e3, color=color, lw=lw,
+                         label=str(names[b]) + (" (highlighted)" if hl else ""))
+        lines.append(ln)
+        last = x[-1, b, agents]
+        top.plot(last[:, 0] / 1e3, last[:, 1] / 1e3, "o", ms=2.5 if not hl else 3.5, color=color)
+        alt.plot(t, x[:, b, 0, 2], color=color, lw=lw)
+    top.set_xlabel("x (km)")
+    top.set_ylabel("y (km)")
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_title(f"{ds.attrs.get('scenario', '')}: top view (leaders' tracks, agents at the end)")
+    top.legend(fontsize=6, ncol=2, loc="best")
+    alt.set_xlabel("time (s)")
+    alt.set_ylabel("altitude (m)")
+    alt.set_title("altitude of each platoon")
+    return FleetAxes(top, alt, lines)
+
+
+@dataclass
+class AgentErrorAxes:
+    """Handles of :func:`plot_agent_errors`.
+
+    Attributes
+    ----------
+    rmse : matplotlib.axes.Axes
+        RMSE per agent (m), x and y bars, with the 2 m bound.
+    sigma_x, sigma_y : matplotlib.axes.Axes
+        Standard deviations sqrt(P_xx), sqrt(P_yy) (m) of each agent against time (s).
+    bars : list
+        The two bar containers (x, y).
+    """
+
+    rmse: object
+    sigma_x: object
+    sigma_y: object
+    bars: list
+
+
+def plot_agent_errors(result, platoon: int, *, axes=None, bound_m: float = 2.0) -> AgentErrorAxes:
+    """RMSE and covariance of one platoon's agents (Fig. 15 and 17).
+
+    Parameters
+    ----------
+    result : platoon.results.SimulationResult
+        A run.
+    platoon : int
+        Platoon index.
+    axes : sequence of three matplotlib.axes.Axes, optional
+        ``(rmse, sigma_x, sigma_y)``; default a new figure.
+    bound_m : float
+        Horizontal line of the claim (m); default the paper's 2 m (Sec. 4.3,
+        :data:`platoon.fleet.RMSE_BOUND_M`).
+
+    Returns
+    -------
+    AgentErrorAxes
+    """
+    import matplotlib.pyplot as plt
+
+    ds = result.dataset
+    if not 0 <= platoon < ds.sizes["platoon"]:
+        raise ValueError(f"platoon must be an index 0..{ds.sizes['platoon'] - 1}, got {platoon!r}")
+    if axes is None:
+        fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    ax_r, ax_x, ax_y = axes
+    summary = result.summary()
+    agents = sorted((a for a in summary["agents"] if a["platoon"] == platoon), key=lambda a: a["index"])
+    idx = np.array([a["index"] for a in agents])
+    rx = [a["rmse_x_m"] for a in agents]
+    ry = [a["rmse_y_m"] for a in agents]
+    b1 = ax_r.bar(idx + 1 - 0.2, rx, 0.4, label="x")
+    b2 = ax_r.bar(idx + 1 + 0.2, ry, 0.4, label="y")
+    ax_r.axhline(bound_m, color="k", ls="--", lw=1, label=f"{bound_m:g} m (paper)")
+    ax_r.set_xlabel("agent (1 = leader, with GPS)")
+    ax_r.set_ylabel("RMSE of the estimate (m)")
+    ax_r.set_title(f"{ds.platoon_name.values[platoon]}: RMSE per agent")
+    ax_r.legend(fontsize=8)
+    t = ds.time.values
+    for i in idx:
+        ax_x.plot(t, ds.sigma_px.values[:, platoon, i], lw=1, label=f"agent {i + 1}")
+        ax_y.plot(t, ds.sigma_py.values[:, platoon, i], lw=1, label=f"agent {i + 1}")
+    ax_x.set_xlabel("time (s)")
+    ax_x.set_ylabel("sigma of px, sqrt(P_xx) (m)")
+    ax_y.set_xlabel("time (s)")
+    ax_y.set_ylabel("sigma of py, sqrt(P_yy) (m)")
+    ax_x.legend(fontsize=6, ncol=2)
+    return AgentErrorAxes(ax_r, ax_x, ax_y, [b1, b2])
 
 
 def animate_platoon(result, out_path, *, platoons=None, fps=10, every=10, tail_s=20.0):

@@ -1,39 +1,39 @@
 """Report section: single-platoon simulations (SPEC section 6: Fig. 6, 7, 9, 12, 13).
 
-Each claim runs shipped scenarios (``figure8``, ``gps-gap``, ``separation``, ``leader-stop``,
-``dynamic-separation``) with :func:`platoon.simulate.simulate`, writes a PNG and returns a
-:class:`platoon.reproduce.Claim` saying exactly which quantity it measured. ``quick=True``
-shrinks platoons, case lists and durations (same verdict logic) to run in well under a minute.
-
-Quantities
-----------
-* Path-following error: RMS over time and followers of the signed cross-track distance of the
-  *true* position to the path (:meth:`platoon.paths.Path.project`), m.
-* Fig. 7: for each platoon size and GPS interval, the largest over the run of the EKF's
-  standard deviation *across the track* (``sigma_cross``, m; the paper's "x" with the SPEC's
-  noise set, SPEC 6) and of ``sqrt(P)``, P the largest px or py variance of Eq. 12.
-* Separation: distance of each follower to its predecessor (3-D, true positions), m.
-
-Figures are drawn on ``matplotlib.figure.Figure`` objects (no pyplot state).
+Each claim runs a study of :mod:`platoon.studies` on shipped scenarios (``figure8``,
+``gps-gap``, ``separation``, ``leader-stop``, ``dynamic-separation``), draws it with
+:mod:`platoon.plotting` on ``matplotlib.figure.Figure`` objects (no pyplot state), writes a PNG
+and returns a :class:`platoon.reproduce.Claim` saying exactly which quantity it measured.
+``quick=True`` shrinks platoons, case lists and durations (same verdict logic) to run in well
+under a minute. The quantities are defined in :mod:`platoon.studies`; the separation of Fig. 12
+and 13 is the distance of each follower to its predecessor (3-D, true positions), m.
 """
 from __future__ import annotations
 
-import json
 import os
+import traceback
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
-__all__ = ["section", "gps_gap_study", "lateral_law_study", "leader_stop_study",
-           "dynamic_separation_study", "separation_curve"]
+from platoon.config import load_scenario
+from platoon.guidance import dynamic_separation
+from platoon.plotting import (plot_cross_track, plot_gps_gap, plot_rd_curve, plot_separation,
+                              plot_trajectories)
+from platoon.reproduce import Claim
+from platoon.simulate import simulate
+from platoon.studies import (convergence_metrics, dynamic_separation_study,
+                             follower_path_rms, gps_gap_candidates, gps_gap_study,
+                             lateral_law_study, leader_stop_study, separation_curve)
+
+__all__ = ["section"]
 
 #: Paper values of Fig. 7 (Sec. 3): one agent, nine agents, 2 min without GPS (m, "in x").
 PAPER_FIG7_M = {1: 150.0, 9: 20.0}
 
 
 def _figure(nrows=1, ncols=1, **kw):
-    from matplotlib.figure import Figure
-
     fig = Figure(figsize=kw.pop("figsize", (6.4 * ncols, 4.0 * nrows)))
     axes = fig.subplots(nrows, ncols, squeeze=False)
     return fig, axes
@@ -46,116 +46,16 @@ def _save(fig, path):
     os.replace(tmp, path)
 
 
-def _write_json(path, payload):
-    tmp = Path(path).with_name(Path(path).name + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2, default=float))
-    os.replace(tmp, path)
-
-
-def _follower_path_rms(result, t_from=0.0):
-    from platoon.metrics import rmse
-
-    ds = result.dataset.sel(time=slice(t_from, None))
-    e = ds.cross_track.values[:, :, 1:]
-    return float(rmse(e.reshape(-1)))
-
-
 # ---------------------------------------------------------------------------------------------
 # Fig. 6
 # ---------------------------------------------------------------------------------------------
 
 
-def lateral_law_study(*, agents=9, duration_s=300.0, seed=1, path=None, scenario="figure8",
-                      overrides=None):
-    """Run a scenario with both lateral laws (Eq. 10 and Eq. 8).
-
-    Parameters
-    ----------
-    agents : int or None
-        Platoon size (None keeps the scenario's).
-    duration_s : float or None
-        Simulated time (s); None keeps the scenario's.
-    seed : int
-    path : dict, optional
-        A path table replacing the scenario's (e.g. ``{"type": "circle", "radius_m": 80.0}``).
-    scenario : str
-        ``"figure8"`` (the paper's path) or ``"lateral-laws"`` (a 60 m radius circle).
-    overrides : dict, optional
-        Further dotted-key overrides (e.g. ``{"estimator.feedback": "estimate"}``).
-
-    Returns
-    -------
-    dict
-        ``{"sine": SimulationResult, "small_angle": SimulationResult}``.
-    """
-    from platoon.config import load_scenario
-    from platoon.simulate import simulate
-
-    out = {}
-    for law in ("sine", "small_angle"):
-        over = {"guidance.lateral": law, **dict(overrides or {})}
-        if agents is not None:
-            over["platoons.agents"] = agents
-        if duration_s is not None:
-            over["duration_s"] = duration_s
-        if path is not None:
-            over["platoons.path"] = dict(path)
-        cfg = load_scenario(scenario, over)
-        out[law] = simulate(cfg, seed=seed)
-    return out
-
-
-def convergence_metrics(result, *, tol_m=1.0, transient_s=30.0, steady_from_s=60.0):
-    """Path convergence of the followers of platoon 0 (Fig. 6).
-
-    Parameters
-    ----------
-    result : SimulationResult
-    tol_m : float
-        Band around the path (m).
-    transient_s : float
-        End of the transient window (s).
-    steady_from_s : float
-        Start of the steady-state window (s).
-
-    Returns
-    -------
-    dict
-        ``settle_s``: first time after which every follower stays within ``tol_m`` of the path
-        (s; NaN if never); ``rms_transient_m``: RMS cross-track distance over ``[0,
-        transient_s]``; ``rms_steady_m``: over ``[steady_from_s, end]``; ``tail_steady_m``: mean
-        absolute cross-track distance of the last agent over the steady window; ``overshoot_m``:
-        largest cross-track distance on the other side of the path from the start, after the
-        first crossing (m).
-    """
-    ds = result.dataset
-    t = ds.time.values
-    e = ds.cross_track.values[:, 0, 1:]
-    a = np.abs(e)
-    far = np.nonzero((a > tol_m).any(axis=1))[0]
-    if far.size == 0:
-        settle = 0.0
-    elif far[-1] + 1 < t.size:
-        settle = float(t[far[-1] + 1])
-    else:
-        settle = float("nan")
-    side0 = np.sign(e[0])
-    opp = np.where(e * side0 < 0, a, 0.0)
-    return {"settle_s": settle,
-            "rms_transient_m": float(np.sqrt(np.nanmean(e[t <= transient_s] ** 2))),
-            "rms_steady_m": float(np.sqrt(np.nanmean(e[t >= steady_from_s] ** 2))),
-            "tail_steady_m": float(np.nanmean(a[t >= steady_from_s, -1])),
-            "overshoot_m": float(np.nanmax(opp))}
-
-
 def _claim_fig6(out_dir, quick):
-    from platoon.reproduce import Claim
-    from platoon.plotting import plot_trajectories
-
     runs = lateral_law_study(agents=5 if quick else 9, duration_s=90.0 if quick else 300.0)
-    rms = {k: _follower_path_rms(r) for k, r in runs.items()}
+    rms = {k: follower_path_rms(r) for k, r in runs.items()}
     settle = 30.0
-    rms_late = {k: _follower_path_rms(r, settle) for k, r in runs.items()}
+    rms_late = {k: follower_path_rms(r, settle) for k, r in runs.items()}
     tight = lateral_law_study(agents=None, duration_s=None, scenario="lateral-laws")
     tight_est = lateral_law_study(agents=None, duration_s=None, scenario="lateral-laws",
                                   overrides={"estimator.feedback": "estimate"})
@@ -166,12 +66,7 @@ def _claim_fig6(out_dir, quick):
     for c, (law, eq) in enumerate((("small_angle", "Eq. 8"), ("sine", "Eq. 10"))):
         plot_trajectories(runs[law], ax=axes[0, c])
         axes[0, c].set_title(f"figure-8, {law.replace('_', '-')} law ({eq}): path RMS {rms[law]:.2f} m")
-        ds = tight[law].dataset
-        axes[1, c].plot(ds.time.values, np.abs(ds.cross_track.values[:, 0, 1:]))
-        axes[1, c].axhline(1.0, color="k", lw=0.8, ls="--")
-        axes[1, c].set_yscale("symlog", linthresh=1.0)
-        axes[1, c].set_xlabel("time (s)")
-        axes[1, c].set_ylabel("|cross-track distance| of each follower (m)")
+        plot_cross_track(tight[law], ax=axes[1, c], band_m=1.0)
         axes[1, c].set_title(f"{R:g} m circle, {law.replace('_', '-')} ({eq}): steady RMS "
                              f"{m_t[law]['rms_steady_m']:.2f} m")
     _save(fig, out_dir / "fig6_lateral_laws.png")
@@ -219,155 +114,14 @@ def _claim_fig6(out_dir, quick):
 # ---------------------------------------------------------------------------------------------
 
 
-def gps_gap_study(agents=(1, 3, 5, 7, 9), intervals=(1.0, 10.0, 30.0, 60.0, 120.0), *,
-                  duration_s=None, seed=7, out_dir=None, progress=False):
-    """Fig. 7: largest position uncertainty for platoon sizes and GPS intervals.
-
-    One simulation per GPS interval holds every platoon size as its own platoon (B batched
-    estimators, padded to the largest size) on the ``gps-gap`` scenario. Each finished case is
-    written at once (``interval_<T>s.nc`` and the table ``gps_gap.json`` under ``out_dir``), so
-    an interrupted study keeps what it finished.
-
-    Parameters
-    ----------
-    agents : sequence of int
-        Platoon sizes (>= 1).
-    intervals : sequence of float
-        GPS intervals (s), multiples of the 1 s update interval.
-    duration_s : float, optional
-        Simulated time (s); default ``max(intervals) + 10``.
-    seed : int
-    out_dir : pathlib.Path, optional
-    progress : bool
-
-    Returns
-    -------
-    dict
-        ``agents`` (k,), ``interval_s`` (m,), ``p_max_m2`` (k, m): the largest px or py
-        variance over the run (P of Eq. 12), ``sigma_cross_max_m`` and ``sigma_along_max_m``
-        (k, m): largest standard deviation across and along the track, ``nees_xy_mean``
-        (k, m): mean x-y NEES of the platoon.
-    """
-    import dataclasses
-
-    from platoon.config import load_scenario, with_overrides
-    from platoon.simulate import simulate
-
-    agents = [int(a) for a in agents]
-    if not agents or min(agents) < 1:
-        raise ValueError(f"agents must be platoon sizes >= 1, got {agents}")
-    intervals = [float(t) for t in intervals]
-    if not intervals or min(intervals) <= 0:
-        raise ValueError(f"intervals must be GPS intervals > 0 (s), got {intervals}")
-    base = load_scenario("gps-gap")
-    duration = float(duration_s) if duration_s is not None else max(intervals) + 10.0
-    spec = base.platoons[0]
-    platoons = tuple(dataclasses.replace(spec, agents=a, name=f"{a} agents") for a in agents)
-    table = {"agents": agents, "interval_s": intervals,
-             "p_max_m2": np.full((len(agents), len(intervals)), np.nan),
-             "sigma_cross_max_m": np.full((len(agents), len(intervals)), np.nan),
-             "sigma_along_max_m": np.full((len(agents), len(intervals)), np.nan),
-             "nees_xy_mean": np.full((len(agents), len(intervals)), np.nan),
-             "t_since_fix_at_max_s": np.full((len(agents), len(intervals)), np.nan),
-             "candidates": [], "duration_s": duration}
-    if out_dir is not None:
-        out_dir = Path(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-    for m, T in enumerate(intervals):
-        cfg = with_overrides(dataclasses.replace(base, platoons=platoons),
-                             {"sensors.gps_interval_s": T, "duration_s": duration})
-        res = simulate(cfg, seed=seed, progress=progress)
-        ds = res.dataset
-        table["p_max_m2"][:, m] = np.nanmax(ds.p_max.values, axis=0)
-        table["sigma_cross_max_m"][:, m] = np.nanmax(ds.sigma_cross.values, axis=(0, 2))
-        table["sigma_along_max_m"][:, m] = np.nanmax(ds.sigma_along.values, axis=(0, 2))
-        table["nees_xy_mean"][:, m] = np.nanmean(ds.nees_xy.values, axis=(0, 2))
-        t_max = ds.time.values[np.nanargmax(ds.p_max.values, axis=0)]
-        table["t_since_fix_at_max_s"][:, m] = np.mod(t_max + 1e-9, T)
-        table["candidates"].append(_candidates(ds, agents))
-        if out_dir is not None:
-            res.to_netcdf(out_dir / f"interval_{T:g}s.nc")
-            _write_json(out_dir / "gps_gap.json",
-                        {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in table.items()}
-                        | {"finished_intervals_s": intervals[:m + 1]})
-    return table
-
-
-_CANDIDATES = (("sigma_px_m", "sigma_px"), ("sigma_py_m", "sigma_py"),
-               ("sigma_cross_m", "sigma_cross"), ("sigma_along_m", "sigma_along"),
-               ("variance_px_m2", "variance_px"), ("variance_py_m2", "variance_py"))
-
-
-def _candidates(ds, agents):
-    """Largest over time and agents of each candidate quantity of "150 m in x", per platoon."""
-    out = {}
-    for key, var in _CANDIDATES:
-        vals = np.nanmax(ds[var].values, axis=(0, 2))
-        out[key] = {str(n): float(v) for n, v in zip(agents, vals)}
-    return out
-
-
-def gps_gap_candidates(path, agents=(1, 9), interval_s=120.0, duration_s=130.0, seed=7):
-    """The candidate readings of Fig. 7's "150 m in x" on any path (e.g. a straight line).
-
-    Runs the ``gps-gap`` scenario with the given path and platoon sizes and returns, for each
-    size, the largest over the run of: the standard deviation of px and of py (inertial x, y),
-    across and along the track (path frame, at the nearest path point), and the px, py
-    variances.
-
-    Parameters
-    ----------
-    path : dict
-        Path table (``platoon.config.PathSpec`` fields), e.g. ``{"type": "straight"}``.
-    agents : sequence of int
-        Platoon sizes (>= 1).
-    interval_s : float
-        GPS interval (s).
-    duration_s : float
-        Simulated time (s).
-    seed : int
-
-    Returns
-    -------
-    dict
-        ``{quantity: {str(agents): value}}`` with quantities ``sigma_px_m``, ``sigma_py_m``,
-        ``sigma_cross_m``, ``sigma_along_m`` (m) and ``variance_px_m2``, ``variance_py_m2``
-        (m^2).
-    """
-    import dataclasses
-
-    from platoon.config import PathSpec, load_scenario, with_overrides
-    from platoon.simulate import simulate
-
-    agents = [int(a) for a in agents]
-    if not agents or min(agents) < 1:
-        raise ValueError(f"agents must be platoon sizes >= 1, got {agents}")
-    if not isinstance(path, dict):
-        raise TypeError(f"path must be a dict of PathSpec fields, got {type(path).__name__}")
-    base = load_scenario("gps-gap")
-    spec = dataclasses.replace(base.platoons[0], path=PathSpec(**path))
-    platoons = tuple(dataclasses.replace(spec, agents=a, name=f"{a} agents") for a in agents)
-    cfg = with_overrides(dataclasses.replace(base, platoons=platoons),
-                         {"sensors.gps_interval_s": float(interval_s), "duration_s": float(duration_s)})
-    return _candidates(simulate(cfg, seed=seed).dataset, agents)
-
-
 def _claim_fig7(out_dir, quick):
-    from platoon.plotting import plot_gps_gap
-    from platoon.reproduce import Claim
-
     agents = (1, 3, 9) if quick else (1, 2, 3, 4, 5, 6, 7, 8, 9)
     intervals = (1.0, 30.0, 120.0) if quick else (1.0, 5.0, 10.0, 20.0, 30.0, 60.0, 90.0, 120.0)
     table = gps_gap_study(agents, intervals, out_dir=out_dir / "gps-gap")
     fig, axes = _figure(1, 2, figsize=(12, 4.5))
     plot_gps_gap(table, ax=axes[0, 0], quantity="sigma")
     axes[0, 0].set_title("largest sqrt(P), P = max(var px, var py)")
-    for k, n in enumerate(table["agents"]):
-        axes[0, 1].plot(table["interval_s"], table["sigma_cross_max_m"][k], "o-", label=f"{n} agents")
-    axes[0, 1].set_yscale("log")
-    axes[0, 1].set_xlabel("time without GPS (GPS interval, s)")
-    axes[0, 1].set_ylabel("largest standard deviation across the track (m)")
-    axes[0, 1].legend(fontsize="x-small")
+    plot_gps_gap(table, ax=axes[0, 1], quantity="sigma_cross")
     _save(fig, out_dir / "fig7_gps_gap.png")
     a = list(table["agents"])
     iv = list(table["interval_s"])
@@ -441,36 +195,7 @@ def _claim_fig7(out_dir, quick):
 # ---------------------------------------------------------------------------------------------
 
 
-def separation_curve(config, P=None):
-    """Eq. 12 over a grid of variances for a scenario's guidance settings.
-
-    Parameters
-    ----------
-    config : ScenarioConfig
-    P : array_like, optional
-        Variances (m^2); default 0 to 1.5 P_max.
-
-    Returns
-    -------
-    (numpy.ndarray, numpy.ndarray)
-        P (m^2) and r_d (m).
-    """
-    from platoon.guidance import dynamic_separation
-
-    g = config.guidance
-    if P is None:
-        P = np.linspace(0.0, 1.5 * g.p_max_m2, 301)
-    P = np.asarray(P, float)
-    return P, dynamic_separation(P, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
-
-
 def _claim_fig9(out_dir, quick):
-    from platoon.config import load_scenario
-    from platoon.guidance import dynamic_separation
-    from platoon.plotting import plot_rd_curve
-    from platoon.reproduce import Claim
-    from platoon.simulate import simulate
-
     cfg = load_scenario("separation", {"duration_s": 80.0} if quick else None)
     res = simulate(cfg)
     ds = res.dataset
@@ -508,37 +233,7 @@ def _claim_fig9(out_dir, quick):
 # ---------------------------------------------------------------------------------------------
 
 
-def leader_stop_study(*, accel_limits=(None, 3.0), duration_s=40.0, seed=12):
-    """The ``leader-stop`` scenario under both velocity laws, with and without acceleration limit.
-
-    Parameters
-    ----------
-    accel_limits : sequence of float or None
-        Acceleration limits (m/s^2); None is the paper's kinematics.
-    duration_s : float
-    seed : int
-
-    Returns
-    -------
-    dict
-        ``(velocity law, accel limit) -> SimulationResult``.
-    """
-    from platoon.config import load_scenario
-    from platoon.simulate import simulate
-
-    out = {}
-    for law in ("upstream", "downstream"):
-        for a in accel_limits:
-            cfg = load_scenario("leader-stop", {"guidance.velocity": law, "duration_s": duration_s,
-                                                "limits.accel_mps2": "off" if a is None else a})
-            out[(law, a)] = simulate(cfg, seed=seed)
-    return out
-
-
 def _claim_fig12(out_dir, quick):
-    from platoon.plotting import plot_separation
-    from platoon.reproduce import Claim
-
     limits = (None, 3.0)
     runs = leader_stop_study(accel_limits=limits, duration_s=35.0 if quick else 60.0)
     fig, axes = _figure(2, 2, figsize=(12, 7))
@@ -577,38 +272,7 @@ def _claim_fig12(out_dir, quick):
 # ---------------------------------------------------------------------------------------------
 
 
-def dynamic_separation_study(*, agents=9, duration_s=240.0, seed=13):
-    """The ``dynamic-separation`` scenario with the dynamic r_d and with the fixed r_d,min.
-
-    Parameters
-    ----------
-    agents : int
-        Platoon size.
-    duration_s : float
-        Simulated time (s).
-    seed : int
-
-    Returns
-    -------
-    dict
-        ``{"fixed": SimulationResult, "dynamic": SimulationResult}``.
-    """
-    from platoon.config import load_scenario
-    from platoon.simulate import simulate
-
-    out = {}
-    for mode in ("fixed", "dynamic"):
-        cfg = load_scenario("dynamic-separation", {"guidance.separation": mode,
-                                                   "platoons.agents": agents,
-                                                   "duration_s": duration_s})
-        out[mode] = simulate(cfg, seed=seed)
-    return out
-
-
 def _claim_fig13(out_dir, quick):
-    from platoon.plotting import plot_separation
-    from platoon.reproduce import Claim
-
     runs = dynamic_separation_study(agents=5 if quick else 9, duration_s=125.0 if quick else 240.0)
     cfg = runs["dynamic"].config
     g = cfg.guidance
@@ -654,9 +318,6 @@ def section(out_dir, *, quick: bool) -> list:
     -------
     list of Claim
     """
-    import traceback
-
-    from platoon.reproduce import Claim
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

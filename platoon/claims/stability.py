@@ -53,11 +53,8 @@ def section(out_dir: Path, *, quick: bool) -> list:
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.figure import Figure
 
     from analysis.paper import check_paper_equations
     from analysis.plotting import plot_eigenvalues, plot_phase_portrait, plot_stability_map
@@ -79,12 +76,12 @@ def section(out_dir: Path, *, quick: bool) -> list:
     agree = bool(np.allclose(np.sort_complex(ev_ours), np.sort_complex(ev_paper), rtol=1e-8, atol=1e-10))
     art = plot_eigenvalues(
         [ev_paper, eq15, model.equilibrium(v=V_D, r_d=R_D, omega=math.radians(OMEGA_FIG11_DEG))],
+        ax=Figure(figsize=(5.5, 4.2), layout="constrained").subplots(),
         labels=["paper Eq. 19 roots, lambda_eq = 15 deg",
                 "toolkit Jacobian, omega = 17.80 deg/s (lambda_eq = 15 deg)",
                 "toolkit Jacobian, omega = 3 deg/s (Fig. 11)"],
     )
     art.figure.savefig(out_dir / "eigenvalues.png", dpi=110)
-    plt.close(art.figure)
     verdict = "reproduced" if (ours_negative and check.all_negative and agree) else (
         "partly reproduced" if ours_negative or check.all_negative else "not reproduced")
     claims.append(Claim(
@@ -115,9 +112,13 @@ def section(out_dir: Path, *, quick: bool) -> list:
     matches_print = (abs(eq_deg[0] - FIG11_PAPER[0]) <= 0.005 and abs(eq_deg[1] - FIG11_PAPER[1]) <= 0.005
                      and abs(eq_deg[2] - FIG11_PAPER[2]) <= 0.05)
     n_conv = sum(tr.converged for tr in portrait.trajectories)
-    art = plot_phase_portrait(portrait, kind="both", n=13 if quick else 19)
-    art.figure.savefig(out_dir / "fig11_phase_portrait.png", dpi=110)
-    plt.close(art.figure)
+    # The layout of kind="both" on a Figure without pyplot: the 3-D view, then the slices.
+    fig = Figure(figsize=(4.2 * 4, 4.2), layout="constrained")
+    plot_phase_portrait(portrait, kind="3d", ax=fig.add_subplot(1, 4, 1, projection="3d"),
+                        n=13 if quick else 19)
+    plot_phase_portrait(portrait, kind="slices", ax=[fig.add_subplot(1, 4, 2 + i) for i in range(3)],
+                        n=13 if quick else 19)
+    fig.savefig(out_dir / "fig11_phase_portrait.png", dpi=110)
     dists = portrait.final_distances
     if matches_print and n_conv == len(portrait.trajectories):
         verdict = "reproduced"
@@ -167,13 +168,13 @@ def section(out_dir: Path, *, quick: bool) -> list:
     ka = np.linspace(-3.0, 10.0, n)
     omega3 = math.radians(OMEGA_FIG11_DEG)
     da = stability_map(model, grid={"k_target": kt, "k_attacker": ka}, v=V_D, r_d=R_D, omega=omega3)
-    art = plot_stability_map(da, title="Sine/downstream law, v = 30 m/s, r_d = 50 m, omega = 3 deg/s")
+    art = plot_stability_map(da, ax=Figure(figsize=(6, 4.8), layout="constrained").subplots(),
+                             title="Sine/downstream law, v = 30 m/s, r_d = 50 m, omega = 3 deg/s")
     # The line K_A - K_T = 2, where the paper's symmetric equilibrium exists.
     line = np.array([-5.0, 8.0])
     art.ax.plot(line, line + 2.0, "m--", lw=1.2, label="K_A - K_T = 2 (symmetric equilibrium, Eq. 16)")
     art.ax.legend(handles=art.legend.legend_handles + [art.ax.lines[-1]], fontsize=7, loc="lower right")
     art.figure.savefig(out_dir / "stability_map_gains.png", dpi=110)
-    plt.close(art.figure)
     sa = np.asarray(da.values)
     finite = np.isfinite(sa)
     frac_stable = float(np.mean(finite & (sa < 0)))

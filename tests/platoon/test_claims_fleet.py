@@ -40,29 +40,7 @@ def test_verdict_rule():
     assert F._verdict([3.0, 2.5], [1.0, 1.0], 2.0) == "not reproduced"
 
 
-def test_plot_handles_have_units():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    run = F.run_fleet("zones", duration_s=3.0)
-    fa = F.plot_fleet(run.result, highlight=run.highlight)
-    assert fa.top.get_xlabel() == "x (km)" and fa.top.get_ylabel() == "y (km)"
-    assert fa.altitude.get_ylabel() == "altitude (m)" and fa.altitude.get_xlabel() == "time (s)"
-    assert len(fa.lines) == 12 and fa.lines[run.highlight].get_linewidth() > fa.lines[1].get_linewidth()
-    ea = F.plot_agent_errors(run.result, run.highlight)
-    assert "(m)" in ea.rmse.get_ylabel() and "(m)" in ea.sigma_x.get_ylabel()
-    assert len(ea.bars[0]) == 8
-    assert_allclose([b.get_height() for b in ea.bars[0]], run.platoon_rmse()["x"], rtol=1e-12, atol=0)
-    with pytest.raises(ValueError, match="platoon"):
-        F.plot_agent_errors(run.result, 12)
-    plt.close("all")
-
-
 def test_verdict_over_seeds_pools_agents_and_seeds():
-    from platoon.claims.fleet import _verdict_seeds
-
-    assert _verdict_seeds({1: (1.0, 1.5, 8), 2: (1.2, 1.9, 8)}, 8) == "reproduced"
-    assert _verdict_seeds({1: (2.6, 2.2, 3), 2: (2.1, 1.6, 7), 3: (1.6, 2.2, 7)}, 8) == "partly reproduced"
-    assert _verdict_seeds({1: (3.0, 3.0, 1), 2: (3.0, 3.0, 2)}, 8) == "not reproduced"
+    assert F._verdict_seeds({1: (1.0, 1.5, 8), 2: (1.2, 1.9, 8)}, 8) == "reproduced"
+    assert F._verdict_seeds({1: (2.6, 2.2, 3), 2: (2.1, 1.6, 7), 3: (1.6, 2.2, 7)}, 8) == "partly reproduced"
+    assert F._verdict_seeds({1: (3.0, 3.0, 1), 2: (3.0, 3.0, 2)}, 8) == "not reproduced"

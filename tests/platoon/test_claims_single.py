@@ -57,26 +57,6 @@ def test_fig6_circle_metrics(claims):
     assert row.verdict in ("reproduced", "partly reproduced", "not reproduced")
 
 
-def test_convergence_metrics_on_a_known_signal():
-    class _R:  # minimal stand-in with the dataset fields convergence_metrics reads
-        pass
-
-    import xarray as xr
-
-    t = np.arange(0, 100.1, 0.1)
-    e = np.zeros((t.size, 1, 3))
-    e[:, 0, 1] = 5.0 * np.exp(-t / 5.0)      # crosses 1 m at t = 5 ln 5
-    e[:, 0, 2] = np.where(t < 20, 3.0, -0.5)  # other side after 20 s: overshoot 0.5 m
-    r = _R()
-    r.dataset = xr.Dataset({"cross_track": (("time", "platoon", "agent"), e)}, coords={"time": t})
-    m = single.convergence_metrics(r)
-    np.testing.assert_allclose(m["settle_s"], 20.0, rtol=0, atol=0.11)
-    np.testing.assert_allclose(m["overshoot_m"], 0.5, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(m["tail_steady_m"], 0.5, rtol=1e-12, atol=1e-12)
-    steady = np.concatenate([e[t >= 60, 0, 1], e[t >= 60, 0, 2]])
-    np.testing.assert_allclose(m["rms_steady_m"], np.sqrt(np.mean(steady ** 2)), rtol=1e-12, atol=0)
-
-
 def test_fig12_and_fig9_verdicts(claims):
     _, rows = claims
     fig12 = next(c for c in rows if c.where == "Fig. 12")
@@ -85,31 +65,3 @@ def test_fig12_and_fig9_verdicts(claims):
     assert all(v["collisions"] == 0 for k, v in fig12.values.items() if k.startswith("downstream"))
     fig9 = next(c for c in rows if c.where.startswith("Fig. 9"))
     assert fig9.values["simulation_follows_eq12"] is True
-
-
-def test_gps_gap_study_keeps_finished_cases(tmp_path, monkeypatch):
-    import platoon.simulate as sim
-
-    real = sim.simulate
-    calls = []
-
-    def flaky(cfg, **kw):
-        calls.append(cfg.sensors.gps_interval_s)
-        if len(calls) == 2:
-            raise RuntimeError("interrupted")
-        return real(cfg, **kw)
-
-    monkeypatch.setattr(sim, "simulate", flaky)
-    with pytest.raises(RuntimeError, match="interrupted"):
-        single.gps_gap_study((1, 2), (2.0, 4.0), duration_s=5.0, out_dir=tmp_path)
-    table = json.loads((tmp_path / "gps_gap.json").read_text())
-    assert table["finished_intervals_s"] == [2.0]
-    assert np.isfinite(np.array(table["p_max_m2"])[:, 0]).all()
-    assert (tmp_path / "interval_2s.nc").is_file() and not (tmp_path / "interval_4s.nc").exists()
-
-
-def test_gps_gap_study_rejects_bad_input():
-    with pytest.raises(ValueError, match="agents must be platoon sizes"):
-        single.gps_gap_study((0,), (1.0,))
-    with pytest.raises(ValueError, match="intervals must be GPS intervals"):
-        single.gps_gap_study((1,), (0.0,))

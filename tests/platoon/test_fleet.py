@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from platoon.claims.fleet import run_fleet
 from platoon.config import load_scenario
+from platoon.fleet import run_fleet
 from platoon.monitors import ConformanceMonitor, SeparationMonitor, monitors_for
 
 SHORT = 20.0
@@ -64,3 +64,25 @@ def test_fleet_wide_filter_uses_radar_across_platoons():
     for r in (near, per):
         e = r.result.errors().values
         assert np.isfinite(e[:, r.result.dataset.active.values.astype(bool)]).all()
+
+
+def test_fleet_plot_handles_have_units():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from platoon.plotting import plot_agent_errors, plot_fleet
+
+    run = run_fleet("zones", duration_s=3.0)
+    fa = plot_fleet(run.result, highlight=run.highlight)
+    assert fa.top.get_xlabel() == "x (km)" and fa.top.get_ylabel() == "y (km)"
+    assert fa.altitude.get_ylabel() == "altitude (m)" and fa.altitude.get_xlabel() == "time (s)"
+    assert len(fa.lines) == 12 and fa.lines[run.highlight].get_linewidth() > fa.lines[1].get_linewidth()
+    ea = plot_agent_errors(run.result, run.highlight)
+    assert "(m)" in ea.rmse.get_ylabel() and "(m)" in ea.sigma_x.get_ylabel()
+    assert len(ea.bars[0]) == 8
+    assert_allclose([b.get_height() for b in ea.bars[0]], run.platoon_rmse()["x"], rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="platoon"):
+        plot_agent_errors(run.result, 12)
+    plt.close("all")
