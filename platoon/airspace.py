@@ -5,8 +5,7 @@ An airspace does three things:
 * it *describes* its geometry (altitude layers with their heading ranges; rings and radial
   zones with their radii, widths, directions and altitudes);
 * it *assigns* platoons a path and an altitude (:meth:`LayersAirspace.assign`,
-  :meth:`ZonesAirspace.assign`, and :func:`build_platoons`, which the scenario loader calls for
-  an ``[airspace]`` table);
+  :meth:`ZonesAirspace.assign`);
 * it *checks conformance* of agent states, vectorized over any number of agents
   (:func:`conformance`), which :class:`platoon.monitors.ConformanceMonitor` calls every step.
 
@@ -19,8 +18,12 @@ compass bearings. The toolkit takes +y as North and +x as East, so
     bearing = 90 deg - psi        (wrapped to (-180, 180] deg)
 
 (:func:`compass_bearing`): ``psi = 0`` (flying +x) is the East layer, ``psi = 90 deg`` the North
-layer. Everything inside is in radians and metres; degrees appear only in the TOML tables
-(keys ending in ``_deg``).
+layer. Everything here is in radians and metres.
+
+This module is geometry only: it does not know the scenario file format. The ``[airspace]``
+table of a scenario (its keys, defaults, degrees and error messages) is parsed once, by
+:func:`platoon.config.parse_airspace`, into a frozen :class:`platoon.config.AirspaceSpec` that
+holds the structure built here, its assignments and the platoons.
 """
 from __future__ import annotations
 
@@ -41,12 +44,9 @@ __all__ = [
     "Assignment",
     "ZoneArrays",
     "conformance",
-    "build_airspace",
-    "build_assignments",
-    "build_platoons",
-    "highlighted_platoon",
     "LAYER_NAMES",
-    "FLEET_KEYS",
+    "ALTITUDE_MIN_M",
+    "ALTITUDE_MAX_M",
     "CHECKS",
     "KIND_LAYER",
     "KIND_RING",
@@ -101,20 +101,6 @@ def heading_from_bearing(bearing):
         Heading from +x, counter-clockwise (rad), same shape.
     """
     return _wrap(np.pi / 2 - np.asarray(bearing, dtype=float))
-
-
-def _check_number(name, value, *, where="", low=None, high=None, strict_low=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TypeError(f"{where}{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{where}{name} must be finite, got {value!r}")
-    if low is not None and (value <= low if strict_low else value < low):
-        op = ">" if strict_low else ">="
-        raise ValueError(f"{where}{name} must be {op} {low}, got {value!r}")
-    if high is not None and value > high:
-        raise ValueError(f"{where}{name} must be <= {high}, got {value!r}")
-    return value
 
 
 # ---------------------------------------------------------------------------------------------
@@ -185,116 +171,16 @@ class LayersAirspace:
     altitude_tolerance_m : float
         An agent farther than this from its layer's altitude has left the layer (m).
     path_length_m : float
-        Length of each assigned straight path (m); the paths cross the centre at mid-length
-        (the default, 18 km, is 10 minutes at 30 m/s: platoons cross the centre after 5).
+        Length of each assigned straight path (m); the paths cross the centre at mid-length.
     center : tuple of float
         Centre of the structure ``(x, y)`` (m).
     """
 
     layers: tuple
-    lane_spacing_m: float = 300.0
-    altitude_tolerance_m: float = 50.0
-    path_length_m: float = 18000.0
+    lane_spacing_m: float
+    altitude_tolerance_m: float
+    path_length_m: float
     center: tuple = (0.0, 0.0)
-
-    @classmethod
-    def default(cls, **kwargs) -> "LayersAirspace":
-        """Eight 45-degree layers N, NE, ..., NW at 150, 300, ..., 1,200 m (Fig. 3A).
-
-        Parameters
-        ----------
-        **kwargs
-            Other attributes (``lane_spacing_m``, ...).
-
-        Returns
-        -------
-        LayersAirspace
-        """
-        return cls.from_table({}, **kwargs)
-
-    @classmethod
-    def from_table(cls, table: dict, where: str = "", **kwargs) -> "LayersAirspace":
-        """Layers from a TOML table.
-
-        Parameters
-        ----------
-        table : dict
-            Keys (all optional): ``bearings_deg`` (compass bearings of the range centres,
-            default 0, 45, ..., 315), ``range_width_deg`` (default 45), ``names``,
-            ``base_altitude_m`` (default 150), ``spacing_m`` (default 150), ``altitudes_m``
-            (explicit, one per bearing, instead of base and spacing), ``lane_spacing_m``,
-            ``altitude_tolerance_m``, ``path_length_m``, ``center_m``.
-        where : str
-            Name of the file or table, for error messages.
-        **kwargs
-            Attribute defaults overridden by the table.
-
-        Returns
-        -------
-        LayersAirspace
-        """
-        prefix = f"{where}: " if where else ""
-        allowed = {
-            "bearings_deg", "range_width_deg", "names", "base_altitude_m", "spacing_m",
-            "altitudes_m", "lane_spacing_m", "altitude_tolerance_m", "path_length_m", "center_m",
-        }
-        unknown = sorted(set(table) - allowed)
-        if unknown:
-            raise ValueError(
-                f"{prefix}unknown key(s) {unknown} in the layers airspace; accepted: "
-                f"{sorted(allowed | set(FLEET_KEYS))}"
-            )
-        bearings = table.get("bearings_deg", [45.0 * k for k in range(8)])
-        if not isinstance(bearings, (list, tuple)) or not bearings:
-            raise TypeError(f"{prefix}bearings_deg must be a non-empty list, got {bearings!r}")
-        bearings = [_check_number("bearings_deg[]", b, where=prefix) for b in bearings]
-        width = _check_number(
-            "range_width_deg", table.get("range_width_deg", 45.0), where=prefix, low=0.0,
-            high=360.0, strict_low=True,
-        )
-        names = table.get("names")
-        if names is None:
-            names = LAYER_NAMES if bearings == [45.0 * k for k in range(8)] else tuple(
-                f"{b:g}deg" for b in bearings
-            )
-        if len(names) != len(bearings):
-            raise ValueError(
-                f"{prefix}names has {len(names)} entries but bearings_deg has {len(bearings)}"
-            )
-        spacing = _check_number(
-            "spacing_m", table.get("spacing_m", 150.0), where=prefix, low=0.0, strict_low=True
-        )
-        if "altitudes_m" in table:
-            alts = table["altitudes_m"]
-            if not isinstance(alts, (list, tuple)) or len(alts) != len(bearings):
-                raise ValueError(
-                    f"{prefix}altitudes_m must be a list of {len(bearings)} altitudes (one per "
-                    f"bearing), got {alts!r}"
-                )
-            alts = [_check_number("altitudes_m[]", a, where=prefix) for a in alts]
-        else:
-            base = _check_number("base_altitude_m", table.get("base_altitude_m", 150.0), where=prefix)
-            alts = [base + spacing * k for k in range(len(bearings))]
-        for a in alts:
-            if not ALTITUDE_MIN_M <= a <= ALTITUDE_MAX_M:
-                raise ValueError(
-                    f"{prefix}layer altitude {a} m is outside {ALTITUDE_MIN_M}-{ALTITUDE_MAX_M} m "
-                    f"(Lowry 2018); got altitudes {alts}"
-                )
-        s = sorted(alts)
-        if any(b - a < spacing - 1e-9 for a, b in zip(s, s[1:])):
-            raise ValueError(f"{prefix}layer altitudes {alts} are closer than spacing_m = {spacing} m")
-        layers = tuple(
-            Layer(str(n), float(a), math.radians(b - width / 2), math.radians(width))
-            for n, a, b in zip(names, alts, bearings)
-        )
-        attrs = dict(kwargs)
-        for key in ("lane_spacing_m", "altitude_tolerance_m", "path_length_m"):
-            if key in table:
-                attrs[key] = _check_number(key, table[key], where=prefix, low=0.0, strict_low=True)
-        if "center_m" in table:
-            attrs["center"] = _center(table["center_m"], prefix)
-        return cls(layers=layers, **attrs)
 
     def assign(self, agents, *, v_d: float = 30.0) -> list:
         """Assign platoons to layers, one per layer in turn, on straight paths.
@@ -436,117 +322,6 @@ class ZonesAirspace:
     radials: tuple
     center: tuple = (0.0, 0.0)
     ring_platoons: int | None = None
-
-    @classmethod
-    def default(cls, **kwargs) -> "ZonesAirspace":
-        """Three rings (1.5, 3 and 4.5 km, 300 m wide, at 300 m, the innermost anti-clockwise)
-        and eight radials (at 22.5 + 45 k deg, 300 m wide, 0.5-19 km, at 450 m, alternately
-        outbound and inbound).
-
-        Parameters
-        ----------
-        **kwargs
-            Other attributes.
-
-        Returns
-        -------
-        ZonesAirspace
-        """
-        return cls.from_table({}, **kwargs)
-
-    @classmethod
-    def from_table(cls, table: dict, where: str = "", **kwargs) -> "ZonesAirspace":
-        """Zones from a TOML table.
-
-        Parameters
-        ----------
-        table : dict
-            Keys (all optional): ``ring_radii_m`` (default [1500, 3000, 4500]),
-            ``ring_width_m`` (300), ``ring_altitudes_m`` (one per ring, default 300 each),
-            ``first_ring_clockwise`` (false; rings then alternate), ``radial_angles_deg``
-            (default 22.5 + 45 k), ``radial_width_m`` (300), ``radial_inner_m`` (500),
-            ``radial_outer_m`` (19000: 10 minutes at 30 m/s end to end),
-            ``radial_altitude_m`` (450),
-            ``first_radial_inbound`` (false; radials then alternate), ``center_m``,
-            ``ring_platoons``.
-        where : str
-            Name of the file or table, for error messages.
-        **kwargs
-            Attribute defaults overridden by the table.
-
-        Returns
-        -------
-        ZonesAirspace
-        """
-        prefix = f"{where}: " if where else ""
-        allowed = {
-            "ring_radii_m", "ring_width_m", "ring_altitudes_m", "first_ring_clockwise",
-            "radial_angles_deg", "radial_width_m", "radial_inner_m", "radial_outer_m",
-            "radial_altitude_m", "first_radial_inbound", "center_m", "ring_platoons",
-        }
-        unknown = sorted(set(table) - allowed)
-        if unknown:
-            raise ValueError(
-                f"{prefix}unknown key(s) {unknown} in the zones airspace; accepted: "
-                f"{sorted(allowed | set(FLEET_KEYS))}"
-            )
-        radii = table.get("ring_radii_m", [1500.0, 3000.0, 4500.0])
-        if not isinstance(radii, (list, tuple)) or not radii:
-            raise TypeError(f"{prefix}ring_radii_m must be a non-empty list, got {radii!r}")
-        radii = [_check_number("ring_radii_m[]", r, where=prefix, low=0.0, strict_low=True)
-                 for r in radii]
-        ring_w = _check_number("ring_width_m", table.get("ring_width_m", 300.0), where=prefix,
-                               low=0.0, strict_low=True)
-        s = sorted(radii)
-        if any(b - a < ring_w for a, b in zip(s, s[1:])):
-            raise ValueError(f"{prefix}ring_radii_m {radii} overlap: rings closer than ring_width_m = {ring_w} m")
-        ring_alts = table.get("ring_altitudes_m", [300.0] * len(radii))
-        if not isinstance(ring_alts, (list, tuple)) or len(ring_alts) != len(radii):
-            raise ValueError(
-                f"{prefix}ring_altitudes_m must list {len(radii)} altitudes (one per ring), got {ring_alts!r}"
-            )
-        ring_alts = [_check_number("ring_altitudes_m[]", a, where=prefix, low=ALTITUDE_MIN_M,
-                                   high=ALTITUDE_MAX_M) for a in ring_alts]
-        cw0 = table.get("first_ring_clockwise", False)
-        if not isinstance(cw0, bool):
-            raise TypeError(f"{prefix}first_ring_clockwise must be true or false, got {cw0!r}")
-        rings = tuple(
-            Ring(r, ring_w, bool(cw0) ^ (k % 2 == 1), a)
-            for k, (r, a) in enumerate(zip(radii, ring_alts))
-        )
-        angles = table.get("radial_angles_deg", [22.5 + 45.0 * k for k in range(8)])
-        if not isinstance(angles, (list, tuple)):
-            raise TypeError(f"{prefix}radial_angles_deg must be a list, got {angles!r}")
-        angles = [_check_number("radial_angles_deg[]", a, where=prefix) for a in angles]
-        rad_w = _check_number("radial_width_m", table.get("radial_width_m", 300.0), where=prefix,
-                              low=0.0, strict_low=True)
-        r_in = _check_number("radial_inner_m", table.get("radial_inner_m", 500.0), where=prefix,
-                             low=0.0)
-        r_out = _check_number("radial_outer_m", table.get("radial_outer_m", 19000.0), where=prefix,
-                              low=r_in, strict_low=True)
-        rad_alt = _check_number("radial_altitude_m", table.get("radial_altitude_m", 450.0),
-                                where=prefix, low=ALTITUDE_MIN_M, high=ALTITUDE_MAX_M)
-        in0 = table.get("first_radial_inbound", False)
-        if not isinstance(in0, bool):
-            raise TypeError(f"{prefix}first_radial_inbound must be true or false, got {in0!r}")
-        radials = tuple(
-            Radial(math.radians(a), bool(in0) ^ (k % 2 == 1), rad_w, r_in, r_out, rad_alt)
-            for k, a in enumerate(angles)
-        )
-        if any(abs(ra.altitude_m - rg.altitude_m) < 150.0 for ra in radials for rg in rings):
-            raise ValueError(
-                f"{prefix}radial_altitude_m = {rad_alt} m must be at least 150 m (vertical "
-                f"separation) from every ring altitude {ring_alts}: radials cross the rings"
-            )
-        attrs = dict(kwargs)
-        if "center_m" in table:
-            attrs["center"] = _center(table["center_m"], prefix)
-        if "ring_platoons" in table:
-            rp = table["ring_platoons"]
-            if isinstance(rp, bool) or not isinstance(rp, int) or rp < 0:
-                raise ValueError(f"{prefix}ring_platoons must be an integer >= 0, got {rp!r}")
-            attrs["ring_platoons"] = rp
-        return cls(rings=rings, radials=radials, **attrs)
 
     def assign(self, agents, *, v_d: float = 30.0) -> list:
         """Assign platoons to rings (circle paths) and radials (straight paths).
@@ -897,17 +672,8 @@ class ConformanceCheck:
 
 
 # ---------------------------------------------------------------------------------------------
-# From a scenario's [airspace] table
+# helpers
 # ---------------------------------------------------------------------------------------------
-
-#: Keys of an ``[airspace]`` table that are not geometry.
-FLEET_KEYS = ("type", "platoons", "agents", "v_d_mps", "highlight", "platoon")
-
-
-def _center(value, prefix):
-    if not isinstance(value, (list, tuple)) or len(value) != 2:
-        raise ValueError(f"{prefix}center_m must be [x, y] in m, got {value!r}")
-    return tuple(_check_number("center_m[]", v, where=prefix) for v in value)
 
 
 def _check_agents(agents):
@@ -920,157 +686,4 @@ def _check_agents(agents):
         out.append(int(a))
     if not out:
         raise ValueError("agents must list at least one platoon size, got []")
-    return out
-
-
-def _where_table(where):
-    return f"{where} [airspace]" if where else "[airspace]"
-
-
-def build_airspace(table: dict, where: str = ""):
-    """The airspace of an ``[airspace]`` table.
-
-    Parameters
-    ----------
-    table : dict
-        ``type = "layers"`` or ``"zones"`` and the geometry keys of
-        :meth:`LayersAirspace.from_table` or :meth:`ZonesAirspace.from_table`; the fleet keys
-        :data:`FLEET_KEYS` are ignored here.
-    where : str
-        Name of the file, for error messages.
-
-    Returns
-    -------
-    LayersAirspace or ZonesAirspace
-    """
-    where_t = _where_table(where)
-    if not isinstance(table, dict):
-        raise TypeError(f"{where_t} must be a table, got {type(table).__name__}")
-    kind = table.get("type")
-    geometry = {k: v for k, v in table.items() if k not in FLEET_KEYS}
-    if kind == "layers":
-        return LayersAirspace.from_table(geometry, where_t)
-    if kind == "zones":
-        return ZonesAirspace.from_table(geometry, where_t)
-    raise ValueError(f"{where_t}: key 'type': given {kind!r}; accepted: 'layers' or 'zones'")
-
-
-def build_assignments(table: dict, where: str = ""):
-    """Airspace and platoon assignments of an ``[airspace]`` table.
-
-    Parameters
-    ----------
-    table : dict
-        As for :func:`build_airspace`, plus ``platoons`` (number of platoons, default 12),
-        ``agents`` (platoon sizes, cycled over the platoons, default [8, 9, 10]) and
-        ``v_d_mps`` (desired speed, m/s, default 30).
-    where : str
-        Name of the file, for error messages.
-
-    Returns
-    -------
-    airspace : LayersAirspace or ZonesAirspace
-    assignments : list of Assignment
-    """
-    airspace = build_airspace(table, where)
-    where_t = _where_table(where)
-    n = table.get("platoons", 12)
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"{where_t}: key 'platoons': given {n!r}; accepted: an integer >= 1")
-    sizes = table.get("agents", [8, 9, 10])
-    if isinstance(sizes, int) and not isinstance(sizes, bool):
-        sizes = [sizes]
-    if not isinstance(sizes, (list, tuple)) or not sizes:
-        raise ValueError(f"{where_t}: key 'agents': given {sizes!r}; accepted: a list of platoon sizes")
-    try:
-        sizes = _check_agents([sizes[j % len(sizes)] for j in range(n)])
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{where_t}: key 'agents': {exc}") from None
-    v_d = _check_number("v_d_mps", table.get("v_d_mps", 30.0), where=f"{where_t}: ", low=0.0,
-                        strict_low=True)
-    return airspace, airspace.assign(sizes, v_d=v_d)
-
-
-def highlighted_platoon(table: dict, where: str = "") -> int:
-    """Index of the highlighted platoon of an ``[airspace]`` table (key ``highlight``,
-    default 0), the turquoise platoon of the paper's Fig. 14-17.
-
-    Parameters
-    ----------
-    table : dict
-        The ``[airspace]`` table.
-    where : str
-        Name of the file, for error messages.
-
-    Returns
-    -------
-    int
-    """
-    h = table.get("highlight", 0)
-    n = table.get("platoons", 12)
-    if isinstance(h, bool) or not isinstance(h, int) or not 0 <= h < n:
-        raise ValueError(f"{_where_table(where)}: key 'highlight': given {h!r}; accepted: a platoon index 0..{n - 1}")
-    return h
-
-
-def _path_spec(assignment: Assignment):
-    from platoon.config import PathSpec
-
-    kind, par = assignment.path
-    if kind == "straight":
-        return PathSpec(type="straight", start_m=par["start"],
-                        heading_deg=math.degrees(par["heading"]), length_m=par["length"]), None
-    # platoon.paths.Circle starts at angle 0 and runs anti-clockwise (clockwise if asked):
-    # the leader's start arclength puts it at the angle ``phase``.
-    sign = -1.0 if par["clockwise"] else 1.0
-    start_s = float(np.mod(sign * par["phase"] * par["radius"], 2 * math.pi * par["radius"]))
-    return PathSpec(type="circle", center_m=par["center"], radius_m=par["radius"],
-                    clockwise=par["clockwise"]), start_s
-
-
-def build_platoons(table: dict, where: str = "") -> list:
-    """Platoon specs of an ``[airspace]`` table (called by :mod:`platoon.config`).
-
-    Parameters
-    ----------
-    table : dict
-        See :func:`build_assignments`; an optional sub-table ``platoon`` holds keys of
-        :class:`platoon.config.PlatoonSpec` copied into every platoon (``leader``,
-        ``spacing_m``, ...; not ``agents``, ``path``, ``altitude_m``, ``v_d_mps``, ``name``,
-        which the airspace sets).
-    where : str
-        Name of the scenario file, for error messages.
-
-    Returns
-    -------
-    list of platoon.config.PlatoonSpec
-        Platoon ``j`` named ``"P{j} <zone>"``, at its zone's altitude, on its path.
-    """
-    import dataclasses
-
-    from platoon.config import ConfigError, PlatoonSpec
-
-    _, assignments = build_assignments(table, where)
-    highlighted_platoon(table, where)
-    extra = table.get("platoon", {})
-    where_t = _where_table(where)
-    if not isinstance(extra, dict):
-        raise ValueError(f"{where_t}: key 'platoon': given {extra!r}; accepted: a table of platoon keys")
-    fixed = {"agents", "path", "altitude_m", "v_d_mps", "name", "start_s_m"}
-    allowed = {f.name for f in dataclasses.fields(PlatoonSpec)} - fixed
-    bad = sorted(set(extra) - allowed)
-    if bad:
-        raise ValueError(
-            f"{where_t}: key 'platoon.{bad[0]}': given {extra[bad[0]]!r}; accepted: one of the keys "
-            + ", ".join(sorted(allowed))
-        )
-    out = []
-    for a in assignments:
-        path, start_s = _path_spec(a)
-        try:
-            out.append(PlatoonSpec(agents=a.agents, path=path, name=f"P{a.platoon} {a.zone_name}",
-                                   altitude_m=a.altitude_m, v_d_mps=a.v_d, start_s_m=start_s,
-                                   **extra))
-        except ConfigError as exc:
-            raise ConfigError("airspace.platoon." + exc.key, exc.given, exc.accepted, where) from None
     return out

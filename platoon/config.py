@@ -3,8 +3,9 @@
 A scenario file has top-level keys (``name``, ``duration_s``, ``dt_s``, ``seed``,
 ``collision_distance_m``) and the tables ``[guidance]``, ``[sensors]``, ``[estimator]``,
 ``[limits]``, an array of tables ``[[platoons]]`` (each with a ``path`` sub-table), an array
-``[[events]]`` and an optional ``[airspace]`` table (expanded into platoons by
-``platoon.airspace.build_platoons``). Every key, its unit and its default are the fields of the
+``[[events]]`` and an optional ``[airspace]`` table (parsed once by :func:`parse_airspace`
+into a frozen :class:`AirspaceSpec` that holds the geometry of :mod:`platoon.airspace` and
+builds the platoons). Every key, its unit and its default are the fields of the
 dataclasses below; units are in the key names (``_m``, ``_s``, ``_mps``, ``_deg``, ``_m2``).
 Angles are degrees in files (the edge) and radians in the ``*_rad`` properties used inside.
 
@@ -26,6 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from platoon.airspace import (ALTITUDE_MAX_M, ALTITUDE_MIN_M, LAYER_NAMES, Layer, LayersAirspace,
+                              Radial, Ring, ZonesAirspace)
+
 __all__ = [
     "ConfigError",
     "PathSpec",
@@ -36,6 +40,10 @@ __all__ = [
     "LimitsConfig",
     "EventSpec",
     "ScenarioConfig",
+    "AirspaceSpec",
+    "LayersSpec",
+    "ZonesSpec",
+    "parse_airspace",
     "load_scenario",
     "scenario_from_dict",
     "parse_overrides",
@@ -577,8 +585,8 @@ class ScenarioConfig:
         A separation below this counts as a collision (m).
     truth_integrator : str
         ``"midpoint"`` (default) or ``"euler"`` (the EKF's own discretization), for the truth.
-    airspace : dict or None
-        The ``[airspace]`` table the platoons were built from, if any.
+    airspace : AirspaceSpec or None
+        The parsed ``[airspace]`` table the platoons were built from, if any.
     source : str
         Where it came from (file name), for messages and provenance.
     """
@@ -596,7 +604,7 @@ class ScenarioConfig:
     seed: int = 0
     collision_distance_m: float = 1.0
     truth_integrator: str = "midpoint"
-    airspace: Any = None
+    airspace: AirspaceSpec | None = None
     source: str = field(default="ScenarioConfig", compare=False)
 
     def __post_init__(self):
@@ -621,6 +629,14 @@ class ScenarioConfig:
         _integer(self, "seed", low=0)
         _number(self, "collision_distance_m", low=0, low_open=False, unit="m")
         _choice(self, "truth_integrator", ("midpoint", "euler"))
+        if self.airspace is not None:
+            if not isinstance(self.airspace, AirspaceSpec):
+                raise ConfigError("airspace", self.airspace,
+                                  "None or an AirspaceSpec (parse_airspace of an [airspace] table)")
+            if self.airspace.platoons != len(self.platoons):
+                raise ConfigError("platoons", f"{len(self.platoons)} platoons",
+                                  f"the {self.airspace.platoons} platoons of the airspace "
+                                  "(airspace.platoon_specs), or airspace=None")
         self._cross_checks()
 
     def _cross_checks(self):
@@ -740,6 +756,387 @@ def _dump_toml(d: dict) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
+# [airspace]: parsed once into a frozen spec; the geometry itself is platoon.airspace's
+# ---------------------------------------------------------------------------------------------
+
+AIRSPACE_TYPES = ("layers", "zones")
+#: Keys of :class:`PlatoonSpec` that the airspace sets for each platoon.
+_AIRSPACE_SETS = ("agents", "path", "altitude_m", "v_d_mps", "name", "start_s_m")
+
+
+def _numbers(obj, name, *, length=None, low=None, low_open=True, high=None, unit="",
+             empty=False):
+    """A list of finite numbers, each checked as by :func:`_number`; stored as a tuple."""
+    v = getattr(obj, name)
+    each = _range_text(low, low_open, high, unit, False)
+    count = f"{length}" if length is not None else ("zero or more" if empty else "one or more")
+    desc = f"a list of {count} values, each {each}"
+    ok = isinstance(v, (list, tuple)) and (length is None or len(v) == length) and (empty or v)
+    if ok:
+        for c in v:
+            if not _is_number(c) or not math.isfinite(c) or (
+                low is not None and (c <= low if low_open else c < low)
+            ) or (high is not None and c > high):
+                ok = False
+                break
+    if not ok:
+        raise ConfigError(name, v, desc)
+    object.__setattr__(obj, name, tuple(float(c) for c in v))
+
+
+def _altitude_band_text():
+    return f"{ALTITUDE_MIN_M:g} to {ALTITUDE_MAX_M:g} m (urban air mobility, Lowry 2018)"
+
+
+@dataclass(frozen=True)
+class AirspaceSpec:
+    """An ``[airspace]`` table, parsed and validated once (SPEC section 7).
+
+    Build it with :func:`parse_airspace` (which picks :class:`LayersSpec` or
+    :class:`ZonesSpec` from ``type``); the fields are the table's keys. On construction the
+    spec builds, once, the geometry of :mod:`platoon.airspace`, the platoons' assignments and
+    their :class:`PlatoonSpec`; the monitors, plots and fleet runs read them from here.
+
+    Attributes
+    ----------
+    type : str
+        ``"layers"`` or ``"zones"``.
+    platoons : int
+        Number of platoons (>= 1).
+    agents : tuple of int
+        Platoon sizes, cycled over the platoons.
+    v_d_mps : float
+        Desired speed of every platoon (m/s).
+    highlight : int
+        The highlighted platoon (the paper's turquoise platoon of Fig. 14-17), an index.
+    platoon : dict
+        Keys of :class:`PlatoonSpec` copied into every platoon (``leader``, ``spacing_m``,
+        ...; not those the airspace sets: ``agents``, ``path``, ``altitude_m``, ``v_d_mps``,
+        ``name``, ``start_s_m``).
+    """
+
+    type: str = ""
+    platoons: int = 12
+    agents: tuple = (8, 9, 10)
+    v_d_mps: float = 30.0
+    highlight: int = 0
+    platoon: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if type(self) is AirspaceSpec:
+            raise TypeError("AirspaceSpec is the common part: build a LayersSpec or a ZonesSpec, "
+                            "or parse_airspace(table)")
+        _integer(self, "platoons", low=1)
+        if _is_number(self.agents):
+            object.__setattr__(self, "agents", (self.agents,))
+        ok = isinstance(self.agents, (list, tuple)) and self.agents and all(
+            isinstance(a, int) and not isinstance(a, bool) and a >= 1 for a in self.agents)
+        if not ok:
+            raise ConfigError("agents", self.agents, "a list of platoon sizes, integers >= 1")
+        object.__setattr__(self, "agents", tuple(self.agents))
+        _number(self, "v_d_mps", low=0, unit="m/s")
+        _integer(self, "highlight", low=0)
+        if self.highlight >= self.platoons:
+            raise ConfigError("highlight", self.highlight,
+                              f"a platoon index 0..{self.platoons - 1}")
+        if not isinstance(self.platoon, dict):
+            raise ConfigError("platoon", self.platoon, "a table of platoon keys")
+        allowed = [f.name for f in dataclasses.fields(PlatoonSpec) if f.name not in _AIRSPACE_SETS]
+        for key, value in self.platoon.items():
+            if key not in allowed:
+                raise ConfigError("platoon." + key, value, "one of the keys " + ", ".join(allowed))
+        structure = self._structure()
+        sizes = [self.agents[j % len(self.agents)] for j in range(self.platoons)]
+        assignments = tuple(structure.assign(sizes, v_d=self.v_d_mps))
+        specs = []
+        for a in assignments:
+            path, start_s = _assignment_path(a)
+            try:
+                specs.append(PlatoonSpec(agents=a.agents, path=path, name=f"P{a.platoon} {a.zone_name}",
+                                         altitude_m=a.altitude_m, v_d_mps=a.v_d, start_s_m=start_s,
+                                         **self.platoon))
+            except ConfigError as exc:
+                raise ConfigError("platoon." + exc.key, exc.given, exc.accepted) from None
+        object.__setattr__(self, "_built", (structure, assignments, tuple(specs)))
+
+    def _structure(self):
+        raise NotImplementedError
+
+    @property
+    def structure(self):
+        """The geometry: a :class:`platoon.airspace.LayersAirspace` or ``ZonesAirspace``."""
+        return self._built[0]
+
+    @property
+    def assignments(self) -> tuple:
+        """Where each platoon flies: a tuple of :class:`platoon.airspace.Assignment`, (P,)."""
+        return self._built[1]
+
+    @property
+    def platoon_specs(self) -> tuple:
+        """The platoons, a tuple of :class:`PlatoonSpec` (P,): ``"P{j} <zone>"`` on its path."""
+        return self._built[2]
+
+    def zone_arrays(self):
+        """Per-platoon conformance parameters (:class:`platoon.airspace.ZoneArrays`)."""
+        return self.structure.zone_arrays(self.assignments)
+
+
+@dataclass(frozen=True)
+class LayersSpec(AirspaceSpec):
+    """``[airspace]`` with ``type = "layers"``: stacked layers, one heading range each (Fig. 3A).
+
+    Attributes
+    ----------
+    type : str
+        ``"layers"``.
+    bearings_deg : tuple of float
+        Compass bearings of the centres of the layers' heading ranges (deg, clockwise from
+        North = +y).
+    range_width_deg : float
+        Width of each heading range (deg), in (0, 360].
+    names : tuple of str or None
+        One label per layer; default N, NE, ..., NW for the default bearings, else
+        ``"<bearing>deg"``.
+    base_altitude_m : float
+        Altitude of the first layer (m).
+    spacing_m : float
+        Vertical distance between consecutive layers (m), and the least distance between any
+        two layers' altitudes.
+    altitudes_m : tuple of float or None
+        Explicit altitudes, one per bearing (m), instead of ``base_altitude_m`` and
+        ``spacing_m``.
+    lane_spacing_m : float
+        Lateral distance between the paths of platoons sharing a layer (m).
+    altitude_tolerance_m : float
+        An agent farther than this from its layer's altitude has left the layer (m).
+    path_length_m : float
+        Length of each straight path (m); the paths cross the centre at mid-length (18 km:
+        10 minutes at 30 m/s).
+    center_m : tuple of float
+        Centre of the structure [x, y] (m).
+
+    Every altitude lies within 150-1,220 m (Lowry 2018). The other attributes are those of
+    :class:`AirspaceSpec`.
+    """
+
+    type: str = "layers"
+    bearings_deg: tuple = tuple(45.0 * k for k in range(8))
+    range_width_deg: float = 45.0
+    names: Any = None
+    base_altitude_m: float = 150.0
+    spacing_m: float = 150.0
+    altitudes_m: Any = None
+    lane_spacing_m: float = 300.0
+    altitude_tolerance_m: float = 50.0
+    path_length_m: float = 18000.0
+    center_m: tuple = (0.0, 0.0)
+
+    def __post_init__(self):
+        _choice(self, "type", ("layers",))
+        _numbers(self, "bearings_deg", unit="deg")
+        n = len(self.bearings_deg)
+        _number(self, "range_width_deg", low=0, high=360.0, unit="deg")
+        if self.names is not None:
+            if not isinstance(self.names, (list, tuple)) or len(self.names) != n or not all(
+                    isinstance(s, str) for s in self.names):
+                raise ConfigError("names", self.names, f"a list of {n} strings (one per bearing)")
+            object.__setattr__(self, "names", tuple(self.names))
+        _number(self, "spacing_m", low=0, unit="m")
+        _number(self, "base_altitude_m", unit="m")
+        band = _altitude_band_text()
+        if self.altitudes_m is not None:
+            _numbers(self, "altitudes_m", length=n, low=ALTITUDE_MIN_M, low_open=False,
+                     high=ALTITUDE_MAX_M, unit="m")
+        else:
+            top = self.base_altitude_m + self.spacing_m * (n - 1)
+            if self.base_altitude_m < ALTITUDE_MIN_M or self.base_altitude_m > ALTITUDE_MAX_M:
+                raise ConfigError("base_altitude_m", self.base_altitude_m, f"an altitude {band}")
+            if top > ALTITUDE_MAX_M:
+                raise ConfigError("spacing_m", self.spacing_m,
+                                  f"a spacing that keeps the {n} layers {band} (the top layer "
+                                  f"would be at {top:g} m)")
+        alts = sorted(self._altitudes())
+        if any(b - a < self.spacing_m - 1e-9 for a, b in zip(alts, alts[1:])):
+            raise ConfigError("altitudes_m", self.altitudes_m,
+                              f"altitudes at least spacing_m = {self.spacing_m:g} m apart")
+        for key in ("lane_spacing_m", "altitude_tolerance_m", "path_length_m"):
+            _number(self, key, low=0, unit="m")
+        _point(self, "center_m")
+        super().__post_init__()
+
+    def _altitudes(self):
+        if self.altitudes_m is not None:
+            return list(self.altitudes_m)
+        return [self.base_altitude_m + self.spacing_m * k for k in range(len(self.bearings_deg))]
+
+    def _structure(self):
+        default = self.bearings_deg == tuple(45.0 * k for k in range(8))
+        names = self.names or (LAYER_NAMES if default else tuple(f"{b:g}deg" for b in self.bearings_deg))
+        w = self.range_width_deg
+        layers = tuple(Layer(str(name), float(alt), math.radians(b - w / 2), math.radians(w))
+                       for name, alt, b in zip(names, self._altitudes(), self.bearings_deg))
+        return LayersAirspace(layers=layers, lane_spacing_m=self.lane_spacing_m,
+                              altitude_tolerance_m=self.altitude_tolerance_m,
+                              path_length_m=self.path_length_m, center=self.center_m)
+
+
+@dataclass(frozen=True)
+class ZonesSpec(AirspaceSpec):
+    """``[airspace]`` with ``type = "zones"``: rings joined by radial zones (Fig. 3B).
+
+    Attributes
+    ----------
+    type : str
+        ``"zones"``.
+    ring_radii_m : tuple of float
+        Radii of the rings' centre lines (m), at least ``ring_width_m`` apart.
+    ring_width_m : float
+        Radial width of every ring (m).
+    ring_altitudes_m : tuple of float or None
+        One altitude per ring (m); default 300 m each.
+    first_ring_clockwise : bool
+        Direction of the first ring; the rings then alternate.
+    radial_angles_deg : tuple of float
+        Directions of the radials from the centre (deg, from +x counter-clockwise).
+    radial_width_m : float
+        Lateral width of every radial (m).
+    radial_inner_m, radial_outer_m : float
+        Extent of the radials from the centre (m); 0.5-19 km by default (10 minutes at
+        30 m/s end to end).
+    radial_altitude_m : float
+        Altitude of the radials (m), at least 150 m from every ring's (they cross).
+    first_radial_inbound : bool
+        Direction of the first radial; the radials then alternate.
+    center_m : tuple of float
+        Centre of the city [x, y] (m).
+    ring_platoons : int or None
+        How many platoons fly the rings (the others the radials); default two thirds.
+
+    Every altitude lies within 150-1,220 m (Lowry 2018). The other attributes are those of
+    :class:`AirspaceSpec`.
+    """
+
+    type: str = "zones"
+    ring_radii_m: tuple = (1500.0, 3000.0, 4500.0)
+    ring_width_m: float = 300.0
+    ring_altitudes_m: Any = None
+    first_ring_clockwise: bool = False
+    radial_angles_deg: tuple = tuple(22.5 + 45.0 * k for k in range(8))
+    radial_width_m: float = 300.0
+    radial_inner_m: float = 500.0
+    radial_outer_m: float = 19000.0
+    radial_altitude_m: float = 450.0
+    first_radial_inbound: bool = False
+    center_m: tuple = (0.0, 0.0)
+    ring_platoons: Any = None
+
+    #: Default altitude of every ring (m).
+    RING_ALTITUDE_M = 300.0
+    #: Vertical separation between a radial and the rings it crosses (m), Lowry 2018.
+    VERTICAL_SEPARATION_M = 150.0
+
+    def __post_init__(self):
+        _choice(self, "type", ("zones",))
+        _numbers(self, "ring_radii_m", low=0, unit="m")
+        _number(self, "ring_width_m", low=0, unit="m")
+        radii = sorted(self.ring_radii_m)
+        if any(b - a < self.ring_width_m for a, b in zip(radii, radii[1:])):
+            raise ConfigError("ring_radii_m", self.ring_radii_m,
+                              f"radii at least ring_width_m = {self.ring_width_m:g} m apart "
+                              "(the rings overlap)")
+        if self.ring_altitudes_m is not None:
+            _numbers(self, "ring_altitudes_m", length=len(self.ring_radii_m), low=ALTITUDE_MIN_M,
+                     low_open=False, high=ALTITUDE_MAX_M, unit="m")
+        _boolean(self, "first_ring_clockwise")
+        _numbers(self, "radial_angles_deg", unit="deg", empty=True)
+        _number(self, "radial_width_m", low=0, unit="m")
+        _number(self, "radial_inner_m", low=0, low_open=False, unit="m")
+        _number(self, "radial_outer_m", low=self.radial_inner_m, unit="m")
+        _number(self, "radial_altitude_m", low=ALTITUDE_MIN_M, low_open=False, high=ALTITUDE_MAX_M,
+                unit="m")
+        _boolean(self, "first_radial_inbound")
+        if self.radial_angles_deg and any(abs(self.radial_altitude_m - a) < self.VERTICAL_SEPARATION_M
+                                          for a in self._ring_altitudes()):
+            raise ConfigError("radial_altitude_m", self.radial_altitude_m,
+                              f"an altitude at least {self.VERTICAL_SEPARATION_M:g} m from every "
+                              f"ring altitude {list(self._ring_altitudes())} (radials cross the rings)")
+        _point(self, "center_m")
+        if self.ring_platoons is not None:
+            _integer(self, "ring_platoons", low=0)
+        super().__post_init__()
+
+    def _ring_altitudes(self):
+        if self.ring_altitudes_m is not None:
+            return self.ring_altitudes_m
+        return (self.RING_ALTITUDE_M,) * len(self.ring_radii_m)
+
+    def _structure(self):
+        cw0, in0 = self.first_ring_clockwise, self.first_radial_inbound
+        rings = tuple(Ring(r, self.ring_width_m, cw0 ^ (k % 2 == 1), a)
+                      for k, (r, a) in enumerate(zip(self.ring_radii_m, self._ring_altitudes())))
+        radials = tuple(Radial(math.radians(a), in0 ^ (k % 2 == 1), self.radial_width_m,
+                               self.radial_inner_m, self.radial_outer_m, self.radial_altitude_m)
+                        for k, a in enumerate(self.radial_angles_deg))
+        return ZonesAirspace(rings=rings, radials=radials, center=self.center_m,
+                             ring_platoons=self.ring_platoons)
+
+
+def _assignment_path(assignment):
+    """The :class:`PathSpec` and start arclength (m, or None) of an airspace assignment."""
+    kind, par = assignment.path
+    if kind == "straight":
+        return PathSpec(type="straight", start_m=par["start"],
+                        heading_deg=math.degrees(par["heading"]), length_m=par["length"]), None
+    # platoon.paths.Circle starts at angle 0 and runs anti-clockwise (clockwise if asked):
+    # the leader's start arclength puts it at the angle ``phase``.
+    sign = -1.0 if par["clockwise"] else 1.0
+    circumference = 2 * math.pi * par["radius"]
+    start_s = float((sign * par["phase"] * par["radius"]) % circumference)
+    return PathSpec(type="circle", center_m=par["center"], radius_m=par["radius"],
+                    clockwise=par["clockwise"]), start_s
+
+
+def parse_airspace(table: dict, *, where: str = "<dict>", overridden=frozenset()) -> AirspaceSpec:
+    """Validate an ``[airspace]`` table into a :class:`LayersSpec` or :class:`ZonesSpec`.
+
+    Parameters
+    ----------
+    table : dict
+        The table: ``type`` (``"layers"`` or ``"zones"``), the keys of :class:`AirspaceSpec`
+        and those of the type's spec.
+    where : str
+        Name of the source used in error messages (the file name).
+    overridden : set of str
+        Dotted keys set on the command line (their errors name ``--set``).
+
+    Returns
+    -------
+    AirspaceSpec
+        With its geometry, assignments and platoons built.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``airspace.<key>``, what was given and what is accepted.
+
+    Examples
+    --------
+    >>> spec = parse_airspace({"type": "zones", "platoons": 3, "agents": [4]})
+    >>> [p.name for p in spec.platoon_specs]
+    ['P0 ring 0 (ccw)', 'P1 ring 1 (cw)', 'P2 radial 0 (outbound)']
+    """
+    if not isinstance(table, dict):
+        raise ConfigError("airspace", table, "a table", where)
+    kind = table.get("type")
+    classes = {"layers": LayersSpec, "zones": ZonesSpec}
+    if kind not in classes:
+        raise ConfigError("airspace.type", kind, " or ".join(repr(t) for t in AIRSPACE_TYPES),
+                          _where(where, "airspace.type", overridden))
+    return _table(classes[kind], table, where, "airspace.", overridden)
+
+
+# ---------------------------------------------------------------------------------------------
 # parsing
 # ---------------------------------------------------------------------------------------------
 
@@ -807,12 +1204,11 @@ def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()
     platoons_raw = d.get("platoons")
     platoons = []
     if airspace is not None:
-        if not isinstance(airspace, dict):
-            raise ConfigError("airspace", airspace, "a table", where)
         if platoons_raw:
             raise ConfigError("platoons", "[[platoons]] with [airspace]",
                               "either [airspace] or [[platoons]], not both", where)
-        platoons = list(_build_airspace(airspace, where))
+        airspace = parse_airspace(airspace, where=where, overridden=overridden)
+        platoons = list(airspace.platoon_specs)
     else:
         if platoons_raw is None:
             platoons_raw = [{}]
@@ -846,18 +1242,6 @@ def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()
         return ScenarioConfig(**kw)
     except ConfigError as exc:
         raise ConfigError(exc.key, exc.given, exc.accepted, _where(where, exc.key, overridden)) from None
-
-
-def _build_airspace(table, where):
-    try:
-        from platoon.airspace import build_platoons
-    except ImportError:
-        raise ConfigError(
-            "airspace.type", table.get("type"),
-            "an airspace type known to platoon.airspace (module not available in this version)", where,
-        ) from None
-    specs = build_platoons(table, where=where)
-    return tuple(specs)
 
 
 def shipped_scenarios() -> list:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from platoon.airspace import highlighted_platoon
 from platoon.config import load_scenario
 from platoon.monitors import monitors_for
 from platoon.simulate import simulate
@@ -93,9 +92,9 @@ def run_fleet(name: str, *, duration_s: float | None = None, seed: int | None = 
     if duration_s is not None:
         ov["duration_s"] = float(duration_s)
     config = load_scenario(name, overrides=ov)
-    if not config.airspace:
+    if config.airspace is None:
         raise ValueError(f"scenario {name!r} has no [airspace] table: not a fleet scenario")
-    highlight = highlighted_platoon(config.airspace, config.source)
+    highlight = config.airspace.highlight
     monitors = monitors_for(config)
     result = simulate(config, seed=seed, progress=progress, monitors=monitors)
     reports = [m.report() for m in monitors]

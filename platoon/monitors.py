@@ -431,7 +431,8 @@ def monitors_for(config, *, grace_s: float = 30.0, every: int = 1) -> tuple:
     Parameters
     ----------
     config : platoon.config.ScenarioConfig
-        The scenario; its ``airspace`` table (if any) gives the zones of its platoons.
+        The scenario; its parsed ``airspace`` (a :class:`platoon.config.AirspaceSpec`, if
+        any) gives the zones of its platoons.
     grace_s : float
         Conformance events before this time (s) are not recorded (the followers' initial
         transient onto the path).
@@ -444,11 +445,8 @@ def monitors_for(config, *, grace_s: float = 30.0, every: int = 1) -> tuple:
         ``(SeparationMonitor,)`` or ``(SeparationMonitor, ConformanceMonitor)``, to pass as
         ``simulate(config, monitors=...)``.
     """
-    from platoon.airspace import build_assignments
-
     sep = SeparationMonitor(every=every)
-    table = getattr(config, "airspace", None)
-    if not table:
+    airspace = getattr(config, "airspace", None)
+    if airspace is None:
         return (sep,)
-    air, assignments = build_assignments(table, getattr(config, "source", ""))
-    return sep, ConformanceMonitor(air.zone_arrays(assignments), grace_s=grace_s, every=every)
+    return sep, ConformanceMonitor(airspace.zone_arrays(), grace_s=grace_s, every=every)

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from platoon.airspace import ZonesAirspace
+
 __all__ = [
     "ErrorPlot",
     "plot_trajectories",
@@ -384,14 +386,12 @@ def plot_fleet(result, *, axes=None, highlight: int | None = None, structure=Non
     """
     import matplotlib.pyplot as plt
 
-    from platoon.airspace import ZonesAirspace, build_airspace
-
     ds = _dataset(result)
     if axes is None:
         fig, axes = plt.subplots(1, 2, figsize=(12, 5.2), gridspec_kw={"width_ratios": [1.3, 1]})
     top, alt = axes
-    if structure is None and result.config.airspace:
-        structure = build_airspace(result.config.airspace)
+    if structure is None and result.config.airspace is not None:
+        structure = result.config.airspace.structure
     if isinstance(structure, ZonesAirspace):
         th = np.linspace(0, 2 * np.pi, 361)
         cx, cy = structure.center

@@ -6,7 +6,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from platoon import airspace as A
-from platoon.config import load_scenario
+from platoon.config import ConfigError, LayersSpec, load_scenario, parse_airspace
 
 
 def _angle_diff(a, b):
@@ -24,7 +24,7 @@ def test_compass_bearing_matches_the_direction_vector(rng):
 
 
 def test_default_layers_follow_the_paper_table():
-    air = A.LayersAirspace.default()
+    air = parse_airspace({"type": "layers"}).structure
     assert [l.name for l in air.layers] == list(A.LAYER_NAMES)
     assert_allclose([l.altitude_m for l in air.layers], 150.0 + 150.0 * np.arange(8), rtol=0, atol=1e-9)
     north = air.layers[0]
@@ -36,33 +36,47 @@ def test_default_layers_follow_the_paper_table():
 
 
 def test_default_layers_partition_the_headings(rng):
-    air = A.LayersAirspace.default()
+    air = parse_airspace({"type": "layers"}).structure
     psi = rng.uniform(-np.pi, np.pi, 5000)
     count = sum(l.admits(psi).astype(int) for l in air.layers)
     assert (count == 1).all()
 
 
-@pytest.mark.parametrize("table, match", [
-    ({"base_altitude_m": 100.0}, "outside 150.0-1220.0"),
-    ({"spacing_m": 200.0}, "outside 150.0-1220.0"),
-    ({"altitudes_m": [150.0, 200.0], "bearings_deg": [0.0, 90.0]}, "closer than"),
-    ({"range_width_deg": 0.0}, "range_width_deg"),
-    ({"colour": "red"}, "unknown key"),
+@pytest.mark.parametrize("table, key, match", [
+    ({"base_altitude_m": 100.0}, "airspace.base_altitude_m", "150 to 1220 m"),
+    ({"spacing_m": 200.0}, "airspace.spacing_m", "top layer would be at 1550 m"),
+    ({"altitudes_m": [150.0, 200.0], "bearings_deg": [0.0, 90.0]}, "airspace.altitudes_m",
+     "at least spacing_m = 150 m apart"),
+    ({"range_width_deg": 0.0}, "airspace.range_width_deg", "> 0 and <= 360"),
+    ({"names": ["a"]}, "airspace.names", "a list of 8 strings"),
+    ({"colour": "red"}, "airspace.colour", "one of the keys"),
+    ({"highlight": 12}, "airspace.highlight", "0..11"),
+    ({"agents": [8, 0]}, "airspace.agents", "integers >= 1"),
+    ({"platoon": {"leader": "teleport"}}, "airspace.platoon.leader", "'target'"),
 ])
-def test_layers_table_errors(table, match):
-    with pytest.raises(ValueError, match=match):
-        A.LayersAirspace.from_table(table, "f.toml")
+def test_layers_table_errors(table, key, match):
+    with pytest.raises(ConfigError, match=match) as info:
+        parse_airspace({"type": "layers", **table}, where="f.toml")
+    assert info.value.key == key and info.value.where == "f.toml"
 
 
-def _sample_states(assignments, n=400):
+def test_airspace_spec_is_built_once_and_frozen():
+    spec = parse_airspace({"type": "layers", "platoons": 3, "agents": [4, 5]})
+    assert isinstance(spec, LayersSpec) and spec.agents == (4, 5)
+    assert [p.agents for p in spec.platoon_specs] == [4, 5, 4]
+    assert spec.structure is spec.structure and len(spec.assignments) == 3
+    with pytest.raises(AttributeError):
+        spec.platoons = 4
+    # The same table gives an equal spec (the file form is the identity).
+    assert parse_airspace({"type": "layers", "platoons": 3, "agents": [4, 5]}) == spec
+
+
+def _sample_states(spec, n=400):
     """Points, headings and altitudes along every assigned path (the ideal flight)."""
-    from platoon.airspace import _path_spec
-
     xs, owner = [], []
-    for a in assignments:
-        spec, start = _path_spec(a)
-        path = spec.build()
-        s0 = start or 0.0
+    for a, platoon in zip(spec.assignments, spec.platoon_specs):
+        path = platoon.path.build()
+        s0 = platoon.start_s_m or 0.0
         span = path.length if math.isfinite(path.length) and path.length < 1e5 else 18000.0
         s = s0 + np.linspace(0.0, span, n)
         if not getattr(path, "closed", False):
@@ -76,9 +90,9 @@ def _sample_states(assignments, n=400):
 
 @pytest.mark.parametrize("kind", ["layers", "zones"])
 def test_assigned_paths_conform(kind):
-    air, assignments = A.build_assignments({"type": kind})
-    zones = air.zone_arrays(assignments)
-    x, owner = _sample_states(assignments)
+    spec = parse_airspace({"type": kind})
+    zones = spec.zone_arrays()
+    x, owner = _sample_states(spec)
     res = A.conformance(x, zones, owner)
     for name, (bad, value) in res.items():
         assert not bad.any(), (name, np.flatnonzero(bad)[:5])
@@ -86,7 +100,8 @@ def test_assigned_paths_conform(kind):
 
 
 def test_layer_assignment_geometry():
-    air, assignments = A.build_assignments({"type": "layers", "platoons": 12})
+    spec = parse_airspace({"type": "layers", "platoons": 12})
+    air, assignments = spec.structure, spec.assignments
     assert [a.agents for a in assignments] == [8, 9, 10] * 4
     for a in assignments:
         layer = air.layers[a.zone]
@@ -95,24 +110,20 @@ def test_layer_assignment_geometry():
         assert_allclose(_angle_diff(a.path[1]["heading"], layer.heading_rad), 0, rtol=0, atol=1e-12)
         assert a.altitude_m == layer.altitude_m
     # Two platoons share the N layer: parallel lanes lane_spacing_m apart.
-    from platoon.airspace import _path_spec
-
-    p0 = _path_spec(assignments[0])[0].build()
-    p8 = _path_spec(assignments[8])[0].build()
+    p0 = spec.platoon_specs[0].path.build()
+    p8 = spec.platoon_specs[8].path.build()
     _, e = p0.project(p8.point(np.array([0.0, 5000.0, 17000.0])))
     assert_allclose(np.abs(e), air.lane_spacing_m, rtol=1e-12, atol=1e-9)
 
 
 def test_zones_alternate_and_ring_start_angle():
-    air = A.ZonesAirspace.default()
+    air = parse_airspace({"type": "zones"}).structure
     assert [r.clockwise for r in air.rings] == [False, True, False]
     assert [r.inbound for r in air.radials] == [False, True] * 4
-    from platoon.airspace import _path_spec
-
-    _, assignments = A.build_assignments({"type": "zones"})
-    assert sum(a.kind == "ring" for a in assignments) == 8
-    for a in assignments:
-        spec, start = _path_spec(a)
+    zones = parse_airspace({"type": "zones"})
+    assert sum(a.kind == "ring" for a in zones.assignments) == 8
+    for a, platoon in zip(zones.assignments, zones.platoon_specs):
+        spec, start = platoon.path, platoon.start_s_m
         path = spec.build()
         par = a.path[1]
         if a.kind == "ring":
@@ -125,21 +136,25 @@ def test_zones_alternate_and_ring_start_angle():
             assert_allclose(r0, rad.r_outer_m if rad.inbound else rad.r_inner_m, rtol=1e-12, atol=1e-6)
 
 
-def test_zones_table_errors():
-    with pytest.raises(ValueError, match="overlap"):
-        A.ZonesAirspace.from_table({"ring_radii_m": [1000.0, 1100.0]})
-    with pytest.raises(ValueError, match="at least 150 m"):
-        A.ZonesAirspace.from_table({"radial_altitude_m": 350.0})
-    with pytest.raises(ValueError, match="radial_outer_m"):
-        A.ZonesAirspace.from_table({"radial_inner_m": 500.0, "radial_outer_m": 400.0})
-    with pytest.raises(ValueError, match="'type'"):
-        A.build_airspace({"type": "tubes"}, "f.toml")
+@pytest.mark.parametrize("table, key, match", [
+    ({"ring_radii_m": [1000.0, 1100.0]}, "airspace.ring_radii_m", "overlap"),
+    ({"radial_altitude_m": 350.0}, "airspace.radial_altitude_m", "at least 150 m"),
+    ({"radial_inner_m": 500.0, "radial_outer_m": 400.0}, "airspace.radial_outer_m", "> 500"),
+    ({"ring_altitudes_m": [300.0]}, "airspace.ring_altitudes_m", "a list of 3 values"),
+    ({"first_ring_clockwise": 1}, "airspace.first_ring_clockwise", "true or false"),
+    ({"type": "tubes"}, "airspace.type", "'layers' or 'zones'"),
+])
+def test_zones_table_errors(table, key, match):
+    with pytest.raises(ConfigError, match=match) as info:
+        parse_airspace({"type": "zones", **table}, where="f.toml")
+    assert info.value.key == key
 
 
 def test_conformance_detects_each_violation():
-    air, assignments = A.build_assignments({"type": "zones", "platoons": 12})
-    zones = air.zone_arrays(assignments)
-    x, owner = _sample_states(assignments, n=50)
+    spec = parse_airspace({"type": "zones", "platoons": 12})
+    assignments = spec.assignments
+    zones = spec.zone_arrays()
+    x, owner = _sample_states(spec, n=50)
     ring = np.isin(owner, [a.platoon for a in assignments if a.kind == "ring"])
     # Wrong way: heading reversed.
     bad = x.copy()
@@ -163,9 +178,9 @@ def test_conformance_detects_each_violation():
 
 
 def test_layer_heading_violation_value():
-    air, assignments = A.build_assignments({"type": "layers", "platoons": 8})
-    zones = air.zone_arrays(assignments)
-    x, owner = _sample_states(assignments, n=20)
+    spec = parse_airspace({"type": "layers", "platoons": 8})
+    zones = spec.zone_arrays()
+    x, owner = _sample_states(spec, n=20)
     turned = x.copy()
     turned[:, 3] += np.radians(40.0)  # 40 deg off the middle of a 45 deg range: 17.5 deg out
     bad, value = A.conformance(turned, zones, owner)["heading"]
@@ -183,7 +198,22 @@ def test_fleet_scenarios_load():
         assert cfg.platoons[0].name == first
     cfg = load_scenario("layers", overrides={"airspace.agents": [4], "airspace.platoons": 3})
     assert [p.agents for p in cfg.platoons] == [4, 4, 4]
-    with pytest.raises(ValueError, match="highlight"):
+    with pytest.raises(ConfigError, match=r"layers.toml \(--set airspace.highlight\)"):
         load_scenario("layers", overrides={"airspace.highlight": 12})
-    with pytest.raises(ValueError, match="platoon.bogus"):
+    with pytest.raises(ConfigError, match="platoon.bogus"):
         load_scenario("layers", overrides={"airspace.platoon.bogus": 1})
+    # monitors and plots read the spec parsed here; nothing parses the table again.
+    assert cfg.airspace.platoon_specs == cfg.platoons
+
+
+def test_geometry_does_not_know_the_file_format():
+    # platoon.config imports the geometry; the geometry imports nothing of platoon (no cycle,
+    # hidden or not), and the [airspace] keys are parsed in platoon.config only.
+    import ast
+    import pathlib
+
+    src = pathlib.Path(A.__file__).read_text()
+    mods = [n.module for n in ast.walk(ast.parse(src)) if isinstance(n, ast.ImportFrom)]
+    mods += [a.name for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Import) for a in n.names]
+    assert [m for m in mods if m and m.startswith("platoon")] == []
+    assert "_deg" not in src.replace("np.degrees", "")

@@ -4,6 +4,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from platoon import airspace as A
+from platoon.config import parse_airspace
 from platoon.monitors import ConformanceMonitor, IntervalTracker, SeparationMonitor
 
 
@@ -122,15 +123,12 @@ def test_separation_monitor_scales_without_all_pairs(rng):
 
 
 def test_conformance_monitor_reports_wrong_way_interval():
-    air, assignments = A.build_assignments({"type": "zones", "platoons": 3, "agents": [2],
-                                            "ring_platoons": 3})
-    mon = ConformanceMonitor(air.zone_arrays(assignments))
-    from platoon.airspace import _path_spec
-
+    spec = parse_airspace({"type": "zones", "platoons": 3, "agents": [2], "ring_platoons": 3})
+    mon = ConformanceMonitor(spec.zone_arrays())
     x = np.zeros((3, 2, 4))
-    for a in assignments:
-        spec, s0 = _path_spec(a)
-        path = spec.build()
+    for a, platoon in zip(spec.assignments, spec.platoon_specs):
+        s0 = platoon.start_s_m
+        path = platoon.path.build()
         s = np.array([s0, s0 - 50.0])
         x[a.platoon, :, :2] = path.point(s)
         x[a.platoon, :, 2] = a.altitude_m
@@ -156,8 +154,7 @@ def test_monitor_argument_errors():
         SeparationMonitor(every=0)
     with pytest.raises(TypeError, match="ZoneArrays"):
         ConformanceMonitor({"kind": []})
-    air, asg = A.build_assignments({"type": "layers", "platoons": 2})
-    mon = ConformanceMonitor(air.zone_arrays(asg))
+    mon = ConformanceMonitor(parse_airspace({"type": "layers", "platoons": 2}).zone_arrays())
     with pytest.raises(ValueError, match="has no zone"):
         mon.step(0.0, np.zeros((3, 1, 4)), np.ones((3, 1), bool))
 
@@ -208,8 +205,7 @@ def test_separation_broad_phase_equals_kd_tree(rng, step_m, area_m, converge, z_
 def test_conformance_check_matches_per_call_function(rng):
     # The prepared check (layers only: the ring/radial branch skipped) gives the values of
     # the general branch and of conformance().
-    air, asg = A.build_assignments({"type": "layers", "platoons": 5, "agents": [3]})
-    zones = air.zone_arrays(asg)
+    zones = parse_airspace({"type": "layers", "platoons": 5, "agents": [3]}).zone_arrays()
     platoon = np.repeat(np.arange(5), 3)
     x = np.column_stack([rng.uniform(-500, 500, 15), rng.uniform(-500, 500, 15),
                          zones.altitude[platoon] + rng.normal(0, 60, 15), rng.uniform(-np.pi, np.pi, 15)])
