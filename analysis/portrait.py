@@ -16,6 +16,8 @@ from typing import Sequence
 
 import numpy as np
 
+from analysis.angles import wrap_angle
+
 __all__ = [
     "STATE_NAMES",
     "STATE_UNITS",
@@ -409,7 +411,7 @@ def find_phase_portrait(
             states = np.vstack([states, sol.y_events[0][0]])
         err = states[-1] - eq_state
         # Headings are defined modulo 2 pi: a trajectory that winds once is at the same point.
-        err[:2] = np.angle(np.exp(1j * err[:2]))
+        err[:2] = wrap_angle(err[:2])
         dist = float(np.linalg.norm(err / scale))
         trajectories.append(
             Trajectory(

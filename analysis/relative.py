@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from analysis.angles import wrap_angle
 from analysis.models import LATERAL_LAWS, VELOCITY_LAWS, build_casadi, build_sympy, relative_name
 
 __all__ = ["RelativeModel", "Equilibrium", "RouthHurwitz"]
@@ -241,10 +242,6 @@ def _check_real(name, value, *, positive=False):
     if positive and value <= 0:
         raise ValueError(f"{name} must be > 0, got {value}")
     return value
-
-
-def _wrap(a):
-    return np.arctan2(np.sin(a), np.cos(a))
 
 
 def _branch_angles(s, branch):
@@ -566,7 +563,7 @@ class RelativeModel:
             x, fx = xn, fn
         # The sine law is 2 pi-periodic in the angles, the small-angle law is not: the residual
         # is taken at the wrapped state, so an out-of-range small-angle root is rejected.
-        x[:2] = _wrap(x[:2])
+        x[:2] = wrap_angle(x[:2])
         fx = np.asarray(self.casadi_rhs(x, p)).ravel()
         return x, float(np.max(np.abs(fx)))
 

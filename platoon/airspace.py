@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from analysis.angles import wrap_angle
+
 __all__ = [
     "ConformanceCheck",
     "compass_bearing",
@@ -62,12 +64,8 @@ KIND_LAYER, KIND_RING, KIND_RADIAL = 0, 1, 2
 ALTITUDE_MIN_M, ALTITUDE_MAX_M = 150.0, 1220.0
 
 
-def _wrap(a):
-    return np.mod(np.asarray(a, dtype=float) + np.pi, 2 * np.pi) - np.pi
-
-
 def compass_bearing(psi):
-    """Compass bearing of a heading: ``bearing = pi/2 - psi`` wrapped to [-pi, pi).
+    """Compass bearing of a heading: ``bearing = pi/2 - psi`` wrapped to (-pi, pi].
 
     Parameters
     ----------
@@ -84,11 +82,11 @@ def compass_bearing(psi):
     >>> float(np.degrees(compass_bearing(0.0)))      # flying +x is flying East
     90.0
     """
-    return _wrap(np.pi / 2 - np.asarray(psi, dtype=float))
+    return wrap_angle(np.pi / 2 - np.asarray(psi, dtype=float))
 
 
 def heading_from_bearing(bearing):
-    """Inverse of :func:`compass_bearing`: ``psi = pi/2 - bearing`` wrapped to [-pi, pi).
+    """Inverse of :func:`compass_bearing`: ``psi = pi/2 - bearing`` wrapped to (-pi, pi].
 
     Parameters
     ----------
@@ -100,7 +98,7 @@ def heading_from_bearing(bearing):
     numpy.ndarray
         Heading from +x, counter-clockwise (rad), same shape.
     """
-    return _wrap(np.pi / 2 - np.asarray(bearing, dtype=float))
+    return wrap_angle(np.pi / 2 - np.asarray(bearing, dtype=float))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -133,7 +131,7 @@ class Layer:
     @property
     def bearing_center_rad(self) -> float:
         """Compass bearing of the middle of the range (rad)."""
-        return float(_wrap(self.bearing_min_rad + 0.5 * self.bearing_width_rad))
+        return float(wrap_angle(self.bearing_min_rad + 0.5 * self.bearing_width_rad))
 
     @property
     def heading_rad(self) -> float:
@@ -360,7 +358,7 @@ class ZonesAirspace:
             if j < n_ring:
                 k, slot, m = ring_of[j]
                 ring = self.rings[k]
-                phase = float(_wrap(2 * math.pi * slot / m + math.pi / 4 * k))
+                phase = float(wrap_angle(2 * math.pi * slot / m + math.pi / 4 * k))
                 out.append(Assignment(
                     platoon=j, agents=agents[j], kind="ring", zone=k,
                     zone_name=f"ring {k} ({'cw' if ring.clockwise else 'ccw'})",
@@ -380,7 +378,7 @@ class ZonesAirspace:
                     zone_name=f"radial {k} ({'in' if rad.inbound else 'out'}bound)",
                     altitude_m=rad.altitude_m, v_d=float(v_d),
                     path=("straight", {"start": (float(start[0]), float(start[1])),
-                                       "heading": float(_wrap(psi)),
+                                       "heading": float(wrap_angle(psi)),
                                        "length": float(rad.r_outer_m - rad.r_inner_m)}),
                 ))
         return out

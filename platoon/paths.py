@@ -75,7 +75,8 @@ class Path:
     length: float
     closed: bool
 
-    def _wrap(self, s):
+    def _periodic_s(self, s):
+        # An arclength (m), reduced modulo the length on a closed path (not an angle).
         s = _as_s(s)
         return np.mod(s, self.length) if self.closed else s
 
@@ -213,11 +214,11 @@ class Circle(Path):
         self.length = 2 * math.pi * self.radius
 
     def point(self, s):
-        th = self.sign * self._wrap(s) / self.radius
+        th = self.sign * self._periodic_s(s) / self.radius
         return self.center[None, :] + self.radius * np.stack([np.cos(th), np.sin(th)], axis=1)
 
     def heading(self, s):
-        th = self.sign * self._wrap(s) / self.radius
+        th = self.sign * self._periodic_s(s) / self.radius
         return np.angle(np.exp(1j * (th + self.sign * math.pi / 2)))
 
     def curvature(self, s):
@@ -265,7 +266,7 @@ class Polyline(Path):
         self.length = float(np.sum(self._L))
 
     def _segment(self, s):
-        s = self._wrap(s)
+        s = self._periodic_s(s)
         j = np.clip(np.searchsorted(self._s0, s, side="right") - 1, 0, len(self._L) - 1)
         return s, j
 
@@ -336,7 +337,7 @@ class Figure8(Path):
         return np.stack([self.center[0] + self._A * np.sin(t), self.center[1] + self._B * np.sin(2 * t)], axis=1)
 
     def _param(self, s):
-        s = self._wrap(s)
+        s = self._periodic_s(s)
         t = np.interp(s, self._s, self._t)
         # Two Newton steps on s(t) = s_i + trapezoid(speed) within the table interval: the
         # linear interpolation alone makes |dp/ds| deviate from 1 by ~1e-4.

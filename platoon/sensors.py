@@ -19,6 +19,8 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from analysis.angles import wrap_angle  # the one angle wrap, (-pi, pi]; re-exported
+
 __all__ = [
     "SensorNoise",
     "Measurements",
@@ -36,23 +38,6 @@ TOPOLOGIES = ("predecessor", "predecessor_successor", "all")
 #: Below this horizontal distance (m) the azimuth/elevation Jacobian is singular (1/range):
 #: such radar rows are dropped by the estimator and counted, never divided by.
 RADAR_MIN_RANGE_M = 1e-3
-
-
-def wrap_angle(a):
-    """Wrap angles to (-pi, pi].
-
-    Parameters
-    ----------
-    a : array_like
-        Angles (rad), any shape.
-
-    Returns
-    -------
-    numpy.ndarray
-        Same shape, in (-pi, pi] (rad).
-    """
-    a = np.asarray(a, dtype=float)
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
 @dataclass(frozen=True)
