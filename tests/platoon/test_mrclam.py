@@ -1,5 +1,6 @@
 """MR.CLAM reader and runner on the shared data set (SPEC 8)."""
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -9,10 +10,11 @@ import pytest
 
 from platoon.mrclam import estimate_noise, load_mrclam, run_mrclam
 
-_RELATIVE = Path("shared/data/mrclam/MRCLAM_Dataset6.tar.xz")
-# The shared folder lies beside the repository (SPEC 8), in CI as on a developer's machine.
-_CANDIDATES = [Path(__file__).resolve().parents[3] / _RELATIVE, Path("/work") / _RELATIVE]
-ARCHIVE = next((c for c in _CANDIDATES if c.exists()), _CANDIDATES[0])
+# The shared data: $PLATOON_DATA_DIR if set, else the shared folder beside the repository
+# (../shared/data, SPEC 8), in CI as on a developer's machine.
+DATA_DIR = Path(os.environ.get("PLATOON_DATA_DIR")
+                or Path(__file__).resolve().parents[2].parent / "shared" / "data")
+ARCHIVE = DATA_DIR / "mrclam" / "MRCLAM_Dataset6.tar.xz"
 needs_data = pytest.mark.skipif(not ARCHIVE.exists(), reason=f"MR.CLAM archive {ARCHIVE} not present")
 
 
