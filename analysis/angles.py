@@ -36,7 +36,7 @@ def wrap_angle(a):
     Examples
     --------
     >>> import numpy as np
-    >>> wrap_angle(np.array([np.pi, -np.pi, 3 * np.pi, -0.5])) / np.pi
+    >>> wrap_angle(np.array([np.pi, -np.pi, 3 * np.pi, -0.5 * np.pi])) / np.pi
     array([ 1. ,  1. ,  1. , -0.5])
     >>> float(wrap_angle(2 * np.pi + 0.25))
     0.25

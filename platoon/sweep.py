@@ -18,12 +18,13 @@ A *sweep spec* (TOML) names a base scenario and the values to vary::
     n = 16
     seed = 7
     [monte_carlo.parameters]
-    "guidance.k_t" = { distribution = "uniform", low = 1.0, high = 3.0 }
-    "sensors.radar_sigma_bearing_deg" = { distribution = "loguniform", low = 0.1, high = 2.0 }
-    "guidance.velocity_law" = { distribution = "choice", values = ["downstream", "upstream"] }
+    "guidance.k_target" = { distribution = "uniform", low = 1.0, high = 3.0 }
+    "sensors.radar_azimuth_deg" = { distribution = "loguniform", low = 0.1, high = 2.0 }
+    "guidance.velocity" = { distribution = "choice", values = ["downstream", "upstream"] }
 
 Every key is a dotted scenario key understood by ``platoon.config.load_scenario(...,
-overrides=...)``. Cases are the product grid x samples x seeds.
+overrides=...)`` (``tests/test_doctests.py`` loads this example's first case). Cases are the
+product grid x samples x seeds.
 
 Execution (:func:`run_sweep`): each case is submitted with ``client.submit`` to a Dask
 ``distributed`` client (a ``LocalCluster`` of worker processes by default, or an existing
