@@ -284,6 +284,47 @@ def _check_positive(name, value, unit):
         raise ValueError(f"{name} must be finite and > 0 {unit}, got {value!r}")
 
 
+def _check_inputs(v, r_d, omega, t_final, tol, n_points, field_n, method, rho_min):
+    """Validate the arguments of :func:`find_phase_portrait`; returns ``rho_min`` (m)."""
+    _check_positive("v", v, "m/s")
+    _check_positive("r_d", r_d, "m")
+    if isinstance(omega, bool) or not isinstance(omega, (int, float, np.integer, np.floating)):
+        raise TypeError(f"omega must be a real number (rad/s), got {type(omega).__name__}")
+    if not np.isfinite(omega):
+        raise ValueError(f"omega must be finite (rad/s), got {omega!r}")
+    _check_positive("t_final", t_final, "s")
+    _check_positive("tol", tol, "")
+    if not isinstance(n_points, (int, np.integer)) or n_points < 2:
+        raise ValueError(f"n_points must be an integer >= 2, got {n_points!r}")
+    if not isinstance(field_n, (int, np.integer)) or field_n < 2:
+        raise ValueError(f"field_n must be an integer >= 2, got {field_n!r}")
+    if method not in ("Radau", "BDF", "LSODA"):
+        raise ValueError(f"method must be one of 'Radau', 'BDF', 'LSODA' (stiff-capable), got {method!r}")
+    if rho_min is None:
+        rho_min = 1e-3 * r_d
+    _check_positive("rho_min", rho_min, "m")
+    return rho_min
+
+
+def _initial_states(initial_states, eq_state, r_d, rho_min):
+    """The initial states ``(k, 3)`` (rad, rad, m): the given ones, checked, or the default."""
+    if initial_states is None:
+        return default_initial_states(eq_state, r_d)
+    x0s = np.asarray(initial_states, dtype=float)
+    if x0s.ndim == 1:
+        x0s = x0s[None, :]
+    if x0s.ndim != 2 or x0s.shape[1] != 3 or x0s.shape[0] == 0:
+        raise ValueError(
+            "initial_states must have shape (k, 3) [lambda_prev, lambda_k, rho] "
+            f"(rad, rad, m), got shape {np.shape(initial_states)}"
+        )
+    if not np.all(np.isfinite(x0s)) or np.any(x0s[:, 2] <= rho_min):
+        raise ValueError(
+            f"initial_states must be finite with rho > rho_min = {rho_min} m, got {x0s.tolist()}"
+        )
+    return x0s
+
+
 def find_phase_portrait(
     model,
     *,
@@ -348,41 +389,11 @@ def find_phase_portrait(
     """
     from scipy.integrate import solve_ivp
 
-    _check_positive("v", v, "m/s")
-    _check_positive("r_d", r_d, "m")
-    if isinstance(omega, bool) or not isinstance(omega, (int, float, np.integer, np.floating)):
-        raise TypeError(f"omega must be a real number (rad/s), got {type(omega).__name__}")
-    if not np.isfinite(omega):
-        raise ValueError(f"omega must be finite (rad/s), got {omega!r}")
-    _check_positive("t_final", t_final, "s")
-    _check_positive("tol", tol, "")
-    if not isinstance(n_points, (int, np.integer)) or n_points < 2:
-        raise ValueError(f"n_points must be an integer >= 2, got {n_points!r}")
-    if not isinstance(field_n, (int, np.integer)) or field_n < 2:
-        raise ValueError(f"field_n must be an integer >= 2, got {field_n!r}")
-    if method not in ("Radau", "BDF", "LSODA"):
-        raise ValueError(f"method must be one of 'Radau', 'BDF', 'LSODA' (stiff-capable), got {method!r}")
-    if rho_min is None:
-        rho_min = 1e-3 * r_d
-    _check_positive("rho_min", rho_min, "m")
+    rho_min = _check_inputs(v, r_d, omega, t_final, tol, n_points, field_n, method, rho_min)
     params = {"v": float(v), "r_d": float(r_d), "omega": float(omega)}
     eq = model.equilibrium(**params)
     eq_state = np.asarray(eq.state, dtype=float)
-    if initial_states is None:
-        x0s = default_initial_states(eq_state, r_d)
-    else:
-        x0s = np.asarray(initial_states, dtype=float)
-        if x0s.ndim == 1:
-            x0s = x0s[None, :]
-        if x0s.ndim != 2 or x0s.shape[1] != 3 or x0s.shape[0] == 0:
-            raise ValueError(
-                "initial_states must have shape (k, 3) [lambda_prev, lambda_k, rho] "
-                f"(rad, rad, m), got shape {np.shape(initial_states)}"
-            )
-        if not np.all(np.isfinite(x0s)) or np.any(x0s[:, 2] <= rho_min):
-            raise ValueError(
-                f"initial_states must be finite with rho > rho_min = {rho_min} m, got {x0s.tolist()}"
-            )
+    x0s = _initial_states(initial_states, eq_state, r_d, rho_min)
 
     def f(t, x):
         return model.rhs(x, **params)

@@ -302,8 +302,10 @@ class Radial:
 
 @dataclass(frozen=True)
 class ZonesAirspace:
-    """Concentric rings flown alternately clockwise and anti-clockwise, joined by radial zones
-    flown alternately inbound and outbound (SPEC section 7, Fig. 3B).
+    """Concentric rings and radial zones, flown in alternating directions (Fig. 3B).
+
+    The rings are flown alternately clockwise and anti-clockwise, the radial zones that join
+    them alternately inbound and outbound (SPEC section 7).
 
     Attributes
     ----------
@@ -462,8 +464,9 @@ class Assignment:
 
 @dataclass
 class ZoneArrays:
-    """Conformance parameters, one entry per platoon, as arrays (structure of arrays), so that
-    :func:`conformance` checks any number of agents in one vectorized pass.
+    """Conformance parameters, one entry per platoon, as arrays (structure of arrays).
+
+    With them :func:`conformance` checks any number of agents in one vectorized pass.
 
     Attributes
     ----------

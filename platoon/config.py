@@ -27,8 +27,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from platoon.airspace import (ALTITUDE_MAX_M, ALTITUDE_MIN_M, LAYER_NAMES, Layer, LayersAirspace,
-                              Radial, Ring, ZonesAirspace)
+from platoon.airspace import (
+    ALTITUDE_MAX_M,
+    ALTITUDE_MIN_M,
+    LAYER_NAMES,
+    Layer,
+    LayersAirspace,
+    Radial,
+    Ring,
+    ZonesAirspace,
+)
 
 __all__ = [
     "ConfigError",
@@ -1166,6 +1174,29 @@ def _where(where, key, overridden):
     return f"{where} (--set {key})" if key in overridden else where
 
 
+def _platoons(platoons_raw, where, overridden):
+    """The :class:`PlatoonSpec` of the ``[[platoons]]`` tables (one default platoon if none)."""
+    if platoons_raw is None:
+        platoons_raw = [{}]
+    if not isinstance(platoons_raw, list) or not platoons_raw:
+        raise ConfigError("platoons", platoons_raw, "one or more [[platoons]] tables", where)
+    platoons = []
+    for k, p in enumerate(platoons_raw):
+        prefix = f"platoons[{k}]."
+        if not isinstance(p, dict):
+            raise ConfigError(prefix[:-1], p, "a table", where)
+        p = dict(p)
+        path = _table(PathSpec, p.pop("path", {}), where, prefix + "path.", overridden)
+        allowed_path = _PATH_KEYS[path.type] + ("type",)
+        for key in (p_raw := (platoons_raw[k].get("path") or {})):
+            if key not in allowed_path:
+                raise ConfigError(prefix + "path." + key, p_raw[key],
+                                  f"for a {path.type} path one of the keys " + ", ".join(allowed_path),
+                                  where)
+        platoons.append(_table(PlatoonSpec, p, where, prefix, overridden, extra={"path": path}))
+    return platoons
+
+
 def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()) -> ScenarioConfig:
     """Validate a scenario given as a dict of TOML tables.
 
@@ -1210,23 +1241,7 @@ def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()
         airspace = parse_airspace(airspace, where=where, overridden=overridden)
         platoons = list(airspace.platoon_specs)
     else:
-        if platoons_raw is None:
-            platoons_raw = [{}]
-        if not isinstance(platoons_raw, list) or not platoons_raw:
-            raise ConfigError("platoons", platoons_raw, "one or more [[platoons]] tables", where)
-        for k, p in enumerate(platoons_raw):
-            prefix = f"platoons[{k}]."
-            if not isinstance(p, dict):
-                raise ConfigError(prefix[:-1], p, "a table", where)
-            p = dict(p)
-            path = _table(PathSpec, p.pop("path", {}), where, prefix + "path.", overridden)
-            allowed_path = _PATH_KEYS[path.type] + ("type",)
-            for key in (p_raw := (platoons_raw[k].get("path") or {})):
-                if key not in allowed_path:
-                    raise ConfigError(prefix + "path." + key, p_raw[key],
-                                      f"for a {path.type} path one of the keys " + ", ".join(allowed_path),
-                                      where)
-            platoons.append(_table(PlatoonSpec, p, where, prefix, overridden, extra={"path": path}))
+        platoons = _platoons(platoons_raw, where, overridden)
     kw["platoons"] = tuple(platoons)
     events = d.get("events", [])
     if not isinstance(events, list):

@@ -274,33 +274,13 @@ class Guidance:
                 return fast
 
         def finish(i, vi):
-            if has_override:
-                ov = override[:, i]
-                vi = np.where(np.isnan(ov), vi, ov)
-            if limited:
-                vi = self._limit_speed(vi, v_now[:, i], dt)
-            if has_override or limited or vi.min() < 0.0 or vi.max() > self.v_max:
-                vi = np.clip(vi, 0.0, self.v_max)
-            return vi
+            return self._finish(i, vi, override=override if has_override else None,
+                                v_now=v_now if limited else None, dt=dt)
 
         if self.velocity == "downstream":
-            v[:, 0] = finish(0, np.minimum(v_d, self.v_max))
-            p = self._params(r_d, B)
-            for i in range(1, n):
-                vi, om = self.follower(x[:, i - 1], x[:, i], v[:, i - 1], r_d, p)
-                vf = finish(i, vi)
-                if vf is not vi and not np.array_equal(vf, vi):  # an event or a limit changed it
-                    om = self.turn_rate(x[:, i - 1], x[:, i], vf)
-                v[:, i], omega[:, i] = vf, om
+            self._downstream(x, v, omega, r_d, v_d, finish)
         else:
-            from_follower = np.zeros((B, n))
-            for i in range(n - 1, -1, -1):
-                tail = n_active - 1 == i
-                vi = finish(i, np.where(tail, np.minimum(v_d, self.v_max), from_follower[:, i]))
-                v[:, i] = vi
-                if i >= 1:
-                    omega[:, i] = self.turn_rate(x[:, i - 1], x[:, i], vi)
-                    from_follower[:, i - 1] = self.speed_upstream(x[:, i - 1], x[:, i], vi, r_d)
+            self._upstream(x, v, omega, r_d, v_d, n_active, finish)
         om_t = self.turn_rate(np.ascontiguousarray(x_target, dtype=float), x[:, 0], v[:, 0])
         omega[:, 0] = np.where(leader_target, om_t, omega_leader)
         v_target = self.speed_upstream(x_target, x[:, 0], v[:, 0], r_d)
@@ -310,6 +290,41 @@ class Guidance:
         omega = np.where(active, omega, 0.0)
         return GuidanceCommands(v, omega, v_target)
 
+
+    def _finish(self, i, vi, *, override, v_now, dt):
+        """Speed (B,) of agent index ``i`` after the events' overrides and the limits (m/s)."""
+        if override is not None:
+            ov = override[:, i]
+            vi = np.where(np.isnan(ov), vi, ov)
+        if v_now is not None:
+            vi = self._limit_speed(vi, v_now[:, i], dt)
+        if override is not None or v_now is not None or vi.min() < 0.0 or vi.max() > self.v_max:
+            vi = np.clip(vi, 0.0, self.v_max)
+        return vi
+
+    def _downstream(self, x, v, omega, r_d, v_d, finish):
+        """Eq. 11 down the platoon: the leader's speed first, each follower from its predecessor."""
+        B, n, _ = x.shape
+        v[:, 0] = finish(0, np.minimum(v_d, self.v_max))
+        p = self._params(r_d, B)
+        for i in range(1, n):
+            vi, om = self.follower(x[:, i - 1], x[:, i], v[:, i - 1], r_d, p)
+            vf = finish(i, vi)
+            if vf is not vi and not np.array_equal(vf, vi):  # an event or a limit changed it
+                om = self.turn_rate(x[:, i - 1], x[:, i], vf)
+            v[:, i], omega[:, i] = vf, om
+
+    def _upstream(self, x, v, omega, r_d, v_d, n_active, finish):
+        """Eq. 9 up the platoon: the tail's speed first, each predecessor from its follower."""
+        B, n, _ = x.shape
+        from_follower = np.zeros((B, n))
+        for i in range(n - 1, -1, -1):
+            tail = n_active - 1 == i
+            vi = finish(i, np.where(tail, np.minimum(v_d, self.v_max), from_follower[:, i]))
+            v[:, i] = vi
+            if i >= 1:
+                omega[:, i] = self.turn_rate(x[:, i - 1], x[:, i], vi)
+                from_follower[:, i - 1] = self.speed_upstream(x[:, i - 1], x[:, i], vi, r_d)
 
 class _DownstreamChain:
     """Algorithm 1 with the downstream law on fixed buffers: the fast path of ``commands``.

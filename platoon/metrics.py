@@ -1,5 +1,6 @@
-"""Metrics of a run: RMSE, covariance (variance and standard deviation, both named), NEES,
-NIS, separation, collisions and path-following error.
+"""Metrics of a run: RMSE, covariance, NEES, NIS, separation, collisions, path following.
+
+The covariance is given both as a variance and as a standard deviation, each named as such.
 
 All functions take plain arrays (time first) so they serve a single platoon, a batch and a
 fleet alike; :class:`platoon.results.SimulationResult` stores their outputs.

@@ -1,5 +1,6 @@
-"""Monitors that watch a simulation while it runs: separation between platoons and airspace
-conformance (SPEC section 7).
+"""Monitors that watch a simulation while it runs: separation and conformance (SPEC 7).
+
+Separation between agents of different platoons, and conformance to the airspace structure.
 
 A monitor has ``step(t, x_true, active)``, called by :func:`platoon.simulate.simulate` every
 simulation step with the true states ``x_true (B, n, 4)`` and the mask of active agent slots

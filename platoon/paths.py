@@ -2,7 +2,7 @@
 
 Every path is parametrized by arclength ``s`` (m) and offers, for arrays ``s`` of shape
 ``(k,)``: ``point(s) -> (k, 2)`` (m), ``heading(s) -> (k,)`` (rad, from +x,
-counter-clockwise), ``curvature(s) -> (k,)`` (1/m, positive turning left) and
+counter-clockwise, in (-pi, pi]), ``curvature(s) -> (k,)`` (1/m, positive turning left) and
 ``project(p (k, 2)) -> (s, e)``: the arclength of the nearest point of the path and the signed
 cross-track error ``e`` (m, positive to the left of the direction of travel). Closed paths
 wrap ``s`` modulo ``length``; open ones extend their end segments beyond ``[0, length]``.
@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from analysis.angles import wrap_angle
 
 __all__ = ["Path", "Straight", "Circle", "Figure8", "Polyline"]
 
@@ -106,7 +108,7 @@ class Path:
         Returns
         -------
         numpy.ndarray, shape (k,)
-            Heading (rad, from +x, counter-clockwise).
+            Heading (rad, from +x, counter-clockwise), in (-pi, pi].
         """
         raise NotImplementedError
 
@@ -170,16 +172,20 @@ class Straight(Path):
         self.length = float(length)
 
     def point(self, s):
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (k,) (m); see :meth:`Path.point`."""
         s = _as_s(s)
         return self.start[None, :] + s[:, None] * self.direction[None, :]
 
     def heading(self, s):
-        return np.full(_as_s(s).shape, self.angle)
+        """Headings ``(k,)`` (rad, in (-pi, pi]) at arclengths ``s`` (k,) (m); see :meth:`Path.heading`."""
+        return np.full(_as_s(s).shape, wrap_angle(self.angle))
 
     def curvature(self, s):
+        """Curvatures ``(k,)`` (1/m) at arclengths ``s`` (k,) (m); see :meth:`Path.curvature`."""
         return np.zeros(_as_s(s).shape)
 
     def project(self, p):
+        """Nearest path points of ``p`` (k, 2) (m): ``(s, e)``; see :meth:`Path.project`."""
         w = _as_points(p) - self.start
         s = w @ self.direction
         e = self.direction[0] * w[:, 1] - self.direction[1] * w[:, 0]
@@ -214,17 +220,21 @@ class Circle(Path):
         self.length = 2 * math.pi * self.radius
 
     def point(self, s):
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (k,) (m); see :meth:`Path.point`."""
         th = self.sign * self._periodic_s(s) / self.radius
         return self.center[None, :] + self.radius * np.stack([np.cos(th), np.sin(th)], axis=1)
 
     def heading(self, s):
+        """Headings ``(k,)`` (rad, in (-pi, pi]) at arclengths ``s`` (k,) (m); see :meth:`Path.heading`."""
         th = self.sign * self._periodic_s(s) / self.radius
-        return np.angle(np.exp(1j * (th + self.sign * math.pi / 2)))
+        return wrap_angle(th + self.sign * math.pi / 2)
 
     def curvature(self, s):
+        """Curvatures ``(k,)`` (1/m) at arclengths ``s`` (k,) (m); see :meth:`Path.curvature`."""
         return np.full(_as_s(s).shape, self.sign / self.radius)
 
     def project(self, p):
+        """Nearest path points of ``p`` (k, 2) (m): ``(s, e)``; see :meth:`Path.project`."""
         w = _as_points(p) - self.center
         th = np.arctan2(w[:, 1], w[:, 0])
         s = np.mod(self.sign * th * self.radius, self.length)
@@ -262,7 +272,7 @@ class Polyline(Path):
         self._L = np.hypot(seg[:, 0], seg[:, 1])
         self._dir = seg / self._L[:, None]
         self._s0 = np.concatenate([[0.0], np.cumsum(self._L)[:-1]])
-        self._angle = np.arctan2(seg[:, 1], seg[:, 0])
+        self._angle = wrap_angle(np.arctan2(seg[:, 1], seg[:, 0]))
         self.length = float(np.sum(self._L))
 
     def _segment(self, s):
@@ -271,18 +281,22 @@ class Polyline(Path):
         return s, j
 
     def point(self, s):
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (k,) (m); see :meth:`Path.point`."""
         s, j = self._segment(s)
         return self._a[j] + (s - self._s0[j])[:, None] * self._dir[j]
 
     def heading(self, s):
+        """Headings ``(k,)`` (rad, in (-pi, pi]) at arclengths ``s`` (k,) (m); see :meth:`Path.heading`."""
         _, j = self._segment(s)
         return self._angle[j]
 
     def curvature(self, s):
+        """Curvatures ``(k,)`` (1/m) at arclengths ``s`` (k,) (m); see :meth:`Path.curvature`."""
         # Straight segments; the corners are turns of zero length (curvature not defined there).
         return np.zeros(_as_s(s).shape)
 
     def project(self, p):
+        """Nearest path points of ``p`` (k, 2) (m): ``(s, e)``; see :meth:`Path.project`."""
         s, e, _ = _project_segments(_as_points(p), self._a, self._b, self._s0)
         if self.closed:
             s = np.mod(s, self.length)
@@ -349,19 +363,23 @@ class Figure8(Path):
         return t
 
     def point(self, s):
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (k,) (m); see :meth:`Path.point`."""
         return self._xy(self._param(s))
 
     def heading(self, s):
+        """Headings ``(k,)`` (rad, in (-pi, pi]) at arclengths ``s`` (k,) (m); see :meth:`Path.heading`."""
         t = self._param(s)
-        return np.arctan2(2 * self._B * np.cos(2 * t), self._A * np.cos(t))
+        return wrap_angle(np.arctan2(2 * self._B * np.cos(2 * t), self._A * np.cos(t)))
 
     def curvature(self, s):
+        """Curvatures ``(k,)`` (1/m) at arclengths ``s`` (k,) (m); see :meth:`Path.curvature`."""
         t = self._param(s)
         dx, dy = self._A * np.cos(t), 2 * self._B * np.cos(2 * t)
         ddx, ddy = -self._A * np.sin(t), -4 * self._B * np.sin(2 * t)
         return (dx * ddy - dy * ddx) / np.hypot(dx, dy) ** 3
 
     def project(self, p):
+        """Nearest path points of ``p`` (k, 2) (m): ``(s, e)``; see :meth:`Path.project`."""
         from scipy.spatial import cKDTree
 
         p = _as_points(p)

@@ -1,5 +1,8 @@
-"""Plots of simulation results: trajectories, errors with 3-sigma bounds, covariance,
-separation, the Fig. 7 table, the Eq. 12 curve, and an animation of the platoon (GIF).
+"""Plots of simulation results, of the studies and of fleets.
+
+Trajectories, errors with 3-sigma bounds, covariance, separation, cross-track distance, the
+Fig. 7 table, the Eq. 12 curve, fleets in their airspace (Fig. 14 and 16) with their agents'
+errors (Fig. 15 and 17), and an animation of the platoon (GIF).
 
 Every ``plot_*(data, *, ax=None, ...)`` only draws numbers computed beforehand and returns a
 handle (an Axes, or a small dataclass of the figure and its artists); no ``plt.show()``, no
@@ -521,9 +524,10 @@ def animate_platoon(result, out_path, *, platoons=None, fps=10, every=10, tail_s
     -------
     pathlib.Path
     """
+    from pathlib import Path
+
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation, PillowWriter
-    from pathlib import Path
 
     if not (isinstance(every, int) and every >= 1):
         raise ValueError(f"every must be an integer >= 1 (steps), got {every!r}")

@@ -29,6 +29,7 @@ import time
 
 import numpy as np
 
+from analysis.angles import wrap_angle
 from platoon.config import ScenarioConfig
 from platoon.guidance import Guidance, dynamic_separation
 
@@ -107,7 +108,7 @@ def initial_states(config: ScenarioConfig, paths=None):
         normal = np.stack([-np.sin(hd), np.cos(hd)], axis=1)
         x[b, :m, :2] = pts + cross[:, None] * normal
         x[b, :m, 2] = spec.altitude_m
-        x[b, :m, 3] = np.angle(np.exp(1j * (hd + np.radians(dpsi))))
+        x[b, :m, 3] = wrap_angle(hd + np.radians(dpsi))
     return x, active, s_leader
 
 
@@ -421,7 +422,7 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
         else:
             x = X_buf + dt * K1
         x = x.reshape(B, n, 4)
-        x[..., 3] = np.pi - np.mod(np.pi - x[..., 3], 2 * np.pi)
+        x[..., 3] = wrap_angle(x[..., 3])
         v_now = cmd.v
         s_target = s_target + cmd.v_target * dt
         s_flown = s_flown + cmd.v[:, 0] * dt

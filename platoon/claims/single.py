@@ -19,13 +19,25 @@ from matplotlib.figure import Figure
 
 from platoon.config import load_scenario
 from platoon.guidance import dynamic_separation
-from platoon.plotting import (plot_cross_track, plot_gps_gap, plot_rd_curve, plot_separation,
-                              plot_trajectories)
+from platoon.plotting import (
+    plot_cross_track,
+    plot_gps_gap,
+    plot_rd_curve,
+    plot_separation,
+    plot_trajectories,
+)
 from platoon.reproduce import Claim
 from platoon.simulate import simulate
-from platoon.studies import (convergence_metrics, dynamic_separation_study,
-                             follower_path_rms, gps_gap_candidates, gps_gap_study,
-                             lateral_law_study, leader_stop_study, separation_curve)
+from platoon.studies import (
+    convergence_metrics,
+    dynamic_separation_study,
+    follower_path_rms,
+    gps_gap_candidates,
+    gps_gap_study,
+    lateral_law_study,
+    leader_stop_study,
+    separation_curve,
+)
 
 __all__ = ["section"]
 
@@ -126,7 +138,6 @@ def _claim_fig7(out_dir, quick):
     a = list(table["agents"])
     iv = list(table["interval_s"])
     P = table["p_max_m2"]
-    sc = table["sigma_cross_max_m"]
     long_gaps = [m for m, T in enumerate(iv) if T >= 30]
     falls = all(np.all(np.diff(P[:, m]) < 0) for m in long_gaps)
     falls_end = all(P[0, m] > P[-1, m] for m in long_gaps)
@@ -318,7 +329,6 @@ def section(out_dir, *, quick: bool) -> list:
     -------
     list of Claim
     """
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     claims = []

@@ -66,5 +66,5 @@ def test_every_numeric_wrap_is_this_one():
 
     assert platoon.sensors.wrap_angle is wrap_angle
     for mod in (analysis.relative, analysis.portrait, platoon.airspace):
-        assert getattr(mod, "wrap_angle") is wrap_angle
+        assert mod.wrap_angle is wrap_angle
         assert not hasattr(mod, "_wrap")

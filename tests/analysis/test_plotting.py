@@ -66,7 +66,7 @@ def test_phase_portrait_slices_say_what_is_fixed(portrait):
     assert f"{-lam:.2f} deg" in titles[0] and "fixed" in titles[0]  # lambda_k fixed
     assert f"{lam:.2f} deg" in titles[1]  # lambda_prev fixed
     assert "50.00 m" in titles[2]  # rho fixed
-    for a, sl in zip(art.axes, art.slices):
+    for a in art.axes:
         assert "(deg)" in a.get_xlabel()
         assert a.get_ylabel().endswith("(m)") or a.get_ylabel().endswith("(deg)")
         assert "(projection)" in " ".join(_legend_texts(a.get_legend()))

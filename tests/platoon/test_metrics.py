@@ -1,6 +1,5 @@
 """Metrics against direct computations."""
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose
 
 from platoon import metrics
