@@ -9,13 +9,14 @@ range is the same (-pi, pi] in exact arithmetic.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["wrap_angle"]
 
 _TWO_PI = 2.0 * np.pi
 
 
-def wrap_angle(a):
+def wrap_angle(a: ArrayLike) -> np.ndarray | float:
     """Wrap angles to the half-open interval (-pi, pi].
 
     ``pi`` stays ``pi`` and ``-pi`` becomes ``pi``; an angle inside is returned unchanged;

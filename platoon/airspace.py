@@ -28,9 +28,11 @@ holds the structure built here, its assignments and the platoons.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from analysis.angles import wrap_angle
 
@@ -64,7 +66,7 @@ KIND_LAYER, KIND_RING, KIND_RADIAL = 0, 1, 2
 ALTITUDE_MIN_M, ALTITUDE_MAX_M = 150.0, 1220.0
 
 
-def compass_bearing(psi):
+def compass_bearing(psi: ArrayLike) -> np.ndarray:
     """Compass bearing of a heading: ``bearing = pi/2 - psi`` wrapped to (-pi, pi].
 
     Parameters
@@ -85,7 +87,7 @@ def compass_bearing(psi):
     return wrap_angle(np.pi / 2 - np.asarray(psi, dtype=float))
 
 
-def heading_from_bearing(bearing):
+def heading_from_bearing(bearing: ArrayLike) -> np.ndarray:
     """Inverse of :func:`compass_bearing`: ``psi = pi/2 - bearing`` wrapped to (-pi, pi].
 
     Parameters
@@ -138,7 +140,7 @@ class Layer:
         """Heading ``psi`` (rad, from +x counter-clockwise) of the middle of the range."""
         return float(heading_from_bearing(self.bearing_center_rad))
 
-    def admits(self, psi):
+    def admits(self, psi: ArrayLike) -> np.ndarray:
         """Whether headings lie in the layer's range.
 
         Parameters
@@ -180,7 +182,7 @@ class LayersAirspace:
     path_length_m: float
     center: tuple = (0.0, 0.0)
 
-    def assign(self, agents, *, v_d: float = 30.0) -> list:
+    def assign(self, agents: Sequence[int], *, v_d: float = 30.0) -> list[Assignment]:
         """Assign platoons to layers, one per layer in turn, on straight paths.
 
         Platoon ``j`` flies layer ``j mod len(layers)`` at the layer's altitude, on a straight
@@ -220,7 +222,7 @@ class LayersAirspace:
                 )
         return out
 
-    def zone_arrays(self, assignments) -> "ZoneArrays":
+    def zone_arrays(self, assignments: Sequence[Assignment]) -> ZoneArrays:
         """Per-platoon conformance parameters of assigned platoons (see :class:`ZoneArrays`).
 
         Parameters
@@ -323,7 +325,7 @@ class ZonesAirspace:
     center: tuple = (0.0, 0.0)
     ring_platoons: int | None = None
 
-    def assign(self, agents, *, v_d: float = 30.0) -> list:
+    def assign(self, agents: Sequence[int], *, v_d: float = 30.0) -> list[Assignment]:
         """Assign platoons to rings (circle paths) and radials (straight paths).
 
         The first ``ring_platoons`` platoons go round the rings in turn, spread evenly in angle
@@ -385,7 +387,7 @@ class ZonesAirspace:
                 ))
         return out
 
-    def zone_arrays(self, assignments) -> "ZoneArrays":
+    def zone_arrays(self, assignments: Sequence[Assignment]) -> ZoneArrays:
         """Per-platoon conformance parameters of assigned platoons (see :class:`ZoneArrays`).
 
         Parameters
@@ -509,7 +511,7 @@ class ZoneArrays:
     names: list = field(default_factory=list)
 
     @classmethod
-    def empty(cls, p: int) -> "ZoneArrays":
+    def empty(cls, p: int) -> ZoneArrays:
         """Arrays for ``p`` platoons, zero-filled.
 
         Parameters
@@ -542,7 +544,8 @@ CHECKS = {
 }
 
 
-def conformance(x, zones: ZoneArrays, platoon):
+def conformance(x: ArrayLike, zones: ZoneArrays,
+                platoon: ArrayLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Check agents against their platoons' zones, vectorized over all agents.
 
     * Layer: heading (as compass bearing) inside the layer's range (Fig. 3A), altitude within
@@ -593,7 +596,7 @@ class ConformanceCheck:
         Platoon of each agent (index into ``zones``).
     """
 
-    def __init__(self, zones: ZoneArrays, platoon):
+    def __init__(self, zones: ZoneArrays, platoon: ArrayLike) -> None:
         platoon = np.asarray(platoon, dtype=int)
         if platoon.ndim != 1:
             raise ValueError(f"platoon must have shape (m,), got {platoon.shape}")
@@ -617,7 +620,7 @@ class ConformanceCheck:
         self._false = np.zeros(self.m, bool)
         self._zero = np.zeros(self.m)
 
-    def __call__(self, x):
+    def __call__(self, x: ArrayLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Check agents ``x (m, 4)`` (m, m, m, rad); returns the dict of :func:`conformance`."""
         x = np.asarray(x, dtype=float)
         if x.shape != (self.m, 4):

@@ -23,6 +23,7 @@ import dataclasses
 import json
 import math
 import tomllib
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ from platoon.airspace import (
     LayersAirspace,
     Radial,
     Ring,
+    ZoneArrays,
     ZonesAirspace,
 )
 
@@ -871,7 +873,7 @@ class AirspaceSpec:
         raise NotImplementedError
 
     @property
-    def structure(self):
+    def structure(self) -> LayersAirspace | ZonesAirspace:
         """The geometry: a :class:`platoon.airspace.LayersAirspace` or ``ZonesAirspace``."""
         return self._built[0]
 
@@ -885,7 +887,7 @@ class AirspaceSpec:
         """The platoons, a tuple of :class:`PlatoonSpec` (P,): ``"P{j} <zone>"`` on its path."""
         return self._built[2]
 
-    def zone_arrays(self):
+    def zone_arrays(self) -> ZoneArrays:
         """Per-platoon conformance parameters (:class:`platoon.airspace.ZoneArrays`)."""
         return self.structure.zone_arrays(self.assignments)
 
@@ -1105,7 +1107,8 @@ def _assignment_path(assignment):
                     clockwise=par["clockwise"]), start_s
 
 
-def parse_airspace(table: dict, *, where: str = "<dict>", overridden=frozenset()) -> AirspaceSpec:
+def parse_airspace(table: dict, *, where: str = "<dict>",
+                   overridden: Collection[str] = frozenset()) -> AirspaceSpec:
     """Validate an ``[airspace]`` table into a :class:`LayersSpec` or :class:`ZonesSpec`.
 
     Parameters

@@ -14,12 +14,19 @@ the active agents of a platoon first).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from platoon.config import GuidanceConfig, LimitsConfig
+    from platoon.loader import GeneratedFunctions
 
 __all__ = ["dynamic_separation", "Guidance", "GuidanceCommands"]
 
-def dynamic_separation(P, r_d_min, r_d_max, P_min, P_max):
+def dynamic_separation(P: ArrayLike, r_d_min: float, r_d_max: float, P_min: float,
+                       P_max: float) -> np.ndarray:
     """Dynamic desired separation (Eq. 12, Algorithm 1 lines 2-4), clipped to its bounds.
 
     ``r_d = (r_d,max - r_d,min) / (P_max - P_min) (P - P_max) + r_d,max``, clipped to
@@ -72,7 +79,7 @@ class GuidanceCommands:
 
     __slots__ = ("v", "omega", "v_target")
 
-    def __init__(self, v, omega, v_target):
+    def __init__(self, v: np.ndarray, omega: np.ndarray, v_target: np.ndarray) -> None:
         self.v, self.omega, self.v_target = v, omega, v_target
 
 
@@ -97,8 +104,10 @@ class Guidance:
         Largest |omega| (rad/s), None for none.
     """
 
-    def __init__(self, functions, *, lateral="sine", velocity="downstream", k_target=2.0,
-                 k_attacker=4.0, v_max=40.0, accel_limit=None, turn_rate_limit=None):
+    def __init__(self, functions: GeneratedFunctions, *, lateral: str = "sine",
+                 velocity: str = "downstream", k_target: float = 2.0, k_attacker: float = 4.0,
+                 v_max: float = 40.0, accel_limit: float | None = None,
+                 turn_rate_limit: float | None = None) -> None:
         if lateral not in ("sine", "small_angle"):
             raise ValueError(f"lateral must be 'sine' or 'small_angle', got {lateral!r}")
         if velocity not in ("downstream", "upstream"):
@@ -117,8 +126,23 @@ class Guidance:
         self._chains = {}
 
     @classmethod
-    def from_config(cls, functions, guidance, limits=None):
-        """Build from :class:`platoon.config.GuidanceConfig` and ``LimitsConfig``."""
+    def from_config(cls, functions: GeneratedFunctions, guidance: GuidanceConfig,
+                    limits: LimitsConfig | None = None) -> Guidance:
+        """Build from :class:`platoon.config.GuidanceConfig` and ``LimitsConfig``.
+
+        Parameters
+        ----------
+        functions : GeneratedFunctions
+            From :func:`platoon.loader.load_functions`.
+        guidance : platoon.config.GuidanceConfig
+            The laws, gains and speed limit.
+        limits : platoon.config.LimitsConfig, optional
+            Acceleration and turn-rate limits (deg/s in the file, rad/s here); default none.
+
+        Returns
+        -------
+        Guidance
+        """
         accel = None if limits is None else limits.accel_mps2
         turn = None if limits is None or limits.turn_rate_dps is None else math.radians(limits.turn_rate_dps)
         return cls(functions, lateral=guidance.lateral, velocity=guidance.velocity,
@@ -127,7 +151,7 @@ class Guidance:
 
     # ---- pieces ------------------------------------------------------------------------------
 
-    def turn_rate(self, x_prev, x_k, v_k):
+    def turn_rate(self, x_prev: np.ndarray, x_k: np.ndarray, v_k: ArrayLike) -> np.ndarray:
         """Turn rate of followers of known speed (Eq. 8/10 with Eq. 13).
 
         Parameters
@@ -145,7 +169,8 @@ class Guidance:
         (om,) = self._turn_rate(x_prev, x_k, v_k[:, None], self._gains)
         return self._sanitize_omega(om[:, 0], x_prev, x_k)
 
-    def speed_upstream(self, x_prev, x_k, v_k, r_d):
+    def speed_upstream(self, x_prev: np.ndarray, x_k: np.ndarray, v_k: ArrayLike,
+                       r_d: ArrayLike) -> np.ndarray:
         """Predecessor speed set by its follower (Eq. 9), capped at ``v_max``.
 
         Parameters
@@ -169,7 +194,8 @@ class Guidance:
         (vp,) = self._speed_upstream(x_prev, x_k, v_k[:, None], p)
         return _finite_speed(vp[:, 0], self.v_max)
 
-    def follower(self, x_prev, x_k, v_prev, r_d, p=None):
+    def follower(self, x_prev: np.ndarray, x_k: np.ndarray, v_prev: ArrayLike, r_d: ArrayLike,
+                 p: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Downstream speed (Eq. 11, with v_max) and turn rate of followers.
 
         Parameters
@@ -219,8 +245,10 @@ class Guidance:
 
     # ---- one step ----------------------------------------------------------------------------
 
-    def commands(self, x, active, *, r_d, v_d, leader_target, x_target=None, omega_leader=None,
-                 override=None, v_now=None, dt=0.1) -> GuidanceCommands:
+    def commands(self, x: np.ndarray, active: np.ndarray, *, r_d: ArrayLike, v_d: ArrayLike,
+                 leader_target: ArrayLike, x_target: np.ndarray | None = None,
+                 omega_leader: np.ndarray | None = None, override: np.ndarray | None = None,
+                 v_now: np.ndarray | None = None, dt: float = 0.1) -> GuidanceCommands:
         """Commands of every agent of every platoon (Algorithm 1).
 
         Parameters

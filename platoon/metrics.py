@@ -7,7 +7,14 @@ fleet alike; :class:`platoon.results.SimulationResult` stores their outputs.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from platoon.paths import Path
 
 __all__ = [
     "rmse",
@@ -21,7 +28,7 @@ __all__ = [
 ]
 
 
-def rmse(error, axis=0):
+def rmse(error: ArrayLike, axis: int = 0) -> np.ndarray:
     """Root-mean-square of ``error`` along ``axis``, ignoring NaN.
 
     Parameters
@@ -43,7 +50,8 @@ def rmse(error, axis=0):
         return np.where(cnt > 0, np.sqrt(ss / np.maximum(cnt, 1)), np.nan)
 
 
-def path_errors(paths, positions, active):
+def path_errors(paths: Sequence[Path], positions: ArrayLike,
+                active: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Path-following error of every agent with :meth:`platoon.paths.Path.project`.
 
     Parameters
@@ -88,7 +96,8 @@ def path_errors(paths, positions, active):
     return s, e, h
 
 
-def path_frame_variance(var_px, var_py, cov_pxpy, heading):
+def path_frame_variance(var_px: ArrayLike, var_py: ArrayLike, cov_pxpy: ArrayLike,
+                        heading: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Position variance along and across the track: the x-y covariance rotated into the path.
 
     With ``t = [cos h, sin h]`` and ``c = [-sin h, cos h]``: ``var_along = t^T P t``,
@@ -112,7 +121,7 @@ def path_frame_variance(var_px, var_py, cov_pxpy, heading):
     return along, cross
 
 
-def p_max(var_px, var_py, active):
+def p_max(var_px: ArrayLike, var_py: ArrayLike, active: ArrayLike) -> np.ndarray:
     """The uncertainty P of Eq. 12: the largest px or py variance of a platoon's agents.
 
     Parameters
@@ -132,7 +141,7 @@ def p_max(var_px, var_py, active):
     return np.where(np.isfinite(out), out, np.nan)
 
 
-def pairwise_separation(x, active):
+def pairwise_separation(x: ArrayLike, active: ArrayLike) -> np.ndarray:
     """Smallest 3-D distance between two agents of each platoon.
 
     Parameters
@@ -157,7 +166,7 @@ def pairwise_separation(x, active):
     return np.where(np.isfinite(m), m, np.nan)
 
 
-def collisions_from_separation(min_separation, distance):
+def collisions_from_separation(min_separation: ArrayLike, distance: float) -> int:
     """Number of collision intervals: maximal runs of steps with separation below ``distance``.
 
     Parameters
@@ -178,7 +187,7 @@ def collisions_from_separation(min_separation, distance):
     return int(starts)
 
 
-def chi2_mean_bounds(dof, count, probability=0.95):
+def chi2_mean_bounds(dof: int, count: int, probability: float = 0.95) -> tuple[float, float]:
     """Two-sided bounds of the mean of ``count`` chi-square samples of ``dof`` degrees.
 
     Parameters
@@ -202,7 +211,7 @@ def chi2_mean_bounds(dof, count, probability=0.95):
     return float(chi2.ppf(a, k) / count), float(chi2.ppf(1 - a, k) / count)
 
 
-def fraction_inside(samples, dof, probability=0.95):
+def fraction_inside(samples: ArrayLike, dof: int, probability: float = 0.95) -> float:
     """Fraction of chi-square samples (NEES or NIS) inside their two-sided interval.
 
     Parameters

@@ -14,10 +14,17 @@ rows hold something else (a fleet-wide estimator, ``B = 1``).
 """
 from __future__ import annotations
 
+from collections.abc import Hashable, Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from platoon.airspace import CHECKS, ConformanceCheck, ZoneArrays
+
+if TYPE_CHECKING:
+    from platoon.config import ScenarioConfig
 
 __all__ = ["IntervalTracker", "SeparationMonitor", "ConformanceMonitor", "monitors_for"]
 
@@ -36,7 +43,7 @@ class IntervalTracker:
         ``"max"`` or ``"min"``: which value of the interval is reported as the worst.
     """
 
-    def __init__(self, mode: str = "max"):
+    def __init__(self, mode: str = "max") -> None:
         if mode not in ("max", "min"):
             raise ValueError(f"mode must be 'max' or 'min', got {mode!r}")
         self.mode = mode
@@ -44,7 +51,7 @@ class IntervalTracker:
         self.closed: list = []
         self.last_t = None
 
-    def update(self, t: float, keys, values) -> None:
+    def update(self, t: float, keys: Sequence[Hashable], values: Sequence[float]) -> None:
         """Record the events holding at time ``t``.
 
         Parameters
@@ -76,7 +83,7 @@ class IntervalTracker:
                 self.open[k] = (t, t, v)
         self.last_t = t
 
-    def intervals(self) -> list:
+    def intervals(self) -> list[tuple[Hashable, float, float, float]]:
         """All intervals so far, closed and still open, sorted by start time.
 
         Returns
@@ -134,7 +141,8 @@ class SeparationMonitor:
     """
 
     def __init__(self, lateral_m: float = 50.0, vertical_m: float = 150.0, *,
-                 platoon_of=None, index_of=None, every: int = 1):
+                 platoon_of: ArrayLike | None = None, index_of: ArrayLike | None = None,
+                 every: int = 1) -> None:
         for name, v in (("lateral_m", lateral_m), ("vertical_m", vertical_m)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
                 raise ValueError(f"{name} must be a positive number of metres, got {v!r}")
@@ -151,7 +159,7 @@ class SeparationMonitor:
         self._checks = 0
         self.min_lateral_m = np.inf  # closest horizontal approach among vertical conflicts
 
-    def step(self, t, x_true, active) -> None:
+    def step(self, t: float, x_true: ArrayLike, active: ArrayLike) -> None:
         """Check the separation at one time.
 
         Parameters
@@ -340,8 +348,9 @@ class ConformanceMonitor:
         Check every ``every``-th step only.
     """
 
-    def __init__(self, zones: ZoneArrays, *, platoon_of=None, index_of=None,
-                 grace_s: float = 0.0, every: int = 1):
+    def __init__(self, zones: ZoneArrays, *, platoon_of: ArrayLike | None = None,
+                 index_of: ArrayLike | None = None, grace_s: float = 0.0,
+                 every: int = 1) -> None:
         if not isinstance(zones, ZoneArrays):
             raise TypeError(f"zones must be a ZoneArrays, got {type(zones).__name__}")
         if isinstance(grace_s, bool) or not isinstance(grace_s, (int, float)) or grace_s < 0:
@@ -358,7 +367,7 @@ class ConformanceMonitor:
         self._count = 0
         self._checks = 0
 
-    def step(self, t, x_true, active) -> None:
+    def step(self, t: float, x_true: ArrayLike, active: ArrayLike) -> None:
         """Check conformance at one time.
 
         Parameters
@@ -426,7 +435,8 @@ class ConformanceMonitor:
         }
 
 
-def monitors_for(config, *, grace_s: float = 30.0, every: int = 1) -> tuple:
+def monitors_for(config: ScenarioConfig, *, grace_s: float = 30.0,
+                 every: int = 1) -> tuple[SeparationMonitor | ConformanceMonitor, ...]:
     """The monitors of a scenario: separation always, conformance when it has an airspace.
 
     Parameters

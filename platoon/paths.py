@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from analysis.angles import wrap_angle
 
@@ -82,7 +83,7 @@ class Path:
         s = _as_s(s)
         return np.mod(s, self.length) if self.closed else s
 
-    def point(self, s) -> np.ndarray:
+    def point(self, s: ArrayLike) -> np.ndarray:
         """Points of the path.
 
         Parameters
@@ -97,7 +98,7 @@ class Path:
         """
         raise NotImplementedError
 
-    def heading(self, s) -> np.ndarray:
+    def heading(self, s: ArrayLike) -> np.ndarray:
         """Direction of travel.
 
         Parameters
@@ -112,7 +113,7 @@ class Path:
         """
         raise NotImplementedError
 
-    def curvature(self, s) -> np.ndarray:
+    def curvature(self, s: ArrayLike) -> np.ndarray:
         """Signed curvature.
 
         Parameters
@@ -127,7 +128,7 @@ class Path:
         """
         raise NotImplementedError
 
-    def project(self, p):
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Nearest point of the path.
 
         Parameters
@@ -160,7 +161,8 @@ class Straight(Path):
 
     closed = False
 
-    def __init__(self, start=(0.0, 0.0), heading=0.0, length=10000.0):
+    def __init__(self, start: ArrayLike = (0.0, 0.0), heading: float = 0.0,
+                 length: float = 10000.0) -> None:
         start = np.asarray(start, dtype=float)
         if start.shape != (2,) or not np.all(np.isfinite(start)):
             raise ValueError(f"start must be two finite numbers [x, y] (m), got {start!r}")
@@ -171,21 +173,21 @@ class Straight(Path):
         self.direction = np.array([math.cos(heading), math.sin(heading)])
         self.length = float(length)
 
-    def point(self, s):
-        """Points ``(k, 2)`` (m) at arclengths ``s`` (k,) (m); see :meth:`Path.point`."""
+    def point(self, s: ArrayLike) -> np.ndarray:
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (m); same parameters as :meth:`Path.point`."""
         s = _as_s(s)
         return self.start[None, :] + s[:, None] * self.direction[None, :]
 
-    def heading(self, s):
-        """Headings ``(k,)`` (rad, in (-pi, pi]) at arclengths ``s`` (k,) (m); see :meth:`Path.heading`."""
+    def heading(self, s: ArrayLike) -> np.ndarray:
+        """Headings ``(k,)`` (rad, in (-pi, pi]); same parameters as :meth:`Path.heading`."""
         return np.full(_as_s(s).shape, wrap_angle(self.angle))
 
-    def curvature(self, s):
-        """Curvatures ``(k,)`` (1/m) at arclengths ``s`` (k,) (m); see :meth:`Path.curvature`."""
+    def curvature(self, s: ArrayLike) -> np.ndarray:
+        """Curvatures ``(k,)`` (1/m); same parameters as :meth:`Path.curvature`."""
         return np.zeros(_as_s(s).shape)
 
-    def project(self, p):
-        """Nearest path points of ``p`` (k, 2) (m): ``(s, e)``; see :meth:`Path.project`."""
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest path points ``(s, e)`` (m); same parameters as :meth:`Path.project`."""
         w = _as_points(p) - self.start
         s = w @ self.direction
         e = self.direction[0] * w[:, 1] - self.direction[1] * w[:, 0]
@@ -207,7 +209,8 @@ class Circle(Path):
 
     closed = True
 
-    def __init__(self, center=(0.0, 0.0), radius=200.0, clockwise=False):
+    def __init__(self, center: ArrayLike = (0.0, 0.0), radius: float = 200.0,
+                 clockwise: bool = False) -> None:
         center = np.asarray(center, dtype=float)
         if center.shape != (2,) or not np.all(np.isfinite(center)):
             raise ValueError(f"center must be two finite numbers [x, y] (m), got {center!r}")
@@ -219,22 +222,22 @@ class Circle(Path):
         self.sign = -1.0 if clockwise else 1.0
         self.length = 2 * math.pi * self.radius
 
-    def point(self, s):
-        """Points ``(k, 2)`` (m) at arclengths ``s`` (k,) (m); see :meth:`Path.point`."""
+    def point(self, s: ArrayLike) -> np.ndarray:
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (m); same parameters as :meth:`Path.point`."""
         th = self.sign * self._periodic_s(s) / self.radius
         return self.center[None, :] + self.radius * np.stack([np.cos(th), np.sin(th)], axis=1)
 
-    def heading(self, s):
-        """Headings ``(k,)`` (rad, in (-pi, pi]) at arclengths ``s`` (k,) (m); see :meth:`Path.heading`."""
+    def heading(self, s: ArrayLike) -> np.ndarray:
+        """Headings ``(k,)`` (rad, in (-pi, pi]); same parameters as :meth:`Path.heading`."""
         th = self.sign * self._periodic_s(s) / self.radius
         return wrap_angle(th + self.sign * math.pi / 2)
 
-    def curvature(self, s):
-        """Curvatures ``(k,)`` (1/m) at arclengths ``s`` (k,) (m); see :meth:`Path.curvature`."""
+    def curvature(self, s: ArrayLike) -> np.ndarray:
+        """Curvatures ``(k,)`` (1/m); same parameters as :meth:`Path.curvature`."""
         return np.full(_as_s(s).shape, self.sign / self.radius)
 
-    def project(self, p):
-        """Nearest path points of ``p`` (k, 2) (m): ``(s, e)``; see :meth:`Path.project`."""
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest path points ``(s, e)`` (m); same parameters as :meth:`Path.project`."""
         w = _as_points(p) - self.center
         th = np.arctan2(w[:, 1], w[:, 0])
         s = np.mod(self.sign * th * self.radius, self.length)
@@ -253,7 +256,7 @@ class Polyline(Path):
         Join the last vertex back to the first.
     """
 
-    def __init__(self, waypoints, closed=False):
+    def __init__(self, waypoints: ArrayLike, closed: bool = False) -> None:
         w = np.asarray(waypoints, dtype=float)
         if w.ndim != 2 or w.shape[1] != 2 or not np.all(np.isfinite(w)):
             raise ValueError(f"waypoints must have shape (m, 2) with finite values (m), got {w.shape}")
@@ -280,23 +283,23 @@ class Polyline(Path):
         j = np.clip(np.searchsorted(self._s0, s, side="right") - 1, 0, len(self._L) - 1)
         return s, j
 
-    def point(self, s):
-        """Points ``(k, 2)`` (m) at arclengths ``s`` (k,) (m); see :meth:`Path.point`."""
+    def point(self, s: ArrayLike) -> np.ndarray:
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (m); same parameters as :meth:`Path.point`."""
         s, j = self._segment(s)
         return self._a[j] + (s - self._s0[j])[:, None] * self._dir[j]
 
-    def heading(self, s):
-        """Headings ``(k,)`` (rad, in (-pi, pi]) at arclengths ``s`` (k,) (m); see :meth:`Path.heading`."""
+    def heading(self, s: ArrayLike) -> np.ndarray:
+        """Headings ``(k,)`` (rad, in (-pi, pi]); same parameters as :meth:`Path.heading`."""
         _, j = self._segment(s)
         return self._angle[j]
 
-    def curvature(self, s):
-        """Curvatures ``(k,)`` (1/m) at arclengths ``s`` (k,) (m); see :meth:`Path.curvature`."""
+    def curvature(self, s: ArrayLike) -> np.ndarray:
+        """Curvatures ``(k,)`` (1/m); same parameters as :meth:`Path.curvature`."""
         # Straight segments; the corners are turns of zero length (curvature not defined there).
         return np.zeros(_as_s(s).shape)
 
-    def project(self, p):
-        """Nearest path points of ``p`` (k, 2) (m): ``(s, e)``; see :meth:`Path.project`."""
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest path points ``(s, e)`` (m); same parameters as :meth:`Path.project`."""
         s, e, _ = _project_segments(_as_points(p), self._a, self._b, self._s0)
         if self.closed:
             s = np.mod(s, self.length)
@@ -324,7 +327,8 @@ class Figure8(Path):
 
     closed = True
 
-    def __init__(self, width=1200.0, height=400.0, center=(0.0, 0.0), samples=20001):
+    def __init__(self, width: float = 1200.0, height: float = 400.0,
+                 center: ArrayLike = (0.0, 0.0), samples: int = 20001) -> None:
         for name, v in (("width", width), ("height", height)):
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ValueError(f"{name} must be a number > 0 (m), got {v!r}")
@@ -362,24 +366,24 @@ class Figure8(Path):
             t = t - (si + 0.5 * (vi + v) * (t - ti) - s) / v
         return t
 
-    def point(self, s):
-        """Points ``(k, 2)`` (m) at arclengths ``s`` (k,) (m); see :meth:`Path.point`."""
+    def point(self, s: ArrayLike) -> np.ndarray:
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (m); same parameters as :meth:`Path.point`."""
         return self._xy(self._param(s))
 
-    def heading(self, s):
-        """Headings ``(k,)`` (rad, in (-pi, pi]) at arclengths ``s`` (k,) (m); see :meth:`Path.heading`."""
+    def heading(self, s: ArrayLike) -> np.ndarray:
+        """Headings ``(k,)`` (rad, in (-pi, pi]); same parameters as :meth:`Path.heading`."""
         t = self._param(s)
         return wrap_angle(np.arctan2(2 * self._B * np.cos(2 * t), self._A * np.cos(t)))
 
-    def curvature(self, s):
-        """Curvatures ``(k,)`` (1/m) at arclengths ``s`` (k,) (m); see :meth:`Path.curvature`."""
+    def curvature(self, s: ArrayLike) -> np.ndarray:
+        """Curvatures ``(k,)`` (1/m); same parameters as :meth:`Path.curvature`."""
         t = self._param(s)
         dx, dy = self._A * np.cos(t), 2 * self._B * np.cos(2 * t)
         ddx, ddy = -self._A * np.sin(t), -4 * self._B * np.sin(2 * t)
         return (dx * ddy - dy * ddx) / np.hypot(dx, dy) ** 3
 
-    def project(self, p):
-        """Nearest path points of ``p`` (k, 2) (m): ``(s, e)``; see :meth:`Path.project`."""
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest path points ``(s, e)`` (m); same parameters as :meth:`Path.project`."""
         from scipy.spatial import cKDTree
 
         p = _as_points(p)

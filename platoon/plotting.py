@@ -10,11 +10,25 @@ rcParams change. Degrees appear only in labels; the data are SI and radians.
 """
 from __future__ import annotations
 
+import pathlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from os import PathLike
+from typing import TYPE_CHECKING, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from platoon.airspace import ZonesAirspace
+from platoon.airspace import LayersAirspace, ZonesAirspace
+
+if TYPE_CHECKING:
+    import xarray as xr
+    from matplotlib.axes import Axes
+
+    from platoon.results import SimulationResult
+
+#: What the plot functions draw: a simulation result, or its dataset.
+Result = Union["SimulationResult", "xr.Dataset"]
 
 __all__ = [
     "ErrorPlot",
@@ -67,7 +81,9 @@ def _agents(ds, platoon, agents):
     return agents
 
 
-def plot_trajectories(result, *, ax=None, platoons=None, estimated=False, path=True, target=True):
+def plot_trajectories(result: Result, *, ax: Axes | None = None,
+                      platoons: Sequence[int] | None = None, estimated: bool = False,
+                      path: bool = True, target: bool = True) -> Axes:
     """Horizontal trajectories of every agent, with the path and the virtual target.
 
     Parameters
@@ -127,7 +143,8 @@ class ErrorPlot:
     bound_lines: list = field(default_factory=list)
 
 
-def plot_errors(result, *, platoon=0, agents=None, axes=None):
+def plot_errors(result: Result, *, platoon: int = 0, agents: Sequence[int] | None = None,
+                axes: Sequence[Axes] | None = None) -> ErrorPlot:
     """Estimation errors of px and py with their +-3 sigma bounds from the EKF covariance.
 
     Parameters
@@ -184,7 +201,9 @@ _COV = {
 }
 
 
-def plot_covariance(result, *, ax=None, platoon=0, agents=None, quantity="sigma", axis="x"):
+def plot_covariance(result: Result, *, ax: Axes | None = None, platoon: int = 0,
+                    agents: Sequence[int] | None = None, quantity: str = "sigma",
+                    axis: str = "x") -> Axes:
     """EKF position uncertainty of each agent against time.
 
     Parameters
@@ -218,7 +237,8 @@ def plot_covariance(result, *, ax=None, platoon=0, agents=None, quantity="sigma"
     return ax
 
 
-def plot_separation(result, *, ax=None, platoon=0, agents=None):
+def plot_separation(result: Result, *, ax: Axes | None = None, platoon: int = 0,
+                    agents: Sequence[int] | None = None) -> Axes:
     """Distance of each follower to its predecessor, the desired ``r_d`` and the collision distance.
 
     Parameters
@@ -249,7 +269,7 @@ def plot_separation(result, *, ax=None, platoon=0, agents=None):
     return ax
 
 
-def plot_gps_gap(table, *, ax=None, quantity="sigma"):
+def plot_gps_gap(table: dict, *, ax: Axes | None = None, quantity: str = "sigma") -> Axes:
     """Fig. 7: largest position uncertainty against the GPS interval, one line per platoon size.
 
     Parameters
@@ -289,7 +309,8 @@ def plot_gps_gap(table, *, ax=None, quantity="sigma"):
     return ax
 
 
-def plot_cross_track(result, *, ax=None, platoon=0, band_m=None):
+def plot_cross_track(result: Result, *, ax: Axes | None = None, platoon: int = 0,
+                     band_m: float | None = None) -> Axes:
     """Absolute cross-track distance of each follower to the path against time (Fig. 6).
 
     Parameters
@@ -323,7 +344,8 @@ def plot_cross_track(result, *, ax=None, platoon=0, band_m=None):
     return ax
 
 
-def plot_rd_curve(P, r_d, *, ax=None, samples=None):
+def plot_rd_curve(P: ArrayLike, r_d: ArrayLike, *, ax: Axes | None = None,
+                  samples: tuple[ArrayLike, ArrayLike] | None = None) -> Axes:
     """Fig. 9: desired separation against the covariance (Eq. 12).
 
     Parameters
@@ -369,7 +391,9 @@ class FleetAxes:
     lines: list
 
 
-def plot_fleet(result, *, axes=None, highlight: int | None = None, structure=None) -> FleetAxes:
+def plot_fleet(result: SimulationResult, *, axes: Sequence[Axes] | None = None,
+               highlight: int | None = None,
+               structure: LayersAirspace | ZonesAirspace | None = None) -> FleetAxes:
     """Fleet trajectories in its airspace: top view and altitude (Fig. 14 and 16).
 
     Parameters
@@ -453,7 +477,8 @@ class AgentErrorAxes:
     bars: list
 
 
-def plot_agent_errors(result, platoon: int, *, axes=None, bound_m: float = 2.0) -> AgentErrorAxes:
+def plot_agent_errors(result: SimulationResult, platoon: int, *, axes: Sequence[Axes] | None = None,
+                      bound_m: float = 2.0) -> AgentErrorAxes:
     """RMSE and covariance of one platoon's agents (Fig. 15 and 17).
 
     Parameters
@@ -504,7 +529,9 @@ def plot_agent_errors(result, platoon: int, *, axes=None, bound_m: float = 2.0) 
     return AgentErrorAxes(ax_r, ax_x, ax_y, [b1, b2])
 
 
-def animate_platoon(result, out_path, *, platoons=None, fps=10, every=10, tail_s=20.0):
+def animate_platoon(result: SimulationResult, out_path: str | PathLike, *,
+                    platoons: Sequence[int] | None = None, fps: int = 10, every: int = 10,
+                    tail_s: float = 20.0) -> pathlib.Path:
     """Animation of the platoons (GIF through ``matplotlib.animation.PillowWriter``).
 
     Parameters

@@ -24,14 +24,22 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from collections.abc import Sequence
+from os import PathLike
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from platoon.config import PathSpec, load_scenario, with_overrides
 from platoon.guidance import dynamic_separation
 from platoon.metrics import rmse
 from platoon.simulate import simulate
+
+if TYPE_CHECKING:
+    from platoon.config import ScenarioConfig
+    from platoon.results import SimulationResult
 
 __all__ = ["lateral_law_study", "convergence_metrics", "follower_path_rms", "gps_gap_study",
            "gps_gap_candidates", "separation_curve", "leader_stop_study",
@@ -44,7 +52,7 @@ def _write_json(path, payload):
     os.replace(tmp, path)
 
 
-def follower_path_rms(result, t_from=0.0):
+def follower_path_rms(result: SimulationResult, t_from: float = 0.0) -> float:
     """RMS cross-track distance of the followers of every platoon to their path.
 
     Parameters
@@ -65,8 +73,9 @@ def follower_path_rms(result, t_from=0.0):
     return float(rmse(e.reshape(-1)))
 
 
-def lateral_law_study(*, agents=9, duration_s=300.0, seed=1, path=None, scenario="figure8",
-                      overrides=None):
+def lateral_law_study(*, agents: int | None = 9, duration_s: float | None = 300.0,
+                      seed: int = 1, path: dict | None = None, scenario: str = "figure8",
+                      overrides: dict | None = None) -> dict[str, SimulationResult]:
     """Run a scenario with both lateral laws (Eq. 10 and Eq. 8).
 
     Parameters
@@ -103,7 +112,8 @@ def lateral_law_study(*, agents=9, duration_s=300.0, seed=1, path=None, scenario
     return out
 
 
-def convergence_metrics(result, *, tol_m=1.0, transient_s=30.0, steady_from_s=60.0):
+def convergence_metrics(result: SimulationResult, *, tol_m: float = 1.0, transient_s: float = 30.0,
+                        steady_from_s: float = 60.0) -> dict[str, float]:
     """Path convergence of the followers of platoon 0 (Fig. 6).
 
     Parameters
@@ -147,8 +157,10 @@ def convergence_metrics(result, *, tol_m=1.0, transient_s=30.0, steady_from_s=60
             "overshoot_m": float(np.nanmax(opp))}
 
 
-def gps_gap_study(agents=(1, 3, 5, 7, 9), intervals=(1.0, 10.0, 30.0, 60.0, 120.0), *,
-                  duration_s=None, seed=7, out_dir=None, progress=False):
+def gps_gap_study(agents: Sequence[int] = (1, 3, 5, 7, 9),
+                  intervals: Sequence[float] = (1.0, 10.0, 30.0, 60.0, 120.0), *,
+                  duration_s: float | None = None, seed: int = 7,
+                  out_dir: str | PathLike | None = None, progress: bool = False) -> dict:
     """Fig. 7: largest position uncertainty for platoon sizes and GPS intervals.
 
     One simulation per GPS interval holds every platoon size as its own platoon (B batched
@@ -233,7 +245,8 @@ def _candidates(ds, agents):
     return out
 
 
-def gps_gap_candidates(path, agents=(1, 9), interval_s=120.0, duration_s=130.0, seed=7):
+def gps_gap_candidates(path: dict, agents: Sequence[int] = (1, 9), interval_s: float = 120.0,
+                       duration_s: float = 130.0, seed: int = 7) -> dict[str, dict[str, float]]:
     """The candidate readings of Fig. 7's "150 m in x" on any path (e.g. a straight line).
 
     Runs the ``gps-gap`` scenario with the given path and platoon sizes and returns, for each
@@ -274,7 +287,8 @@ def gps_gap_candidates(path, agents=(1, 9), interval_s=120.0, duration_s=130.0, 
     return _candidates(simulate(cfg, seed=seed).dataset, agents)
 
 
-def separation_curve(config, P=None):
+def separation_curve(config: ScenarioConfig,
+                     P: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 12 over a grid of variances for a scenario's guidance settings.
 
     Parameters
@@ -296,7 +310,8 @@ def separation_curve(config, P=None):
     return P, dynamic_separation(P, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
 
 
-def leader_stop_study(*, accel_limits=(None, 3.0), duration_s=40.0, seed=12):
+def leader_stop_study(*, accel_limits: Sequence[float | None] = (None, 3.0), duration_s: float = 40.0,
+                      seed: int = 12) -> dict[tuple[str, float | None], SimulationResult]:
     """The ``leader-stop`` scenario under both velocity laws, with and without acceleration limit.
 
     Parameters
@@ -322,7 +337,8 @@ def leader_stop_study(*, accel_limits=(None, 3.0), duration_s=40.0, seed=12):
     return out
 
 
-def dynamic_separation_study(*, agents=9, duration_s=240.0, seed=13):
+def dynamic_separation_study(*, agents: int = 9, duration_s: float = 240.0,
+                             seed: int = 13) -> dict[str, SimulationResult]:
     """The ``dynamic-separation`` scenario with the dynamic r_d and with the fixed r_d,min.
 
     Parameters

@@ -19,6 +19,7 @@ def test_notebook_committed_without_outputs(name):
     assert dirty == [], f"{name}: cells {dirty} carry outputs"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NOTEBOOKS)
 def test_notebook_executes(name, tmp_path):
     nbformat = pytest.importorskip("nbformat")

@@ -18,6 +18,7 @@ only checks the claims.
 from __future__ import annotations
 
 import json
+from os import PathLike
 from pathlib import Path
 
 import numpy as np
@@ -64,7 +65,7 @@ def _verdict(rx, ry, bound):
     return "not reproduced"
 
 
-def section(out_dir, *, quick: bool) -> list:
+def section(out_dir: str | PathLike, *, quick: bool) -> list[Claim]:
     """Fig. 14-17: fleets in Layers and Zones, and the RMSE claim.
 
     Parameters

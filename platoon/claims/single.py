@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import traceback
+from os import PathLike
 from pathlib import Path
 
 import numpy as np
@@ -315,7 +316,7 @@ def _claim_fig13(out_dir, quick):
     )
 
 
-def section(out_dir, *, quick: bool) -> list:
+def section(out_dir: str | PathLike, *, quick: bool) -> list[Claim]:
     """Single-platoon claims: Fig. 6, 7, 9, 12 and 13.
 
     Parameters

@@ -17,6 +17,7 @@ Figures: ``fig11_phase_portrait.png``, ``stability_map_gains.png``, ``eigenvalue
 from __future__ import annotations
 
 import math
+from os import PathLike
 from pathlib import Path
 
 from platoon.reproduce import Claim
@@ -33,7 +34,7 @@ def _pairs(ev):
     return [[float(e.real), float(e.imag)] for e in ev]
 
 
-def section(out_dir: Path, *, quick: bool) -> list:
+def section(out_dir: str | PathLike, *, quick: bool) -> list[Claim]:
     """Check the paper's stability claims and write the section's figures.
 
     Uses :func:`analysis.paper.check_paper_equations` (Eq. 17-19 as printed vs derived),

@@ -15,6 +15,7 @@ def quick_section(tmp_path_factory):
     return out, F.section(out, quick=True)
 
 
+@pytest.mark.slow
 def test_section_claims_and_figures(quick_section):
     out, claims = quick_section
     assert len(claims) == 3

@@ -7,6 +7,9 @@ import pytest
 from platoon.claims import single
 from platoon.reproduce import VERDICTS
 
+# Every test reads the quick section, run once for the module (tens of seconds).
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def claims(tmp_path_factory):

@@ -7,6 +7,9 @@ from numpy.testing import assert_allclose
 
 from platoon.reproduce import VERDICTS, reproduce
 
+# Every test reads the quick section, run once for the module (tens of seconds).
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):

@@ -118,6 +118,7 @@ def test_map_writes_netcdf_and_png(capsys, tmp_path):
     assert "12 points" in out
 
 
+@pytest.mark.slow
 def test_portrait_writes_png(capsys, tmp_path):
     target = tmp_path / "fig" / "p.png"
     status, out, err = run(["analyze", "portrait", "--kind", "slices", "--t-final", "20",

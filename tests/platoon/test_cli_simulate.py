@@ -4,12 +4,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from platoon.cli import main
 from platoon.results import AGENT_KEYS, SUMMARY_KEYS, load_result
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow
 def test_simulate_json_subprocess(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(

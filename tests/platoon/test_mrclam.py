@@ -57,6 +57,7 @@ def test_bad_input_named():
         load_mrclam("/nonexistent/mrclam")
 
 
+@pytest.mark.slow
 @needs_data
 def test_cli_json(data):
     out = subprocess.run(

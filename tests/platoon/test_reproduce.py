@@ -47,6 +47,7 @@ def test_unknown_section_and_bad_verdict():
         rp.Claim("w", "c", "p", "t", "maybe")
 
 
+@pytest.mark.slow
 def test_cli_reproduce_stability_section(tmp_path):
     from platoon.cli import main
 

@@ -168,6 +168,7 @@ def test_sweep_on_local_cluster_records_failures_and_resumes(spec_file, tmp_path
     _same(xr.load_dataset(full), xr.load_dataset(part))
 
 
+@pytest.mark.slow
 def test_cli_against_a_running_scheduler(spec_file, tmp_path, capsys):
     from distributed import LocalCluster
 
