@@ -7,11 +7,15 @@ import heavy packages inside ``func`` only, so ``platoon --help`` is fast.
 A mistake in the user's input (``ValueError`` or ``TypeError`` raised while validating, or
 :class:`UsageError`) prints one line ``platoon: error: ...`` and exits with status 2, no
 traceback; ``platoon --traceback COMMAND ...`` shows the full traceback instead.
+
+Figures are written with the Agg backend: :func:`main` sets ``MPLBACKEND=Agg`` unless the user
+chose a backend, once for every command (library code never selects a backend).
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 __all__ = ["main", "UsageError", "COMMANDS"]
@@ -63,6 +67,8 @@ def main(argv=None) -> int:
     """
     parser = build_parser()
     args = parser.parse_args(argv)
+    # The one backend choice of the toolkit: files, no windows (a user's MPLBACKEND wins).
+    os.environ.setdefault("MPLBACKEND", "Agg")
     try:
         status = args.func(args)
     except (UsageError, ValueError, TypeError) as exc:

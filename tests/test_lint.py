@@ -22,7 +22,7 @@ def test_ruff_check_is_clean():
 
 #: An absolute path of one machine: a home folder, a work or shared mount, a temp folder.
 _MACHINE_PATH = re.compile(r"(?<![\w.~])/(?:" + "|".join(
-    ["work", "home", "Users", "root", "mnt", "tmp"]) + r")/[\w.-]")
+    ["work", "home", "Users", "root", "mnt", "tmp"]) + r")(?:/[\w.-]|[\"'])")
 
 
 def test_no_machine_paths_in_docs_notebooks_and_tests():
@@ -36,3 +36,26 @@ def test_no_machine_paths_in_docs_notebooks_and_tests():
     assert found == [], "paths of one machine (use a path relative to the repository or an " \
                         "environment variable):\n" + "\n".join(found)
 
+
+
+def test_library_apart_from_the_reproduction_app():
+    # The app (platoon/claims, loaded by platoon.reproduce) calls the library, never the other
+    # way; notebooks use the library as a reader would, from an installed package.
+    import json
+
+    offenders = []
+    for path in sorted((ROOT / "platoon").rglob("*.py")) + sorted((ROOT / "analysis").rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        text = path.read_text()
+        if "matplotlib.use(" in text:
+            offenders.append(f"{rel}: selects a matplotlib backend (the CLI sets MPLBACKEND)")
+        if not rel.startswith("platoon/claims/") and re.search(r"^\s*(from|import) platoon\.claims", text, re.M):
+            offenders.append(f"{rel}: imports platoon.claims")
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        code = "\n".join("".join(c["source"]) for c in json.loads(path.read_text())["cells"]
+                         if c["cell_type"] == "code")
+        if "platoon.claims" in code:
+            offenders.append(f"{path.name}: imports platoon.claims")
+        if "sys.path" in code:
+            offenders.append(f"{path.name}: edits sys.path")
+    assert offenders == []

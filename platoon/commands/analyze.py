@@ -232,9 +232,6 @@ def run_map(args) -> int:
     names, grids = _validate_grid(args, params)
     from pathlib import Path
 
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
@@ -288,9 +285,6 @@ def run_portrait(args) -> int:
     _finite("--t-final", args.t_final, "s", positive=True)
     from pathlib import Path
 
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from analysis.plotting import plot_phase_portrait

@@ -67,9 +67,6 @@ def run(args) -> int:
 
 
 def _plots(result, out, gif=False):
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from platoon import plotting
