@@ -10,9 +10,19 @@ changes.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    import xarray as xr
+    from matplotlib.axes import Axes
+
+    from analysis.portrait import PhasePortrait
+    from analysis.relative import Equilibrium
 
 __all__ = [
     "PortraitArtists",
@@ -237,16 +247,16 @@ def _draw_slice(portrait, ax, plane, n, stream, colors, fixed=None):
 
 
 def plot_phase_portrait(
-    portrait,
+    portrait: PhasePortrait,
     *,
     kind: str = "3d",
-    ax=None,
-    planes=None,
-    fixed=None,
+    ax: Axes | Sequence[Axes] | None = None,
+    planes: Sequence[tuple[str, str]] | None = None,
+    fixed: Sequence[dict | None] | None = None,
     n: int = 17,
     stream: bool = False,
     field_scale: float = 0.06,
-    colors=None,
+    colors: Sequence | None = None,
 ) -> PortraitArtists:
     """Draw a phase portrait: trajectories, equilibrium and vector field (Fig. 11).
 
@@ -349,7 +359,8 @@ def _edges(c):
     return np.concatenate([[2 * c[0] - mid[0]], mid, [2 * c[-1] - mid[-1]]])
 
 
-def plot_stability_map(da, *, ax=None, cmap: str = "RdBu_r", title: str | None = None) -> StabilityMapArtists:
+def plot_stability_map(da: xr.DataArray, *, ax: Axes | None = None, cmap: str = "RdBu_r",
+                       title: str | None = None) -> StabilityMapArtists:
     """Draw a stability map: spectral abscissa, stability boundary and missing equilibria.
 
     Parameters
@@ -434,7 +445,9 @@ def plot_stability_map(da, *, ax=None, cmap: str = "RdBu_r", title: str | None =
 # ---------------------------------------------------------------------------------------------
 
 
-def plot_eigenvalues(eq, *, ax=None, labels=None, markers="oxs^vD") -> EigenvalueArtists:
+def plot_eigenvalues(eq: Equilibrium | ArrayLike | Sequence, *, ax: Axes | None = None,
+                     labels: Sequence[str] | None = None,
+                     markers: str = "oxs^vD") -> EigenvalueArtists:
     """Draw the eigenvalues of one or more equilibria in the complex plane.
 
     Parameters

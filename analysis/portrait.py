@@ -12,11 +12,15 @@ State order everywhere: ``[lambda_prev, lambda_k, rho]`` (rad, rad, m).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from analysis.angles import wrap_angle
+
+if TYPE_CHECKING:
+    from analysis.relative import RelativeModel
 
 __all__ = [
     "STATE_NAMES",
@@ -246,7 +250,7 @@ class PhasePortrait:
         }
 
 
-def default_initial_states(equilibrium_state, r_d: float) -> np.ndarray:
+def default_initial_states(equilibrium_state: ArrayLike, r_d: float) -> np.ndarray:
     """Six initial states spread around an equilibrium, like the paper's Fig. 11.
 
     Parameters
@@ -326,12 +330,12 @@ def _initial_states(initial_states, eq_state, r_d, rho_min):
 
 
 def find_phase_portrait(
-    model,
+    model: RelativeModel,
     *,
     v: float,
     r_d: float,
     omega: float,
-    initial_states=None,
+    initial_states: ArrayLike | None = None,
     t_final: float = 60.0,
     n_points: int = 600,
     tol: float = 1e-4,
