@@ -219,7 +219,7 @@ class SweepSpec:
 #: Source files whose content enters :func:`code_version`: everything a case's numbers
 #: depend on (the models, the simulation core and the airspace), not the CLI, plots or docs.
 VERSIONED_SOURCES = (
-    "analysis/models.py", "platoon/loader.py", "platoon/config.py", "platoon/paths.py",
+    "analysis/models.py", "analysis/angles.py", "platoon/loader.py", "platoon/config.py", "platoon/paths.py",
     "platoon/guidance.py", "platoon/sensors.py", "platoon/ekf.py", "platoon/simulate.py",
     "platoon/results.py", "platoon/metrics.py", "platoon/airspace.py", "platoon/monitors.py",
 )
