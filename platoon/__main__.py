@@ -1,3 +1,4 @@
+"""``python -m platoon``: the command line, :func:`platoon.cli.main`."""
 import sys
 
 from platoon.cli import main
