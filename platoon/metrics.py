@@ -42,6 +42,11 @@ def rmse(error: ArrayLike, axis: int = 0) -> np.ndarray:
     -------
     numpy.ndarray
         Same unit as ``error``; NaN where every sample is NaN.
+
+    Examples
+    --------
+    >>> round(float(rmse([3.0, -4.0, np.nan])), 6)     # sqrt((9 + 16) / 2), NaN ignored
+    3.535534
     """
     e = np.asarray(error, dtype=float)
     with np.errstate(invalid="ignore"):

@@ -41,6 +41,16 @@ class IntervalTracker:
     ----------
     mode : str
         ``"max"`` or ``"min"``: which value of the interval is reported as the worst.
+
+    Examples
+    --------
+    A separation of 5 m then 3 m over two steps, then none: one interval, worst 3 m.
+
+    >>> tr = IntervalTracker("min")
+    >>> for t, keys, values in [(0.0, ["a"], [5.0]), (0.1, ["a"], [3.0]), (0.2, [], [])]:
+    ...     tr.update(t, keys, values)
+    >>> tr.intervals()
+    [('a', 0.0, 0.1, 3.0)]
     """
 
     def __init__(self, mode: str = "max") -> None:

@@ -205,6 +205,16 @@ class Circle(Path):
         Radius (m), > 0.
     clockwise : bool
         Direction of travel.
+
+    Examples
+    --------
+    >>> c = Circle(center=(0.0, 0.0), radius=100.0)
+    >>> c.point([0.0, 0.5 * math.pi * 100.0]).round(6)      # a quarter turn anti-clockwise
+    array([[100.,   0.],
+           [  0., 100.]])
+    >>> s, e = c.project([[0.0, 110.0]])                    # 10 m outside: to the right
+    >>> round(float(s[0]), 3), round(float(e[0]), 3)
+    (157.08, -10.0)
     """
 
     closed = True
