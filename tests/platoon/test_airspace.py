@@ -217,3 +217,27 @@ def test_geometry_does_not_know_the_file_format():
     mods += [a.name for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Import) for a in n.names]
     assert [m for m in mods if m and m.startswith("platoon")] == []
     assert "_deg" not in src.replace("np.degrees", "")
+
+
+def test_scenario_holds_the_parsed_spec_and_nothing_parses_it_again(monkeypatch):
+    import dataclasses
+
+    import platoon.config as C
+    from platoon.monitors import ConformanceMonitor, monitors_for
+
+    cfg = load_scenario("zones")
+    assert isinstance(cfg.airspace, C.ZonesSpec)
+
+    def no_parse(*args, **kwargs):
+        raise AssertionError("the [airspace] table was parsed again")
+
+    monkeypatch.setattr(C, "parse_airspace", no_parse)
+    sep, conf = monitors_for(cfg)
+    assert isinstance(conf, ConformanceMonitor)
+    assert conf.zones.names == cfg.airspace.zone_arrays().names
+    # The spec and the platoons belong together: replacing one alone is refused.
+    with pytest.raises(ConfigError, match="platoons of the airspace"):
+        dataclasses.replace(cfg, platoons=cfg.platoons[:2])
+    assert dataclasses.replace(cfg, platoons=cfg.platoons[:2], airspace=None).n_platoons == 2
+    with pytest.raises(ConfigError, match="AirspaceSpec"):
+        dataclasses.replace(cfg, airspace={"type": "zones"})
