@@ -25,9 +25,11 @@ _MACHINE_PATH = re.compile(r"(?<![\w.~])/(?:" + "|".join(
     ["work", "home", "Users", "root", "mnt", "tmp"]) + r")(?:/[\w.-]|[\"'])")
 
 
-def test_no_machine_paths_in_docs_notebooks_and_tests():
-    files = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md")),
-             *sorted((ROOT / "notebooks").glob("*.ipynb")), *sorted((ROOT / "tests").rglob("*.py"))]
+def test_no_machine_paths():
+    files = [ROOT / "README.md", ROOT / ".ci" / "run", *sorted((ROOT / "docs").rglob("*.md")),
+             *sorted((ROOT / "notebooks").glob("*.ipynb"))]
+    for folder in ("tests", "platoon", "analysis", "benchmarks"):
+        files += sorted((ROOT / folder).rglob("*.py"))
     found = []
     for path in files:
         for k, line in enumerate(path.read_text().splitlines(), 1):
