@@ -1,5 +1,8 @@
-"""Plots of simulation results: trajectories, errors with 3-sigma bounds, covariance,
-separation, the Fig. 7 table, the Eq. 12 curve, and an animation of the platoon (GIF).
+"""Plots of simulation results, of the studies and of fleets.
+
+Trajectories, errors with 3-sigma bounds, covariance, separation, cross-track distance, the
+Fig. 7 table, the Eq. 12 curve, fleets in their airspace (Fig. 14 and 16) with their agents'
+errors (Fig. 15 and 17), and an animation of the platoon (GIF).
 
 Every ``plot_*(data, *, ax=None, ...)`` only draws numbers computed beforehand and returns a
 handle (an Axes, or a small dataclass of the figure and its artists); no ``plt.show()``, no
@@ -7,9 +10,25 @@ rcParams change. Degrees appear only in labels; the data are SI and radians.
 """
 from __future__ import annotations
 
+import pathlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from os import PathLike
+from typing import TYPE_CHECKING, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+from platoon.airspace import LayersAirspace, ZonesAirspace
+
+if TYPE_CHECKING:
+    import xarray as xr
+    from matplotlib.axes import Axes
+
+    from platoon.results import SimulationResult
+
+#: What the plot functions draw: a simulation result, or its dataset.
+Result = Union["SimulationResult", "xr.Dataset"]
 
 __all__ = [
     "ErrorPlot",
@@ -19,6 +38,11 @@ __all__ = [
     "plot_separation",
     "plot_gps_gap",
     "plot_rd_curve",
+    "FleetAxes",
+    "plot_fleet",
+    "AgentErrorAxes",
+    "plot_agent_errors",
+    "plot_cross_track",
     "animate_platoon",
 ]
 
@@ -57,7 +81,9 @@ def _agents(ds, platoon, agents):
     return agents
 
 
-def plot_trajectories(result, *, ax=None, platoons=None, estimated=False, path=True, target=True):
+def plot_trajectories(result: Result, *, ax: Axes | None = None,
+                      platoons: Sequence[int] | None = None, estimated: bool = False,
+                      path: bool = True, target: bool = True) -> Axes:
     """Horizontal trajectories of every agent, with the path and the virtual target.
 
     Parameters
@@ -117,7 +143,8 @@ class ErrorPlot:
     bound_lines: list = field(default_factory=list)
 
 
-def plot_errors(result, *, platoon=0, agents=None, axes=None):
+def plot_errors(result: Result, *, platoon: int = 0, agents: Sequence[int] | None = None,
+                axes: Sequence[Axes] | None = None) -> ErrorPlot:
     """Estimation errors of px and py with their +-3 sigma bounds from the EKF covariance.
 
     Parameters
@@ -174,7 +201,9 @@ _COV = {
 }
 
 
-def plot_covariance(result, *, ax=None, platoon=0, agents=None, quantity="sigma", axis="x"):
+def plot_covariance(result: Result, *, ax: Axes | None = None, platoon: int = 0,
+                    agents: Sequence[int] | None = None, quantity: str = "sigma",
+                    axis: str = "x") -> Axes:
     """EKF position uncertainty of each agent against time.
 
     Parameters
@@ -208,7 +237,8 @@ def plot_covariance(result, *, ax=None, platoon=0, agents=None, quantity="sigma"
     return ax
 
 
-def plot_separation(result, *, ax=None, platoon=0, agents=None):
+def plot_separation(result: Result, *, ax: Axes | None = None, platoon: int = 0,
+                    agents: Sequence[int] | None = None) -> Axes:
     """Distance of each follower to its predecessor, the desired ``r_d`` and the collision distance.
 
     Parameters
@@ -239,39 +269,83 @@ def plot_separation(result, *, ax=None, platoon=0, agents=None):
     return ax
 
 
-def plot_gps_gap(table, *, ax=None, quantity="sigma"):
+def plot_gps_gap(table: dict, *, ax: Axes | None = None, quantity: str = "sigma") -> Axes:
     """Fig. 7: largest position uncertainty against the GPS interval, one line per platoon size.
 
     Parameters
     ----------
     table : dict
         ``agents`` (k,), ``interval_s`` (m,), ``p_max_m2`` (k, m): the largest px or py variance
-        over the run (Eq. 12's P), as written by :func:`platoon.claims.single.gps_gap_study`.
+        over the run (Eq. 12's P), and ``sigma_cross_max_m`` (k, m): the largest standard
+        deviation across the track, as returned by :func:`platoon.studies.gps_gap_study`.
     ax : matplotlib.axes.Axes, optional
-    quantity : {"sigma", "variance"}
-        Plot the standard deviation sqrt(P) (m) or the variance P (m^2).
+        Axes to draw on; default a new figure.
+    quantity : {"sigma", "variance", "sigma_cross"}
+        Plot the standard deviation sqrt(P) (m), the variance P (m^2), or the standard
+        deviation across the track (m).
 
     Returns
     -------
     matplotlib.axes.Axes
     """
-    if quantity not in ("sigma", "variance"):
-        raise ValueError(f"quantity must be 'sigma' or 'variance', got {quantity!r}")
+    labels = {"sigma": "largest standard deviation of px or py (m)",
+              "variance": "largest variance of px or py, $P_{max}$ (m$^2$)",
+              "sigma_cross": "largest standard deviation across the track (m)"}
+    if quantity not in labels:
+        raise ValueError(f"quantity must be one of {sorted(labels)}, got {quantity!r}")
     ax = _axes(ax)
     P = np.asarray(table["p_max_m2"], float)
     x = np.asarray(table["interval_s"], float)
     for k, n in enumerate(table["agents"]):
-        y = np.sqrt(P[k]) if quantity == "sigma" else P[k]
+        if quantity == "sigma_cross":
+            y = np.asarray(table["sigma_cross_max_m"], float)[k]
+        else:
+            y = np.sqrt(P[k]) if quantity == "sigma" else P[k]
         ax.plot(x, y, "o-", label=f"{n} agent{'s' if n > 1 else ''}")
     ax.set_xlabel("time without GPS (GPS interval, s)")
-    ax.set_ylabel("largest standard deviation of px or py (m)" if quantity == "sigma"
-                  else "largest variance of px or py, $P_{max}$ (m$^2$)")
+    ax.set_ylabel(labels[quantity])
     ax.set_yscale("log")
     ax.legend(fontsize="x-small", ncol=3)
     return ax
 
 
-def plot_rd_curve(P, r_d, *, ax=None, samples=None):
+def plot_cross_track(result: Result, *, ax: Axes | None = None, platoon: int = 0,
+                     band_m: float | None = None) -> Axes:
+    """Absolute cross-track distance of each follower to the path against time (Fig. 6).
+
+    Parameters
+    ----------
+    result : SimulationResult or xarray.Dataset
+        A run.
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; default a new figure.
+    platoon : int
+        Platoon index.
+    band_m : float, optional
+        Draw a dashed line at this distance (m), e.g. a convergence band.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        One line per follower, labelled ``"agent <i>"`` (agents numbered from 1).
+    """
+    ds = _dataset(result)
+    b = _check_platoon(ds, platoon)
+    ax = _axes(ax)
+    followers = [a for a in _agents(ds, b, None) if a > 0]
+    t = ds.time.values
+    for a in followers:
+        ax.plot(t, np.abs(ds.cross_track.values[:, b, a]), lw=1, label=f"agent {a + 1}")
+    if band_m is not None:
+        ax.axhline(float(band_m), color="k", lw=0.8, ls="--")
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("|cross-track distance| of each follower (m)")
+    return ax
+
+
+def plot_rd_curve(P: ArrayLike, r_d: ArrayLike, *, ax: Axes | None = None,
+                  samples: tuple[ArrayLike, ArrayLike] | None = None) -> Axes:
     """Fig. 9: desired separation against the covariance (Eq. 12).
 
     Parameters
@@ -298,7 +372,166 @@ def plot_rd_curve(P, r_d, *, ax=None, samples=None):
     return ax
 
 
-def animate_platoon(result, out_path, *, platoons=None, fps=10, every=10, tail_s=20.0):
+@dataclass
+class FleetAxes:
+    """Handles of :func:`plot_fleet`.
+
+    Attributes
+    ----------
+    top : matplotlib.axes.Axes
+        Top view (x, y in km).
+    altitude : matplotlib.axes.Axes
+        Altitude (m) against time (s).
+    lines : list
+        Trajectory lines of the top view, one per platoon.
+    """
+
+    top: object
+    altitude: object
+    lines: list
+
+
+def plot_fleet(result: SimulationResult, *, axes: Sequence[Axes] | None = None,
+               highlight: int | None = None,
+               structure: LayersAirspace | ZonesAirspace | None = None) -> FleetAxes:
+    """Fleet trajectories in its airspace: top view and altitude (Fig. 14 and 16).
+
+    Parameters
+    ----------
+    result : platoon.results.SimulationResult
+        A fleet run.
+    axes : pair of matplotlib.axes.Axes, optional
+        ``(top, altitude)``; default a new figure.
+    highlight : int, optional
+        Platoon drawn thick (the paper's turquoise platoon).
+    structure : LayersAirspace or ZonesAirspace, optional
+        Airspace whose rings and radial zones are drawn (default: from the result's scenario).
+
+    Returns
+    -------
+    FleetAxes
+    """
+    import matplotlib.pyplot as plt
+
+    ds = _dataset(result)
+    if axes is None:
+        fig, axes = plt.subplots(1, 2, figsize=(12, 5.2), gridspec_kw={"width_ratios": [1.3, 1]})
+    top, alt = axes
+    if structure is None and result.config.airspace is not None:
+        structure = result.config.airspace.structure
+    if isinstance(structure, ZonesAirspace):
+        th = np.linspace(0, 2 * np.pi, 361)
+        cx, cy = structure.center
+        for ring in structure.rings:
+            for r in (ring.radius_m - ring.width_m / 2, ring.radius_m + ring.width_m / 2):
+                top.plot((cx + r * np.cos(th)) / 1e3, (cy + r * np.sin(th)) / 1e3, color="0.85", lw=0.8)
+        for rad in structure.radials:
+            u = np.array([np.cos(rad.angle_rad), np.sin(rad.angle_rad)])
+            seg = np.array([rad.r_inner_m, rad.r_outer_m])
+            top.plot((cx + seg * u[0]) / 1e3, (cy + seg * u[1]) / 1e3, color="0.85", lw=0.8, ls="--")
+    x = ds.x_true.values  # (time, platoon, agent, state)
+    active = ds.active.values.astype(bool)
+    t = ds.time.values
+    names = list(ds.platoon_name.values)
+    cmap = plt.get_cmap("tab20")
+    lines = []
+    for b in range(x.shape[1]):
+        hl = highlight is not None and b == highlight
+        color = "c" if hl else cmap(b % 20)
+        lw = 2.5 if hl else 1.0
+        agents = np.flatnonzero(active[b])
+        (ln,) = top.plot(x[:, b, 0, 0] / 1e3, x[:, b, 0, 1] / 1e3, color=color, lw=lw,
+                         label=str(names[b]) + (" (highlighted)" if hl else ""))
+        lines.append(ln)
+        last = x[-1, b, agents]
+        top.plot(last[:, 0] / 1e3, last[:, 1] / 1e3, "o", ms=2.5 if not hl else 3.5, color=color)
+        alt.plot(t, x[:, b, 0, 2], color=color, lw=lw)
+    top.set_xlabel("x (km)")
+    top.set_ylabel("y (km)")
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_title(f"{ds.attrs.get('scenario', '')}: top view (leaders' tracks, agents at the end)")
+    top.legend(fontsize=6, ncol=2, loc="best")
+    alt.set_xlabel("time (s)")
+    alt.set_ylabel("altitude (m)")
+    alt.set_title("altitude of each platoon")
+    return FleetAxes(top, alt, lines)
+
+
+@dataclass
+class AgentErrorAxes:
+    """Handles of :func:`plot_agent_errors`.
+
+    Attributes
+    ----------
+    rmse : matplotlib.axes.Axes
+        RMSE per agent (m), x and y bars, with the 2 m bound.
+    sigma_x, sigma_y : matplotlib.axes.Axes
+        Standard deviations sqrt(P_xx), sqrt(P_yy) (m) of each agent against time (s).
+    bars : list
+        The two bar containers (x, y).
+    """
+
+    rmse: object
+    sigma_x: object
+    sigma_y: object
+    bars: list
+
+
+def plot_agent_errors(result: SimulationResult, platoon: int, *, axes: Sequence[Axes] | None = None,
+                      bound_m: float = 2.0) -> AgentErrorAxes:
+    """RMSE and covariance of one platoon's agents (Fig. 15 and 17).
+
+    Parameters
+    ----------
+    result : platoon.results.SimulationResult
+        A run.
+    platoon : int
+        Platoon index.
+    axes : sequence of three matplotlib.axes.Axes, optional
+        ``(rmse, sigma_x, sigma_y)``; default a new figure.
+    bound_m : float
+        Horizontal line of the claim (m); default the paper's 2 m (Sec. 4.3,
+        :data:`platoon.fleet.RMSE_BOUND_M`).
+
+    Returns
+    -------
+    AgentErrorAxes
+    """
+    import matplotlib.pyplot as plt
+
+    ds = result.dataset
+    if not 0 <= platoon < ds.sizes["platoon"]:
+        raise ValueError(f"platoon must be an index 0..{ds.sizes['platoon'] - 1}, got {platoon!r}")
+    if axes is None:
+        fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    ax_r, ax_x, ax_y = axes
+    summary = result.summary()
+    agents = sorted((a for a in summary["agents"] if a["platoon"] == platoon), key=lambda a: a["index"])
+    idx = np.array([a["index"] for a in agents])
+    rx = [a["rmse_x_m"] for a in agents]
+    ry = [a["rmse_y_m"] for a in agents]
+    b1 = ax_r.bar(idx + 1 - 0.2, rx, 0.4, label="x")
+    b2 = ax_r.bar(idx + 1 + 0.2, ry, 0.4, label="y")
+    ax_r.axhline(bound_m, color="k", ls="--", lw=1, label=f"{bound_m:g} m (paper)")
+    ax_r.set_xlabel("agent (1 = leader, with GPS)")
+    ax_r.set_ylabel("RMSE of the estimate (m)")
+    ax_r.set_title(f"{ds.platoon_name.values[platoon]}: RMSE per agent")
+    ax_r.legend(fontsize=8)
+    t = ds.time.values
+    for i in idx:
+        ax_x.plot(t, ds.sigma_px.values[:, platoon, i], lw=1, label=f"agent {i + 1}")
+        ax_y.plot(t, ds.sigma_py.values[:, platoon, i], lw=1, label=f"agent {i + 1}")
+    ax_x.set_xlabel("time (s)")
+    ax_x.set_ylabel("sigma of px, sqrt(P_xx) (m)")
+    ax_y.set_xlabel("time (s)")
+    ax_y.set_ylabel("sigma of py, sqrt(P_yy) (m)")
+    ax_x.legend(fontsize=6, ncol=2)
+    return AgentErrorAxes(ax_r, ax_x, ax_y, [b1, b2])
+
+
+def animate_platoon(result: SimulationResult, out_path: str | PathLike, *,
+                    platoons: Sequence[int] | None = None, fps: int = 10, every: int = 10,
+                    tail_s: float = 20.0) -> pathlib.Path:
     """Animation of the platoons (GIF through ``matplotlib.animation.PillowWriter``).
 
     Parameters
@@ -318,9 +551,10 @@ def animate_platoon(result, out_path, *, platoons=None, fps=10, every=10, tail_s
     -------
     pathlib.Path
     """
+    from pathlib import Path
+
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation, PillowWriter
-    from pathlib import Path
 
     if not (isinstance(every, int) and every >= 1):
         raise ValueError(f"every must be an integer >= 1 (steps), got {every!r}")

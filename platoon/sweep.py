@@ -23,7 +23,8 @@ A *sweep spec* (TOML) names a base scenario and the values to vary::
     "guidance.velocity" = { distribution = "choice", values = ["downstream", "upstream"] }
 
 Every key is a dotted scenario key understood by ``platoon.config.load_scenario(...,
-overrides=...)``. Cases are the product grid x samples x seeds.
+overrides=...)`` (``tests/test_doctests.py`` loads this example's first case). Cases are the
+product grid x samples x seeds.
 
 Execution (:func:`run_sweep`): each case is submitted with ``client.submit`` to a Dask
 ``distributed`` client (a ``LocalCluster`` of worker processes by default, or an existing
@@ -226,7 +227,7 @@ class SweepSpec:
 #: Source files whose content enters :func:`code_version`: everything a case's numbers
 #: depend on (the models, the simulation core and the airspace), not the CLI, plots or docs.
 VERSIONED_SOURCES = (
-    "analysis/models.py", "platoon/loader.py", "platoon/config.py", "platoon/paths.py",
+    "analysis/models.py", "analysis/angles.py", "platoon/loader.py", "platoon/config.py", "platoon/paths.py",
     "platoon/guidance.py", "platoon/sensors.py", "platoon/ekf.py", "platoon/simulate.py",
     "platoon/results.py", "platoon/metrics.py", "platoon/airspace.py", "platoon/monitors.py",
 )
