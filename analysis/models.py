@@ -133,11 +133,13 @@ def _motion(ops, x, u):
 #: (cancellation error below 1e-14): no loss of precision as omega -> 0.
 ARC_TAYLOR_BELOW = 0.1
 
-#: Gauss-Legendre nodes and weights on [0, 1] (5 points: exact for polynomials of degree 9) of
-#: the process-noise integrals along the exact arc.
-_GL_NODES = (0.04691007703066800, 0.23076534494715845, 0.5, 0.76923465505284155, 0.95308992296933200)
-_GL_WEIGHTS = (0.11846344252809454, 0.23931433524968324, 0.28444444444444444, 0.23931433524968324,
-               0.11846344252809454)
+#: Gauss-Legendre nodes and weights on [0, 1] (8 points: exact for polynomials of degree 15;
+#: below 1e-10 relative error for |omega h| <= 3 rad) of the process-noise integrals along the
+#: exact arc.
+_GL_NODES = (0.019855071751231912, 0.10166676129318664, 0.2372337950418355, 0.4082826787521751,
+             0.5917173212478248, 0.7627662049581645, 0.8983332387068134, 0.9801449282487681)
+_GL_WEIGHTS = (0.05061426814518853, 0.11119051722668721, 0.15685332293894344, 0.18134189168918083,
+               0.18134189168918083, 0.15685332293894344, 0.11119051722668721, 0.05061426814518853)
 
 
 def _arc(ops, a):
@@ -164,7 +166,7 @@ def _displacement(ops, psi, v, omega, t):
 def _motion_exact(ops, x, u, h, q):
     # Eq. 4 integrated in closed form over a substep h for constant (v, omega), and the
     # discretized process noise Q_d = int_0^h Phi(h, s) G(s) diag(q) G(s)^T Phi(h, s)^T ds along
-    # the exact arc (5-point Gauss-Legendre in s; G = df/du, the noise enters added to u).
+    # the exact arc (8-point Gauss-Legendre in s; G = df/du, the noise enters added to u).
     px, py, pz, psi = x
     v, omega = u
     (h,) = h

@@ -241,18 +241,16 @@ def _as_float_array(name, a, shape=None):
     return a
 
 
-def _block_transform(P, T, Tr=None):
-    """``T P Tr^T`` for block-diagonal ``T``, ``Tr`` given by their (B, n, 4, 4) blocks.
+def _block_transform(P, T):
+    """``T P T^T`` for symmetric ``P`` (B, 4n, 4n) and block-diagonal ``T`` (B, n, 4, 4 blocks).
 
-    ``P`` has shape (B, 4n, 4n); ``Tr`` defaults to ``T``. Two batched products of each agent's
-    4x4 block with its 4 rows (columns) of ``P``.
+    Two batched products of each agent's 4x4 block with its 4 rows of ``P``:
+    ``T (T P)^T = T P T^T``. Returns a new C-contiguous array.
     """
     B, n = T.shape[:2]
     N = 4 * n
-    Tr = T if Tr is None else Tr
     TP = np.matmul(T, P.reshape(B, n, 4, N)).reshape(B, N, N)  # T P
-    out = np.matmul(Tr, TP.transpose(0, 2, 1).reshape(B, n, 4, N))  # Tr (T P)^T = Tr P T^T
-    return out.reshape(B, N, N).transpose(0, 2, 1)
+    return np.matmul(T, TP.transpose(0, 2, 1).reshape(B, n, 4, N)).reshape(B, N, N)
 
 
 def _check_gate(gate_probability):
