@@ -634,6 +634,14 @@ class _Base:
         return _Rows(b, a1, a2, H1, H2, nu, np.ascontiguousarray(var), valid, innovation,
                      dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
 
+    def _lost_definiteness(self):
+        w = np.linalg.eigvalsh(self._P).min(axis=1)
+        b = int(np.argmin(w))
+        return CovarianceError(
+            f"the covariance of estimator {b} is not positive definite (smallest eigenvalue "
+            f"{w[b]:.3g}) at an update; with prediction = 'euler' Eq. 2's step does this for a "
+            "large heading variance: use prediction = 'exact' or more substeps")
+
     def _info(self, rows, nis, dof, form, logdet_S=None):
         """The :class:`UpdateInfo` of an update (``logdet_S`` (B,) of the rows used)."""
         if logdet_S is None:
@@ -930,7 +938,10 @@ class CentralizedEKF(_Base):
                     raise
                 form = "covariance"
         if form == "covariance":
-            nis, dx, ld = self._update_covariance(pad)
+            try:
+                nis, dx, ld = self._update_covariance(pad)
+            except np.linalg.LinAlgError:
+                raise self._lost_definiteness() from None
         self._correct(dx.reshape(B, self.n, 4))
         return self._info(rows, nis, dof, form, ld)
 
@@ -1113,7 +1124,9 @@ class DenseEKF(_Base):
         S = C @ P @ C.transpose(0, 2, 1) + R
         K = np.linalg.solve(S, C @ P).transpose(0, 2, 1)
         nis = np.einsum("bm,bm->b", nu, np.linalg.solve(S, nu[..., None])[..., 0])
-        logdet = np.linalg.slogdet(S)[1]
+        sign, logdet = np.linalg.slogdet(S)
+        if not (sign > 0).all():
+            raise self._lost_definiteness()
         dx = np.einsum("bNm,bm->bN", K, nu).reshape(self.B, self.n, 4)
         M = np.eye(N) - K @ C
         Pn = M @ P @ M.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
