@@ -61,7 +61,8 @@ def monte_carlo(seed, runs, T, *, n=4, gps_until=None, omega_deg=1.0, record=(),
     return out, ekf
 
 
-def test_nees_and_nis_inside_chi2_95_bounds_short_scenario():
+@pytest.mark.parametrize("kind", ["ekf", "oc-ekf", "invariant"])
+def test_nees_and_nis_inside_chi2_95_bounds_short_scenario(kind):
     """Leader GPS every 1 s, 4 agents, 40 runs, 30 s (steps 5-30 checked, Bar-Shalom's tests).
 
     * each step's run-averaged per-agent x-y NEES (2 dof) and NIS fall inside the two-sided
@@ -71,7 +72,7 @@ def test_nees_and_nis_inside_chi2_95_bounds_short_scenario():
       (innovations of a consistent filter are white, so the pooled sum is chi-square).
     """
     runs = 40
-    out, _ = monte_carlo(11, runs, 30)
+    out, _ = monte_carlo(11, runs, 30, kind=kind, gate_probability="off")
     out = out[4:]
     lo, hi = chi2.ppf([0.025, 0.975], 2 * runs)
     nees = np.array([o[0] for o in out])  # (steps, agents), summed over runs
@@ -100,6 +101,21 @@ def test_overconfident_after_long_gap_documented():
     # With GPS still on, the same runs were consistent (sanity of the comparison).
     lo10, hi10 = chi2.ppf([0.025, 0.975], 2 * runs) / runs
     assert np.all(out[9][0] / runs < 1.5 * hi10)
+
+
+@pytest.mark.parametrize("kind", ["oc-ekf", "invariant"])
+def test_consistent_through_a_long_gap(kind):
+    """The observability-constrained and the invariant EKF (exact prediction) after 10 s of
+    leader GPS and 120 s without: over 100 runs, each agent's run-averaged x-y NEES averaged
+    over the last 30 s of the gap lies in the two-sided 95 % band of one step (the paper's
+    filter: far above the band, test above; measured with this seed, invariant: 1.96, 2.31,
+    1.79, 2.22 against the band 1.63-2.41)."""
+    runs = 100
+    out, _ = monte_carlo(3, runs, 130, gps_until=10, kind=kind, prediction="exact")
+    lo, hi = chi2.ppf([0.025, 0.975], 2 * runs) / runs
+    nees = np.array([o[0] for o in out[-30:]]) / runs  # (steps, agents)
+    print(f"{kind}: time-mean NEES over the last 30 s of the gap {np.round(nees.mean(0), 2)}")
+    assert np.all((nees.mean(axis=0) > lo) & (nees.mean(axis=0) < hi)), (nees.mean(axis=0), lo, hi)
 
 
 def test_ten_minute_outage_finite_and_positive_definite():
