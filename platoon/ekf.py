@@ -792,10 +792,14 @@ class CentralizedEKF(_Base):
         B, n, N = self.B, self.n, self.N
         P = self._P
         flat_diag = self._diag_idx
+        identity = False
         for step in range(substeps):
             x_next, Phi, Qd, euler = self._substep_terms(self.x, u, h)
             if Phi is None:
+                # Identity transition (invariant): P stays exactly symmetric with symmetric Q_d.
+                identity = True
                 P = P.copy() if step == 0 else P
+                Qd = 0.5 * (Qd + Qd.transpose(0, 1, 3, 2))
             elif euler:
                 AP = np.matmul(Phi, P.reshape(B, n, 4, N)).reshape(B, N, N)
                 S = AP + AP.transpose(0, 2, 1)
@@ -806,6 +810,9 @@ class CentralizedEKF(_Base):
             P.reshape(B, -1)[:, flat_diag] += Qd.reshape(B, -1)
             self.x = x_next
             self._p_prior = None
+        if identity:
+            self._P = P
+            return
         Pn = np.add(P, P.transpose(0, 2, 1))
         Pn *= 0.5
         self._P = Pn
