@@ -445,13 +445,10 @@ class _Base:
         fns = self.functions
         X = x.reshape(B * n, 4)
         if self.prediction == "exact":
-            U = u.reshape(B * n, 2)
-            hh = np.array([h])
-            x_next, qd, qi = fns.motion_exact(X, U, hh, self.q)
+            x_next, qd, qi, Phi = self._exact_terms(x, u, h, self.kind != "invariant")
             x_next = np.where(self.active[..., None], x_next.reshape(B, n, 4), x)
             if self.kind == "invariant":
                 return x_next, None, qi.reshape(B, n, 4, 4) * m4, False
-            (Phi, _) = fns.motion_exact_jacobian(X, U, hh, self.q)
             Phi = Phi.reshape(B, n, 4, 4)
             if self.kind == "oc-ekf" and self._p_prior is not None:
                 # Eq. 4's transition depends on the linearization point only through its heading
@@ -475,6 +472,14 @@ class _Base:
             A[..., 1, 3] += d[..., 0]
             A = A * m4
         return x_next, A, self._process_block(G, h), True
+
+    def _exact_terms(self, x, u, h, jacobian):
+        """Generated ``motion_exact`` (and its Jacobian in x if asked) at ``x``, ``u``, ``h``."""
+        B, n = self.B, self.n
+        X, U, hh = x.reshape(B * n, 4), u.reshape(B * n, 2), np.array([h])
+        x_next, qd, qi = self.functions.motion_exact(X, U, hh, self.q)
+        Phi = self.functions.motion_exact_jacobian(X, U, hh, self.q)[0] if jacobian else None
+        return x_next, qd, qi, Phi
 
     def _check_values(self, meas):
         for kind, (_, y_name, _) in Measurements._KINDS.items():
@@ -682,18 +687,18 @@ class _Base:
             In state coordinates for every kind (the invariant kind's push-forward); inactive
             slots carry the unit block's ``[1, 1, 0]``.
         """
+        blk = self._P.reshape(self.B, -1)[:, self._diag_idx].reshape(self.B, self.n, 4, 4)
+        out = np.stack([blk[..., 0, 0], blk[..., 1, 1], blk[..., 0, 1]], axis=-1)
         if self.kind == "invariant":
-            # Rows 0-1 of T: [I2, 0, J p]: the x-y block of T P T^T from four entries per slot.
-            blk = self._P.reshape(self.B, -1)[:, self._diag_idx].reshape(self.B, self.n, 4, 4)
+            # Rows 0-1 of T are [I2, 0, t] with t = J p = (-py, px): the x-y block of T P T^T is
+            # P_xy + P_x3 t^T + t P_3x + t t^T P_33, entry by entry.
             p = np.where(self.active[..., None], self.x[..., :2], 0.0)
-            t = np.zeros((self.B, self.n, 2, 4))
-            t[..., 0, 0] = t[..., 1, 1] = 1.0
-            t[..., 0, 3] = -p[..., 1]
-            t[..., 1, 3] = p[..., 0]
-            c = t @ blk @ t.transpose(0, 1, 3, 2)
-        else:
-            c = self._P.reshape(self.B, -1)[:, self._diag_idx].reshape(self.B, self.n, 4, 4)[..., :2, :2]
-        return np.stack([c[..., 0, 0], c[..., 1, 1], c[..., 0, 1]], axis=-1)
+            tx, ty = -p[..., 1], p[..., 0]
+            b03, b13, b33 = blk[..., 0, 3], blk[..., 1, 3], blk[..., 3, 3]
+            out[..., 0] += tx * (2.0 * b03 + tx * b33)
+            out[..., 1] += ty * (2.0 * b13 + ty * b33)
+            out[..., 2] += ty * b03 + tx * b13 + tx * ty * b33
+        return out
 
     def position_variance(self) -> np.ndarray:
         """Variances of px and py of each agent (m^2); 0 for inactive slots.
@@ -816,6 +821,25 @@ class CentralizedEKF(_Base):
         Pn = np.add(P, P.transpose(0, 2, 1))
         Pn *= 0.5
         self._P = Pn
+
+    def _exact_terms(self, x, u, h, jacobian):
+        """As :meth:`_Base._exact_terms`, through call plans on preallocated buffers."""
+        w = getattr(self, "_exact_work", None)
+        if w is None:
+            Bn = self.B * self.n
+            X, U, H = np.empty((Bn, 4)), np.empty((Bn, 2)), np.empty(1)
+            fns = self.functions
+            w = self._exact_work = {
+                "X": X, "U": U, "H": H,
+                "f": fns.motion_exact.plan([X, U, H, self.q]),
+                "J": fns.motion_exact_jacobian.plan([X, U, H, self.q]),
+            }
+        np.copyto(w["X"], x.reshape(w["X"].shape))
+        np.copyto(w["U"], u.reshape(w["U"].shape))
+        w["H"][0] = h
+        x_next, qd, qi = w["f"]()
+        Phi = w["J"]()[0] if jacobian else None
+        return x_next, qd, qi, Phi
 
     def _predict_euler_planned(self, u, dt, substeps):
         """Eq. 2 for the standard EKF on preallocated buffers and call plans."""
