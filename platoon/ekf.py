@@ -482,7 +482,7 @@ class _Base:
         return x_next, qd, qi, Phi
 
     def _check_values(self, meas):
-        for kind, (_, y_name, _) in Measurements._KINDS.items():
+        for _, y_name, _ in Measurements._KINDS.values():
             y = getattr(meas, y_name)
             if y.size and not np.isfinite(y).all():
                 row = int(np.nonzero(~np.isfinite(y.reshape(y.shape[0], -1)).all(axis=1))[0][0])
@@ -999,7 +999,7 @@ class CentralizedEKF(_Base):
         return nis, dx, logdet
 
     def _update_information(self, r):
-        B, n, N = self.B, self.n, self.N
+        B, N = self.B, self.N
         w = r["w"]
         wnu = w * r["nu"]
         m = w.shape[1]

@@ -11,7 +11,12 @@ from scipy.linalg import expm
 
 from platoon.ekf import KINDS, PREDICTIONS, CentralizedEKF, DenseEKF
 from platoon.loader import load_functions
-from platoon.sensors import Measurements, SensorNoise, find_radar_pairs, simulate_measurements
+from platoon.sensors import (
+    Measurements,
+    SensorNoise,
+    find_radar_pairs,
+    simulate_measurements,
+)
 
 FNS = load_functions()
 Q = dict(q_v=0.25, q_omega=0.0065**2)
@@ -236,7 +241,7 @@ def test_single_measurement_nis_and_loglik_are_the_marginal_ones(rng, kind):
 
 def _nullspace(x, kind):
     """Global x, y translation and rotation about z, per agent, in the filter's coordinates."""
-    B, n, _ = x.shape
+    n = x.shape[1]
     N = np.zeros((4 * n, 3))
     for a in range(n):
         N[4 * a, 0] = N[4 * a + 1, 1] = 1.0
@@ -334,10 +339,10 @@ def test_radar_row_fifty_sigma_off_is_gated_and_changes_nothing(rng, kind):
     bad = 2
     rows = len(meas.radar_b)
     keep = np.arange(rows) != bad
-    off = Measurements(**{**meas.__dict__})
+    off = Measurements(**meas.__dict__)
     off.radar_y = meas.radar_y.copy()
     off.radar_y[bad, 0] += 50 * SensorNoise().radar_range_m
-    without = Measurements(**{**meas.__dict__})
+    without = Measurements(**meas.__dict__)
     for name in ("radar_b", "radar_i", "radar_j", "radar_y"):
         setattr(without, name, getattr(meas, name)[keep])
     kw = dict(**Q, functions=FNS, kind=kind, gate_probability=0.999)

@@ -7,7 +7,11 @@ import pytest
 from platoon.cli import main
 from platoon.config import ConfigError, EstimatorConfig, load_scenario
 from platoon.ekf import (
-    DEFAULT_GATE_PROBABILITY, DEFAULT_KIND, DEFAULT_PREDICTION, MEASUREMENT_KINDS, CovarianceError,
+    DEFAULT_GATE_PROBABILITY,
+    DEFAULT_KIND,
+    DEFAULT_PREDICTION,
+    MEASUREMENT_KINDS,
+    CovarianceError,
 )
 from platoon.simulate import simulate
 
