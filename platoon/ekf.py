@@ -62,6 +62,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from platoon.sensors import RADAR_MIN_RANGE_M, Measurements, SensorNoise, wrap_angle
 
@@ -288,9 +289,10 @@ class _Rows:
 class _Base:
     """Validation, state, prediction terms and measurement-row assembly shared by both filters."""
 
-    def __init__(self, x0, P0, *, q_v: float, q_omega: float, noise: SensorNoise | None = None,
-                 active=None, functions=None, form: str = "auto", kind: str = DEFAULT_KIND,
-                 prediction: str = DEFAULT_PREDICTION, gate_probability=DEFAULT_GATE_PROBABILITY):
+    def __init__(self, x0: ArrayLike, P0: ArrayLike, *, q_v: float, q_omega: float,
+                 noise: SensorNoise | None = None, active: ArrayLike | None = None, functions=None,
+                 form: str = "auto", kind: str = DEFAULT_KIND, prediction: str = DEFAULT_PREDICTION,
+                 gate_probability: float | str = DEFAULT_GATE_PROBABILITY):
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
         if prediction not in PREDICTIONS:
@@ -710,7 +712,7 @@ class _Base:
         var = self.xy_covariance()[..., :2]
         return var * self.active[..., None]
 
-    def nees_xy(self, x_true) -> np.ndarray:
+    def nees_xy(self, x_true: ArrayLike) -> np.ndarray:
         """Per-agent x-y normalized estimation error squared (2 degrees of freedom).
 
         Parameters
@@ -775,7 +777,7 @@ class CentralizedEKF(_Base):
     gate_probability : float or None
     """
 
-    def predict(self, u, dt: float, substeps: int = 10) -> None:
+    def predict(self, u: ArrayLike, dt: float, substeps: int = 10) -> None:
         """Propagate estimates and covariance over ``dt`` in ``substeps`` substeps.
 
         Parameters
@@ -1054,7 +1056,7 @@ class DenseEKF(_Base):
     ``P = (I - K C) P (I - K C)^T + K R K^T``. ``form`` is ignored. Slow at fleet size by design.
 """ + _PARAMETERS_DOC
 
-    def dense_A(self, A_blocks) -> np.ndarray:
+    def dense_A(self, A_blocks: np.ndarray) -> np.ndarray:
         """Dense block-diagonal matrix from per-agent blocks.
 
         Parameters
@@ -1070,7 +1072,7 @@ class DenseEKF(_Base):
         D[:, self._diag_idx] = A_blocks.reshape(self.B, -1)
         return D.reshape(self.B, self.N, self.N)
 
-    def predict(self, u, dt: float, substeps: int = 10) -> None:
+    def predict(self, u: ArrayLike, dt: float, substeps: int = 10) -> None:
         """As :meth:`CentralizedEKF.predict`, with dense matrices.
 
         Parameters

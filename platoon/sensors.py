@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "SensorNoise",
@@ -38,7 +39,7 @@ TOPOLOGIES = ("predecessor", "predecessor_successor", "all")
 RADAR_MIN_RANGE_M = 1e-3
 
 
-def wrap_angle(a):
+def wrap_angle(a: ArrayLike) -> np.ndarray:
     """Wrap angles to (-pi, pi].
 
     Parameters
@@ -228,7 +229,7 @@ class Measurements:
         return sum(self.counts().values())
 
 
-def gps_due(t, interval_s, dt):
+def gps_due(t: ArrayLike, interval_s: float | None, dt: float) -> bool | np.ndarray:
     """Whether a leader GPS sample is taken in the step ending at ``t`` (SPEC 2).
 
     A fix is taken at ``t = 0, interval, 2 interval, ...``: in the step ``(t - dt, t]`` that
@@ -262,7 +263,8 @@ def gps_due(t, interval_s, dt):
     return bool(due) if due.ndim == 0 else due
 
 
-def find_radar_pairs(x, active, sensing_range_m, topology="predecessor", platoon_of_slot=None):
+def find_radar_pairs(x: ArrayLike, active: ArrayLike, sensing_range_m: float, topology: str = "predecessor",
+                     platoon_of_slot: ArrayLike | None = None) -> tuple:
     """Radar/radio pairs (observer, observed) within the sensing range (SPEC 2).
 
     Parameters
@@ -350,17 +352,17 @@ def find_radar_pairs(x, active, sensing_range_m, topology="predecessor", platoon
 
 
 def simulate_measurements(
-    x_true,
-    active,
-    noise,
-    rng,
+    x_true: ArrayLike,
+    active: ArrayLike,
+    noise: SensorNoise,
+    rng: np.random.Generator,
     *,
-    gps_mask=None,
-    altimeter=True,
-    radar_pairs=None,
-    radar_kind="3d",
+    gps_mask: ArrayLike | None = None,
+    altimeter: bool = True,
+    radar_pairs: tuple | None = None,
+    radar_kind: str = "3d",
     functions=None,
-):
+) -> Measurements:
     """Noisy measurements of the true states (Eq. 5-7): model values plus Gaussian noise.
 
     Noise is drawn from ``rng`` in a fixed order (GPS, altimeter, radar), so one seed gives
