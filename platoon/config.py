@@ -496,7 +496,13 @@ class EstimatorConfig:
     kind : str
         ``"ekf"`` (the paper's filter), ``"oc-ekf"`` (observability-constrained: global x-y
         translation and rotation stay unobservable between GPS fixes) or ``"invariant"``
-        (right-invariant EKF on SE(2) x altitude per agent); see :mod:`platoon.ekf`.
+        (right-invariant EKF on SE(2) x altitude per agent); see :mod:`platoon.ekf`. Default
+        ``"invariant"``: in 30 seeded runs of ``figure8`` and ``gps-gap`` (120 s) every kind with
+        the exact prediction keeps each agent's x-y ANEES within 2.0-2.2, but after a 120 s gap
+        on a free-drifting line of four agents (``tests/platoon/test_ekf_consistency.py``) the
+        standard EKF reaches 12-28 where the OC and the invariant EKF stay near 2; of those two
+        the invariant one has the identity transition (the cheapest prediction) and its
+        unobservable directions do not depend on the linearization point.
     prediction : str
         ``"exact"`` (default: Eq. 4 integrated in closed form over each substep, covariance
         through the discrete transition and a discretized Q) or ``"euler"`` (Eq. 2 as printed).
@@ -504,7 +510,9 @@ class EstimatorConfig:
         Chi-square gate of each measurement (a GPS fix, an altimeter reading, a radar pair, a
         landmark): a measurement whose NIS exceeds the ``gate_probability`` quantile of
         chi-square(rows) is not used (counted in the results); a probability in (0, 1), or
-        ``"off"``.
+        ``"off"``. Default 0.9999: it drops one consistent measurement in 10^4 (the ANEES of
+        the runs above is unchanged) and rejects the large-innovation radar rows of a pair
+        that comes back into range after a long gap, where the linearized update overshoots.
     """
 
     q_v_m2ps: float = 0.25

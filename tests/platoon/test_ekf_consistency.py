@@ -109,7 +109,10 @@ def test_consistent_through_a_long_gap(kind):
     leader GPS and 120 s without: over 100 runs, each agent's run-averaged x-y NEES averaged
     over the last 30 s of the gap lies in the two-sided 95 % band of one step (the paper's
     filter: far above the band, test above; measured with this seed, invariant: 1.96, 2.31,
-    1.79, 2.22 against the band 1.63-2.41)."""
+    1.79, 2.22 against the band 1.63-2.41; the standard EKF with the exact prediction 12-28).
+    The default gate matters here: pairs that come back into radar range after drifting apart
+    give range innovations of 100 m that the linearized update overshoots (without the gate
+    agent 2 reaches 2.66)."""
     runs = 100
     out, _ = monte_carlo(3, runs, 130, gps_until=10, kind=kind, prediction="exact")
     lo, hi = chi2.ppf([0.025, 0.975], 2 * runs) / runs
