@@ -265,3 +265,16 @@ def test_predict_leaves_earlier_covariance_untouched(rng):
     assert x_before is not fast.x
     assert_allclose(fast.P, dense.P, rtol=1e-12, atol=1e-12)
     assert_allclose(fast.x, dense.x, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("k, B", [(4, 3), (12, 5), (60, 2)])
+def test_spd_inverse_log_determinant_and_upper_triangle(rng, k, B):
+    from platoon.ekf import _spd_inverse
+
+    A = rng.normal(size=(B, k, k))
+    M = A @ A.transpose(0, 2, 1) + k * np.eye(k)
+    inv, logdet = _spd_inverse(M, logdet=True, symmetric=False)
+    assert_allclose(logdet, np.linalg.slogdet(M)[1], rtol=1e-12, atol=1e-10)
+    iu = np.triu_indices(k)
+    ref = np.linalg.inv(M)
+    assert_allclose(inv[:, iu[0], iu[1]], ref[:, iu[0], iu[1]], rtol=1e-9, atol=1e-12)
