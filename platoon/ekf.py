@@ -615,7 +615,10 @@ class _Base:
                 C12 = H1 @ P4[b, a1, :, a2] @ H2.transpose(0, 2, 1)
                 S += C12 + C12.transpose(0, 2, 1) + H2 @ P4[b, a2, :, a2] @ H2.transpose(0, 2, 1)
             S[:, np.arange(k), np.arange(k)] += var
-            nis = np.einsum("mi,mi->m", nu, np.linalg.solve(S, nu[..., None])[..., 0])
+            try:
+                nis = np.einsum("mi,mi->m", nu, np.linalg.solve(S, nu[..., None])[..., 0])
+            except np.linalg.LinAlgError:
+                raise self._lost_definiteness() from None
             nis = np.where(valid, nis, np.nan)
             g = np.zeros(M, bool)
             if self.gate_probability is not None:
@@ -1155,11 +1158,11 @@ class DenseEKF(_Base):
         C, R, nu = self.dense_C(rows)
         P = self._P
         S = C @ P @ C.transpose(0, 2, 1) + R
-        K = np.linalg.solve(S, C @ P).transpose(0, 2, 1)
-        nis = np.einsum("bm,bm->b", nu, np.linalg.solve(S, nu[..., None])[..., 0])
         sign, logdet = np.linalg.slogdet(S)
         if not (sign > 0).all():
             raise self._lost_definiteness()
+        K = np.linalg.solve(S, C @ P).transpose(0, 2, 1)
+        nis = np.einsum("bm,bm->b", nu, np.linalg.solve(S, nu[..., None])[..., 0])
         dx = np.einsum("bNm,bm->bN", K, nu).reshape(self.B, self.n, 4)
         M = np.eye(N) - K @ C
         Pn = M @ P @ M.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)

@@ -402,3 +402,17 @@ def test_bad_settings_named(bad):
     name, value = bad
     with pytest.raises(ValueError, match=name):
         CentralizedEKF(np.zeros((1, 1, 4)), P0[None, None], **Q, functions=FNS, **{name: value})
+
+
+@pytest.mark.parametrize("cls", [CentralizedEKF, DenseEKF])
+def test_update_with_a_covariance_that_lost_definiteness_is_an_error(rng, cls):
+    from platoon.ekf import CovarianceError
+
+    x, active = _scene(rng, B=1, n=3)
+    active[:] = True
+    ekf = cls(x, np.broadcast_to(P0, (1, 3, 4, 4)), **Q, functions=FNS, kind="ekf")
+    bad = ekf._P.copy()
+    bad[0, 4, 4] = -50.0  # agent 1's px variance
+    ekf._P = bad
+    with pytest.raises(CovarianceError, match="not positive definite"):
+        ekf.update(_measure(rng, x, active, landmarks=0))
