@@ -62,6 +62,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from platoon.sensors import RADAR_MIN_RANGE_M, Measurements, SensorNoise, wrap_angle
 
@@ -241,18 +242,16 @@ def _as_float_array(name, a, shape=None):
     return a
 
 
-def _block_transform(P, T, Tr=None):
-    """``T P Tr^T`` for block-diagonal ``T``, ``Tr`` given by their (B, n, 4, 4) blocks.
+def _block_transform(P, T):
+    """``T P T^T`` for symmetric ``P`` (B, 4n, 4n) and block-diagonal ``T`` (B, n, 4, 4 blocks).
 
-    ``P`` has shape (B, 4n, 4n); ``Tr`` defaults to ``T``. Two batched products of each agent's
-    4x4 block with its 4 rows (columns) of ``P``.
+    Two batched products of each agent's 4x4 block with its 4 rows of ``P``:
+    ``T (T P)^T = T P T^T``. Returns a new C-contiguous array.
     """
     B, n = T.shape[:2]
     N = 4 * n
-    Tr = T if Tr is None else Tr
     TP = np.matmul(T, P.reshape(B, n, 4, N)).reshape(B, N, N)  # T P
-    out = np.matmul(Tr, TP.transpose(0, 2, 1).reshape(B, n, 4, N))  # Tr (T P)^T = Tr P T^T
-    return out.reshape(B, N, N).transpose(0, 2, 1)
+    return np.matmul(T, TP.transpose(0, 2, 1).reshape(B, n, 4, N)).reshape(B, N, N)
 
 
 def _check_gate(gate_probability):
@@ -290,9 +289,10 @@ class _Rows:
 class _Base:
     """Validation, state, prediction terms and measurement-row assembly shared by both filters."""
 
-    def __init__(self, x0, P0, *, q_v: float, q_omega: float, noise: SensorNoise | None = None,
-                 active=None, functions=None, form: str = "auto", kind: str = DEFAULT_KIND,
-                 prediction: str = DEFAULT_PREDICTION, gate_probability=DEFAULT_GATE_PROBABILITY):
+    def __init__(self, x0: ArrayLike, P0: ArrayLike, *, q_v: float, q_omega: float,
+                 noise: SensorNoise | None = None, active: ArrayLike | None = None, functions=None,
+                 form: str = "auto", kind: str = DEFAULT_KIND, prediction: str = DEFAULT_PREDICTION,
+                 gate_probability: float | str = DEFAULT_GATE_PROBABILITY):
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
         if prediction not in PREDICTIONS:
@@ -447,13 +447,10 @@ class _Base:
         fns = self.functions
         X = x.reshape(B * n, 4)
         if self.prediction == "exact":
-            U = u.reshape(B * n, 2)
-            hh = np.array([h])
-            x_next, qd, qi = fns.motion_exact(X, U, hh, self.q)
+            x_next, qd, qi, Phi = self._exact_terms(x, u, h, self.kind != "invariant")
             x_next = np.where(self.active[..., None], x_next.reshape(B, n, 4), x)
             if self.kind == "invariant":
                 return x_next, None, qi.reshape(B, n, 4, 4) * m4, False
-            (Phi, _) = fns.motion_exact_jacobian(X, U, hh, self.q)
             Phi = Phi.reshape(B, n, 4, 4)
             if self.kind == "oc-ekf" and self._p_prior is not None:
                 # Eq. 4's transition depends on the linearization point only through its heading
@@ -478,8 +475,16 @@ class _Base:
             A = A * m4
         return x_next, A, self._process_block(G, h), True
 
+    def _exact_terms(self, x, u, h, jacobian):
+        """Generated ``motion_exact`` (and its Jacobian in x if asked) at ``x``, ``u``, ``h``."""
+        B, n = self.B, self.n
+        X, U, hh = x.reshape(B * n, 4), u.reshape(B * n, 2), np.array([h])
+        x_next, qd, qi = self.functions.motion_exact(X, U, hh, self.q)
+        Phi = self.functions.motion_exact_jacobian(X, U, hh, self.q)[0] if jacobian else None
+        return x_next, qd, qi, Phi
+
     def _check_values(self, meas):
-        for kind, (_, y_name, _) in Measurements._KINDS.items():
+        for _, y_name, _ in Measurements._KINDS.values():
             y = getattr(meas, y_name)
             if y.size and not np.isfinite(y).all():
                 row = int(np.nonzero(~np.isfinite(y.reshape(y.shape[0], -1)).all(axis=1))[0][0])
@@ -610,7 +615,10 @@ class _Base:
                 C12 = H1 @ P4[b, a1, :, a2] @ H2.transpose(0, 2, 1)
                 S += C12 + C12.transpose(0, 2, 1) + H2 @ P4[b, a2, :, a2] @ H2.transpose(0, 2, 1)
             S[:, np.arange(k), np.arange(k)] += var
-            nis = np.einsum("mi,mi->m", nu, np.linalg.solve(S, nu[..., None])[..., 0])
+            try:
+                nis = np.einsum("mi,mi->m", nu, np.linalg.solve(S, nu[..., None])[..., 0])
+            except np.linalg.LinAlgError:
+                raise self._lost_definiteness() from None
             nis = np.where(valid, nis, np.nan)
             g = np.zeros(M, bool)
             if self.gate_probability is not None:
@@ -635,6 +643,14 @@ class _Base:
         b, a1, a2, H1, H2, nu, var, valid = cols
         return _Rows(b, a1, a2, H1, H2, nu, np.ascontiguousarray(var), valid, innovation,
                      dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
+
+    def _lost_definiteness(self):
+        w = np.linalg.eigvalsh(self._P).min(axis=1)
+        b = int(np.argmin(w))
+        return CovarianceError(
+            f"the covariance of estimator {b} is not positive definite (smallest eigenvalue "
+            f"{w[b]:.3g}) at an update; with prediction = 'euler' Eq. 2's step does this for a "
+            "large heading variance: use prediction = 'exact' or more substeps")
 
     def _info(self, rows, nis, dof, form, logdet_S=None):
         """The :class:`UpdateInfo` of an update (``logdet_S`` (B,) of the rows used)."""
@@ -676,18 +692,18 @@ class _Base:
             In state coordinates for every kind (the invariant kind's push-forward); inactive
             slots carry the unit block's ``[1, 1, 0]``.
         """
+        blk = self._P.reshape(self.B, -1)[:, self._diag_idx].reshape(self.B, self.n, 4, 4)
+        out = np.stack([blk[..., 0, 0], blk[..., 1, 1], blk[..., 0, 1]], axis=-1)
         if self.kind == "invariant":
-            # Rows 0-1 of T: [I2, 0, J p]: the x-y block of T P T^T from four entries per slot.
-            blk = self._P.reshape(self.B, -1)[:, self._diag_idx].reshape(self.B, self.n, 4, 4)
+            # Rows 0-1 of T are [I2, 0, t] with t = J p = (-py, px): the x-y block of T P T^T is
+            # P_xy + P_x3 t^T + t P_3x + t t^T P_33, entry by entry.
             p = np.where(self.active[..., None], self.x[..., :2], 0.0)
-            t = np.zeros((self.B, self.n, 2, 4))
-            t[..., 0, 0] = t[..., 1, 1] = 1.0
-            t[..., 0, 3] = -p[..., 1]
-            t[..., 1, 3] = p[..., 0]
-            c = t @ blk @ t.transpose(0, 1, 3, 2)
-        else:
-            c = self._P.reshape(self.B, -1)[:, self._diag_idx].reshape(self.B, self.n, 4, 4)[..., :2, :2]
-        return np.stack([c[..., 0, 0], c[..., 1, 1], c[..., 0, 1]], axis=-1)
+            tx, ty = -p[..., 1], p[..., 0]
+            b03, b13, b33 = blk[..., 0, 3], blk[..., 1, 3], blk[..., 3, 3]
+            out[..., 0] += tx * (2.0 * b03 + tx * b33)
+            out[..., 1] += ty * (2.0 * b13 + ty * b33)
+            out[..., 2] += ty * b03 + tx * b13 + tx * ty * b33
+        return out
 
     def position_variance(self) -> np.ndarray:
         """Variances of px and py of each agent (m^2); 0 for inactive slots.
@@ -699,7 +715,7 @@ class _Base:
         var = self.xy_covariance()[..., :2]
         return var * self.active[..., None]
 
-    def nees_xy(self, x_true) -> np.ndarray:
+    def nees_xy(self, x_true: ArrayLike) -> np.ndarray:
         """Per-agent x-y normalized estimation error squared (2 degrees of freedom).
 
         Parameters
@@ -764,7 +780,7 @@ class CentralizedEKF(_Base):
     gate_probability : float or None
     """
 
-    def predict(self, u, dt: float, substeps: int = 10) -> None:
+    def predict(self, u: ArrayLike, dt: float, substeps: int = 10) -> None:
         """Propagate estimates and covariance over ``dt`` in ``substeps`` substeps.
 
         Parameters
@@ -786,10 +802,14 @@ class CentralizedEKF(_Base):
         B, n, N = self.B, self.n, self.N
         P = self._P
         flat_diag = self._diag_idx
+        identity = False
         for step in range(substeps):
             x_next, Phi, Qd, euler = self._substep_terms(self.x, u, h)
             if Phi is None:
+                # Identity transition (invariant): P stays exactly symmetric with symmetric Q_d.
+                identity = True
                 P = P.copy() if step == 0 else P
+                Qd = 0.5 * (Qd + Qd.transpose(0, 1, 3, 2))
             elif euler:
                 AP = np.matmul(Phi, P.reshape(B, n, 4, N)).reshape(B, N, N)
                 S = AP + AP.transpose(0, 2, 1)
@@ -800,9 +820,31 @@ class CentralizedEKF(_Base):
             P.reshape(B, -1)[:, flat_diag] += Qd.reshape(B, -1)
             self.x = x_next
             self._p_prior = None
+        if identity:
+            self._P = P
+            return
         Pn = np.add(P, P.transpose(0, 2, 1))
         Pn *= 0.5
         self._P = Pn
+
+    def _exact_terms(self, x, u, h, jacobian):
+        """As :meth:`_Base._exact_terms`, through call plans on preallocated buffers."""
+        w = getattr(self, "_exact_work", None)
+        if w is None:
+            Bn = self.B * self.n
+            X, U, H = np.empty((Bn, 4)), np.empty((Bn, 2)), np.empty(1)
+            fns = self.functions
+            w = self._exact_work = {
+                "X": X, "U": U, "H": H,
+                "f": fns.motion_exact.plan([X, U, H, self.q]),
+                "J": fns.motion_exact_jacobian.plan([X, U, H, self.q]),
+            }
+        np.copyto(w["X"], x.reshape(w["X"].shape))
+        np.copyto(w["U"], u.reshape(w["U"].shape))
+        w["H"][0] = h
+        x_next, qd, qi = w["f"]()
+        Phi = w["J"]()[0] if jacobian else None
+        return x_next, qd, qi, Phi
 
     def _predict_euler_planned(self, u, dt, substeps):
         """Eq. 2 for the standard EKF on preallocated buffers and call plans."""
@@ -932,7 +974,10 @@ class CentralizedEKF(_Base):
                     raise
                 form = "covariance"
         if form == "covariance":
-            nis, dx, ld = self._update_covariance(pad)
+            try:
+                nis, dx, ld = self._update_covariance(pad)
+            except np.linalg.LinAlgError:
+                raise self._lost_definiteness() from None
         self._correct(dx.reshape(B, self.n, 4))
         return self._info(rows, nis, dof, form, ld)
 
@@ -959,7 +1004,7 @@ class CentralizedEKF(_Base):
         return nis, dx, logdet
 
     def _update_information(self, r):
-        B, n, N = self.B, self.n, self.N
+        B, N = self.B, self.N
         w = r["w"]
         wnu = w * r["nu"]
         m = w.shape[1]
@@ -1014,7 +1059,7 @@ class DenseEKF(_Base):
     ``P = (I - K C) P (I - K C)^T + K R K^T``. ``form`` is ignored. Slow at fleet size by design.
 """ + _PARAMETERS_DOC
 
-    def dense_A(self, A_blocks) -> np.ndarray:
+    def dense_A(self, A_blocks: np.ndarray) -> np.ndarray:
         """Dense block-diagonal matrix from per-agent blocks.
 
         Parameters
@@ -1030,7 +1075,7 @@ class DenseEKF(_Base):
         D[:, self._diag_idx] = A_blocks.reshape(self.B, -1)
         return D.reshape(self.B, self.N, self.N)
 
-    def predict(self, u, dt: float, substeps: int = 10) -> None:
+    def predict(self, u: ArrayLike, dt: float, substeps: int = 10) -> None:
         """As :meth:`CentralizedEKF.predict`, with dense matrices.
 
         Parameters
@@ -1113,9 +1158,11 @@ class DenseEKF(_Base):
         C, R, nu = self.dense_C(rows)
         P = self._P
         S = C @ P @ C.transpose(0, 2, 1) + R
+        sign, logdet = np.linalg.slogdet(S)
+        if not (sign > 0).all():
+            raise self._lost_definiteness()
         K = np.linalg.solve(S, C @ P).transpose(0, 2, 1)
         nis = np.einsum("bm,bm->b", nu, np.linalg.solve(S, nu[..., None])[..., 0])
-        logdet = np.linalg.slogdet(S)[1]
         dx = np.einsum("bNm,bm->bN", K, nu).reshape(self.B, self.n, 4)
         M = np.eye(N) - K @ C
         Pn = M @ P @ M.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
