@@ -21,6 +21,9 @@ __all__ = [
     "plot_phase_portrait",
     "plot_stability_map",
     "plot_eigenvalues",
+    "StabilityViewArtists",
+    "stability_view_axes",
+    "plot_stability_view",
     "state_label",
     "parameter_label",
 ]
@@ -520,3 +523,119 @@ def _eigen_items(eq):
         "eq must be an Equilibrium (with .eigenvalues), a sequence of them, or an array of "
         f"complex eigenvalues, got {type(eq).__name__}"
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# The stability explorer's view (analysis.explore)
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class StabilityViewArtists:
+    """Handles of :func:`plot_stability_view`.
+
+    Attributes
+    ----------
+    figure : matplotlib.figure.Figure
+    axes : list of Axes
+        Eigenvalues, phase-portrait slice, gain map.
+    eigenvalues : EigenvalueArtists or None
+        None when there is no equilibrium.
+    portrait : PortraitArtists or None
+        None when there is no equilibrium or the view has no portrait.
+    stability_map : StabilityMapArtists
+    point : Line2D
+        The current gains on the map.
+    """
+
+    figure: object
+    axes: list
+    eigenvalues: object
+    portrait: object
+    stability_map: object
+    point: object
+
+
+def stability_view_axes(figure=None) -> list:
+    """Three side-by-side Axes for :func:`plot_stability_view`, on a figure without pyplot.
+
+    The figure is not registered with pyplot (a notebook widget redraws it in place and shows
+    it with ``IPython.display.display``; nothing accumulates in pyplot's figure list).
+
+    Parameters
+    ----------
+    figure : matplotlib.figure.Figure, optional
+        Cleared and reused when given; default a new 15 x 4.4 inch figure.
+
+    Returns
+    -------
+    list of Axes
+    """
+    from matplotlib.figure import Figure
+
+    if figure is None:
+        figure = Figure(figsize=(15, 4.4), layout="constrained")
+    else:
+        figure.clear()
+    return list(figure.subplots(1, 3, width_ratios=[1.0, 1.1, 1.25]))
+
+
+def plot_stability_view(view, *, axes=None) -> StabilityViewArtists:
+    """Draw a :class:`analysis.explore.StabilityView`: eigenvalues, portrait slice, gain map.
+
+    Left: the eigenvalues of the linearization at the nominal equilibrium (Eq. 17-19) in the
+    complex plane. Middle: the slice ``(lambda_prev, rho)`` of the vector field through the
+    equilibrium, with the trajectories' projections (Fig. 11). Right: the gain stability map at
+    the view's speed, separation and turn rate, with the current ``(K_T, K_A)`` as a star
+    (filled when stable).
+
+    Parameters
+    ----------
+    view : analysis.explore.StabilityView
+        From :func:`analysis.explore.find_stability_view`.
+    axes : sequence of 3 Axes, optional
+        Default: a new pyplot figure.
+
+    Returns
+    -------
+    StabilityViewArtists
+    """
+    for attr in ("equilibrium", "portrait", "stability_map", "params"):
+        if not hasattr(view, attr):
+            raise TypeError(f"view must be a StabilityView from find_stability_view, got {type(view).__name__}")
+    if axes is None:
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), layout="constrained",
+                                 width_ratios=[1.0, 1.1, 1.25])
+    axes = list(axes)
+    if len(axes) != 3:
+        raise ValueError(f"axes must be 3 Axes (eigenvalues, slice, map), got {len(axes)}")
+    ax_eig, ax_slice, ax_map = axes
+    fig = ax_map.figure
+    p = view.params
+    eig = pp = None
+    if view.equilibrium is not None:
+        eig = plot_eigenvalues(view.equilibrium, ax=ax_eig)
+        ax_eig.set_title(f"eigenvalues: {'stable' if view.equilibrium.stable else 'unstable'}, "
+                         f"max Re s = {view.equilibrium.spectral_abscissa:.3g} 1/s", fontsize=9)
+    else:
+        for ax in (ax_eig, ax_slice):
+            ax.text(0.5, 0.5, "no equilibrium\n(turn too tight for v and r_d)", ha="center",
+                    va="center", transform=ax.transAxes)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    if view.portrait is not None:
+        pp = plot_phase_portrait(view.portrait, kind="slices", planes=[("lambda_prev", "rho")],
+                                 ax=ax_slice)
+    elif view.equilibrium is not None:
+        ax_slice.text(0.5, 0.5, "no phase portrait computed", ha="center", va="center",
+                      transform=ax_slice.transAxes)
+    sm = plot_stability_map(view.stability_map, ax=ax_map, title=(
+        f"gain map at v = {p['v']:g} m/s, r_d = {p['r_d']:g} m, "
+        f"omega = {np.degrees(p['omega']):.3g} deg/s"))
+    kt, ka = float(p["k_target"]), float(p["k_attacker"])
+    stable = view.equilibrium is not None and bool(view.equilibrium.stable)
+    (point,) = ax_map.plot([kt], [ka], marker="*", ms=16, mec="k", mew=1.2,
+                           mfc="gold" if stable else "none", ls="none", zorder=6,
+                           label=f"current gains ({kt:g}, {ka:g})")
+    return StabilityViewArtists(fig, axes, eig, pp, sm, point)

@@ -1,0 +1,279 @@
+"""Interactive stability explorer: one function computes what the sliders show.
+
+:func:`find_stability_view` takes the gains, the speed, the desired separation and the turn rate,
+and returns a :class:`StabilityView`: the nominal equilibrium (Eq. 16) with the eigenvalues of
+its linearization (Eq. 17-19), a short phase portrait (Fig. 11) for the slice of the vector
+field through the equilibrium, and the gain stability map at the same speed, separation and turn
+rate with the current gains as a point on it. :func:`analysis.plotting.plot_stability_view`
+draws it. :func:`stability_explorer` wires both to ipywidgets sliders for a notebook; the
+callbacks are these plain functions, so they are tested with values, without a browser.
+
+The gain map depends on ``v``, ``r_d``, ``omega`` and the law variant only, so moving a gain
+slider moves the point without recomputing the map (the maps are cached).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+__all__ = ["StabilityView", "find_stability_view", "stability_explorer", "MAP_GRID"]
+
+#: Default gain grid of the explorer's map: ``K_T`` -6..10 x ``K_A`` -3..10 (as ``platoon
+#: reproduce``'s gain map, coarser), 41 x 41 points.
+MAP_GRID = {"k_target": (-6.0, 10.0, 41), "k_attacker": (-3.0, 10.0, 41)}
+
+
+@dataclass(frozen=True)
+class StabilityView:
+    """What the stability explorer shows for one parameter set.
+
+    Attributes
+    ----------
+    params : dict
+        ``k_target``, ``k_attacker`` (-), ``v`` (m/s), ``r_d`` (m), ``omega`` (rad/s),
+        ``lateral``, ``velocity``.
+    equilibrium : analysis.relative.Equilibrium or None
+        The nominal equilibrium, None when none exists (turn too tight for ``v`` and ``r_d``).
+    portrait : analysis.portrait.PhasePortrait or None
+        Trajectories from the six default initial states and the field, None without an
+        equilibrium.
+    stability_map : xarray.DataArray, shape (n0, n1)
+        Spectral abscissa (1/s) over ``k_target`` x ``k_attacker`` at ``v``, ``r_d``,
+        ``omega``; NaN where no equilibrium exists.
+    message : str
+        One line for the reader: the equilibrium, the verdict, or why there is none.
+    """
+
+    params: dict
+    equilibrium: object
+    portrait: object
+    stability_map: object
+    message: str = ""
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues (1/s), shape (3,), complex; empty without an equilibrium."""
+        if self.equilibrium is None:
+            return np.zeros(0, dtype=complex)
+        return np.asarray(self.equilibrium.eigenvalues)
+
+    @property
+    def spectral_abscissa(self) -> float:
+        """Largest real part of the eigenvalues (1/s); NaN without an equilibrium."""
+        return float(self.equilibrium.spectral_abscissa) if self.equilibrium is not None else math.nan
+
+    @property
+    def stable(self) -> bool:
+        """True when an equilibrium exists and every eigenvalue has a negative real part."""
+        return self.equilibrium is not None and bool(self.equilibrium.stable)
+
+    @property
+    def point(self) -> tuple:
+        """The current gains ``(k_target, k_attacker)`` (-), the point on the map."""
+        return (float(self.params["k_target"]), float(self.params["k_attacker"]))
+
+
+def _stability_map_function():
+    # The stability-map module is being renamed (analysis.stability_map -> analysis.stability);
+    # take whichever this checkout has.
+    try:
+        from analysis.stability import stability_map
+    except ImportError:
+        from analysis.stability_map import stability_map
+    return stability_map
+
+
+@lru_cache(maxsize=64)
+def _gain_map(lateral, velocity, v, r_d, omega, grid):
+    from analysis.relative import RelativeModel
+
+    (n0, (a0, b0, k0)), (n1, (a1, b1, k1)) = grid
+    model = RelativeModel(lateral=lateral, velocity=velocity)
+    return _stability_map_function()(
+        model, grid={n0: np.linspace(a0, b0, k0), n1: np.linspace(a1, b1, k1)},
+        v=v, r_d=r_d, omega=omega,
+    )
+
+
+def _check_finite(name, value, unit, *, positive=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a number ({unit}), got {type(value).__name__} {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or (positive and value <= 0):
+        raise ValueError(f"{name} must be a finite{' positive' if positive else ''} number "
+                         f"({unit}), got {value!r}")
+    return value
+
+
+def find_stability_view(*, k_target: float = 2.0, k_attacker: float = 4.0, v: float = 30.0,
+                        r_d: float = 50.0, omega_deg: float = 3.0, lateral: str = "sine",
+                        velocity: str = "downstream", portrait: bool = True,
+                        t_final: float = 40.0, map_grid: dict | None = None) -> StabilityView:
+    """Compute the explorer's view for one parameter set (the callback of the sliders).
+
+    Parameters
+    ----------
+    k_target : float
+        Gain ``K_T`` on the predecessor's angle (-), Eq. 8/10.
+    k_attacker : float
+        Gain ``K_A`` on the agent's own angle (-), Eq. 8/10.
+    v : float
+        Speed (m/s), > 0.
+    r_d : float
+        Desired separation (m), > 0.
+    omega_deg : float
+        Turn rate of the predecessor (deg/s; degrees at this edge, radians inside).
+    lateral : {"sine", "small_angle"}
+        Lateral law: sine (Eq. 10) or small-angle (Eq. 8).
+    velocity : {"downstream", "upstream"}
+        Velocity law: downstream (Eq. 11) or upstream (Eq. 9).
+    portrait : bool
+        Integrate the phase portrait (about a second); False leaves it out.
+    t_final : float
+        Integration time of the portrait's trajectories (s), > 0.
+    map_grid : dict, optional
+        ``{"k_target": (low, high, n), "k_attacker": (low, high, n)}`` (-); default
+        :data:`MAP_GRID`.
+
+    Returns
+    -------
+    StabilityView
+
+    Raises
+    ------
+    TypeError, ValueError
+        For a parameter that is not a finite number, a non-positive ``v``, ``r_d`` or
+        ``t_final``, an unknown law, or a bad ``map_grid``.
+    """
+    from analysis.relative import RelativeModel
+
+    kt = _check_finite("k_target", k_target, "-")
+    ka = _check_finite("k_attacker", k_attacker, "-")
+    v = _check_finite("v", v, "m/s", positive=True)
+    r_d = _check_finite("r_d", r_d, "m", positive=True)
+    omega = math.radians(_check_finite("omega_deg", omega_deg, "deg/s"))
+    t_final = _check_finite("t_final", t_final, "s", positive=True)
+    grid = dict(MAP_GRID if map_grid is None else map_grid)
+    if sorted(grid) != ["k_attacker", "k_target"]:
+        raise ValueError(f"map_grid must have the keys 'k_target' and 'k_attacker', got {sorted(grid)}")
+    key = []
+    for name in ("k_target", "k_attacker"):
+        try:
+            lo, hi, n = grid[name]
+        except (TypeError, ValueError):
+            raise ValueError(f"map_grid[{name!r}] must be (low, high, n), got {grid[name]!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi and int(n) == n and n >= 2):
+            raise ValueError(f"map_grid[{name!r}] must have low < high and an integer n >= 2, "
+                             f"got {grid[name]!r}")
+        key.append((name, (float(lo), float(hi), int(n))))
+    model = RelativeModel(k_target=kt, k_attacker=ka, lateral=lateral, velocity=velocity)
+    params = {"k_target": kt, "k_attacker": ka, "v": v, "r_d": r_d, "omega": omega,
+              "lateral": model.lateral, "velocity": model.velocity}
+    da = _gain_map(model.lateral, model.velocity, v, r_d, omega, tuple(key))
+    try:
+        eq = model.equilibrium(v=v, r_d=r_d, omega=omega)
+    except ValueError as exc:
+        return StabilityView(params, None, None, da, f"no equilibrium: {exc}")
+    pp = None
+    if portrait:
+        from analysis.portrait import find_phase_portrait
+
+        pp = find_phase_portrait(model, v=v, r_d=r_d, omega=omega, t_final=t_final,
+                                 n_points=200, rtol=1e-6, atol=1e-8, field_n=2)
+    lam_prev, lam_k, rho = eq.state
+    verdict = "stable" if eq.stable else "unstable"
+    msg = (f"equilibrium [{math.degrees(lam_prev):.3f} deg, {math.degrees(lam_k):.3f} deg, "
+           f"{rho:.3f} m]: {verdict}, spectral abscissa {eq.spectral_abscissa:.4g} 1/s")
+    if pp is not None:
+        msg += f"; {sum(t.converged for t in pp.trajectories)} of {len(pp.trajectories)} trajectories converge"
+    return StabilityView(params, eq, pp, da, msg)
+
+
+def stability_explorer(**initial):
+    """An ipywidgets explorer: sliders for the gains, speed, separation and turn rate.
+
+    Every change calls :func:`find_stability_view` and redraws
+    :func:`analysis.plotting.plot_stability_view` (eigenvalues, phase-portrait slice, gain map
+    with the current point). Needs ``ipywidgets`` (the ``notebooks`` extra).
+
+    Parameters
+    ----------
+    **initial
+        Starting values of the keyword arguments of :func:`find_stability_view`
+        (``k_target``, ``k_attacker``, ``v``, ``r_d``, ``omega_deg``, ``lateral``,
+        ``velocity``).
+
+    Returns
+    -------
+    ipywidgets.VBox
+        The sliders, a status line and the figure; ``.update(**values)`` sets sliders and
+        redraws, ``.view`` is the last :class:`StabilityView`.
+    """
+    import ipywidgets as w
+    from IPython.display import display
+
+    from analysis import plotting
+
+    values = {"k_target": 2.0, "k_attacker": 4.0, "v": 30.0, "r_d": 50.0, "omega_deg": 3.0,
+              "lateral": "sine", "velocity": "downstream"}
+    unknown = set(initial) - set(values)
+    if unknown:
+        raise ValueError(f"unknown explorer parameter(s) {sorted(unknown)}; expected {sorted(values)}")
+    values.update(initial)
+    style = {"description_width": "150px"}
+    layout = w.Layout(width="420px")
+
+    def slider(key, lo, hi, step, label):
+        return w.FloatSlider(value=values[key], min=lo, max=hi, step=step, description=label,
+                             continuous_update=False, style=style, layout=layout)
+
+    controls = {
+        "k_target": slider("k_target", -6.0, 10.0, 0.1, "K_T"),
+        "k_attacker": slider("k_attacker", -3.0, 10.0, 0.1, "K_A"),
+        "v": slider("v", 1.0, 60.0, 0.5, "speed v (m/s)"),
+        "r_d": slider("r_d", 5.0, 150.0, 1.0, "separation r_d (m)"),
+        "omega_deg": slider("omega_deg", -20.0, 20.0, 0.1, "turn rate (deg/s)"),
+        "lateral": w.Dropdown(options=["sine", "small_angle"], value=values["lateral"],
+                              description="lateral law", style=style),
+        "velocity": w.Dropdown(options=["downstream", "upstream"], value=values["velocity"],
+                               description="velocity law", style=style),
+    }
+    status = w.HTML()
+    out = w.Output()
+    figure = plotting.stability_view_axes()[0].figure
+    box = w.VBox([w.HBox([w.VBox(list(controls.values())[:4]), w.VBox(list(controls.values())[4:])]),
+                  status, out])
+
+    def redraw(_change=None):
+        view = find_stability_view(**{k: c.value for k, c in controls.items()})
+        box.view = view
+        plotting.plot_stability_view(view, axes=plotting.stability_view_axes(figure))
+        status.value = f"<code>{view.message}</code>"
+        out.clear_output(wait=True)
+        with out:
+            display(figure)
+
+    def update(**new):
+        bad = set(new) - set(controls)
+        if bad:
+            raise ValueError(f"unknown explorer parameter(s) {sorted(bad)}; expected {sorted(controls)}")
+        for c in controls.values():
+            c.unobserve(redraw, names="value")
+        try:
+            for k, val in new.items():
+                controls[k].value = val
+        finally:
+            for c in controls.values():
+                c.observe(redraw, names="value")
+        redraw()
+        return box.view
+
+    for c in controls.values():
+        c.observe(redraw, names="value")
+    box.controls = controls
+    box.update = update
+    redraw()
+    return box
