@@ -16,6 +16,9 @@ __all__ = [
     "plot_trajectories",
     "plot_errors",
     "plot_covariance",
+    "CovarianceGrowthPlot",
+    "covariance_growth_axes",
+    "plot_covariance_growth",
     "plot_separation",
     "plot_gps_gap",
     "plot_rd_curve",
@@ -206,6 +209,125 @@ def plot_covariance(result, *, ax=None, platoon=0, agents=None, quantity="sigma"
     ax.set_ylabel(label)
     ax.legend(fontsize="x-small", ncol=3)
     return ax
+
+
+@dataclass
+class CovarianceGrowthPlot:
+    """Handles of :func:`plot_covariance_growth`.
+
+    Attributes
+    ----------
+    figure : matplotlib.figure.Figure
+    time, sizes : matplotlib.axes.Axes
+        Uncertainty against time; peak uncertainty against the number of agents.
+    platoon : Line2D
+        ``sqrt(P)`` of the selected platoon against time.
+    agents : list of Line2D
+        Each agent's standard deviation against time.
+    fixes : list of Line2D
+        Vertical lines at the GPS fixes.
+    peak : Line2D
+        Largest ``sqrt(P)`` against the number of agents.
+    selected : Line2D
+        The selected size on that curve.
+    """
+
+    figure: object
+    time: object
+    sizes: object
+    platoon: object
+    agents: list
+    fixes: list
+    peak: object
+    selected: object
+
+
+def covariance_growth_axes(figure=None) -> list:
+    """Two Axes for :func:`plot_covariance_growth`, on a figure without pyplot.
+
+    The figure is not registered with pyplot (a notebook widget redraws it in place and shows
+    it with ``IPython.display.display``).
+
+    Parameters
+    ----------
+    figure : matplotlib.figure.Figure, optional
+        Cleared and reused when given; default a new 12 x 4.2 inch figure.
+
+    Returns
+    -------
+    list of Axes
+    """
+    from matplotlib.figure import Figure
+
+    if figure is None:
+        figure = Figure(figsize=(12, 4.2), layout="constrained")
+    else:
+        figure.clear()
+    return list(figure.subplots(1, 2, width_ratios=[1.6, 1.0]))
+
+
+def plot_covariance_growth(growth, *, axes=None) -> CovarianceGrowthPlot:
+    """Draw a :class:`platoon.explore.CovarianceGrowth`: uncertainty against time and agents.
+
+    Left: each agent's position standard deviation ``sqrt(max(var px, var py))`` (thin) and
+    ``sqrt(P)`` of Eq. 12 (thick) of the selected platoon against time, the leader's GPS fixes
+    as vertical lines. Right: the largest ``sqrt(P)`` over the run against the number of agents
+    (the trend of Fig. 7), the selected size marked.
+
+    Parameters
+    ----------
+    growth : platoon.explore.CovarianceGrowth
+        From :func:`platoon.explore.find_covariance_growth`.
+    axes : sequence of 2 Axes, optional
+        Default: a new pyplot figure.
+
+    Returns
+    -------
+    CovarianceGrowthPlot
+    """
+    for attr in ("sigma_m", "p_max_m2", "time_s", "sizes", "fix_times_s"):
+        if not hasattr(growth, attr):
+            raise TypeError(f"growth must be a CovarianceGrowth from find_covariance_growth, "
+                            f"got {type(growth).__name__}")
+    if axes is None:
+        import matplotlib.pyplot as plt
+
+        _, axes = plt.subplots(1, 2, figsize=(12, 4.2), layout="constrained",
+                               width_ratios=[1.6, 1.0])
+    axes = list(axes)
+    if len(axes) != 2:
+        raise ValueError(f"axes must be 2 Axes (time, sizes), got {len(axes)}")
+    ax_t, ax_n = axes
+    k = growth.index
+    t = growth.time_s
+    lines = []
+    for i in range(int(growth.agents)):
+        (ln,) = ax_t.plot(t, growth.sigma_m[:, k, i], lw=0.8, alpha=0.8,
+                          label="leader" if i == 0 else ("followers" if i == 1 else None),
+                          color="tab:orange" if i == 0 else "0.55")
+        lines.append(ln)
+    (plat,) = ax_t.plot(t, growth.sigma_platoon_m, lw=2.2, color="tab:blue",
+                        label=r"platoon $\sqrt{P}$ (Eq. 12)")
+    fixes = [ax_t.axvline(f, color="tab:green", lw=0.6, alpha=0.5,
+                          label="GPS fix" if j == 0 else None)
+             for j, f in enumerate(growth.fix_times_s)]
+    ax_t.set_xlabel("time (s)")
+    ax_t.set_ylabel("position standard deviation (m)")
+    every = "never" if not np.isfinite(growth.gps_interval_s) else f"every {growth.gps_interval_s:g} s"
+    ax_t.set_title(f"{growth.agents} agent(s), leader GPS {every}", fontsize=10)
+    ax_t.set_xlim(t[0], t[-1])
+    ax_t.legend(fontsize="small", loc="upper left")
+    peak = growth.peak_sigma_m
+    (pk,) = ax_n.plot(growth.sizes, peak, "o-", color="tab:blue", label=r"largest $\sqrt{P}$")
+    (sel,) = ax_n.plot([growth.agents], [peak[k]], "o", ms=12, mfc="none", mec="tab:red", mew=2,
+                       label=f"{growth.agents} agent(s): {peak[k]:.1f} m")
+    ax_n.set_xlabel("agents in the platoon")
+    ax_n.set_ylabel(r"largest $\sqrt{P}$ over the run (m)")
+    ax_n.set_xticks(growth.sizes)
+    ax_n.set_ylim(bottom=0)
+    ax_n.set_title("Fig. 7: more agents, less uncertainty", fontsize=10)
+    ax_n.legend(fontsize="small")
+    return CovarianceGrowthPlot(ax_t.figure, ax_t, ax_n, plat, lines, fixes, pk, sel)
 
 
 def plot_separation(result, *, ax=None, platoon=0, agents=None):
