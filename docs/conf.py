@@ -21,6 +21,7 @@ import platoon_docs  # noqa: E402
 _build.ensure_executed()
 platoon_docs.write_api_index(DOCS)
 platoon_docs.write_claims_page(DOCS)
+platoon_docs.write_cli_page(DOCS)
 
 project = "platoon-toolkit"
 author = "platoon-toolkit contributors"

@@ -1,6 +1,6 @@
 """Sphinx extension of the toolkit's site: pages generated from the code, never written twice.
 
-* ``.. platoon-cli::`` renders the command-line reference by walking
+* :func:`write_cli_page` writes the command-line reference by walking
   :func:`platoon.cli.build_parser` (every subcommand, nested ones too, with its options).
 * :func:`write_api_index` writes ``api/index.rst``: one autosummary entry per public module of
   ``analysis`` and ``platoon`` (found on disk, as ``tests/test_docstrings.py`` finds them), so
@@ -14,11 +14,8 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import re
 import textwrap
-
-from docutils import nodes
-from docutils.statemachine import StringList
-from sphinx.util.docutils import SphinxDirective
 
 DOCS = pathlib.Path(__file__).resolve().parents[1]
 ROOT = DOCS.parent
@@ -239,26 +236,55 @@ def cli_rst(parser: argparse.ArgumentParser | None = None, level: int = 0) -> li
     return lines
 
 
-class PlatoonCLI(SphinxDirective):
-    """``.. platoon-cli::``: the whole command-line reference, from ``build_parser()``."""
+def write_cli_page(docs: pathlib.Path = DOCS) -> pathlib.Path:
+    """Write ``_generated/cli.rst``, the command-line reference, for ``cli.rst`` to include.
 
-    has_content = False
+    Parameters
+    ----------
+    docs : pathlib.Path
+        The documentation source folder.
 
-    def run(self):
-        node = nodes.section()
-        node.document = self.state.document
-        lines = cli_rst()
-        self.state.nested_parse(StringList(lines, source="platoon.cli.build_parser()"), 0, node,
-                                match_titles=True)
-        return node.children
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+    """
+    out = docs / "_generated" / "cli.rst"
+    out.parent.mkdir(exist_ok=True)
+    text = "\n".join(cli_rst(level=1)) + "\n"
+    if not out.exists() or out.read_text() != text:
+        out.write_text(text)
+    return out
+
+
+# Absolute values written |x| in docstrings read as reST substitutions; escape them (outside
+# inline literals and table rows) so a docstring needs no Sphinx-specific spelling.
+_BARS = re.compile(r"(?<![\\`|])\|(?=[^\s|`])([^|`\n]*?[^\s|`\\])\|(?![`|_])")
+
+
+def escape_bars(app, what, name, obj, options, lines):
+    """``autodoc-process-docstring`` hook: ``|omega|`` -> ``\\|omega\\|`` outside literals.
+
+    Parameters
+    ----------
+    app, what, name, obj, options
+        As Sphinx passes them (unused).
+    lines : list of str
+        The docstring's lines, edited in place.
+    """
+    for i, line in enumerate(lines):
+        if line.lstrip().startswith(("|", "+")) or "|" not in line:
+            continue
+        parts = re.split(r"(``.*?``|`[^`]*`)", line)
+        lines[i] = "".join(p if p.startswith("`") else _BARS.sub(r"\\|\1\\|", p) for p in parts)
 
 
 def setup(app):
-    """Register the directive (the generated pages are written from ``conf.py``).
+    """Register the docstring hook (the generated pages are written from ``conf.py``).
 
     Parameters
     ----------
     app : sphinx.application.Sphinx
     """
-    app.add_directive("platoon-cli", PlatoonCLI)
+    app.connect("autodoc-process-docstring", escape_bars)
     return {"parallel_read_safe": True, "version": "1"}
