@@ -4,7 +4,8 @@ The site shows every notebook of ``notebooks/`` executed, with its figures. Exec
 the slow part of a build, and ``tests/test_notebooks.py`` executes them anyway, so both go
 through :func:`executed_notebook`: it runs a notebook headless (nbclient) and writes the
 executed copy to ``docs/executed/<name>`` with a *stamp* in its metadata, the SHA-256 of the
-notebook's source and of every ``.py`` and ``.toml`` file of ``analysis/`` and ``platoon/``.
+notebook's source, of every ``.py`` and ``.toml`` file of ``analysis/`` and ``platoon/`` and of
+this file.
 A copy whose stamp matches is reused, whoever wrote it (the docs build or the tests); any edit
 of a notebook or of the code executes it again. ``docs/executed/`` is not committed.
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -54,7 +56,7 @@ def code_digest(root: pathlib.Path = ROOT) -> str:
 
 
 def notebook_stamp(path: pathlib.Path, digest: str | None = None) -> str:
-    """The stamp of a notebook: SHA-256 of its bytes and of :func:`code_digest`.
+    """The stamp of a notebook: SHA-256 of its bytes, of :func:`code_digest` and of this file.
 
     Parameters
     ----------
@@ -69,6 +71,7 @@ def notebook_stamp(path: pathlib.Path, digest: str | None = None) -> str:
     """
     h = hashlib.sha256(path.read_bytes())
     h.update((digest or code_digest()).encode())
+    h.update(pathlib.Path(__file__).read_bytes())  # how notebooks are executed
     return h.hexdigest()
 
 
@@ -111,7 +114,9 @@ def executed_notebook(name: str, *, timeout: int = 600, digest: str | None = Non
         client = nbclient.NotebookClient(
             nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": cwd}}
         )
-        client.execute()
+        # Figures inline (as in Jupyter), whatever MPLBACKEND the caller set (tests use Agg).
+        env = {**os.environ, "MPLBACKEND": "module://matplotlib_inline.backend_inline"}
+        client.execute(env=env)
     nb.metadata[STAMP_KEY] = stamp
     EXECUTED.mkdir(exist_ok=True)
     tmp = out.with_suffix(".ipynb.tmp")

@@ -74,7 +74,11 @@ intersphinx_mapping = {}  # offline builds: no inventories fetched
 
 html_theme = "pydata_sphinx_theme"
 html_title = "platoon-toolkit"
-html_static_path = []
+html_static_path = ["_static"]
+html_css_files = ["platoon.css"]
+# Pages without sub-pages get no (empty) left sidebar.
+html_sidebars = {name: [] for name in ("index", "getting-started", "claims", "notebooks", "cli",
+                                        "design", "ARCHITECTURE", "api/index")}
 html_theme_options = {
     "navigation_depth": 2,
     "show_toc_level": 2,

@@ -104,6 +104,14 @@ def _cell(s) -> str:
     return str(s).replace("|", "\\|").replace("\n", " ")
 
 
+_BADGES = {"reproduced": "success", "partly reproduced": "warning", "not reproduced": "danger",
+           "error": "secondary"}
+
+
+def _badge(verdict: str) -> str:
+    return f"{{bdg-{_BADGES.get(verdict, 'secondary')}}}`{verdict}`"
+
+
 def write_claims_page(docs: pathlib.Path = DOCS) -> pathlib.Path:
     """Write ``_generated/claims.md``: the claims table and the figures, from ``figures/claims.json``.
 
@@ -128,19 +136,19 @@ def write_claims_page(docs: pathlib.Path = DOCS) -> pathlib.Path:
         + "; wall time per section: "
         + ", ".join(f"{k} {v:.0f} s" for k, v in meta.get("wall_time_s", {}).items()) + ".",
         "",
-        "| # | where | claim | paper | verdict | figure |",
-        "|---|---|---|---|---|---|",
+        "| # | where | claim | verdict | figure |",
+        "|---|---|---|---|---|",
     ]
     for i, c in enumerate(claims, 1):
-        fig = f"[{c['figure']}](#fig-{c['figure'].removesuffix('.png')})" if c.get("figure") else ""
+        fig = f"[figure](#fig-{c['figure'].removesuffix('.png')})" if c.get("figure") else ""
         lines.append(
             f"| [{i}](#claim-{i}) | {_cell(c['where'])} | {_cell(c['claim'])} | "
-            f"{_cell(c['paper'])} | **{c['verdict']}** | {fig} |"
+            f"{_badge(c['verdict'])} | {fig} |"
         )
     lines += ["", "## Each claim with the toolkit's value", ""]
     shown = set()
     for i, c in enumerate(claims, 1):
-        lines += [f"({'claim-'}{i})=", f"### {i}. {c['where']}: {c['verdict']}", "",
+        lines += [f"({'claim-'}{i})=", f"### {i}. {c['where']}", "", _badge(c["verdict"]), "",
                   f"**Claim.** {c['claim']}", "", f"**Paper.** {c['paper']}", "",
                   f"**Toolkit.** {c['toolkit']}", ""]
         if c.get("quantity"):
