@@ -132,9 +132,7 @@ def write_claims_page(docs: pathlib.Path = DOCS) -> pathlib.Path:
     lines = [
         f"Made by `platoon reproduce` ({meta.get('mode', 'full')} mode, sections "
         f"{', '.join(meta.get('sections', []))}) on {meta.get('date', '?')}"
-        + (f", code at commit `{prov['git_commit'][:10]}`" if prov.get("git_commit") else "")
-        + "; wall time per section: "
-        + ", ".join(f"{k} {v:.0f} s" for k, v in meta.get("wall_time_s", {}).items()) + ".",
+        + (f", code at commit `{prov['git_commit'][:10]}`" if prov.get("git_commit") else "") + ".",
         "",
         "| # | where | claim | verdict | figure |",
         "|---|---|---|---|---|",
@@ -157,7 +155,7 @@ def write_claims_page(docs: pathlib.Path = DOCS) -> pathlib.Path:
         if fig and fig not in shown and (docs / "figures" / fig).exists():
             shown.add(fig)
             lines += [f"(fig-{fig.removesuffix('.png')})=", f"```{{figure}} /figures/{fig}",
-                      f":alt: {fig}", ":width: 100%", "", f"`{fig}`", "```", ""]
+                      f":alt: {fig}", "", f"`{fig}`", "```", ""]
         elif fig:
             lines += [f"Figure: [{fig}](#fig-{fig.removesuffix('.png')}) (above).", ""]
     out = docs / "_generated" / "claims.md"
@@ -220,7 +218,7 @@ def cli_rst(parser: argparse.ArgumentParser | None = None, level: int = 0) -> li
 
         parser = build_parser()
     underline = "=-~^\"'"[level]
-    title = f"``{parser.prog}``"
+    title = parser.prog
     lines = [f".. _cli-{parser.prog.replace(' ', '-')}:", "", title, underline * len(title), ""]
     if parser.description:
         lines += [parser.description, ""]
