@@ -95,7 +95,10 @@ def site():
     build = _load("build")
     out = subprocess.run(build.SPHINX_COMMAND, cwd=ROOT, capture_output=True, text=True)
     log = out.stdout + out.stderr
-    warnings = [ln for ln in log.splitlines() if "WARNING" in ln or "ERROR" in ln]
+    # Sphinx's own warnings and errors (-W makes them fatal too); the notebook kernels' log
+    # lines ("[IPKernelApp] WARNING | ...") are not the site's.
+    warnings = [ln for ln in log.splitlines()
+                if ("WARNING" in ln or "ERROR" in ln) and not ln.startswith("[IPKernelApp]")]
     assert out.returncode == 0 and not warnings, "docs build failed:\n" + "\n".join(warnings or [log[-3000:]])
     return HTML
 
