@@ -98,6 +98,18 @@ def _gain_map(lateral, velocity, v, r_d, omega, grid):
     )
 
 
+# A local check: the shared parameter validator of analysis.relative is being reworked
+# (issue 10: check_parameter); use it here once that lands.
+def _check_finite(name, value, unit, *, positive=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a number ({unit}), got {type(value).__name__} {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or (positive and value <= 0):
+        raise ValueError(f"{name} must be a finite{' positive' if positive else ''} number "
+                         f"({unit}), got {value!r}")
+    return value
+
+
 def find_stability_view(*, k_target: float = 2.0, k_attacker: float = 4.0, v: float = 30.0,
                         r_d: float = 50.0, omega_deg: float = 3.0, lateral: str = "sine",
                         velocity: str = "downstream", portrait: bool = True,
@@ -138,14 +150,14 @@ def find_stability_view(*, k_target: float = 2.0, k_attacker: float = 4.0, v: fl
         For a parameter that is not a finite number, a non-positive ``v``, ``r_d`` or
         ``t_final``, an unknown law, or a bad ``map_grid``.
     """
-    from analysis.relative import RelativeModel, _check_real
+    from analysis.relative import RelativeModel
 
-    kt = _check_real("k_target", k_target)
-    ka = _check_real("k_attacker", k_attacker)
-    v = _check_real("v (m/s)", v, positive=True)
-    r_d = _check_real("r_d (m)", r_d, positive=True)
-    omega = math.radians(_check_real("omega_deg (deg/s)", omega_deg))
-    t_final = _check_real("t_final (s)", t_final, positive=True)
+    kt = _check_finite("k_target", k_target, "-")
+    ka = _check_finite("k_attacker", k_attacker, "-")
+    v = _check_finite("v", v, "m/s", positive=True)
+    r_d = _check_finite("r_d", r_d, "m", positive=True)
+    omega = math.radians(_check_finite("omega_deg", omega_deg, "deg/s"))
+    t_final = _check_finite("t_final", t_final, "s", positive=True)
     grid = dict(MAP_GRID if map_grid is None else map_grid)
     if sorted(grid) != ["k_attacker", "k_target"]:
         raise ValueError(f"map_grid must have the keys 'k_target' and 'k_attacker', got {sorted(grid)}")
