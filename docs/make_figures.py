@@ -281,7 +281,9 @@ def check(record: dict | None = None) -> list[str]:
             modules[rel] = module_items(path) if path.is_file() else None
         items = modules[rel]
         if items is None:
-            problems.append(f"{rel} was removed (it ran when the figures were made)")
+            msg = f"{rel} was removed (it ran when the figures were made)"
+            if msg not in problems:
+                problems.append(msg)
         elif name not in items:
             problems.append(f"{key} no longer exists")
         elif items[name] != h:
