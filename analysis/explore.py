@@ -19,7 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["StabilityView", "find_stability_view", "stability_explorer", "MAP_GRID"]
+__all__ = ["StabilityView", "find_stability_view", "stability_explorer", "explorer_box", "MAP_GRID"]
 
 #: Default gain grid of the explorer's map: ``K_T`` -6..10 x ``K_A`` -3..10 (as ``platoon
 #: reproduce``'s gain map, coarser), 41 x 41 points.
@@ -215,7 +215,6 @@ def stability_explorer(**initial):
         redraws, ``.view`` is the last :class:`StabilityView`.
     """
     import ipywidgets as w
-    from IPython.display import display
 
     from analysis import plotting
 
@@ -243,20 +242,62 @@ def stability_explorer(**initial):
         "velocity": w.Dropdown(options=["downstream", "upstream"], value=values["velocity"],
                                description="velocity law", style=style),
     }
+    figure = plotting.stability_view_axes()[0].figure
+
+    def draw(view):
+        plotting.plot_stability_view(view, axes=plotting.stability_view_axes(figure))
+        return figure
+
+    rows = [w.HBox([w.VBox(list(controls.values())[:4]), w.VBox(list(controls.values())[4:])])]
+    return explorer_box(controls, find_stability_view, draw, lambda view: view.message,
+                        rows=rows, attr="view")
+
+
+def explorer_box(controls: dict, compute, draw, describe, *, rows=None, attr: str = "result"):
+    """Wire ipywidgets controls to a compute function and a drawing (both explorers use it).
+
+    Each change of a control's value calls ``compute(**values)``, then ``draw(result)`` (which
+    returns the figure to show) and ``describe(result)`` (a one-line status).
+
+    Parameters
+    ----------
+    controls : dict of str to ipywidgets.ValueWidget
+        Keyword name of ``compute`` -> the widget setting it.
+    compute : callable
+        ``compute(**values) -> result``.
+    draw : callable
+        ``draw(result) -> matplotlib.figure.Figure``, shown below the controls.
+    describe : callable
+        ``describe(result) -> str``, the status line.
+    rows : list of ipywidgets.Widget, optional
+        How the controls are laid out; default one row.
+    attr : str
+        Name of the attribute holding the last result on the returned box.
+
+    Returns
+    -------
+    ipywidgets.VBox
+        With ``.controls``, ``.update(**values)`` (sets controls, redraws once, returns the
+        result) and the last result as ``.<attr>``.
+    """
+    import html
+
+    import ipywidgets as w
+    from IPython.display import display
+
     status = w.HTML()
     out = w.Output()
-    figure = plotting.stability_view_axes()[0].figure
-    box = w.VBox([w.HBox([w.VBox(list(controls.values())[:4]), w.VBox(list(controls.values())[4:])]),
-                  status, out])
+    box = w.VBox([*(rows or [w.HBox(list(controls.values()))]), status, out])
 
     def redraw(_change=None):
-        view = find_stability_view(**{k: c.value for k, c in controls.items()})
-        box.view = view
-        plotting.plot_stability_view(view, axes=plotting.stability_view_axes(figure))
-        status.value = f"<code>{view.message}</code>"
+        result = compute(**{k: c.value for k, c in controls.items()})
+        setattr(box, attr, result)
+        figure = draw(result)
+        status.value = f"<code>{html.escape(describe(result))}</code>"
         out.clear_output(wait=True)
         with out:
             display(figure)
+        return result
 
     def update(**new):
         bad = set(new) - set(controls)
@@ -270,8 +311,7 @@ def stability_explorer(**initial):
         finally:
             for c in controls.values():
                 c.observe(redraw, names="value")
-        redraw()
-        return box.view
+        return redraw()
 
     for c in controls.values():
         c.observe(redraw, names="value")

@@ -174,8 +174,8 @@ def estimator_explorer(**initial):
         redraws, ``.growth`` is the last :class:`CovarianceGrowth`.
     """
     import ipywidgets as w
-    from IPython.display import display
 
+    from analysis.explore import explorer_box  # the widget wiring both explorers share
     from platoon import plotting
 
     values = {"agents": 9, "gps_interval_s": 60.0}
@@ -192,39 +192,18 @@ def estimator_explorer(**initial):
             value=float(values["gps_interval_s"]), description="GPS interval (s)",
             continuous_update=False, style=style),
     }
-    status = w.HTML()
-    out = w.Output()
     figure = plotting.covariance_growth_axes()[0].figure
-    box = w.VBox([w.HBox(list(controls.values())), status, out])
 
-    def redraw(_change=None):
-        growth = find_covariance_growth(**{k: c.value for k, c in controls.items()})
-        box.growth = growth
+    def draw(growth):
         plotting.plot_covariance_growth(growth, axes=plotting.covariance_growth_axes(figure))
-        status.value = (f"<code>{growth.agents} agent(s), GPS every {growth.gps_interval_s:g} s: "
-                        f"largest sqrt(P) {growth.sigma_max_m:.2f} m</code>")
-        out.clear_output(wait=True)
-        with out:
-            display(figure)
+        return figure
 
-    def update(**new):
-        bad = set(new) - set(controls)
-        if bad:
-            raise ValueError(f"unknown explorer parameter(s) {sorted(bad)}; expected {sorted(controls)}")
-        for c in controls.values():
-            c.unobserve(redraw, names="value")
-        try:
-            for k, val in new.items():
-                controls[k].value = val
-        finally:
-            for c in controls.values():
-                c.observe(redraw, names="value")
-        redraw()
-        return box.growth
+    def describe(growth):
+        return (f"{growth.agents} agent(s), GPS every {growth.gps_interval_s:g} s: "
+                f"largest sqrt(P) {growth.sigma_max_m:.2f} m")
 
-    for c in controls.values():
-        c.observe(redraw, names="value")
-    box.controls = controls
-    box.update = update
-    redraw()
-    return box
+    # Resolved at call time, so that a test may substitute a shorter flight.
+    def compute(**values):
+        return find_covariance_growth(**values)
+
+    return explorer_box(controls, compute, draw, describe, attr="growth")
