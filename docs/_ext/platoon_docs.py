@@ -100,6 +100,44 @@ def write_api_index(docs: pathlib.Path = DOCS) -> pathlib.Path:
     return _write_if_changed(out, "\n".join(lines))
 
 
+def prune_api_stubs(docs: pathlib.Path = DOCS) -> list[str]:
+    """Delete autosummary stubs of modules or names that no longer exist (after a rename).
+
+    Autosummary writes ``api/generated/<name>.rst`` but never removes one; a stale stub of a
+    renamed module would fail the next build.
+
+    Parameters
+    ----------
+    docs : pathlib.Path
+        The documentation source folder.
+
+    Returns
+    -------
+    list of str
+        The names whose stubs were deleted.
+    """
+    import importlib
+
+    modules = set(public_modules(docs.parent))
+    gone = []
+    for stub in sorted((docs / "api" / "generated").glob("*.rst")):
+        name = stub.stem
+        if name in modules:
+            continue
+        mod, _, obj = name.rpartition(".")
+        stale = mod not in modules
+        if not stale:
+            try:
+                names = getattr(importlib.import_module(mod), "__all__", None)
+            except Exception:  # autodoc reports the import error itself
+                names = None
+            stale = names is not None and obj not in names
+        if stale:
+            stub.unlink()
+            gone.append(name)
+    return gone
+
+
 # ---------------------------------------------------------------------------------------------
 # Claims table
 # ---------------------------------------------------------------------------------------------
