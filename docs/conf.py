@@ -20,7 +20,7 @@ import platoon_docs  # noqa: E402
 
 _build.ensure_executed()
 platoon_docs.write_api_index(DOCS)
-platoon_docs.prune_api_stubs(DOCS)
+platoon_docs.refresh_api_stubs(DOCS)
 platoon_docs.write_claims_page(DOCS)
 platoon_docs.write_cli_page(DOCS)
 

@@ -100,11 +100,14 @@ def write_api_index(docs: pathlib.Path = DOCS) -> pathlib.Path:
     return _write_if_changed(out, "\n".join(lines))
 
 
-def prune_api_stubs(docs: pathlib.Path = DOCS) -> list[str]:
-    """Delete autosummary stubs of modules or names that no longer exist (after a rename).
+def refresh_api_stubs(docs: pathlib.Path = DOCS) -> bool:
+    """Delete the autosummary stubs when the public names changed, so they are made afresh.
 
-    Autosummary writes ``api/generated/<name>.rst`` but never removes one; a stale stub of a
-    renamed module would fail the next build.
+    Autosummary writes ``api/generated/<name>.rst`` but never removes one, and a stale module
+    stub makes it generate stubs of names that are gone (a renamed module, a name dropped from
+    ``__all__``): the build would fail. The public modules and their ``__all__`` are compared
+    with the last build's (``api/.public_names.json``); when they differ, ``api/generated/`` is
+    removed. Unchanged names keep the stubs, so an incremental build stays incremental.
 
     Parameters
     ----------
@@ -113,29 +116,25 @@ def prune_api_stubs(docs: pathlib.Path = DOCS) -> list[str]:
 
     Returns
     -------
-    list of str
-        The names whose stubs were deleted.
+    bool
+        True when the stubs were removed.
     """
     import importlib
+    import shutil
 
-    modules = set(public_modules(docs.parent))
-    gone = []
-    for stub in sorted((docs / "api" / "generated").glob("*.rst")):
-        name = stub.stem
-        if name in modules:
-            continue
-        mod, _, obj = name.rpartition(".")
-        stale = mod not in modules
-        if not stale:
-            try:
-                names = getattr(importlib.import_module(mod), "__all__", None)
-            except Exception:  # autodoc reports the import error itself
-                names = None
-            stale = names is not None and obj not in names
-        if stale:
-            stub.unlink()
-            gone.append(name)
-    return gone
+    names = {}
+    for mod in public_modules(docs.parent):
+        try:
+            names[mod] = sorted(getattr(importlib.import_module(mod), "__all__", None) or [])
+        except Exception as exc:  # autodoc reports the import error itself
+            names[mod] = f"import error: {exc!r}"
+    text = json.dumps(names, indent=0, sort_keys=True)
+    marker = docs / "api" / ".public_names.json"
+    if marker.exists() and marker.read_text() == text:
+        return False
+    shutil.rmtree(docs / "api" / "generated", ignore_errors=True)
+    _write_if_changed(marker, text)
+    return True
 
 
 # ---------------------------------------------------------------------------------------------
