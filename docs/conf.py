@@ -23,6 +23,7 @@ platoon_docs.write_api_index(DOCS)
 platoon_docs.refresh_api_stubs(DOCS)
 platoon_docs.write_claims_page(DOCS)
 platoon_docs.write_cli_page(DOCS)
+platoon_docs.write_readme_sections(DOCS)
 
 project = "platoon-toolkit"
 author = "platoon-toolkit contributors"

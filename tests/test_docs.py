@@ -98,7 +98,8 @@ def site():
     # Sphinx's own warnings and errors (-W makes them fatal too); the notebook kernels' log
     # lines ("[IPKernelApp] WARNING | ...") are not the site's.
     warnings = [ln for ln in log.splitlines()
-                if ("WARNING" in ln or "ERROR" in ln) and not ln.startswith("[IPKernelApp]")]
+                if any(w in ln for w in ("WARNING", "ERROR", "CRITICAL"))
+                and not ln.startswith("[IPKernelApp]")]
     assert out.returncode == 0 and not warnings, "docs build failed:\n" + "\n".join(warnings or [log[-3000:]])
     return HTML
 
@@ -147,13 +148,41 @@ def test_every_notebook_is_rendered_with_its_outputs(site):
         assert "<img" in page.read_text(), f"{nb.name}: no figure on its page"
 
 
-def test_every_readme_section_is_on_the_site():
-    text = (ROOT / "README.md").read_text()
-    sources = "".join(p.read_text() for p in DOCS.rglob("*.md") if "_build" not in p.parts)
-    sections = re.findall(r"^## (.+)$", text, flags=re.M)
+def test_every_readme_section_is_on_the_site(site):
+    ext = _load("_ext/platoon_docs")
+    sources = "".join(p.read_text() for p in DOCS.rglob("*.md")
+                      if not {"_build", "_generated", "more", "executed"} & set(p.relative_to(DOCS).parts))
+    sections = ext.readme_sections(ROOT)
     assert len(sections) > 4
-    missing = [s for s in sections if f'"## {s}"' not in sources]
-    assert missing == [], f"README sections not included by any docs page: {missing}"
+    for heading in sections:
+        name = ext.slug(heading)
+        written = f"_generated/readme/{name}.md" in sources
+        auto = (site / "guide" / "more" / f"{name}.html").is_file()
+        assert written != auto, f"README section {heading!r}: page {written=} {auto=}"
+
+
+def test_a_new_readme_section_gets_a_page_of_its_own(tmp_path):
+    ext = _load("_ext/platoon_docs")
+    (tmp_path / "README.md").write_text("# t\n\nintro\n\n## Known one\n\ntext A\n\n## Brand new: thing\n\ntext B\n")
+    docs = tmp_path / "docs"
+    (docs / "guide").mkdir(parents=True)
+    (docs / "guide" / "known.md").write_text("```{include} ../_generated/readme/known-one.md\n```\n")
+    assert ext.write_readme_sections(docs) == ["Brand new: thing"]
+    assert (docs / "_generated" / "readme" / "known-one.md").read_text() == "text A\n"
+    page = (docs / "guide" / "more" / "brand-new-thing.md").read_text()
+    assert page.startswith("# Brand new: thing") and "_generated/readme/brand-new-thing.md" in page
+    assert "more/brand-new-thing" in (docs / "_generated" / "guide_more.md").read_text()
+    (docs / "guide" / "new.md").write_text("```{include} ../_generated/readme/brand-new-thing.md\n```\n")
+    assert ext.write_readme_sections(docs) == []  # a hand-written page took it over
+    assert not (docs / "guide" / "more" / "brand-new-thing.md").exists()
+    assert (docs / "_generated" / "guide_more.md").read_text() == ""
+
+
+def test_docstring_bars_are_escaped_outside_literals():
+    ext = _load("_ext/platoon_docs")
+    lines = ["limit |omega| <= w_max (rad/s)", "``|x|`` and `|y|` stay", "| a | b |", "no bars"]
+    ext.escape_bars(None, None, None, None, None, lines)
+    assert lines == ["limit \\|omega\\| <= w_max (rad/s)", "``|x|`` and `|y|` stay", "| a | b |", "no bars"]
 
 
 def test_claims_page_shows_every_claim_and_figure(site):

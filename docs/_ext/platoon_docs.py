@@ -27,7 +27,7 @@ SKIP = ("platoon.__main__", "platoon.commands")
 
 def _write_if_changed(out: pathlib.Path, text: str) -> pathlib.Path:
     # An unchanged file keeps its time stamp, so Sphinx does not rebuild the page.
-    out.parent.mkdir(exist_ok=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
     if not out.exists() or out.read_text() != text:
         out.write_text(text)
     return out
@@ -135,6 +135,82 @@ def refresh_api_stubs(docs: pathlib.Path = DOCS) -> bool:
     shutil.rmtree(docs / "api" / "generated", ignore_errors=True)
     _write_if_changed(marker, text)
     return True
+
+
+# ---------------------------------------------------------------------------------------------
+# README sections
+# ---------------------------------------------------------------------------------------------
+
+def slug(heading: str) -> str:
+    """File name of a README section: ``"Real data: MR.CLAM"`` -> ``"real-data-mr-clam"``.
+
+    Parameters
+    ----------
+    heading : str
+        The text of a ``## `` heading.
+
+    Returns
+    -------
+    str
+    """
+    return re.sub(r"[^a-z0-9]+", "-", heading.lower()).strip("-")
+
+
+def readme_sections(root: pathlib.Path = ROOT) -> dict:
+    """The README's ``## `` sections in order: heading -> body (without the heading line).
+
+    Parameters
+    ----------
+    root : pathlib.Path
+        Repository root.
+
+    Returns
+    -------
+    dict of str to str
+    """
+    text = (root / "README.md").read_text()
+    parts = re.split(r"^## (.+)\n", text, flags=re.M)
+    return {parts[i].strip(): parts[i + 1].strip() + "\n" for i in range(1, len(parts), 2)}
+
+
+def write_readme_sections(docs: pathlib.Path = DOCS) -> list[str]:
+    """Write each README section to ``_generated/readme/<slug>.md`` for the pages to include.
+
+    A page takes a section with ``{include} ../_generated/readme/<slug>.md`` (so the README is
+    the one place the text is written). A section no hand-written page includes gets a page of
+    its own, ``guide/more/<slug>.md``, listed by the user guide's index: a section added to the
+    README appears on the site without an edit here, until someone writes its page.
+
+    Parameters
+    ----------
+    docs : pathlib.Path
+        The documentation source folder.
+
+    Returns
+    -------
+    list of str
+        Headings of the sections given pages of their own.
+    """
+    sections = readme_sections(docs.parent)
+    sources = "".join(
+        p.read_text() for p in docs.rglob("*.md")
+        if not {"_build", "_generated", "more", "executed"} & set(p.relative_to(docs).parts)
+    )
+    more = docs / "guide" / "more"
+    for old in more.glob("*.md"):
+        old.unlink()
+    auto = []
+    for heading, body in sections.items():
+        name = slug(heading)
+        _write_if_changed(docs / "_generated" / "readme" / f"{name}.md", body)
+        if f"_generated/readme/{name}.md" not in sources:
+            auto.append(heading)
+            _write_if_changed(more / f"{name}.md", (
+                f"# {heading}\n\n```{{include}} ../../_generated/readme/{name}.md\n```\n"))
+    toc = "" if not auto else ("```{toctree}\n:maxdepth: 1\n\n"
+                               + "".join(f"more/{slug(h)}\n" for h in auto) + "```\n")
+    _write_if_changed(docs / "_generated" / "guide_more.md", toc)
+    return auto
 
 
 # ---------------------------------------------------------------------------------------------
