@@ -392,6 +392,20 @@ def escape_bars(app, what, name, obj, options, lines):
         lines[i] = "".join(p if p.startswith("`") else _BARS.sub(r"\\|\1\\|", p) for p in parts)
 
 
+_LITERAL = re.compile(r"``.*?``")
+
+
+def _protect_literals(extract):
+    # Autosummary cuts a summary at the first ". ", also inside ``0 .. 2**64 - 1``, and then
+    # warns about the broken literal; hide the dots of inline literals while it looks.
+    def extract_summary(doc, document):
+        hidden = [_LITERAL.sub(lambda m: m.group(0).replace(".", "\x00"), line) for line in doc]
+        return extract(hidden, document).replace("\x00", ".")
+
+    extract_summary.__wrapped__ = extract
+    return extract_summary
+
+
 def setup(app):
     """Register the docstring hook (the generated pages are written from ``conf.py``).
 
@@ -400,4 +414,8 @@ def setup(app):
     app : sphinx.application.Sphinx
     """
     app.connect("autodoc-process-docstring", escape_bars)
+    from sphinx.ext import autosummary
+
+    if not hasattr(autosummary.extract_summary, "__wrapped__"):
+        autosummary.extract_summary = _protect_literals(autosummary.extract_summary)
     return {"parallel_read_safe": True, "version": "1"}
