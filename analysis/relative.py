@@ -40,12 +40,33 @@ import numpy as np
 
 from analysis.models import LATERAL_LAWS, VELOCITY_LAWS, build_casadi, build_sympy, relative_name
 
-__all__ = ["RelativeModel", "Equilibrium", "RouthHurwitz"]
+__all__ = ["RelativeModel", "Equilibrium", "RouthHurwitz", "classify_abscissa", "check_parameter",
+           "PARAMETER_RANGES", "MARGINAL_RTOL", "VERDICTS"]
 
 STATE_NAMES = ("lambda_prev", "lambda_k", "rho")
 PARAMETER_NAMES = ("v", "r_d", "omega")
 #: Residual (max |f|, rad/s or m/s) below which a point is accepted as an equilibrium.
 RESIDUAL_TOL = 1e-10
+
+#: Accepted range ``(low, high, unit)`` of every physical parameter, both ends included. The
+#: results depend on ``v / r_d`` (the eigenvalue scale, 1/s), ``w = omega r_d / v`` and the
+#: gains only; these bounds keep every intermediate (powers of ``v / r_d`` up to the third,
+#: of ``w`` and of the gains up to the fifth) far from overflow and underflow, far beyond any
+#: physical platoon (v up to 1000 km/s, r_d from 1 um to 1000 km).
+PARAMETER_RANGES = {
+    "v": (1e-6, 1e6, "m/s"),
+    "r_d": (1e-6, 1e6, "m"),
+    "omega": (-1e6, 1e6, "rad/s"),
+    "k_target": (-1e6, 1e6, "-"),
+    "k_attacker": (-1e6, 1e6, "-"),
+}
+
+#: Relative tolerance of the stability verdict: ``|spectral abscissa| <= MARGINAL_RTOL * v / r_d``
+#: is "marginal". Eigenvalues are computed to ~1e-13 of ``v / r_d``; a defective (Jordan) double
+#: eigenvalue moves by up to ``sqrt(eps) ~ 1.5e-8`` of it under rounding, below this tolerance.
+MARGINAL_RTOL = 1e-7
+#: The three verdicts of :func:`classify_abscissa`.
+VERDICTS = ("stable", "marginal", "unstable")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -133,6 +154,30 @@ class _Derivation:
         self._J_np = sp.lambdify((l1, l2, rho, v, r_d, omega, kt, ka), self.J.tolist(), mods, cse=True)
 
     # numpy helpers -----------------------------------------------------------------------
+    def sines(self, u, w, kt, ka):
+        """Sine law: ``(s1, s2)`` of the equilibrium at separation ``u`` (a root of the
+        polynomial), broadcast arrays, for ``w != 0``.
+
+        Two exact formulas: the linear solve of the closing and turn-rate rows
+        (``s_sine``, denominator ``K_A + K_T u``) and the geometric one from the closing and
+        ``rho`` rows (``s_geometric``, denominator ``2 w u^k``). Each point takes the better
+        conditioned: the linear solve loses ``(|K_T| u + |K_A|) / |K_A + K_T u|`` digits, the
+        geometric form ``(1 + w^2) / |w|``. At the special gains where ``K_A + K_T u = 0``
+        (e.g. ``K_A = 1, K_T = -1``, ``u = 1``) only the geometric form exists.
+        """
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, w, kt, ka = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (u, w, kt, ka)))
+            s1, s2 = (np.broadcast_to(x, u.shape).astype(float) for x in self._s_sine(u, w, kt, ka))
+            den = np.abs(self._singular(u, w, kt, ka))
+            lin_loss = (np.abs(kt) * u + np.abs(ka) + 1e-300) / den
+            geo_loss = (1.0 + w * w) / np.abs(w)
+            use_geo = ~(lin_loss <= geo_loss) & (w != 0)
+            if use_geo.any():
+                ug = u[use_geo]
+                g1, g2 = (np.broadcast_to(x, ug.shape) for x in self._geo(ug, w[use_geo]))
+                s1[use_geo], s2[use_geo] = g1, g2
+        return s1, s2
+
     def coeffs(self, w, kt, ka):
         """Coefficients of the equilibrium polynomial in u, highest first, broadcast."""
         w, kt, ka = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (w, kt, ka)))
@@ -162,9 +207,13 @@ class Equilibrium:
     eigenvalues : numpy.ndarray, shape (3,), complex
         Eigenvalues of ``A`` (1/s), sorted by real part, descending.
     stable : bool
-        True when every eigenvalue has a negative real part (Theorem 1 of the paper).
+        True when the verdict is ``"stable"``: every eigenvalue has a real part below
+        ``-MARGINAL_RTOL v / r_d`` (Theorem 1 of the paper, tolerance-aware).
     spectral_abscissa : float
         Largest real part of the eigenvalues (1/s).
+    verdict : str
+        ``"stable"``, ``"marginal"`` or ``"unstable"`` (:func:`classify_abscissa` with the
+        scale ``v / r_d``).
     params : dict
         ``v`` (m/s), ``r_d`` (m), ``omega`` (rad/s), ``k_target``, ``k_attacker`` and the law
         variant (``lateral``, ``velocity``).
@@ -182,6 +231,7 @@ class Equilibrium:
     params: dict = field(default_factory=dict)
     residual: float = 0.0
     branch: str = "forward"
+    verdict: str = ""
 
     def to_dict(self) -> dict:
         """JSON-friendly form; angles also in degrees, eigenvalues as ``[re, im]`` pairs."""
@@ -192,6 +242,7 @@ class Equilibrium:
             "A": self.A.tolist(),
             "eigenvalues": [[float(e.real), float(e.imag)] for e in self.eigenvalues],
             "stable": bool(self.stable),
+            "verdict": self.verdict,
             "spectral_abscissa": float(self.spectral_abscissa),
             "params": {k: (float(v) if isinstance(v, (int, float, np.floating)) else v) for k, v in self.params.items()},
             "residual": float(self.residual),
@@ -232,15 +283,89 @@ class RouthHurwitz:
 # ---------------------------------------------------------------------------------------------
 
 
-def _check_real(name, value, *, positive=False):
+def check_parameter(name: str, value, *, array: bool = False, label: str | None = None):
+    """Validate one physical parameter against :data:`PARAMETER_RANGES` (shared by the API).
+
+    Parameters
+    ----------
+    name : {"v", "r_d", "omega", "k_target", "k_attacker"}
+        Parameter name (units m/s, m, rad/s, -, -).
+    value : float or array_like
+        Value; an array only when ``array`` is true.
+    array : bool
+        Accept (and return) an array of any shape.
+    label : str, optional
+        Name used in the messages (default ``name``), e.g. ``"grid['v']"``.
+
+    Returns
+    -------
+    float or numpy.ndarray
+        The value as float (or float array).
+
+    Raises
+    ------
+    TypeError
+        Not a real number (or an array of them), or a bool.
+    ValueError
+        Not finite, or outside the accepted range (stated in the message).
+    """
+    lo, hi, unit = PARAMETER_RANGES[name]
+    rng = f"[{lo:g}, {hi:g}] {unit}"
+    name = label or name
+    if array:
+        if isinstance(value, bool):
+            raise TypeError(f"{name} must be a real number or an array of them ({unit}), got {value!r}")
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{name} must be a real number or an array of them ({unit}), got {value!r:.100}") from exc
+        if a.dtype == bool or np.asarray(value).dtype == bool:
+            raise TypeError(f"{name} must be real numbers ({unit}), got booleans")
+        bad = ~np.isfinite(a) | (a < lo) | (a > hi)
+        if bad.any():
+            raise ValueError(f"{name} must be finite and in {rng}, got {float(a[bad].reshape(-1)[0])!r}")
+        return a
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+        raise TypeError(f"{name} must be a real number ({unit}), got {value!r} ({type(value).__name__})")
     value = float(value)
-    if not np.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    if positive and value <= 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
+    if not (np.isfinite(value) and lo <= value <= hi):
+        raise ValueError(f"{name} must be finite and in {rng}, got {value!r}")
     return value
+
+
+def classify_abscissa(abscissa, scale):
+    """Tolerance-aware stability verdict from a spectral abscissa (Theorem 1 of the paper).
+
+    ``"stable"`` where ``abscissa < -MARGINAL_RTOL * scale``, ``"unstable"`` where
+    ``abscissa > MARGINAL_RTOL * scale``, ``"marginal"`` in between (e.g. a pure imaginary pair
+    or a zero eigenvalue: the linearization does not decide), ``""`` where the abscissa is NaN
+    (no equilibrium). :class:`Equilibrium` and :func:`analysis.stability.stability_map` both use
+    it; ``MARGINAL_RTOL = 1e-7`` (see :data:`MARGINAL_RTOL`).
+
+    Parameters
+    ----------
+    abscissa : float or array_like
+        Largest real part of the eigenvalues (1/s).
+    scale : float or array_like
+        Eigenvalue scale ``v / r_d`` (1/s), broadcast with ``abscissa``.
+
+    Returns
+    -------
+    str or numpy.ndarray of str
+        A str for scalar input, else an array of the broadcast shape.
+
+    Examples
+    --------
+    >>> classify_abscissa([-0.6, -2e-17, 0.01], 0.6).tolist()
+    ['stable', 'marginal', 'unstable']
+    """
+    a, sc = np.broadcast_arrays(np.asarray(abscissa, dtype=float), np.asarray(scale, dtype=float))
+    tol = MARGINAL_RTOL * np.abs(sc)
+    out = np.full(a.shape, "marginal", dtype="<U8")
+    out[a < -tol] = "stable"
+    out[a > tol] = "unstable"
+    out[np.isnan(a)] = ""
+    return str(out) if out.ndim == 0 else out
 
 
 def _wrap(a):
@@ -347,8 +472,8 @@ class RelativeModel:
             raise ValueError(f"lateral must be one of {LATERAL_LAWS}, got {lateral!r}")
         if velocity not in VELOCITY_LAWS:
             raise ValueError(f"velocity must be one of {VELOCITY_LAWS}, got {velocity!r}")
-        self.k_target = _check_real("k_target", k_target)
-        self.k_attacker = _check_real("k_attacker", k_attacker)
+        self.k_target = check_parameter("k_target", k_target)
+        self.k_attacker = check_parameter("k_attacker", k_attacker)
         self.lateral = lateral
         self.velocity = velocity
         self.name = relative_name(lateral, velocity)
@@ -415,9 +540,9 @@ class RelativeModel:
 
     # -- numbers -----------------------------------------------------------------------------
     def _pvec(self, v, r_d, omega):
-        v = _check_real("v", v, positive=True)
-        r_d = _check_real("r_d", r_d, positive=True)
-        omega = _check_real("omega", omega)
+        v = check_parameter("v", v)
+        r_d = check_parameter("r_d", r_d)
+        omega = check_parameter("omega", omega)
         return v, r_d, omega, np.array([v, r_d, omega, self.k_target, self.k_attacker])
 
     @staticmethod
@@ -487,6 +612,16 @@ class RelativeModel:
         kt, ka = self.k_target, self.k_attacker
         w = omega * r_d / v
         out = []
+        if w == 0.0:
+            # Straight flight, every law: rows 1 and 3 give s1 = u s2 and c1 = u c2, hence
+            # u = 1 and lambda_prev = lambda_k = l; the turn row is (K_T + K_A) sin l = 0 (sine)
+            # or (K_T + K_A) l = 0 (small-angle). l = 0 always; l = pi for the sine law (and for
+            # the small-angle law when K_T + K_A = 0, where every l is an equilibrium: a
+            # continuum of which l = 0 is the nominal one).
+            out.append((np.array([0.0, 0.0, r_d]), "forward"))
+            if self.lateral == "sine" or kt + ka == 0.0:
+                out.append((np.array([np.pi, np.pi, r_d]), "backward"))
+            return out
         if self.lateral == "sine":
             c = np.asarray(d.coeffs(w, kt, ka), dtype=float)
             nz = np.flatnonzero(np.abs(c) > 1e-300)
@@ -504,20 +639,13 @@ class RelativeModel:
                     if dp == 0:
                         break
                     u -= pv / dp
-                if u <= 0 or abs(d._singular(u, w, kt, ka)) < 1e-12 * (abs(kt) * u + abs(ka) + 1):
+                if u <= 0:
                     continue
-                s1, s2 = (float(x) for x in d._s_sine(u, w, kt, ka))
-                if abs(s1) > 1 + 1e-9 or abs(s2) > 1 + 1e-9:
+                s1, s2 = (float(x) for x in d.sines(u, w, kt, ka))
+                if not (abs(s1) <= 1 + 1e-9 and abs(s2) <= 1 + 1e-9):
                     continue
                 for branch in ("forward", "backward"):
                     out.append((np.array([_branch_angles(s1, branch), _branch_angles(s2, branch), u * r_d]), branch))
-            return out
-        # small-angle law
-        if w == 0.0:
-            # rho' = 0 and equal closing need equal speeds and angles: u = 1, l1 = l2 = l with
-            # (K_T + K_A) l = 0.
-            if kt + ka != 0.0:
-                out.append((np.array([0.0, 0.0, r_d]), "forward"))
             return out
         from scipy.optimize import brentq
 
@@ -576,8 +704,9 @@ class RelativeModel:
         sa = float(np.max(eig.real))
         params = {"v": v, "r_d": r_d, "omega": omega, "k_target": self.k_target,
                   "k_attacker": self.k_attacker, "lateral": self.lateral, "velocity": self.velocity}
-        return Equilibrium(state=state, A=A, eigenvalues=eig, stable=bool(sa < 0), spectral_abscissa=sa,
-                           params=params, residual=residual, branch=branch)
+        verdict = classify_abscissa(sa, v / r_d)
+        return Equilibrium(state=state, A=A, eigenvalues=eig, stable=verdict == "stable", spectral_abscissa=sa,
+                           params=params, residual=residual, branch=branch, verdict=verdict)
 
     def equilibria(self, *, v, r_d, omega):
         """All equilibria with ``lambda`` in (-pi, pi] and ``rho > 0``, deduplicated.
@@ -657,8 +786,8 @@ class RelativeModel:
         float
             ``omega_crit`` (rad/s); ``inf`` if an equilibrium exists up to ``w_max``.
         """
-        v = _check_real("v", v, positive=True)
-        r_d = _check_real("r_d", r_d, positive=True)
+        v = check_parameter("v", v)
+        r_d = check_parameter("r_d", r_d)
 
         def exists(w):
             return any(b == "forward" for _, b in self._candidates(1.0, 1.0, w))
@@ -718,9 +847,9 @@ class RelativeModel:
         P = d.params
         sub = {P["k_target"]: sp.nsimplify(self.k_target), P["k_attacker"]: sp.nsimplify(self.k_attacker)}
         if v is not None:
-            sub[P["v"]] = sp.nsimplify(_check_real("v", v, positive=True))
+            sub[P["v"]] = sp.nsimplify(check_parameter("v", v))
         if r_d is not None:
-            sub[P["r_d"]] = sp.nsimplify(_check_real("r_d", r_d, positive=True))
+            sub[P["r_d"]] = sp.nsimplify(check_parameter("r_d", r_d))
         J = d.J.subs(sub)
         if omega is not None and float(omega) == 0.0:
             at = {l1: 0, l2: 0, rho: P["r_d"], P["omega"]: 0}
@@ -730,7 +859,7 @@ class RelativeModel:
             J = J.subs({l1: leq, l2: -leq, rho: P["r_d"]}).subs(sub)
         else:
             if omega is not None:
-                sub[P["omega"]] = sp.nsimplify(_check_real("omega", omega))
+                sub[P["omega"]] = sp.nsimplify(check_parameter("omega", omega))
             S1, C1, S2, C2 = d.trig
             rep = {sp.sin(l1): S1, sp.sin(l2): S2, sp.cos(l1): C1, sp.cos(l2): C2}
             J = d.J.xreplace(rep).subs(sub)
@@ -823,10 +952,10 @@ class RelativeModel:
         -------
         control.NonlinearIOSystem
         """
-        v = _check_real("v", v, positive=True)
-        r_d = _check_real("r_d", r_d, positive=True)
+        v = check_parameter("v", v)
+        r_d = check_parameter("r_d", r_d)
         if omega is not None:
-            omega = _check_real("omega", omega)
+            omega = check_parameter("omega", omega)
         f, J, dfdw = self.casadi_rhs, self.casadi_jacobian, self._casadi_dfdomega
         kt, ka = self.k_target, self.k_attacker
 

@@ -44,10 +44,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from analysis.relative import RelativeModel, _derivation
+from analysis.relative import MARGINAL_RTOL, RelativeModel, _derivation, check_parameter, classify_abscissa
 
-__all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "spectral_abscissa", "cubic_roots",
-           "GRID_NAMES"]
+__all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "spectral_abscissa",
+           "stability_verdict", "cubic_roots", "GRID_NAMES"]
 
 #: Names that may be put on a grid axis.
 GRID_NAMES = ("k_target", "k_attacker", "v", "r_d", "omega")
@@ -79,14 +79,9 @@ def _validate(model, grid, fixed):
         raise ValueError(f"grid names {bad} are not parameters; accepted names: {GRID_NAMES}")
     axes = []
     for n in names:
-        try:
-            a = np.asarray(grid[n], dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"grid[{n!r}] must be a 1-D array of finite numbers, got {grid[n]!r:.100}") from exc
-        if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
+        a = check_parameter(n, grid[n], array=True, label=f"grid[{n!r}]")
+        if a.ndim != 1 or a.size == 0:
             raise ValueError(f"grid[{n!r}] must be a non-empty 1-D array of finite numbers, got shape {a.shape}")
-        if n in ("v", "r_d") and np.any(a <= 0):
-            raise ValueError(f"grid[{n!r}] must be > 0, got min {a.min()}")
         axes.append(a)
     values = {"k_target": model.k_target, "k_attacker": model.k_attacker}
     for n in ("v", "r_d", "omega", "k_target", "k_attacker"):
@@ -99,11 +94,7 @@ def _validate(model, grid, fixed):
             if n in values:
                 continue
             raise ValueError(f"{n} is required (a fixed value) when it is not on the grid")
-        if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)):
-            raise TypeError(f"{n} must be a real number, got {val!r}")
-        if not np.isfinite(val) or (n in ("v", "r_d") and val <= 0):
-            raise ValueError(f"{n} must be finite{' and > 0' if n in ('v', 'r_d') else ''}, got {val}")
-        values[n] = float(val)
+        values[n] = check_parameter(n, val)
     values = {n: float(values[n]) for n in GRID_NAMES if n not in names}
     fixed_values = dict(values)
     return names, axes, values, fixed_values
@@ -141,13 +132,51 @@ def _tile_params(names, axes, values, rows, cols):
     return P
 
 
+def _scale_of(names, axes, fixed_values):
+    """Eigenvalue scale ``v / r_d`` (1/s) over the grid, broadcastable to its shape."""
+    P = dict(fixed_values)
+    P[names[0]] = axes[0][:, None]
+    P[names[1]] = axes[1][None, :]
+    return np.broadcast_to(P["v"] / P["r_d"], (axes[0].size, axes[1].size))
+
+
+def stability_verdict(da):
+    """Verdict ``"stable"`` / ``"marginal"`` / ``"unstable"`` of every cell of a map.
+
+    The same tolerance-aware rule as :attr:`analysis.relative.Equilibrium.verdict`
+    (:func:`analysis.relative.classify_abscissa`, relative tolerance ``MARGINAL_RTOL`` of the
+    eigenvalue scale ``v / r_d``); ``""`` where there is no equilibrium.
+
+    Parameters
+    ----------
+    da : xarray.DataArray, shape (n, m)
+        From :func:`stability_map` (or :func:`stability_map_reference`), spectral abscissa 1/s.
+
+    Returns
+    -------
+    xarray.DataArray of str, shape (n, m)
+        Named ``verdict``, same dims and coordinates as ``da``.
+    """
+    import xarray as xr
+
+    if not isinstance(da, xr.DataArray) or da.ndim != 2 or da.attrs.get("units") != "1/s":
+        raise TypeError(f"da must be the xarray.DataArray of stability_map, got {type(da).__name__}")
+    names = list(da.dims)
+    axes = [np.asarray(da[n].values, dtype=float) for n in names]
+    fixed = {k: float(da.attrs[k]) for k in GRID_NAMES if k not in names}
+    verdict = classify_abscissa(da.values, _scale_of(names, axes, fixed))
+    return xr.DataArray(verdict, coords=da.coords, dims=da.dims, name="verdict",
+                        attrs={"marginal_rtol": MARGINAL_RTOL})
+
+
 def _wrap_output(model, names, axes, fixed_values, sa, method):
     import xarray as xr
 
     shape = tuple(a.size for a in axes)
     sa = sa.reshape(shape)
     coords = {n: (n, a, {"units": _UNITS[n]}) for n, a in zip(names, axes)}
-    coords["stable"] = (tuple(names), sa < 0)
+    scale = _scale_of(names, axes, fixed_values)
+    coords["stable"] = (tuple(names), sa < -MARGINAL_RTOL * scale)
     attrs = {
         "units": "1/s",
         "long_name": "spectral abscissa of the relative-frame Jacobian at the nominal equilibrium",
@@ -155,6 +184,7 @@ def _wrap_output(model, names, axes, fixed_values, sa, method):
         "velocity": model.velocity,
         "model": model.name,
         "method": method,
+        "marginal_rtol": MARGINAL_RTOL,
     }
     for k, v in fixed_values.items():
         attrs[k] = v
@@ -312,6 +342,7 @@ def _roots_companion(c):
     out = np.full((N, n1 - 1), np.nan + 0j)
     scale = np.max(np.abs(c), axis=1)
     lead = np.argmax(np.abs(c) > 1e-14 * np.maximum(scale, 1e-300)[:, None], axis=1)
+    lead[~(scale > 0) | ~np.isfinite(scale)] = n1 - 1  # zero polynomial: no roots reported
     for L in np.unique(lead):
         idx = np.flatnonzero(lead == L)
         cc = c[idx, L:]
@@ -332,13 +363,9 @@ def _roots_companion(c):
 
 
 def _sine_state(d, u, w, kt, ka, r_d):
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s1, s2 = d._s_sine(u, w, kt, ka)
-    s1 = np.broadcast_to(s1, u.shape).astype(float)
-    s2 = np.broadcast_to(s2, u.shape).astype(float)
+    s1, s2 = d.sines(u, w, kt, ka)
     with np.errstate(invalid="ignore"):
-        sing = np.abs(d._singular(u, w, kt, ka)) < 1e-12 * (np.abs(kt) * u + np.abs(ka) + 1)
-    valid = (u > 0) & (np.abs(s1) <= 1 + 1e-12) & (np.abs(s2) <= 1 + 1e-12) & ~sing
+        valid = (u > 0) & (np.abs(s1) <= 1 + 1e-12) & (np.abs(s2) <= 1 + 1e-12) & (w != 0)
     return s1, s2, valid
 
 
@@ -366,9 +393,14 @@ def _nominal_reference_sine(d, cols):
         better = ok & (dist < best_d)
         best_u[better] = uj[better]
         best_d[better] = dist[better]
+    # straight flight: [0, 0, r_d] for every gain pair (RelativeModel._candidates)
+    straight = w == 0
+    best_u[straight] = 1.0
     ok = np.isfinite(best_u)
     u = np.where(ok, best_u, 1.0)
     s1, s2, _ = _sine_state(d, u, w, kt, ka, cols["r_d"])
+    s1[straight] = 0.0
+    s2[straight] = 0.0
     return u, s1, s2, ok
 
 
@@ -419,7 +451,7 @@ def _nominal_small_angle(d, cols, chunk=4000):
                 flo = np.where(left, fm, flo)
                 hi = np.where(left, hi, mid)
         u = np.where(has, 0.5 * (lo + hi), np.nan)
-        u[straight & ((kt1 + ka1) != 0)] = 1.0
+        u[straight] = 1.0  # [0, 0, r_d] for every gain pair (RelativeModel._candidates)
         u_out[sl] = u
     ok = np.isfinite(u_out)
     u = np.where(ok, u_out, 1.0)
@@ -436,10 +468,14 @@ def _polish_newton(d, x, cols, steps=3):
     for _ in range(steps):
         f = np.stack([np.broadcast_to(fi, x.shape[:1]) for fi in d._f_np(x[:, 0], x[:, 1], x[:, 2], *args)], axis=1)
         J = _jac_batch(d._J_np, x, args)
-        try:
-            dx = np.linalg.solve(J, -f[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            break
+        # singular or non-finite Jacobians (e.g. straight flight with K_T + K_A = 0): no step
+        with np.errstate(invalid="ignore", over="ignore"):
+            norm = np.max(np.abs(J), axis=(1, 2))
+            det = np.linalg.det(np.where(np.isfinite(J), J, 0.0))
+            good = np.isfinite(norm) & (np.abs(det) > 1e-12 * norm**3)
+        J[~good] = np.eye(3)
+        rhs = np.where(good[:, None] & np.isfinite(f), -f, 0.0)
+        dx = np.linalg.solve(J, rhs[..., None])[..., 0]
         xn = x + np.where(np.isfinite(dx), dx, 0.0)
         fn = np.stack([np.broadcast_to(fi, x.shape[:1]) for fi in d._f_np(xn[:, 0], xn[:, 1], xn[:, 2], *args)], axis=1)
         better = np.max(np.abs(fn), axis=1) < np.max(np.abs(f), axis=1)
@@ -670,18 +706,81 @@ def _full(x, shape):
 
 
 def _sine_block_state(d, u, w, kt, ka):
-    """Sines of the equilibrium angles at separation ``u`` and validity, in broadcast form."""
+    """Sines of the equilibrium angles at separation ``u`` (``w != 0``) and validity, in
+    broadcast form; the better conditioned formula per point (see ``_Derivation.sines``)."""
     shape = u.shape
     s1, s2 = (_full(s, shape) for s in d._s_sine(u, w, kt, ka))
-    sing = np.abs(np.broadcast_to(d._singular(u, w, kt, ka), shape))
-    lim = np.abs(kt) * u
-    lim += np.abs(ka) + 1.0
-    lim *= 1e-12
-    valid = sing >= lim
-    valid &= u > 0
+    den = np.abs(np.broadcast_to(d._singular(u, w, kt, ka), shape))
+    # linear solve loses (|K_T| u + |K_A|) / den digits, the geometric form (1 + w^2) / |w|
+    loss = np.abs(kt) * u
+    loss += np.abs(ka)
+    loss *= np.abs(w)
+    geo = den * (1.0 + w * w) < loss
+    geo |= ~np.isfinite(s1) | ~np.isfinite(s2)
+    ig = np.flatnonzero(geo.reshape(-1))
+    if ig.size:
+        ub = u.reshape(-1)[ig]
+        wb = np.broadcast_to(w, shape).reshape(-1)[ig]
+        g1, g2 = (np.broadcast_to(x, ub.shape) for x in d._geo(ub, wb))
+        s1.reshape(-1)[ig] = g1
+        s2.reshape(-1)[ig] = g2
+    valid = u > 0
     valid &= np.abs(s1) <= 1 + 1e-12
     valid &= np.abs(s2) <= 1 + 1e-12
     return s1, s2, valid
+
+
+def _straight_tile(P, shape, full):
+    """Straight flight (``w = 0``), every law variant: closed form at ``[0, 0, r_d]``.
+
+    There the Jacobian is block diagonal for all four variants: ``-v / r_d`` (the ``rho`` row)
+    and the block ``(v / r_d) [[-1, 1], [-K_T - 1, 1 - K_A]]``, so
+    ``det(sI - A) = (s + 1)(s^2 + K_A s + K_A + K_T)`` in units of ``v / r_d``. The quadratic's
+    roots are taken in the cancellation-free form; a double root (``K_A^2 = 4 (K_A + K_T)``)
+    or a root coinciding with ``-1`` (``K_T = -1``) is exact.
+    """
+    kt, ka = P["k_target"], P["k_attacker"]
+    scale = P["v"] / P["r_d"]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        h = np.multiply(ka, 0.5)
+        q = np.add(ka, kt)
+        disc = h * h - q
+        real = disc >= 0
+        sq = np.sqrt(np.abs(disc))
+        r1 = -(h + np.copysign(sq, h))
+        r2 = np.where(r1 != 0, q / np.where(r1 != 0, r1, 1.0), 0.0)
+        top = np.where(real, np.maximum(r1, r2), -h)
+        sa = np.maximum(top, -1.0) * scale
+    sa = np.array(np.broadcast_to(sa, shape))
+    eig = state = None
+    if full:
+        pair_hi = np.where(real, np.maximum(r1, r2), -h) + 1j * np.where(real, 0.0, sq)
+        pair_lo = np.where(real, np.minimum(r1, r2), -h) - 1j * np.where(real, 0.0, sq)
+        e = np.stack(np.broadcast_arrays(pair_hi, pair_lo, np.full(np.shape(pair_hi), -1.0 + 0j)), axis=-1)
+        e = e * np.asarray(scale)[..., None]
+        e = np.broadcast_to(e, shape + (3,))
+        idx = np.argsort(-e.real, axis=-1, kind="stable")
+        eig = np.take_along_axis(e, idx, axis=-1)
+        state = np.zeros(shape + (3,))
+        state[..., 2] = np.broadcast_to(P["r_d"], shape)
+    return sa, eig, state, 0
+
+
+def _tile(model, tile_fun, P, shape, full):
+    """One tile: straight-flight points in closed form, the others by the law's tile function."""
+    w = np.asarray(P["omega"] * P["r_d"] / P["v"])
+    straight = w == 0
+    if straight.all():
+        return _straight_tile(P, shape, full)
+    out = tile_fun(model, P, shape, full)
+    if straight.any():
+        st = _straight_tile(P, shape, full)
+        m = np.broadcast_to(straight, shape)
+        out[0][m] = st[0][m]
+        if full:
+            out[1][m] = st[1][m]
+            out[2][m] = st[2][m]
+    return out
 
 
 def _sine_tile(model, P, shape, full):
@@ -776,7 +875,7 @@ def _evaluate_fast(model, grid, fixed, full):
         rows, cols = tile
         P = _tile_params(names, axes, values, rows, cols)
         tshape = (rows.stop - rows.start, cols.stop - cols.start)
-        s, e, xs, nf = tile_fun(model, P, tshape, full)
+        s, e, xs, nf = _tile(model, tile_fun, P, tshape, full)
         sa[rows, cols] = s
         if full:
             eig[rows, cols] = e
@@ -805,7 +904,7 @@ def _evaluate_points(model, params):
 
     def run(sl):
         P = {k: x[sl] for k, x in params.items()}
-        sa[sl] = tile_fun(model, P, (sl.stop - sl.start,), False)[0]
+        sa[sl] = _tile(model, tile_fun, P, (sl.stop - sl.start,), False)[0]
 
     nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
     if nthreads > 1:
@@ -952,17 +1051,7 @@ def spectral_abscissa(model: RelativeModel, *, v, r_d, omega, k_target=None, k_a
     raw = {"v": v, "r_d": r_d, "omega": omega,
            "k_target": model.k_target if k_target is None else k_target,
            "k_attacker": model.k_attacker if k_attacker is None else k_attacker}
-    arrays = {}
-    for n, val in raw.items():
-        try:
-            a = np.asarray(val, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"{n} must be a real number or an array of them, got {val!r:.100}") from exc
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{n} must be finite, got {val!r:.100}")
-        if n in ("v", "r_d") and np.any(a <= 0):
-            raise ValueError(f"{n} must be > 0, got min {a.min()}")
-        arrays[n] = a
+    arrays = {n: check_parameter(n, val, array=True) for n, val in raw.items()}
     try:
         b = np.broadcast_arrays(*arrays.values())
     except ValueError as exc:

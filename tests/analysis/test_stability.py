@@ -222,17 +222,17 @@ def test_bad_grid():
         stability_map("sine", {"k_target": [1.0], "k_attacker": [1.0]}, v=30.0, r_d=50.0, omega=0.0)
     with pytest.raises(ValueError, match="on the grid"):
         stability_map(m, {"k_target": [1.0], "k_attacker": [1.0]}, v=30.0, r_d=50.0, omega=0.0, k_target=2.0)
-    with pytest.raises(ValueError, match=r"grid\['v'\] must be > 0"):
+    with pytest.raises(ValueError, match=r"grid\['v'\] must be finite and in \[1e-06, 1e\+06\] m/s"):
         stability_map(m, {"v": [0.0, 30.0], "k_attacker": [1.0]}, r_d=50.0, omega=0.0)
     with pytest.raises(ValueError, match="1-D"):
         stability_map(m, {"k_target": [[1.0]], "k_attacker": [1.0]}, v=30.0, r_d=50.0, omega=0.0)
     with pytest.raises(ValueError, match="finite"):
         stability_map(m, {"k_target": [np.nan], "k_attacker": [1.0]}, v=30.0, r_d=50.0, omega=0.0)
-    with pytest.raises(ValueError, match="1-D array"):
+    with pytest.raises(TypeError, match=r"grid\['k_target'\] must be a real number"):
         stability_map(m, {"k_target": ["a"], "k_attacker": [1.0]}, v=30.0, r_d=50.0, omega=0.0)
     with pytest.raises(TypeError, match="real number"):
         stability_map(m, {"k_target": [1.0], "k_attacker": [1.0]}, v=True, r_d=50.0, omega=0.0)
-    with pytest.raises(ValueError, match="r_d must be finite and > 0"):
+    with pytest.raises(ValueError, match="r_d must be finite and in"):
         stability_map(m, {"k_target": [1.0], "k_attacker": [1.0]}, v=30.0, r_d=-1.0, omega=0.0)
     with pytest.raises(ValueError, match="accepted names"):
         stability_map_reference(m, {"k_target": [1.0], "gain": [1.0]}, v=30.0, r_d=50.0, omega=0.0)
