@@ -346,12 +346,9 @@ def find_phase_portrait(
     """
     from scipy.integrate import solve_ivp
 
-    _check_positive("v", v, "m/s")
-    _check_positive("r_d", r_d, "m")
-    if isinstance(omega, bool) or not isinstance(omega, (int, float, np.integer, np.floating)):
-        raise TypeError(f"omega must be a real number (rad/s), got {type(omega).__name__}")
-    if not np.isfinite(omega):
-        raise ValueError(f"omega must be finite (rad/s), got {omega!r}")
+    from analysis.relative import check_parameter
+
+    v, r_d, omega = (check_parameter(n, x) for n, x in (("v", v), ("r_d", r_d), ("omega", omega)))
     _check_positive("t_final", t_final, "s")
     _check_positive("tol", tol, "")
     if not isinstance(n_points, (int, np.integer)) or n_points < 2:

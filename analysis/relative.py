@@ -65,6 +65,11 @@ PARAMETER_RANGES = {
 #: is "marginal". Eigenvalues are computed to ~1e-13 of ``v / r_d``; a defective (Jordan) double
 #: eigenvalue moves by up to ``sqrt(eps) ~ 1.5e-8`` of it under rounding, below this tolerance.
 MARGINAL_RTOL = 1e-7
+#: Eigenvalues closer than ``CLUSTER_RTOL * max|A|`` are one multiple eigenvalue: rounding splits
+#: a defective (Jordan) double eigenvalue by ``~sqrt(eps) |A|`` (1.5e-8), so each one of the pair
+#: is wrong by that much while their mean, the trace of the invariant subspace, is accurate to
+#: rounding. Every eigenvalue computation of the package replaces such a cluster by its mean.
+CLUSTER_RTOL = 1e-7
 #: The three verdicts of :func:`classify_abscissa`.
 VERDICTS = ("stable", "marginal", "unstable")
 
@@ -366,6 +371,42 @@ def classify_abscissa(abscissa, scale):
     out[a > tol] = "unstable"
     out[np.isnan(a)] = ""
     return str(out) if out.ndim == 0 else out
+
+
+def merge_clusters(eig, tol):
+    """Replace clusters of (up to three) eigenvalues closer than ``tol`` by their mean.
+
+    Parameters
+    ----------
+    eig : numpy.ndarray, shape (..., 3), complex
+        Eigenvalues sorted by real part, descending (1/s).
+    tol : float or numpy.ndarray, broadcastable to ``eig.shape[:-1]``
+        Cluster distance (1/s), see :data:`CLUSTER_RTOL`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 3), complex
+        Sorted by real part descending (a pair with the positive imaginary part first).
+    """
+    e = np.array(eig, dtype=complex)
+    tol = np.asarray(tol, dtype=float)
+    with np.errstate(invalid="ignore"):
+        d01 = np.abs(e[..., 0] - e[..., 1]) <= tol
+        d12 = np.abs(e[..., 1] - e[..., 2]) <= tol
+        d02 = np.abs(e[..., 0] - e[..., 2]) <= tol
+    three = (d01 & d12) | (d01 & d02) | (d12 & d02)
+    m3 = e.mean(axis=-1)
+    m01 = 0.5 * (e[..., 0] + e[..., 1])
+    m12 = 0.5 * (e[..., 1] + e[..., 2])
+    only01 = d01 & ~three
+    only12 = d12 & ~three & ~d01
+    for k in range(3):
+        e[..., k] = np.where(three, m3, e[..., k])
+    e[..., 0] = np.where(only01, m01, e[..., 0])
+    e[..., 1] = np.where(only01, m01, np.where(only12, m12, e[..., 1]))
+    e[..., 2] = np.where(only12, m12, e[..., 2])
+    idx = np.lexsort((-e.imag, -e.real), axis=-1)
+    return np.take_along_axis(e, idx, axis=-1)
 
 
 def _wrap(a):
@@ -700,7 +741,7 @@ class RelativeModel:
 
     def _make_equilibrium(self, state, branch, v, r_d, omega, p, residual):
         A = np.asarray(self.casadi_jacobian(state, p))
-        eig = _sort_eigs(np.linalg.eigvals(A))
+        eig = merge_clusters(_sort_eigs(np.linalg.eigvals(A)), CLUSTER_RTOL * np.max(np.abs(A)))
         sa = float(np.max(eig.real))
         params = {"v": v, "r_d": r_d, "omega": omega, "k_target": self.k_target,
                   "k_attacker": self.k_attacker, "lateral": self.lateral, "velocity": self.velocity}

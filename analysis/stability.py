@@ -44,7 +44,15 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from analysis.relative import MARGINAL_RTOL, RelativeModel, _derivation, check_parameter, classify_abscissa
+from analysis.relative import (
+    CLUSTER_RTOL,
+    MARGINAL_RTOL,
+    RelativeModel,
+    _derivation,
+    check_parameter,
+    classify_abscissa,
+    merge_clusters,
+)
 
 __all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "spectral_abscissa",
            "stability_verdict", "cubic_roots", "GRID_NAMES"]
@@ -931,7 +939,7 @@ def _evaluate_block(model, cols, fast):
         J = np.where(np.isfinite(J), J, 0.0)
         eig = np.linalg.eigvals(J)
         idx = np.argsort(-eig.real, axis=1, kind="stable")
-        eig = np.take_along_axis(eig, idx, axis=1)
+        eig = merge_clusters(np.take_along_axis(eig, idx, axis=1), CLUSTER_RTOL * np.max(np.abs(J), axis=(1, 2)))
     eig[~ok] = np.nan
     x[~ok] = np.nan
     return eig, x

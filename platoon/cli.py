@@ -14,7 +14,7 @@ import argparse
 import importlib
 import sys
 
-__all__ = ["main", "UsageError", "COMMANDS"]
+__all__ = ["main", "UsageError", "COMMANDS", "NumberFriendlyParser"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
 COMMANDS = ("reproduce", "analyze", "export", "simulate", "mrclam", "sweep")
@@ -24,9 +24,36 @@ class UsageError(ValueError):
     """A user mistake that the command line reports in one line with exit status 2."""
 
 
+class NumberFriendlyParser(argparse.ArgumentParser):
+    """``ArgumentParser`` that takes every negative float literal as a value, not an option.
+
+    argparse's own matcher (``^-\\d+$|^-\\d*\\.\\d+$``) rejects e-notation (``-1e1``,
+    ``-1e-1``) and ``-inf``/``-nan``, which then read as unknown options. Subparsers are built
+    with the parent's class, so every subcommand gets the fix.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NegativeNumber()
+
+
+class _NegativeNumber:
+    """Stands for argparse's compiled pattern: ``match(text)`` true for ``-<float literal>``."""
+
+    @staticmethod
+    def match(text: str):
+        if len(text) < 2 or text[0] != "-" or text[1] == "-":
+            return None
+        try:
+            float(text)
+        except ValueError:
+            return None
+        return True
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every available subcommand registered."""
-    parser = argparse.ArgumentParser(
+    parser = NumberFriendlyParser(
         prog="platoon",
         description="Stability analysis and simulation of aerial platoons under "
         "trajectory-shaping guidance with cooperative localization.",

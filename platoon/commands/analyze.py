@@ -4,9 +4,10 @@ Subcommands
 -----------
 ``platoon analyze equilibrium [params] [--json]``
     The nominal equilibrium (Eq. 16) and the eigenvalues of its linearization (Eq. 17-19):
-    state in deg, deg, m, eigenvalues, verdict. ``--json`` prints one JSON object with keys
+    state in deg, deg, m, eigenvalues, verdict (stable, marginal or unstable:
+    :func:`analysis.relative.classify_abscissa`). ``--json`` prints one JSON object with keys
     ``state`` (SI: rad, rad, m), ``state_deg``, ``eigenvalues`` ([re, im] pairs, 1/s),
-    ``stable``, ``spectral_abscissa`` (1/s), ``residual``, ``branch``, ``params`` (SI, plus
+    ``stable``, ``verdict``, ``spectral_abscissa`` (1/s), ``residual``, ``branch``, ``params`` (SI, plus
     ``omega_deg``) and ``model``.
 ``platoon analyze map --x NAME --x-range LO HI [--nx N] --y NAME --y-range LO HI [--ny N]
 [params] [--out DIR]``
@@ -20,7 +21,9 @@ Subcommands
 
 Parameters common to all (defaults: the paper's Fig. 11): ``--v 30`` (m/s), ``--r-d 50`` (m),
 ``--omega-deg 3`` (deg/s), ``--k-target 2``, ``--k-attacker 4``, ``--lateral sine``
-(or ``small_angle``), ``--velocity downstream`` (or ``upstream``).
+(or ``small_angle``), ``--velocity downstream`` (or ``upstream``). Accepted ranges
+(:data:`analysis.relative.PARAMETER_RANGES`): ``v`` and ``r_d`` 1e-6 to 1e6 (m/s, m), ``omega``
+and the gains -1e6 to 1e6 (rad/s, -); anything else is one line on stderr and exit status 2.
 """
 from __future__ import annotations
 
@@ -104,22 +107,29 @@ def _finite(name, value, unit, positive=False):
         raise ValueError(f"{name} must be {need}{' ' + unit if unit else ''}, got {value!r}")
 
 
+def _check(key, value, option):
+    """One physical parameter through the shared validation of :mod:`analysis.relative`.
+
+    ``omega`` arrives in deg/s on the command line and is checked in rad/s (the range is
+    stated in rad/s in the message).
+    """
+    from analysis.relative import check_parameter
+
+    label = option if key != "omega" else f"{option} (as rad/s)"
+    return check_parameter(key, math.radians(value) if key == "omega" else value, label=label)
+
+
 def _validate_params(args) -> dict:
     if args.lateral not in LATERAL:
         raise ValueError(f"--lateral must be one of {', '.join(LATERAL)}, got {args.lateral!r}")
     if args.velocity not in VELOCITY:
         raise ValueError(f"--velocity must be one of {', '.join(VELOCITY)}, got {args.velocity!r}")
-    _finite("--v", args.v, "m/s", positive=True)
-    _finite("--r-d", args.r_d, "m", positive=True)
-    _finite("--omega-deg", args.omega_deg, "deg/s")
-    _finite("--k-target", args.k_target, "")
-    _finite("--k-attacker", args.k_attacker, "")
     return {
-        "v": float(args.v),
-        "r_d": float(args.r_d),
-        "omega": math.radians(args.omega_deg),
-        "k_target": float(args.k_target),
-        "k_attacker": float(args.k_attacker),
+        "v": _check("v", args.v, "--v"),
+        "r_d": _check("r_d", args.r_d, "--r-d"),
+        "omega": _check("omega", args.omega_deg, "--omega-deg"),
+        "k_target": _check("k_target", args.k_target, "--k-target"),
+        "k_attacker": _check("k_attacker", args.k_attacker, "--k-attacker"),
     }
 
 
@@ -165,6 +175,7 @@ def equilibrium_record(eq, args, params) -> dict:
         "state_names": ["lambda_prev (rad)", "lambda_k (rad)", "rho (m)"],
         "eigenvalues": [[float(e.real), float(e.imag)] for e in ev],
         "stable": bool(eq.stable),
+        "verdict": eq.verdict,
         "spectral_abscissa": float(eq.spectral_abscissa),
         "residual": float(np.max(np.abs(eq.residual))),
         "branch": getattr(eq, "branch", None),
@@ -193,8 +204,7 @@ def run_equilibrium(args) -> int:
     print("eigenvalues (1/s):")
     for re, im in rec["eigenvalues"]:
         print(f"  {re:+.6f} {'+' if im >= 0 else '-'} {abs(im):.6f}j")
-    verdict = "stable" if rec["stable"] else "unstable"
-    print(f"spectral abscissa {rec['spectral_abscissa']:+.6f} 1/s: {verdict}")
+    print(f"spectral abscissa {rec['spectral_abscissa']:+.6f} 1/s: {rec['verdict']}")
     return 0
 
 
@@ -218,9 +228,8 @@ def _validate_grid(args, params):
         key = names[axis]
         if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
             raise ValueError(f"--{axis}-range must be two finite numbers LO < HI, got {lo!r} {hi!r}")
-        if key in ("v", "r_d") and lo <= 0:
-            unit = "m/s" if key == "v" else "m"
-            raise ValueError(f"--{axis}-range for {key} must be > 0 {unit}, got LO={lo!r}")
+        for end, val in (("LO", lo), ("HI", hi)):
+            _check(key, val, f"--{axis}-range {end} ({key})")
         if n < 2 or n > 2000:
             raise ValueError(f"--n{axis} must be an integer from 2 to 2000, got {n!r}")
         grids[key] = (lo, hi, n)
@@ -239,7 +248,7 @@ def run_map(args) -> int:
     import numpy as np
 
     from analysis.plotting import plot_stability_map
-    from analysis.stability import stability_map
+    from analysis.stability import stability_map, stability_verdict
 
     grid = {}
     for axis in ("x", "y"):
@@ -272,12 +281,12 @@ def run_map(args) -> int:
     png = out / f"{stem}.png"
     art.figure.savefig(png, dpi=120)
     plt.close(art.figure)
-    values = np.asarray(da.values, dtype=float)
-    finite = np.isfinite(values)
+    verdict = stability_verdict(da).values
     print(f"wrote {nc}")
     print(f"wrote {png}")
-    print(f"{values.size} points: {int((finite & (values < 0)).sum())} stable, "
-          f"{int((finite & (values >= 0)).sum())} unstable, {int((~finite).sum())} without equilibrium")
+    print(f"{verdict.size} points: {int((verdict == 'stable').sum())} stable, "
+          f"{int((verdict == 'marginal').sum())} marginal, {int((verdict == 'unstable').sum())} unstable, "
+          f"{int((verdict == '').sum())} without equilibrium")
     return 0
 
 

@@ -57,8 +57,17 @@ def test_equilibrium_text(capsys):
 @pytest.mark.parametrize(
     "argv, words",
     [
-        (["equilibrium", "--r-d", "0"], ["--r-d", "0.0", "> 0"]),
-        (["equilibrium", "--v", "-3"], ["--v", "-3.0", "> 0"]),
+        (["equilibrium", "--r-d", "0"], ["--r-d", "0.0", "[1e-06, 1e+06] m"]),
+        (["equilibrium", "--v", "-3"], ["--v", "-3.0", "[1e-06, 1e+06] m/s"]),
+        (["equilibrium", "--v", "1e308"], ["--v", "1e+308", "[1e-06, 1e+06] m/s"]),
+        (["equilibrium", "--v", "inf"], ["--v", "inf", "finite"]),
+        (["equilibrium", "--r-d", "nan"], ["--r-d", "nan", "finite"]),
+        (["equilibrium", "--r-d", "1e300"], ["--r-d", "1e+300"]),
+        (["equilibrium", "--omega-deg", "-inf"], ["--omega-deg", "-inf"]),
+        (["equilibrium", "--k-target", "1e200"], ["--k-target", "1e+200"]),
+        (["map", "--x", "v", "--x-range", "1", "1e308"], ["--x-range HI (v)", "1e+308"]),
+        (["map", "--omega-deg", "-1e308"], ["--omega-deg", "rad/s"]),
+        (["portrait", "--v", "1e308"], ["--v", "1e+308"]),
         (["equilibrium", "--lateral", "cosine"], ["--lateral", "cosine", "sine"]),
         (["equilibrium", "--velocity", "sideways"], ["--velocity", "sideways", "downstream"]),
         (["equilibrium", "--omega-deg", "200"], ["omega", "no forward-flight equilibrium"]),
@@ -86,7 +95,7 @@ def test_error_via_subprocess_has_no_traceback():
     p = subprocess.run([sys.executable, "-m", "platoon", "analyze", "equilibrium", "--r-d", "-5"],
                        capture_output=True, text=True)
     assert p.returncode == 2
-    assert p.stderr.strip() == "platoon: error: --r-d must be a finite number > 0 m, got -5.0"
+    assert p.stderr.strip() == "platoon: error: --r-d must be finite and in [1e-06, 1e+06] m, got -5.0"
     assert "Traceback" not in p.stderr
 
 
@@ -128,3 +137,55 @@ def test_portrait_writes_png(capsys, tmp_path):
     status, out, _ = run(["analyze", "portrait", "--kind", "3d", "--t-final", "5",
                           "--out", str(tmp_path / "d")], capsys)
     assert status == 0 and (tmp_path / "d" / "phase_portrait.png").exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["analyze", "equilibrium", "--omega-deg", "-1e-1", "--json"],
+    ["analyze", "equilibrium", "--omega-deg", "-1E-1", "--k-target", "-2.5e-1", "--json"],
+])
+def test_negative_e_notation_is_a_number(argv, capsys):
+    status, out, err = run(argv, capsys)
+    assert status == 0, err
+    rec = json.loads(out)
+    assert_allclose(rec["params"]["omega"], np.radians(-0.1), rtol=1e-15, atol=0)
+
+
+def test_negative_e_notation_in_ranges_and_other_commands(capsys, tmp_path):
+    from platoon.cli import build_parser
+
+    args = build_parser().parse_args(["analyze", "map", "--x-range", "-1e1", "10", "--y-range", "-2.5E+0",
+                                      "-1e-3", "--omega-deg", "-.5"])
+    assert tuple(args.x_range) == (-10.0, 10.0) and tuple(args.y_range) == (-2.5, -1e-3)
+    assert args.omega_deg == -0.5
+    # options are still options, a bare "-" or "-e1" is not a number
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["analyze", "map", "--x-range", "-e1", "10"])
+    status, out, err = run(["analyze", "map", "--x-range", "-1e1", "10", "--nx", "5", "--ny", "4",
+                            "--omega-deg", "-1e-1", "--out", str(tmp_path)], capsys)
+    assert status == 0, err
+    assert "20 points" in out
+
+
+def test_map_degenerate_straight_flight_grid(capsys, tmp_path):
+    """The README's grid at omega = 0 holds K_T = K_A = 0 and repeated roots: it is computed."""
+    xr = pytest.importorskip("xarray")
+    status, out, err = run(["analyze", "map", "--x-range", "-6", "10", "--nx", "81", "--y-range", "-3", "10",
+                            "--ny", "66", "--omega-deg", "0", "--out", str(tmp_path)], capsys)
+    assert status == 0, err
+    da = xr.open_dataarray(tmp_path / "stability_map_k_target_k_attacker.nc")
+    kt, ka = np.meshgrid(da["k_target"].values, da["k_attacker"].values, indexing="ij")
+    # oracle: straight flight, det(sI - A) = (s + v/r_d)(s^2 + K_A (v/r_d) s + (K_A + K_T)(v/r_d)^2)
+    roots = np.array([np.roots([1.0, a, a + t]) for a, t in zip(ka.ravel(), kt.ravel())])
+    want = 0.6 * np.maximum(roots.real.max(axis=1), -1.0).reshape(kt.shape)
+    assert_allclose(da.values, want, rtol=1e-7, atol=1e-7)  # np.roots: sqrt(eps) at double roots
+    da.close()
+    assert "marginal" in out and "0 without equilibrium" in out
+
+
+def test_equilibrium_marginal_verdict(capsys):
+    status, out, err = run(["analyze", "equilibrium", "--k-attacker", "0", "--omega-deg", "0"], capsys)
+    assert status == 0, err
+    assert out.strip().endswith("marginal")
+    status, out, _ = run(["analyze", "equilibrium", "--k-attacker", "0", "--omega-deg", "0", "--json"], capsys)
+    rec = json.loads(out)
+    assert rec["verdict"] == "marginal" and rec["stable"] is False
