@@ -63,7 +63,7 @@ def section(out_dir: Path, *, quick: bool) -> list:
     from analysis.plotting import plot_eigenvalues, plot_phase_portrait, plot_stability_map
     from analysis.portrait import find_phase_portrait
     from analysis.relative import RelativeModel
-    from analysis.stability import stability_map
+    from analysis.stability import stability_map, stability_verdict
 
     claims = []
     model = RelativeModel(k_target=2.0, k_attacker=4.0, lateral="sine", velocity="downstream")
@@ -175,10 +175,10 @@ def section(out_dir: Path, *, quick: bool) -> list:
     art.figure.savefig(out_dir / "stability_map_gains.png", dpi=110)
     plt.close(art.figure)
     sa = np.asarray(da.values)
-    finite = np.isfinite(sa)
-    frac_stable = float(np.mean(finite & (sa < 0)))
+    map_verdict = stability_verdict(da).values  # tolerance-aware: stable / marginal / unstable
+    frac_stable = float(np.mean(map_verdict == "stable"))
     pos = np.ix_(kt >= 0.1, ka >= 0.1)
-    positive_stable = bool(np.all(np.isfinite(sa[pos]) & (sa[pos] < 0)))
+    positive_stable = bool(np.all(map_verdict[pos] == "stable"))
     # Symmetry of the nominal equilibrium on a few gain pairs: on and off the line K_A - K_T = 2.
     probes = [(2.0, 4.0), (1.0, 3.0), (3.0, 5.0), (1.0, 4.0), (2.0, 5.0), (4.0, 4.0)]
     asym = {}
@@ -201,8 +201,9 @@ def section(out_dir: Path, *, quick: bool) -> list:
                  f"numerically on the line: {'yes' if on_line else 'NO'}; off it: {off_txt}; small-angle law "
                  f"(Eq. 8) at K_T = 2, K_A = 4: [{sa_deg[0]:.4f} deg, {sa_deg[1]:.4f} deg, {sa_deg[2]:.5f} m]. "
                  f"Gain map K_T -6..10 x K_A -3..10 at omega = 3 deg/s: {100 * frac_stable:.1f} % of "
-                 f"{sa.size} points stable, {int((finite & (sa >= 0)).sum())} unstable, "
-                 f"{int((~finite).sum())} without equilibrium; stable everywhere with both gains "
+                 f"{sa.size} points stable, {int((map_verdict == 'marginal').sum())} marginal, "
+                 f"{int((map_verdict == 'unstable').sum())} unstable, "
+                 f"{int((map_verdict == '').sum())} without equilibrium; stable everywhere with both gains "
                  f"in 0.1..10: {'yes' if positive_stable else 'NO'}"),
         verdict="partly reproduced" if on_line and off_line else "not reproduced",
         quantity="rho - r_d (m) and lambda_prev + lambda_k (rad) at the nominal equilibrium; "
