@@ -145,7 +145,7 @@ def _scale_of(names, axes, fixed_values):
     P = dict(fixed_values)
     P[names[0]] = axes[0][:, None]
     P[names[1]] = axes[1][None, :]
-    return np.broadcast_to(P["v"] / P["r_d"], (axes[0].size, axes[1].size))
+    return np.asarray(P["v"] / P["r_d"])  # (1, 1), (n, 1), (1, m) or (n, m): never built larger
 
 
 def stability_verdict(da):
@@ -172,7 +172,7 @@ def stability_verdict(da):
     names = list(da.dims)
     axes = [np.asarray(da[n].values, dtype=float) for n in names]
     fixed = {k: float(da.attrs[k]) for k in GRID_NAMES if k not in names}
-    verdict = classify_abscissa(da.values, _scale_of(names, axes, fixed))
+    verdict = classify_abscissa(da.values, np.broadcast_to(_scale_of(names, axes, fixed), da.shape))
     return xr.DataArray(verdict, coords=da.coords, dims=da.dims, name="verdict",
                         attrs={"marginal_rtol": MARGINAL_RTOL})
 
@@ -184,7 +184,7 @@ def _wrap_output(model, names, axes, fixed_values, sa, method):
     sa = sa.reshape(shape)
     coords = {n: (n, a, {"units": _UNITS[n]}) for n, a in zip(names, axes)}
     scale = _scale_of(names, axes, fixed_values)
-    coords["stable"] = (tuple(names), sa < -MARGINAL_RTOL * scale)
+    coords["stable"] = (tuple(names), sa < (-MARGINAL_RTOL) * scale)
     attrs = {
         "units": "1/s",
         "long_name": "spectral abscissa of the relative-frame Jacobian at the nominal equilibrium",
@@ -241,7 +241,7 @@ def _residual_ok(c, u):
     return np.isfinite(u) & (u > 0) & (np.abs(p) <= 1e-12 * scale)
 
 
-def _newton_from_one(c, shape, iters=10, extra=40):
+def _newton_from_one(c, shape, iters=10, extra=40, block_iters=5):
     """Newton's method from ``u = 1`` on ``sum_j c[j] u^(n-j)`` over a block.
 
     Parameters
@@ -256,6 +256,9 @@ def _newton_from_one(c, shape, iters=10, extra=40):
     extra : int
         Damped steps (kept in ``u > 0``, from ``u = 1`` again) for the points that did not
         converge.
+    block_iters : int
+        Steps taken on the whole block; the few points still moving after them continue on a
+        compacted subset, so that they do not cost full-block steps.
 
     Returns
     -------
@@ -270,11 +273,12 @@ def _newton_from_one(c, shape, iters=10, extra=40):
     st = np.empty(shape)
     lim = np.empty(shape)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for it in range(iters):
+        nb = min(iters, block_iters)
+        for it in range(nb):
             _horner_into(c, u, p, dp)
             np.divide(p, dp, out=st)
             u -= st
-            if it >= 2:
+            if it >= 2 or it == nb - 1:
                 np.abs(st, out=st)
                 np.abs(u, out=lim)
                 lim *= _NEWTON_TOL
@@ -285,17 +289,31 @@ def _newton_from_one(c, shape, iters=10, extra=40):
         bad = np.flatnonzero(~conv)
         if bad.size:
             cl = [np.broadcast_to(x, shape).reshape(-1)[bad] for x in c]
-            ub = np.ones(bad.size)
+            ub = u.reshape(-1)[bad]
             pb = np.empty(bad.size)
             dpb = np.empty(bad.size)
-            for _ in range(extra):
+            for _ in range(iters - nb):  # plain steps on the subset
                 _horner_into(cl, ub, pb, dpb)
                 step = pb / dpb
-                step[~np.isfinite(step)] = 0.0
-                un = ub - step
-                ub = np.where(un > 0, un, 0.5 * ub)
+                ub = ub - step
+            step = np.abs(step) if iters > nb else np.full(bad.size, np.inf)
+            cb = (step <= _NEWTON_TOL * np.abs(ub)) & (ub > 0)
+            nc = np.flatnonzero(~cb)
+            if nc.size:  # damped steps from u = 1 again, kept in u > 0
+                cl2 = [x[nc] for x in cl]
+                ud = np.ones(nc.size)
+                pd = np.empty(nc.size)
+                dpd = np.empty(nc.size)
+                for _ in range(extra):
+                    _horner_into(cl2, ud, pd, dpd)
+                    step = pd / dpd
+                    step[~np.isfinite(step)] = 0.0
+                    un = ud - step
+                    ud = np.where(un > 0, un, 0.5 * ud)
+                ub[nc] = ud
+                cb[nc] = _residual_ok(cl2, ud)
             u.reshape(-1)[bad] = ub
-            conv.reshape(-1)[bad] = _residual_ok(cl, ub)
+            conv.reshape(-1)[bad] = cb
     return u, conv
 
 
@@ -738,7 +756,7 @@ def _sine_block_state(d, u, w, kt, ka):
     return s1, s2, valid
 
 
-def _straight_tile(P, shape, full):
+def _straight_tile(P, shape, full, out=None):
     """Straight flight (``w = 0``), every law variant: closed form at ``[0, 0, r_d]``.
 
     There the Jacobian is block diagonal for all four variants: ``-v / r_d`` (the ``rho`` row)
@@ -755,6 +773,23 @@ def _straight_tile(P, shape, full):
         disc = h * h - q
         real = disc >= 0
         sq = np.sqrt(np.abs(disc))
+        if not full:
+            # Largest real part of the quadratic's roots, cancellation-free: for h <= 0 it is
+            # -h + sqrt(max(disc, 0)) (both terms >= 0); for h > 0 it is the smaller-magnitude
+            # root -q / (h + sqrt(disc)) when real, -h when complex, i.e. the larger of the two.
+            sqr = np.maximum(disc, 0.0, out=disc)
+            np.sqrt(sqr, out=sqr)
+            hs = sqr + h
+            np.divide(q, hs, out=hs)
+            np.negative(hs, out=hs)
+            np.maximum(hs, -h, out=hs)
+            sqr -= h
+            top = np.where(h > 0, hs, sqr)
+            if out is None or top.shape != shape:
+                out = np.empty(shape)
+            np.maximum(top, -1.0, out=out)
+            out *= scale
+            return out, None, None, 0
         r1 = -(h + np.copysign(sq, h))
         r2 = np.where(r1 != 0, q / np.where(r1 != 0, r1, 1.0), 0.0)
         top = np.where(real, np.maximum(r1, r2), -h)
@@ -774,12 +809,18 @@ def _straight_tile(P, shape, full):
     return sa, eig, state, 0
 
 
-def _tile(model, tile_fun, P, shape, full):
-    """One tile: straight-flight points in closed form, the others by the law's tile function."""
-    w = np.asarray(P["omega"] * P["r_d"] / P["v"])
-    straight = w == 0
+def _tile(model, tile_fun, P, shape, full, out=None):
+    """One tile: straight-flight points in closed form, the others by the law's tile function.
+
+    ``out``: optional array of ``shape`` that the straight-flight path writes into directly.
+    """
+    om = P["omega"]
+    if isinstance(om, float):
+        straight = np.asarray(om == 0.0)
+    else:
+        straight = np.asarray(om * P["r_d"] / P["v"]) == 0
     if straight.all():
-        return _straight_tile(P, shape, full)
+        return _straight_tile(P, shape, full, out=out)
     out = tile_fun(model, P, shape, full)
     if straight.any():
         st = _straight_tile(P, shape, full)
@@ -883,8 +924,10 @@ def _evaluate_fast(model, grid, fixed, full):
         rows, cols = tile
         P = _tile_params(names, axes, values, rows, cols)
         tshape = (rows.stop - rows.start, cols.stop - cols.start)
-        s, e, xs, nf = _tile(model, tile_fun, P, tshape, full)
-        sa[rows, cols] = s
+        view = sa[rows, cols]
+        s, e, xs, nf = _tile(model, tile_fun, P, tshape, full, out=view)
+        if s is not view:
+            view[...] = s
         if full:
             eig[rows, cols] = e
             x[rows, cols] = xs
@@ -912,7 +955,10 @@ def _evaluate_points(model, params):
 
     def run(sl):
         P = {k: x[sl] for k, x in params.items()}
-        sa[sl] = _tile(model, tile_fun, P, (sl.stop - sl.start,), False)[0]
+        view = sa[sl]
+        s = _tile(model, tile_fun, P, (sl.stop - sl.start,), False, out=view)[0]
+        if s is not view:
+            view[...] = s
 
     nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
     if nthreads > 1:
