@@ -395,12 +395,31 @@ def _sine_state(d, u, w, kt, ka, r_d):
     return s1, s2, valid
 
 
-def _nominal_reference_sine(d, cols):
-    """Nominal equilibrium from all roots (companion eigenvalues); returns u, s1, s2, ok."""
+def _roots_closed_form(c):
+    """All roots of cubics (rows of ``c``, shape (N, 4)) in closed form (:func:`cubic_roots`);
+    rows with a nearly vanishing leading coefficient, and other degrees, by companion
+    eigenvalues. Complex (N, 3)."""
+    if c.shape[1] != 4:
+        return _roots_companion(c)
+    scale = np.max(np.abs(c), axis=1)
+    good = np.abs(c[:, 0]) >= 1e-6 * scale
+    out = np.empty((c.shape[0], 3), dtype=complex)
+    if good.any():
+        cg = c[good]
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            out[good] = cubic_roots(cg[:, 1] / cg[:, 0], cg[:, 2] / cg[:, 0], cg[:, 3] / cg[:, 0])
+    if (~good).any():
+        out[~good] = _roots_companion(c[~good])
+    return out
+
+
+def _nominal_reference_sine(d, cols, roots_fun=None):
+    """Nominal equilibrium from all roots (companion eigenvalues, or ``roots_fun``); returns
+    u, s1, s2, ok."""
     w = cols["omega"] * cols["r_d"] / cols["v"]
     kt, ka = cols["k_target"], cols["k_attacker"]
     c = d.coeffs(w, kt, ka)
-    roots = _roots_companion(c)
+    roots = (roots_fun or _roots_companion)(c)
     real = np.isfinite(roots) & (np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real))) & (roots.real > 0)
     N, m = roots.shape
     best_u = np.full(N, np.nan)
@@ -856,7 +875,9 @@ def _sine_tile(model, P, shape, full):
     w = om * r_d / v
     c = [np.asarray(ci, dtype=float) for ci in d._coeffs(w, kt, ka)]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        u, conv = _newton_from_one(c, shape)
+        # the downstream cubic's unconverged points go straight to its closed-form roots; the
+        # upstream quintic first gets damped steps (its fallback is companion eigenvalues)
+        u, conv = _newton_from_one(c, shape, extra=0 if len(c) == 4 else 40)
         s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
         ok = _certify_closest(c, u)
         ok &= conv
@@ -864,7 +885,8 @@ def _sine_tile(model, P, shape, full):
         bad = np.flatnonzero(~ok.reshape(-1))
         if bad.size:
             sub = {k: np.broadcast_to(x, shape).reshape(-1)[bad] for k, x in P.items()}
-            ub, s1b, s2b, okb = _nominal_reference_sine(d, sub)
+            # all roots in closed form for the downstream cubic, companion otherwise
+            ub, s1b, s2b, okb = _nominal_reference_sine(d, sub, roots_fun=_roots_closed_form)
             u.reshape(-1)[bad], s1.reshape(-1)[bad], s2.reshape(-1)[bad] = ub, s1b, s2b
             ok.reshape(-1)[bad] = okb
         np.clip(s1, -1.0, 1.0, out=s1)
