@@ -65,8 +65,8 @@ PARAMETER_RANGES = {
 #: is "marginal". Eigenvalues are computed to ~1e-13 of ``v / r_d``; a defective (Jordan) double
 #: eigenvalue moves by up to ``sqrt(eps) ~ 1.5e-8`` of it under rounding, below this tolerance.
 MARGINAL_RTOL = 1e-7
-#: Eigenvalues closer than ``CLUSTER_RTOL * max|A|`` are one multiple eigenvalue: rounding splits
-#: a defective (Jordan) double eigenvalue by ``~sqrt(eps) |A|`` (1.5e-8), so each one of the pair
+#: Eigenvalues closer than ``CLUSTER_RTOL * sum |eig|`` are one multiple eigenvalue: rounding
+#: splits a defective (Jordan) double eigenvalue by ``~sqrt(eps)`` of the scale (1.5e-8), so each
 #: is wrong by that much while their mean, the trace of the invariant subspace, is accurate to
 #: rounding. Every eigenvalue computation of the package replaces such a cluster by its mean.
 CLUSTER_RTOL = 1e-7
@@ -373,15 +373,22 @@ def classify_abscissa(abscissa, scale):
     return str(out) if out.ndim == 0 else out
 
 
-def merge_clusters(eig, tol):
+def merge_clusters(eig, tol=None, tol3=None):
     """Replace clusters of (up to three) eigenvalues closer than ``tol`` by their mean.
+
+    The default ``tol`` is ``CLUSTER_RTOL`` times the eigenvalue scale ``sum |eig|`` (not the
+    matrix entries: the Jacobian mixes units, 1/s, 1/(m s), m/s). Three eigenvalues all within
+    ``tol3`` (default ``300 tol``: rounding splits a triple eigenvalue by ``~eps^(1/3)``, 6e-6
+    of the scale) are one triple eigenvalue.
 
     Parameters
     ----------
     eig : numpy.ndarray, shape (..., 3), complex
         Eigenvalues sorted by real part, descending (1/s).
-    tol : float or numpy.ndarray, broadcastable to ``eig.shape[:-1]``
+    tol : float or numpy.ndarray, optional, broadcastable to ``eig.shape[:-1]``
         Cluster distance (1/s), see :data:`CLUSTER_RTOL`.
+    tol3 : float or numpy.ndarray, optional
+        Cluster distance of three eigenvalues (1/s).
 
     Returns
     -------
@@ -389,12 +396,15 @@ def merge_clusters(eig, tol):
         Sorted by real part descending (a pair with the positive imaginary part first).
     """
     e = np.array(eig, dtype=complex)
+    if tol is None:
+        with np.errstate(invalid="ignore"):
+            tol = CLUSTER_RTOL * np.abs(e).sum(axis=-1)
     tol = np.asarray(tol, dtype=float)
+    tol3 = 300.0 * tol if tol3 is None else np.asarray(tol3, dtype=float)
     with np.errstate(invalid="ignore"):
-        d01 = np.abs(e[..., 0] - e[..., 1]) <= tol
-        d12 = np.abs(e[..., 1] - e[..., 2]) <= tol
-        d02 = np.abs(e[..., 0] - e[..., 2]) <= tol
-    three = (d01 & d12) | (d01 & d02) | (d12 & d02)
+        a01, a12, a02 = (np.abs(e[..., i] - e[..., j]) for i, j in ((0, 1), (1, 2), (0, 2)))
+        d01, d12 = a01 <= tol, a12 <= tol
+        three = (a01 <= tol3) & (a12 <= tol3) & (a02 <= tol3)
     m3 = e.mean(axis=-1)
     m01 = 0.5 * (e[..., 0] + e[..., 1])
     m12 = 0.5 * (e[..., 1] + e[..., 2])
@@ -741,7 +751,7 @@ class RelativeModel:
 
     def _make_equilibrium(self, state, branch, v, r_d, omega, p, residual):
         A = np.asarray(self.casadi_jacobian(state, p))
-        eig = merge_clusters(_sort_eigs(np.linalg.eigvals(A)), CLUSTER_RTOL * np.max(np.abs(A)))
+        eig = merge_clusters(_sort_eigs(np.linalg.eigvals(A)))
         sa = float(np.max(eig.real))
         params = {"v": v, "r_d": r_d, "omega": omega, "k_target": self.k_target,
                   "k_attacker": self.k_attacker, "lateral": self.lateral, "velocity": self.velocity}

@@ -45,7 +45,6 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from analysis.relative import (
-    CLUSTER_RTOL,
     MARGINAL_RTOL,
     RelativeModel,
     _derivation,
@@ -67,6 +66,9 @@ CHUNK = 1 << 14
 THREADS = None
 #: Relative Newton step below which the equilibrium separation counts as converged.
 _NEWTON_TOL = 1e-14
+#: Squared relative root distance below which the characteristic cubic counts as near a
+#: multiple root (then :func:`cubic_roots` with cluster merging decides, on those points only).
+_NEAR = 1e-8
 
 
 # ---------------------------------------------------------------------------------------------
@@ -626,6 +628,7 @@ def _cubic_real_root(a2, a1, a0):
     r -= sh
     f = np.empty_like(r)
     df = np.empty_like(r)
+    lim = np.empty_like(r)
     for _ in range(2):
         np.add(r, a2, out=f)
         f *= r
@@ -637,8 +640,12 @@ def _cubic_real_root(a2, a1, a0):
         df *= r
         df += a1
         f /= df
-        if not np.isfinite(f).all():
-            f[~np.isfinite(f)] = 0.0
+        # At a (nearly) multiple root f and f' both vanish to rounding and their ratio is
+        # meaningless: a step larger than 1e-6 of the root scale is not a polish, skip it.
+        np.abs(r, out=lim)
+        lim += np.abs(a2)
+        lim *= 1e-6
+        f[~(np.abs(f) <= lim)] = 0.0
         r -= f
     return r
 
@@ -654,13 +661,30 @@ def _cubic_abscissa(a2, a1, a0):
         b = a2 + r
         c = r * b
         c += a1
-        top = 0.25 * b * b
-        top -= c
-        np.maximum(top, 0.0, out=top)
+        disc = 0.25 * b * b
+        disc -= c
+        top = np.maximum(disc, 0.0)
         np.sqrt(top, out=top)
         b *= 0.5
-        top -= b
-        return np.maximum(top, r, out=top)
+        top -= b  # the quadratic's largest real part
+        # Points near a multiple root (the quadratic's roots close to each other, or the real
+        # root close to the quadratic's top root, against the root scale): the exact path of
+        # cubic_roots, which merges unresolvable clusters (analysis.relative.merge_clusters).
+        s2 = r * r
+        s2 += b * b
+        s2 += np.abs(c)
+        s2 *= _NEAR
+        gap = r - top
+        gap *= gap
+        gap -= np.minimum(disc, 0.0)  # |r - q|^2 for a complex pair
+        near = np.abs(disc) <= s2
+        near |= gap <= s2
+        np.maximum(top, r, out=top)
+        idx = np.flatnonzero(near.reshape(-1))
+        if idx.size:
+            sub = [np.broadcast_to(a, top.shape).reshape(-1)[idx] for a in (a2, a1, a0)]
+            top.reshape(-1)[idx] = cubic_roots(*sub)[:, 0].real
+        return top
 
 
 def cubic_roots(a2, a1, a0):
@@ -668,8 +692,12 @@ def cubic_roots(a2, a1, a0):
 
     This is the characteristic polynomial ``det(sI - A)`` of Eq. 19. One real root in closed
     form (Cardano where the discriminant is positive, the trigonometric form elsewhere),
-    polished by two Newton steps; the other two from the deflated quadratic (numerically
-    stable form).
+    polished by two Newton steps (skipped at a multiple root, where they are meaningless); the
+    other two from the deflated quadratic (numerically stable form). Roots closer than
+    ``CLUSTER_RTOL`` of the root scale ``sum |s_i|`` (three of them: ``300 CLUSTER_RTOL``,
+    rounding splits a triple root by ``~eps^(1/3)``) are replaced by their mean
+    (:func:`analysis.relative.merge_clusters`, as for every eigenvalue of the package), which
+    rounding does not move.
 
     Parameters
     ----------
@@ -707,7 +735,8 @@ def cubic_roots(a2, a1, a0):
     out.imag[:, 0] = np.where(r_first, 0.0, im)
     out.imag[:, 1] = np.where(r_first, im, np.where(r_last, -im, 0.0))
     out.imag[:, 2] = np.where(r_last, 0.0, -im)
-    return out
+    # unresolvable clusters (a multiple root split by rounding) -> their mean, as for eigvals
+    return merge_clusters(out)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1007,7 +1036,7 @@ def _evaluate_block(model, cols, fast):
         J = np.where(np.isfinite(J), J, 0.0)
         eig = np.linalg.eigvals(J)
         idx = np.argsort(-eig.real, axis=1, kind="stable")
-        eig = merge_clusters(np.take_along_axis(eig, idx, axis=1), CLUSTER_RTOL * np.max(np.abs(J), axis=(1, 2)))
+        eig = merge_clusters(np.take_along_axis(eig, idx, axis=1))
     eig[~ok] = np.nan
     x[~ok] = np.nan
     return eig, x

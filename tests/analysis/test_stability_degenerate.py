@@ -191,3 +191,41 @@ def test_extreme_gains_and_points():
         spectral_abscissa(RelativeModel(), v=V, r_d=R_D, omega=0.0, k_attacker=[1.0, np.nan])
     with pytest.raises(TypeError, match="v must be"):
         spectral_abscissa(RelativeModel(), v="fast", r_d=R_D, omega=0.0)
+
+
+def _multiple_root_cubics():
+    cases = []
+    for a in [-2.0, -1.0, -0.6, -0.25, 0.0, 0.5, 1.5, 3.0]:
+        cases += [(a, a, b) for b in (-3.0, -1.0, -0.5, 0.0, 0.75, 2.0)]  # double roots
+        cases.append((a, a, a))  # triple
+        cases.append((-1.0, complex(a, 1.0), complex(a, -1.0)))
+    # coefficients exact in binary (the roots are dyadic): the multiplicity survives rounding
+    co = np.array([np.poly(np.array(r, dtype=complex)).real[1:] for r in cases])
+    return cases, co
+
+
+def test_closed_form_cubic_exact_at_multiple_roots():
+    import analysis.stability as sm
+
+    cases, co = _multiple_root_cubics()
+    want = np.array([max(np.real(r)) for r in cases])
+    got = sm._cubic_abscissa(*(co[:, k].copy() for k in range(3)))
+    assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    roots = sm.cubic_roots(co[:, 0], co[:, 1], co[:, 2])
+    want_all = np.array([np.sort_complex(np.array(r, dtype=complex))[::-1] for r in cases])
+    assert_allclose(np.sort_complex(roots), np.sort_complex(want_all), rtol=1e-12, atol=1e-12)
+
+
+def test_cluster_merge_recovers_a_jordan_block(rng):
+    from analysis.relative import merge_clusters
+
+    # eigvals of a defective 3x3 (Jordan block, eigenvalue -0.5, double) plus a simple -2
+    A = np.array([[-0.5, 1.0, 0.0], [0.0, -0.5, 0.0], [0.0, 0.0, -2.0]])
+    Q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    e = np.linalg.eigvals(Q @ A @ Q.T)
+    e = e[np.argsort(-e.real)]
+    assert np.max(np.abs(e[:2] + 0.5)) > 1e-12  # rounding splits the double eigenvalue
+    got = merge_clusters(e)
+    assert_allclose(got, [-0.5, -0.5, -2.0], rtol=1e-13, atol=1e-13)
+    far = merge_clusters(np.array([-0.5 + 1e-3, -0.5 - 1e-3, -2.0]))
+    assert_allclose(far, [-0.499, -0.501, -2.0], rtol=1e-15, atol=0)
