@@ -243,7 +243,7 @@ def _residual_ok(c, u):
     return np.isfinite(u) & (u > 0) & (np.abs(p) <= 1e-12 * scale)
 
 
-def _newton_from_one(c, shape, iters=10, extra=40, block_iters=5):
+def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
     """Newton's method from ``u = 1`` on ``sum_j c[j] u^(n-j)`` over a block.
 
     Parameters
@@ -259,8 +259,8 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=5):
         Damped steps (kept in ``u > 0``, from ``u = 1`` again) for the points that did not
         converge.
     block_iters : int
-        Steps taken on the whole block; the few points still moving after them continue on a
-        compacted subset, so that they do not cost full-block steps.
+        Steps taken on the whole block (convergence checked once, after them); the few points
+        still moving continue on a compacted subset, so that they do not cost full-block steps.
 
     Returns
     -------
@@ -275,19 +275,16 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=5):
     st = np.empty(shape)
     lim = np.empty(shape)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        # a fixed number of steps on the whole block (from u = 1 the step sizes go as w^2,
+        # w^4, w^8, ...: four steps converge for the usual turns), checked once
         nb = min(iters, block_iters)
-        for it in range(nb):
+        for _ in range(nb):
             _horner_into(c, u, p, dp)
             np.divide(p, dp, out=st)
             u -= st
-            if it >= 2 or it == nb - 1:
-                np.abs(st, out=st)
-                np.abs(u, out=lim)
-                lim *= _NEWTON_TOL
-                np.greater(st, lim, out=p)  # NaN compares False: never blocks the stop
-                if not p.any():
-                    break
-        conv = (st <= lim) & (u > 0)
+        np.abs(st, out=st)
+        np.multiply(u, _NEWTON_TOL, out=lim)
+        conv = st <= lim  # also requires u > 0; NaN compares False
         bad = np.flatnonzero(~conv)
         if bad.size:
             cl = [np.broadcast_to(x, shape).reshape(-1)[bad] for x in c]
@@ -628,7 +625,11 @@ def _cubic_real_root(a2, a1, a0):
     r -= sh
     f = np.empty_like(r)
     df = np.empty_like(r)
-    lim = np.empty_like(r)
+    # At a (nearly) multiple root f and f' both vanish to rounding and their ratio is
+    # meaningless: a step larger than 1e-6 of the root scale is not a polish, it is skipped.
+    lim = np.abs(r)
+    lim += np.abs(a2)
+    lim *= 1e-6
     for _ in range(2):
         np.add(r, a2, out=f)
         f *= r
@@ -640,13 +641,7 @@ def _cubic_real_root(a2, a1, a0):
         df *= r
         df += a1
         f /= df
-        # At a (nearly) multiple root f and f' both vanish to rounding and their ratio is
-        # meaningless: a step larger than 1e-6 of the root scale is not a polish, skip it.
-        np.abs(r, out=lim)
-        lim += np.abs(a2)
-        lim *= 1e-6
-        f[~(np.abs(f) <= lim)] = 0.0
-        r -= f
+        r -= np.where(np.abs(f) <= lim, f, 0.0)  # NaN (f' = 0) compares False
     return r
 
 
@@ -677,8 +672,8 @@ def _cubic_abscissa(a2, a1, a0):
         gap = r - top
         gap *= gap
         gap -= np.minimum(disc, 0.0)  # |r - q|^2 for a complex pair
-        near = np.abs(disc) <= s2
-        near |= gap <= s2
+        np.minimum(gap, np.abs(disc), out=gap)
+        near = gap <= s2
         np.maximum(top, r, out=top)
         idx = np.flatnonzero(near.reshape(-1))
         if idx.size:
