@@ -37,11 +37,12 @@ import functools
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from analysis.models import LATERAL_LAWS, VELOCITY_LAWS, build_casadi, build_sympy, relative_name
 
 __all__ = ["RelativeModel", "Equilibrium", "RouthHurwitz", "classify_abscissa", "check_parameter",
-           "PARAMETER_RANGES", "MARGINAL_RTOL", "VERDICTS"]
+           "merge_clusters", "PARAMETER_RANGES", "MARGINAL_RTOL", "CLUSTER_RTOL", "VERDICTS"]
 
 STATE_NAMES = ("lambda_prev", "lambda_k", "rho")
 PARAMETER_NAMES = ("v", "r_d", "omega")
@@ -288,7 +289,8 @@ class RouthHurwitz:
 # ---------------------------------------------------------------------------------------------
 
 
-def check_parameter(name: str, value, *, array: bool = False, label: str | None = None):
+def check_parameter(name: str, value: ArrayLike, *, array: bool = False,
+                    label: str | None = None) -> float | np.ndarray:
     """Validate one physical parameter against :data:`PARAMETER_RANGES` (shared by the API).
 
     Parameters
@@ -338,7 +340,7 @@ def check_parameter(name: str, value, *, array: bool = False, label: str | None 
     return value
 
 
-def classify_abscissa(abscissa, scale):
+def classify_abscissa(abscissa: ArrayLike, scale: ArrayLike) -> str | np.ndarray:
     """Tolerance-aware stability verdict from a spectral abscissa (Theorem 1 of the paper).
 
     ``"stable"`` where ``abscissa < -MARGINAL_RTOL * scale``, ``"unstable"`` where
@@ -373,7 +375,7 @@ def classify_abscissa(abscissa, scale):
     return str(out) if out.ndim == 0 else out
 
 
-def merge_clusters(eig, tol=None, tol3=None):
+def merge_clusters(eig: ArrayLike, tol: ArrayLike | None = None, tol3: ArrayLike | None = None) -> np.ndarray:
     """Replace clusters of (up to three) eigenvalues closer than ``tol`` by their mean.
 
     The default ``tol`` is ``CLUSTER_RTOL`` times the eigenvalue scale ``sum |eig|`` (not the
@@ -518,7 +520,8 @@ class RelativeModel:
     state_names = STATE_NAMES
     parameter_names = PARAMETER_NAMES
 
-    def __init__(self, k_target=2.0, k_attacker=4.0, lateral="sine", velocity="downstream"):
+    def __init__(self, k_target: float = 2.0, k_attacker: float = 4.0, lateral: str = "sine",
+                 velocity: str = "downstream") -> None:
         if lateral not in LATERAL_LAWS:
             raise ValueError(f"lateral must be one of {LATERAL_LAWS}, got {lateral!r}")
         if velocity not in VELOCITY_LAWS:
@@ -603,7 +606,7 @@ class RelativeModel:
             raise ValueError(f"state must have shape (3,) or (n, 3), got {a.shape}")
         return a, a.reshape(-1, 3)
 
-    def rhs(self, state, *, v, r_d, omega):
+    def rhs(self, state: ArrayLike, *, v: float, r_d: float, omega: float) -> np.ndarray:
         """Relative dynamics ``x'`` (Eq. 15) evaluated in one mapped CasADi call.
 
         Parameters
@@ -628,7 +631,7 @@ class RelativeModel:
         out = np.asarray(f(X.T, np.repeat(p[:, None], n, axis=1)) if n > 1 else f(X[0], p))
         return out.T.reshape(a.shape) if n > 1 else out.reshape(a.shape)
 
-    def jacobian(self, state, *, v, r_d, omega):
+    def jacobian(self, state: ArrayLike, *, v: float, r_d: float, omega: float) -> np.ndarray:
         """Exact Jacobian ``df/dx`` of Eq. 15 (CasADi).
 
         Parameters
@@ -759,7 +762,7 @@ class RelativeModel:
         return Equilibrium(state=state, A=A, eigenvalues=eig, stable=verdict == "stable", spectral_abscissa=sa,
                            params=params, residual=residual, branch=branch, verdict=verdict)
 
-    def equilibria(self, *, v, r_d, omega):
+    def equilibria(self, *, v: float, r_d: float, omega: float) -> list[Equilibrium]:
         """All equilibria with ``lambda`` in (-pi, pi] and ``rho > 0``, deduplicated.
 
         Parameters
@@ -788,7 +791,7 @@ class RelativeModel:
         found.sort(key=lambda e: (e.branch != "forward", abs(e.state[2] - r_d)))
         return found
 
-    def equilibrium(self, *, v, r_d, omega):
+    def equilibrium(self, *, v: float, r_d: float, omega: float) -> Equilibrium:
         """The nominal equilibrium: forward branch, separation closest to ``r_d`` (Eq. 16).
 
         Parameters
@@ -817,7 +820,7 @@ class RelativeModel:
             )
         return eqs[0]
 
-    def critical_turn_rate(self, *, v, r_d, w_max=50.0):
+    def critical_turn_rate(self, *, v: float, r_d: float, w_max: float = 50.0) -> float:
         """Largest ``|omega|`` (rad/s) up to which a forward equilibrium exists for every smaller turn.
 
         The existence depends on ``w = omega r_d / v`` only (and the gains), and is symmetric in
@@ -860,7 +863,8 @@ class RelativeModel:
         return lo * v / r_d
 
     # -- polynomial, Routh-Hurwitz -----------------------------------------------------------
-    def characteristic_polynomial(self, symbolic=True, *, v=None, r_d=None, omega=None):
+    def characteristic_polynomial(self, symbolic: bool = True, *, v: float | None = None, r_d: float | None = None,
+                                  omega: float | None = None):
         """Characteristic polynomial ``det(sI - A)`` at the nominal equilibrium (cf. Eq. 19).
 
         Parameters
@@ -958,7 +962,7 @@ class RelativeModel:
         )
 
     # -- control systems ---------------------------------------------------------------------
-    def linearize(self, *, v, r_d, omega):
+    def linearize(self, *, v: float, r_d: float, omega: float):
         """Linearization at the nominal equilibrium as a ``control.StateSpace`` (Eq. 17).
 
         ``A`` is the CasADi Jacobian at the equilibrium, ``B = df/domega`` (input: the
@@ -982,7 +986,7 @@ class RelativeModel:
                                   inputs=["omega"], outputs=list(STATE_NAMES), name=f"{self.name}_linearized",
                                   remove_useless_states=False)
 
-    def nonlinear_system(self, *, v, r_d, omega=None):
+    def nonlinear_system(self, *, v: float, r_d: float, omega: float | None = None):
         """The relative dynamics as a ``control.NonlinearIOSystem`` with exact linearization.
 
         Input ``omega`` (predecessor's turn rate, rad/s), states and outputs

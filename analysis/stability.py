@@ -5,44 +5,68 @@ nominal equilibrium (forward branch, separation closest to ``r_d``; see
 :meth:`analysis.relative.RelativeModel.equilibrium`) is found and the spectral abscissa (largest
 real part of the eigenvalues of the Jacobian there, Eq. 17-19, 1/s) is returned.
 
-Fast path (:func:`stability_map`), sine law (Eq. 10). The grid is cut into cache-sized tiles
-(:data:`CHUNK` points) that are evaluated by a thread pool (numpy releases the GIL in its
-loops). Inside a tile every parameter keeps its natural broadcast shape: a grid axis is an
-``(n, 1)`` or ``(1, m)`` array, a fixed parameter a Python float, so nothing that depends on
-the parameters alone (the equilibrium polynomial's coefficients, ``w = omega r_d / v``,
-``v / r_d``) is ever built at full size. Per tile:
+Straight flight (``omega = 0``, every law variant, every point of any grid where
+``w = omega r_d / v`` is 0): the equilibrium is ``[0, 0, r_d]`` for every gain pair (see
+:meth:`analysis.relative.RelativeModel.equilibria`) and the characteristic polynomial factors as
+``(s + 1)(s^2 + K_A s + K_A + K_T)`` in units of ``v / r_d``, so the map is evaluated in closed
+form (cancellation-free quadratic roots; repeated roots and the degenerate ``K_T = K_A = 0``
+exact), written in place into the output.
+
+Fast path (:func:`stability_map`), sine law (Eq. 10), turning flight. The grid is cut into
+cache-sized tiles (:data:`CHUNK` points) that are evaluated by a thread pool (numpy releases the
+GIL in its loops). Inside a tile every parameter keeps its natural broadcast shape: a grid axis
+is an ``(n, 1)`` or ``(1, m)`` array, a fixed parameter a Python float, so nothing that depends
+on the parameters alone (the equilibrium polynomial's coefficients, ``w``, ``v / r_d``) is ever
+built at full size. Per tile:
 
 1. the equilibrium polynomial in ``u = rho / r_d`` (SymPy-derived closed-form coefficients in
-   ``w, K_T, K_A``) is solved by Newton's method from ``u = 1``, iterated until every step is
-   below ``1e-14 |u|`` (damped steps, kept in ``u > 0``, for the few that are not);
+   ``w, K_T, K_A``) is solved by Newton's method from ``u = 1`` (four steps on the whole tile,
+   then the few points still moving on a compacted subset; damped steps for the upstream law);
 2. the root is *certified* to be the closest root to 1 by a Cauchy bound on the deflated
    polynomial (no root of ``P(u) / (u - r)`` in the disc ``|u - 1| <= |r - 1|``), and to be a
-   valid forward equilibrium (``|sin lambda| <= 1``, not singular); uncertified points (rare)
-   fall back to the companion-matrix roots of the reference;
+   valid forward equilibrium (``|sin lambda| <= 1``); the sines come from the better
+   conditioned of two exact formulas (``_Derivation.sines``: the linear solve is singular at
+   ``K_A + K_T u = 0``). Uncertified points fall back to all roots of the polynomial: in closed
+   form for the downstream cubic (:func:`cubic_roots`), companion-matrix eigenvalues for the
+   upstream quintic;
 3. the characteristic cubic ``det(sI - A)`` (Eq. 19) is evaluated in dimensionless form: with
    ``rho = u r_d`` its coefficients are ``a_k = (v / r_d)^k A_k(sin, cos, u, K_T, K_A)`` (SymPy
    checks that ``A_k`` is free of ``v`` and ``r_d``), so the eigenvalues are ``v / r_d`` times
    the roots of the dimensionless cubic; the cosines are ``sqrt(1 - sin^2)`` (forward branch);
 4. one real root of the cubic in closed form (Cardano where the discriminant is positive, the
    trigonometric form, which gives the largest root, elsewhere; each on its own points only),
-   polished by two Newton steps; the spectral abscissa is the larger of that root and the
-   larger real part of the deflated quadratic's roots.
+   polished by two guarded Newton steps; the spectral abscissa is the larger of that root and
+   the larger real part of the deflated quadratic's roots. Points near a multiple root go
+   through :func:`cubic_roots`, which merges clusters that rounding cannot resolve into their
+   mean (:func:`analysis.relative.merge_clusters`, the rule every eigenvalue of the package
+   follows, the reference's included).
 
 Small-angle law (Eq. 8): the equilibrium is a scalar equation in ``u`` per branch (see
 :mod:`analysis.relative`), bracketed on a per-point grid and refined by vectorized bisection,
 then polished by Newton on the full system; slower, tiled and threaded the same way.
 
 Reference (:func:`stability_map_reference`): the obvious implementation, companion-matrix
-roots with :func:`numpy.linalg.eigvals` for the equilibrium and :func:`numpy.linalg.eigvals` of
-the lambdified Jacobian, on full-size parameter arrays.
+roots with :func:`numpy.linalg.eigvals` for the equilibrium (``[0, 0, r_d]`` at straight flight)
+and :func:`numpy.linalg.eigvals` of the lambdified Jacobian (clusters merged), on full-size
+parameter arrays.
+
+Pointwise (:func:`spectral_abscissa`): the same fast path on parameter samples broadcast
+together (Monte Carlo samples of gains and speeds), tiled over the flattened samples.
+Verdict (:func:`stability_verdict`): :func:`analysis.relative.classify_abscissa` per cell.
 """
 from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:  # pragma: no cover
+    import xarray as xr
 
 from analysis.relative import (
     MARGINAL_RTOL,
@@ -150,7 +174,7 @@ def _scale_of(names, axes, fixed_values):
     return np.asarray(P["v"] / P["r_d"])  # (1, 1), (n, 1), (1, m) or (n, m): never built larger
 
 
-def stability_verdict(da):
+def stability_verdict(da: xr.DataArray) -> xr.DataArray:
     """Verdict ``"stable"`` / ``"marginal"`` / ``"unstable"`` of every cell of a map.
 
     The same tolerance-aware rule as :attr:`analysis.relative.Equilibrium.verdict`
@@ -682,7 +706,7 @@ def _cubic_abscissa(a2, a1, a0):
         return top
 
 
-def cubic_roots(a2, a1, a0):
+def cubic_roots(a2: ArrayLike, a1: ArrayLike, a0: ArrayLike) -> np.ndarray:
     """Roots of ``s^3 + a2 s^2 + a1 s + a0`` (batched), sorted by real part descending.
 
     This is the characteristic polynomial ``det(sI - A)`` of Eq. 19. One real root in closed
@@ -1049,7 +1073,9 @@ def _evaluate_reference(model, grid, fixed):
 # ---------------------------------------------------------------------------------------------
 
 
-def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
+def stability_map(model: RelativeModel, grid: Mapping[str, ArrayLike], *, v: float | None = None,
+                  r_d: float | None = None, omega: float | None = None, k_target: float | None = None,
+                  k_attacker: float | None = None) -> xr.DataArray:
     """Spectral abscissa at the nominal equilibrium over a 2-D parameter grid (fast).
 
     The nominal equilibrium generalizes Eq. 16; the spectral abscissa is the largest real part
@@ -1105,7 +1131,8 @@ def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k
     return da
 
 
-def spectral_abscissa(model: RelativeModel, *, v, r_d, omega, k_target=None, k_attacker=None) -> np.ndarray:
+def spectral_abscissa(model: RelativeModel, *, v: ArrayLike, r_d: ArrayLike, omega: ArrayLike,
+                      k_target: ArrayLike | None = None, k_attacker: ArrayLike | None = None) -> np.ndarray:
     """Spectral abscissa at the nominal equilibrium, pointwise (fast path of the map).
 
     The parameters are broadcast together (numpy rules) and every resulting point is one
@@ -1162,7 +1189,9 @@ def spectral_abscissa(model: RelativeModel, *, v, r_d, omega, k_target=None, k_a
     return _evaluate_points(model, cols).reshape(shape)
 
 
-def stability_map_reference(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
+def stability_map_reference(model: RelativeModel, grid: Mapping[str, ArrayLike], *, v: float | None = None,
+                            r_d: float | None = None, omega: float | None = None,
+                            k_target: float | None = None, k_attacker: float | None = None) -> xr.DataArray:
     """Reference implementation of :func:`stability_map` (same arguments and result).
 
     Equilibrium separations from all roots of the equilibrium polynomial (batched companion
@@ -1174,7 +1203,9 @@ def stability_map_reference(model, grid, *, v=None, r_d=None, omega=None, k_targ
     return _wrap_output(model, names, axes, fv, sa, "reference")
 
 
-def equilibrium_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
+def equilibrium_map(model: RelativeModel, grid: Mapping[str, ArrayLike], *, v: float | None = None,
+                    r_d: float | None = None, omega: float | None = None, k_target: float | None = None,
+                    k_attacker: float | None = None) -> xr.Dataset:
     """Nominal equilibria (cf. Eq. 16) and all eigenvalues (Eq. 19) over a grid, as a Dataset.
 
     Same arguments as :func:`stability_map`. Variables: ``spectral_abscissa`` (1/s),

@@ -34,7 +34,7 @@ VELOCITY = ("downstream", "upstream")
 GRID_NAMES = ("k_target", "k_attacker", "v", "r_d", "omega")
 
 
-def register(sub):
+def register(sub) -> None:
     p = sub.add_parser(
         "analyze",
         help="equilibrium, eigenvalues, stability maps and phase portraits of the guidance law",
