@@ -114,6 +114,9 @@ class _Derivation:
         # Law-independent reduction (rows 1 and 3): s1 from row 1, then the squared row 3 is
         # linear in s2 (its s2**2 terms cancel).
         s1_of_s2 = sp.solve(closing_row, S1)[0]
+        # At any equilibrium (every law): S1 from the closing row, C1 from the rho row.
+        self.s1_at_equilibrium = sp.simplify(s1_of_s2)
+        self.c1_at_equilibrium = sp.simplify(b * C2 / a)
         sq = sp.expand(a**2 * (1 - s1_of_s2**2) - b**2 * (1 - S2**2))
         if sp.Poly(sq, S2).degree() != 1:  # pragma: no cover
             raise RuntimeError("geometric reduction is not linear in sin(lambda_k)")

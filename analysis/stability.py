@@ -35,7 +35,7 @@ built at full size. Per tile:
    the roots of the dimensionless cubic; the cosines are ``sqrt(1 - sin^2)`` (forward branch);
 4. one real root of the cubic in closed form (Cardano where the discriminant is positive, the
    trigonometric form, which gives the largest root, elsewhere; each on its own points only),
-   polished by two guarded Newton steps; the spectral abscissa is the larger of that root and
+   polished by a guarded Newton step; the spectral abscissa is the larger of that root and
    the larger real part of the deflated quadratic's roots. Points near a multiple root go
    through :func:`cubic_roots`, which merges clusters that rounding cannot resolve into their
    mean (:func:`analysis.relative.merge_clusters`, the rule every eigenvalue of the package
@@ -591,12 +591,13 @@ def _trig_args(x, trig, cols):
 # ---------------------------------------------------------------------------------------------
 
 
-def _cubic_real_root(a2, a1, a0):
+def _cubic_real_root(a2, a1, a0, polish=1):
     """One real root of ``s^3 + a2 s^2 + a1 s + a0`` (arrays of one shape), polished.
 
     Cardano where the discriminant of the depressed cubic is positive (one real root), the
     trigonometric form elsewhere (three real roots; it gives the largest); each formula is
-    evaluated on its own points only. Two Newton steps follow.
+    evaluated on its own points only. ``polish`` guarded Newton steps follow (the closed forms
+    are accurate to ~1e-13 of the root scale: one step reaches rounding).
     """
     sh = a2 * (1.0 / 3.0)
     p = a1 - a2 * sh
@@ -654,7 +655,7 @@ def _cubic_real_root(a2, a1, a0):
     lim = np.abs(r)
     lim += np.abs(a2)
     lim *= 1e-6
-    for _ in range(2):
+    for _ in range(polish):
         np.add(r, a2, out=f)
         f *= r
         f += a1
@@ -732,7 +733,7 @@ def cubic_roots(a2: ArrayLike, a1: ArrayLike, a0: ArrayLike) -> np.ndarray:
     if a2.ndim != 1:
         raise ValueError(f"cubic_roots: a2, a1, a0 must be 1-D (N,) arrays, got shape {a2.shape}")
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        r = _cubic_real_root(a2, a1, a0)
+        r = _cubic_real_root(a2, a1, a0, polish=2)
         b = a2 + r
         c = a1 + r * b
         d2 = 0.25 * b * b - c
@@ -768,7 +769,7 @@ def _char_kernel(lateral, velocity):
     """Dimensionless characteristic cubic of one law variant, lambdified once.
 
     With ``rho = u r_d`` (and ``omega = w v / r_d``) the coefficients of ``det(sI - A)`` are
-    ``a_k = (v / r_d)^k A_k``; returns ``(fun, uses_angles)`` with
+    ``a_k = (v / r_d)^k A_k``; returns ``(fun, uses_angles, uses_s1_c1)`` with
     ``fun(lambda_prev, lambda_k, S1, C1, S2, C2, u, w, k_target, k_attacker) -> [A2, A1, A0]``,
     or ``None`` when SymPy finds ``A_k`` depending on ``v`` or ``r_d`` (then the dimensional
     :attr:`_Derivation._char` is used).
@@ -786,8 +787,21 @@ def _char_kernel(lateral, velocity):
     if any(e.has(v) or e.has(r_d) for e in dimless):  # pragma: no cover - not for these models
         return None
     uses_angles = any(e.has(l1) or e.has(l2) for e in dimless)
+    if not uses_angles:
+        # Evaluated at an equilibrium only: the closing and rho rows give S1 and C1 in terms of
+        # S2, C2, u, w (e.g. downstream S1 = u (S2 + w), C1 = u C2), and C2^2 = 1 - S2^2 on the
+        # remainder; the coefficients shrink from ~50 to ~15 operations.
+        at = {S1: d.s1_at_equilibrium, C1: d.c1_at_equilibrium}
+        circle = sp.Poly(C2**2 - (1 - S2**2), C2)
+        reduced = []
+        for e in dimless:
+            num, den = sp.fraction(sp.cancel(sp.together(e.subs(at))))
+            num = sp.rem(sp.Poly(sp.expand(num), C2), circle).as_expr()
+            reduced.append(sp.factor(num) / sp.factor(den))
+        dimless = reduced
     args = (l1, l2, S1, C1, S2, C2, d.u, d.w, P["k_target"], P["k_attacker"])
-    return sp.lambdify(args, dimless, "numpy", cse=True), uses_angles
+    uses_s1c1 = any(e.has(S1) or e.has(C1) for e in dimless)
+    return sp.lambdify(args, dimless, "numpy", cse=True), uses_angles, uses_s1c1
 
 
 def _full(x, shape):
@@ -937,11 +951,13 @@ def _sine_tile(model, P, shape, full):
             ub, s1b, s2b, okb = _nominal_reference_sine(d, sub, roots_fun=_roots_closed_form)
             u.reshape(-1)[bad], s1.reshape(-1)[bad], s2.reshape(-1)[bad] = ub, s1b, s2b
             ok.reshape(-1)[bad] = okb
-        np.clip(s1, -1.0, 1.0, out=s1)
-        np.clip(s2, -1.0, 1.0, out=s2)
-        C1 = np.sqrt((1.0 - s1) * (1.0 + s1))  # forward branch: cos >= 0
-        C2 = np.sqrt((1.0 - s2) * (1.0 + s2))
+        need_c1 = full or kern is None or kern[2]
         need_angles = full or kern is None or kern[1]
+        if need_c1 or need_angles:
+            np.clip(s1, -1.0, 1.0, out=s1)
+        np.clip(s2, -1.0, 1.0, out=s2)
+        C1 = np.sqrt((1.0 - s1) * (1.0 + s1)) if need_c1 else None  # forward branch: cos >= 0
+        C2 = np.sqrt((1.0 - s2) * (1.0 + s2))
         l1 = np.arcsin(s1) if need_angles else None
         l2 = np.arcsin(s2) if need_angles else None
         scale = v / r_d
