@@ -870,7 +870,7 @@ def _straight_tile(P, shape, full, out=None):
                 out = np.empty(shape)
             np.maximum(top, -1.0, out=out)
             out *= scale
-            return out, None, None, 0
+            return out, None, None, 0, None
         r1 = -(h + np.copysign(sq, h))
         r2 = np.where(r1 != 0, q / np.where(r1 != 0, r1, 1.0), 0.0)
         top = np.where(real, np.maximum(r1, r2), -h)
@@ -887,7 +887,7 @@ def _straight_tile(P, shape, full, out=None):
         eig = np.take_along_axis(e, idx, axis=-1)
         state = np.zeros(shape + (3,))
         state[..., 2] = np.broadcast_to(P["r_d"], shape)
-    return sa, eig, state, 0
+    return sa, eig, state, 0, None
 
 
 def _tile(model, tile_fun, P, shape, full, out=None):
@@ -902,7 +902,7 @@ def _tile(model, tile_fun, P, shape, full, out=None):
         straight = np.asarray(om * P["r_d"] / P["v"]) == 0
     if straight.all():
         return _straight_tile(P, shape, full, out=out)
-    out = tile_fun(model, P, shape, full)
+    out = list(tile_fun(model, P, shape, full))
     if straight.any():
         st = _straight_tile(P, shape, full)
         m = np.broadcast_to(straight, shape)
@@ -910,10 +910,12 @@ def _tile(model, tile_fun, P, shape, full, out=None):
         if full:
             out[1][m] = st[1][m]
             out[2][m] = st[2][m]
-    return out
+        if out[4] is not None:  # deferred points that are straight flight are done
+            out[4] = out[4][~m.reshape(-1)[out[4]]]
+    return tuple(out)
 
 
-def _sine_tile(model, P, shape, full):
+def _sine_tile(model, P, shape, full, direct=False):
     """Spectral abscissa (and, when ``full``, eigenvalues and states) of one tile, sine law.
 
     Parameters
@@ -925,11 +927,17 @@ def _sine_tile(model, P, shape, full):
         Tile shape ``(n, m)``.
     full : bool
         Also return eigenvalues ``(n, m, 3)`` (1/s) and states ``(n, m, 3)`` (rad, rad, m).
+    direct : bool
+        Equilibria from all roots of the polynomial (closed form for the cubic, companion
+        eigenvalues otherwise) instead of certified Newton: the fallback, called once for all
+        the points that the tiles deferred.
 
     Returns
     -------
     tuple
-        ``(sa, eig, state, fallback_points)``; ``eig, state`` are ``None`` unless ``full``.
+        ``(sa, eig, state, fallback_points, deferred)``; ``eig, state`` are ``None`` unless
+        ``full``; ``deferred`` the flat indices of the points left NaN for the fallback (``None``
+        when ``direct``).
     """
     d = _derivation(model.lateral, model.velocity)
     kern = _char_kernel(model.lateral, model.velocity)
@@ -937,20 +945,20 @@ def _sine_tile(model, P, shape, full):
     w = om * r_d / v
     c = [np.asarray(ci, dtype=float) for ci in d._coeffs(w, kt, ka)]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        # the downstream cubic's unconverged points go straight to its closed-form roots; the
-        # upstream quintic first gets damped steps (its fallback is companion eigenvalues)
-        u, conv = _newton_from_one(c, shape, extra=0 if len(c) == 4 else 40)
-        s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
-        ok = _certify_closest(c, u)
-        ok &= conv
-        ok &= valid
-        bad = np.flatnonzero(~ok.reshape(-1))
-        if bad.size:
-            sub = {k: np.broadcast_to(x, shape).reshape(-1)[bad] for k, x in P.items()}
+        if direct:
             # all roots in closed form for the downstream cubic, companion otherwise
-            ub, s1b, s2b, okb = _nominal_reference_sine(d, sub, roots_fun=_roots_closed_form)
-            u.reshape(-1)[bad], s1.reshape(-1)[bad], s2.reshape(-1)[bad] = ub, s1b, s2b
-            ok.reshape(-1)[bad] = okb
+            flat = {k: np.broadcast_to(x, shape) for k, x in P.items()}
+            u, s1, s2, ok = _nominal_reference_sine(d, flat, roots_fun=_roots_closed_form)
+            bad = None
+        else:
+            # the downstream cubic's unconverged points go straight to the fallback; the upstream
+            # quintic first gets damped steps (its fallback is companion eigenvalues)
+            u, conv = _newton_from_one(c, shape, extra=0 if len(c) == 4 else 40)
+            s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
+            ok = _certify_closest(c, u)
+            ok &= conv
+            ok &= valid
+            bad = np.flatnonzero(~ok.reshape(-1))
         need_c1 = full or kern is None or kern[2]
         need_angles = full or kern is None or kern[1]
         if need_c1 or need_angles:
@@ -976,7 +984,7 @@ def _sine_tile(model, P, shape, full):
         eig[~ok] = np.nan
         state = np.stack(np.broadcast_arrays(l1, l2, u * r_d), axis=-1)
         state[~ok] = np.nan
-    return sa, eig, state, int(bad.size)
+    return sa, eig, state, int(np.size(bad)) if bad is not None else 0, bad
 
 
 def _flat_tile(model, P, shape, full):
@@ -984,7 +992,7 @@ def _flat_tile(model, P, shape, full):
     cols = {k: np.broadcast_to(x, shape).reshape(-1).astype(float) for k, x in P.items()}
     eig, x = _evaluate_block(model, cols, fast=True)
     sa = eig[:, 0].real.copy().reshape(shape)
-    return sa, eig.reshape(shape + (3,)), x.reshape(shape + (3,)), 0
+    return sa, eig.reshape(shape + (3,)), x.reshape(shape + (3,)), 0, None
 
 
 def _evaluate_fast(model, grid, fixed, full):
@@ -1011,20 +1019,36 @@ def _evaluate_fast(model, grid, fixed, full):
         P = _tile_params(names, axes, values, rows, cols)
         tshape = (rows.stop - rows.start, cols.stop - cols.start)
         view = sa[rows, cols]
-        s, e, xs, nf = _tile(model, tile_fun, P, tshape, full, out=view)
+        s, e, xs, nf, bad = _tile(model, tile_fun, P, tshape, full, out=view)
         if s is not view:
             view[...] = s
         if full:
             eig[rows, cols] = e
             x[rows, cols] = xs
-        return nf
+        if bad is None or not bad.size:
+            return nf, None
+        i, j = np.divmod(bad, tshape[1])
+        return nf, (i + rows.start, j + cols.start)
 
     nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
     if nthreads > 1:
         with ThreadPoolExecutor(max_workers=nthreads) as pool:
-            nfall = sum(pool.map(run, tiles))
+            results = list(pool.map(run, tiles))
     else:
-        nfall = sum(map(run, tiles))
+        results = list(map(run, tiles))
+    nfall = sum(r[0] for r in results)
+    deferred = [r[1] for r in results if r[1] is not None]
+    if deferred:  # one fallback call for every deferred point of every tile
+        I = np.concatenate([d_[0] for d_ in deferred])
+        J = np.concatenate([d_[1] for d_ in deferred])
+        P = dict(values)
+        P[names[0]], P[names[1]] = axes[0][I], axes[1][J]
+        P = {k: np.broadcast_to(np.asarray(p_, dtype=float), I.shape) for k, p_ in P.items()}
+        s, e, xs, _, _ = tile_fun(model, P, I.shape, full, direct=True)
+        sa[I, J] = s
+        if full:
+            eig[I, J] = e
+            x[I, J] = xs
     return names, axes, fixed_values, sa, eig, x, nfall
 
 
@@ -1042,16 +1066,21 @@ def _evaluate_points(model, params):
     def run(sl):
         P = {k: x[sl] for k, x in params.items()}
         view = sa[sl]
-        s = _tile(model, tile_fun, P, (sl.stop - sl.start,), False, out=view)[0]
+        s, _, _, _, bad = _tile(model, tile_fun, P, (sl.stop - sl.start,), False, out=view)
         if s is not view:
             view[...] = s
+        return None if bad is None or not bad.size else bad + sl.start
 
     nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
     if nthreads > 1:
         with ThreadPoolExecutor(max_workers=nthreads) as pool:
-            list(pool.map(run, tiles))
+            deferred = list(pool.map(run, tiles))
     else:
-        list(map(run, tiles))
+        deferred = list(map(run, tiles))
+    deferred = [b for b in deferred if b is not None]
+    if deferred:  # one fallback call for every deferred point
+        idx = np.concatenate(deferred)
+        sa[idx] = tile_fun(model, {k: x[idx] for k, x in params.items()}, idx.shape, False, direct=True)[0]
     return sa
 
 
