@@ -430,7 +430,7 @@ def _roots_closed_form(c):
     if good.any():
         cg = c[good]
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            out[good] = cubic_roots(cg[:, 1] / cg[:, 0], cg[:, 2] / cg[:, 0], cg[:, 3] / cg[:, 0])
+            out[good] = cubic_roots(cg[:, 1] / cg[:, 0], cg[:, 2] / cg[:, 0], cg[:, 3] / cg[:, 0], merge=False)
     if (~good).any():
         out[~good] = _roots_companion(c[~good])
     return out
@@ -707,7 +707,7 @@ def _cubic_abscissa(a2, a1, a0):
         return top
 
 
-def cubic_roots(a2: ArrayLike, a1: ArrayLike, a0: ArrayLike) -> np.ndarray:
+def cubic_roots(a2: ArrayLike, a1: ArrayLike, a0: ArrayLike, *, merge: bool = True) -> np.ndarray:
     """Roots of ``s^3 + a2 s^2 + a1 s + a0`` (batched), sorted by real part descending.
 
     This is the characteristic polynomial ``det(sI - A)`` of Eq. 19. One real root in closed
@@ -723,6 +723,8 @@ def cubic_roots(a2: ArrayLike, a1: ArrayLike, a0: ArrayLike) -> np.ndarray:
     ----------
     a2, a1, a0 : array_like, shape (N,)
         Coefficients (1/s, 1/s^2, 1/s^3).
+    merge : bool
+        Merge unresolvable clusters (default); ``False`` returns the raw closed-form roots.
 
     Returns
     -------
@@ -756,7 +758,7 @@ def cubic_roots(a2: ArrayLike, a1: ArrayLike, a0: ArrayLike) -> np.ndarray:
     out.imag[:, 1] = np.where(r_first, im, np.where(r_last, -im, 0.0))
     out.imag[:, 2] = np.where(r_last, 0.0, -im)
     # unresolvable clusters (a multiple root split by rounding) -> their mean, as for eigvals
-    return merge_clusters(out)
+    return merge_clusters(out) if merge else out
 
 
 # ---------------------------------------------------------------------------------------------
