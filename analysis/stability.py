@@ -997,16 +997,30 @@ def _flat_tile(model, P, shape, full):
     return sa, eig.reshape(shape + (3,)), x.reshape(shape + (3,)), 0, None
 
 
+def _tile_function(model):
+    """The law's tile function; the SymPy work (not thread-safe, cached) happens here, before
+    any pool starts."""
+    _derivation(model.lateral, model.velocity)
+    if model.lateral != "sine":
+        return _flat_tile
+    _char_kernel(model.lateral, model.velocity)
+    return _sine_tile
+
+
+def _map_tiles(run, tiles):
+    """``[run(t) for t in tiles]`` on a pool of :data:`THREADS` threads (numpy releases the GIL)."""
+    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
+    if nthreads > 1:
+        with ThreadPoolExecutor(max_workers=nthreads) as pool:
+            return list(pool.map(run, tiles))
+    return list(map(run, tiles))
+
+
 def _evaluate_fast(model, grid, fixed, full):
     """Tiled, threaded fast evaluation; returns names, axes, fixed values, sa, eig, x, nfall."""
     names, axes, values, fixed_values = _validate(model, grid, fixed)
     shape = (axes[0].size, axes[1].size)
-    # SymPy work (not thread-safe, cached) happens here, before the pool starts
-    _derivation(model.lateral, model.velocity)
-    tile_fun = _flat_tile
-    if model.lateral == "sine":
-        _char_kernel(model.lateral, model.velocity)
-        tile_fun = _sine_tile
+    tile_fun = _tile_function(model)
     sa = np.empty(shape)
     eig = np.empty(shape + (3,), dtype=complex) if full else None
     x = np.empty(shape + (3,)) if full else None
@@ -1032,12 +1046,7 @@ def _evaluate_fast(model, grid, fixed, full):
         i, j = np.divmod(bad, tshape[1])
         return nf, (i + rows.start, j + cols.start)
 
-    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
-    if nthreads > 1:
-        with ThreadPoolExecutor(max_workers=nthreads) as pool:
-            results = list(pool.map(run, tiles))
-    else:
-        results = list(map(run, tiles))
+    results = _map_tiles(run, tiles)
     nfall = sum(r[0] for r in results)
     deferred = [r[1] for r in results if r[1] is not None]
     if deferred:  # one fallback call for every deferred point of every tile
@@ -1057,11 +1066,7 @@ def _evaluate_fast(model, grid, fixed, full):
 def _evaluate_points(model, params):
     """Fast path on flat parameter columns (dict of ``(N,)`` arrays): the spectral abscissa."""
     N = params["v"].size
-    _derivation(model.lateral, model.velocity)
-    tile_fun = _flat_tile
-    if model.lateral == "sine":
-        _char_kernel(model.lateral, model.velocity)
-        tile_fun = _sine_tile
+    tile_fun = _tile_function(model)
     sa = np.empty(N)
     tiles = [slice(i, min(N, i + CHUNK)) for i in range(0, N, CHUNK)]
 
@@ -1073,13 +1078,7 @@ def _evaluate_points(model, params):
             view[...] = s
         return None if bad is None or not bad.size else bad + sl.start
 
-    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
-    if nthreads > 1:
-        with ThreadPoolExecutor(max_workers=nthreads) as pool:
-            deferred = list(pool.map(run, tiles))
-    else:
-        deferred = list(map(run, tiles))
-    deferred = [b for b in deferred if b is not None]
+    deferred = [b for b in _map_tiles(run, tiles) if b is not None]
     if deferred:  # one fallback call for every deferred point
         idx = np.concatenate(deferred)
         sa[idx] = tile_fun(model, {k: x[idx] for k, x in params.items()}, idx.shape, False, direct=True)[0]
