@@ -780,7 +780,18 @@ class RelativeModel:
         Returns
         -------
         list of Equilibrium
-            Sorted by ``|rho - r_d|``, forward branch first; every residual below 1e-10.
+            Sorted by ``|rho - r_d|``, forward branch first; every residual below 1e-10. At
+            straight flight (``omega = 0``) ``[0, 0, r_d]`` for every gain pair and law (with
+            ``K_T + K_A = 0`` a continuum ``lambda_prev = lambda_k``, ``rho = r_d``, of which
+            ``[0, 0, r_d]`` is returned).
+
+        Raises
+        ------
+        TypeError
+            A parameter that is not a real number.
+        ValueError
+            A parameter outside :data:`PARAMETER_RANGES` (not finite, ``v`` or ``r_d`` outside
+            [1e-6, 1e6] m/s, m, ``|omega|`` above 1e6 rad/s); the message names it.
         """
         v, r_d, omega, p = self._pvec(v, r_d, omega)
         found = []
@@ -809,7 +820,8 @@ class RelativeModel:
         Raises
         ------
         ValueError
-            If no forward-flight equilibrium exists (turn too tight for the speed and separation).
+            If no forward-flight equilibrium exists (turn too tight for the speed and
+            separation), or a parameter outside :data:`PARAMETER_RANGES` (named).
         """
         eqs = [e for e in self.equilibria(v=v, r_d=r_d, omega=omega) if e.branch == "forward"]
         if not eqs:

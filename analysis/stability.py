@@ -1149,17 +1149,21 @@ def stability_map(model: RelativeModel, grid: Mapping[str, ArrayLike], *, v: flo
     -------
     xarray.DataArray, shape (n, m)
         Named ``spectral_abscissa``, units ``1/s``, dims the two grid names, NaN where no
-        nominal equilibrium exists; coordinate ``stable`` (bool, same dims) and attrs holding
-        the law variant, the fixed values and the number of fallback points
-        (``fallback_points``).
+        nominal equilibrium exists; coordinate ``stable`` (bool, same dims: the verdict
+        ``"stable"`` of :func:`stability_verdict`, i.e. abscissa below
+        ``-MARGINAL_RTOL v / r_d``) and attrs holding the law variant, the fixed values,
+        ``marginal_rtol`` and the number of points the certified Newton path left to the
+        all-roots fallback (``fallback_points``).
 
     Raises
     ------
     TypeError
         ``model`` not a :class:`RelativeModel`, or a fixed value not a real number.
     ValueError
-        Bad grid (not two known names, not 1-D finite, ``v``/``r_d`` not positive), a
-        parameter both on the grid and fixed, or a required fixed value missing.
+        Bad grid (not two known names, not 1-D), a parameter outside its accepted range
+        (:data:`analysis.relative.PARAMETER_RANGES`: finite, ``v`` and ``r_d`` in
+        [1e-6, 1e6] m/s and m, ``omega`` and the gains in [-1e6, 1e6]), a parameter both on
+        the grid and fixed, or a required fixed value missing.
 
     Examples
     --------
