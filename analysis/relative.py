@@ -144,6 +144,12 @@ class _Derivation:
             self._s_sine = sp.lambdify((u, w, kt, ka), list(self.s_sine), mods)
             self.singular = sp.fraction(sp.together(sol[S1]))[1]
             self._singular = sp.lambdify((u, w, kt, ka), self.singular, mods)
+            # fast path: s2 = num / singular, then s1 from the closing row (one division)
+            num2 = sp.cancel(self.s_sine[1] * self.singular)
+            self._s2_num = None
+            if sp.fraction(sp.together(num2))[1] == 1:
+                self._s2_num = sp.lambdify((u, w, kt, ka), num2, mods)
+            self._s1_eq = sp.lambdify((u, w, S2), self.s1_at_equilibrium, mods)
 
         # Jacobian at an equilibrium given by its sines, cosines and rho: the characteristic
         # polynomial det(sI - A) = s^3 + a2 s^2 + a1 s + a0.

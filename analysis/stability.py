@@ -818,14 +818,21 @@ def _sine_block_state(d, u, w, kt, ka):
     """Sines of the equilibrium angles at separation ``u`` (``w != 0``) and validity, in
     broadcast form; the better conditioned formula per point (see ``_Derivation.sines``)."""
     shape = u.shape
-    s1, s2 = (_full(s, shape) for s in d._s_sine(u, w, kt, ka))
-    den = np.abs(np.broadcast_to(d._singular(u, w, kt, ka), shape))
+    den = _full(d._singular(u, w, kt, ka), shape)
+    if d._s2_num is not None:  # s2 = num / den, s1 from the closing row
+        s2 = _full(d._s2_num(u, w, kt, ka), shape)
+        s2 /= den
+        s1 = _full(d._s1_eq(u, w, s2), shape)
+    else:  # pragma: no cover - not for these models
+        s1, s2 = (_full(s, shape) for s in d._s_sine(u, w, kt, ka))
+    np.abs(den, out=den)
     # linear solve loses (|K_T| u + |K_A|) / den digits, the geometric form (1 + w^2) / |w|
     loss = np.abs(kt) * u
     loss += np.abs(ka)
     loss *= np.abs(w)
-    geo = den * (1.0 + w * w) < loss
-    geo |= ~np.isfinite(s1) | ~np.isfinite(s2)
+    den *= 1.0 + w * w
+    geo = den < loss
+    geo |= ~np.isfinite(s2)  # s1 follows from s2
     ig = np.flatnonzero(geo.reshape(-1))
     if ig.size:
         ub = u.reshape(-1)[ig]
