@@ -289,13 +289,10 @@ def _check_positive(name, value, unit):
 
 
 def _check_inputs(v, r_d, omega, t_final, tol, n_points, field_n, method, rho_min):
-    """Validate the arguments of :func:`find_phase_portrait`; returns ``rho_min`` (m)."""
-    _check_positive("v", v, "m/s")
-    _check_positive("r_d", r_d, "m")
-    if isinstance(omega, bool) or not isinstance(omega, (int, float, np.integer, np.floating)):
-        raise TypeError(f"omega must be a real number (rad/s), got {type(omega).__name__}")
-    if not np.isfinite(omega):
-        raise ValueError(f"omega must be finite (rad/s), got {omega!r}")
+    """Validate the arguments of :func:`find_phase_portrait`; returns ``(v, r_d, omega, rho_min)``."""
+    from analysis.relative import check_parameter
+
+    v, r_d, omega = (check_parameter(n, x) for n, x in (("v", v), ("r_d", r_d), ("omega", omega)))
     _check_positive("t_final", t_final, "s")
     _check_positive("tol", tol, "")
     if not isinstance(n_points, (int, np.integer)) or n_points < 2:
@@ -307,7 +304,7 @@ def _check_inputs(v, r_d, omega, t_final, tol, n_points, field_n, method, rho_mi
     if rho_min is None:
         rho_min = 1e-3 * r_d
     _check_positive("rho_min", rho_min, "m")
-    return rho_min
+    return v, r_d, omega, rho_min
 
 
 def _initial_states(initial_states, eq_state, r_d, rho_min):
@@ -393,7 +390,7 @@ def find_phase_portrait(
     """
     from scipy.integrate import solve_ivp
 
-    rho_min = _check_inputs(v, r_d, omega, t_final, tol, n_points, field_n, method, rho_min)
+    v, r_d, omega, rho_min = _check_inputs(v, r_d, omega, t_final, tol, n_points, field_n, method, rho_min)
     params = {"v": float(v), "r_d": float(r_d), "omega": float(omega)}
     eq = model.equilibrium(**params)
     eq_state = np.asarray(eq.state, dtype=float)

@@ -5,49 +5,80 @@ nominal equilibrium (forward branch, separation closest to ``r_d``; see
 :meth:`analysis.relative.RelativeModel.equilibrium`) is found and the spectral abscissa (largest
 real part of the eigenvalues of the Jacobian there, Eq. 17-19, 1/s) is returned.
 
-Fast path (:func:`stability_map`), sine law (Eq. 10). The grid is cut into cache-sized tiles
-(:data:`CHUNK` points) that are evaluated by a thread pool (numpy releases the GIL in its
-loops). Inside a tile every parameter keeps its natural broadcast shape: a grid axis is an
-``(n, 1)`` or ``(1, m)`` array, a fixed parameter a Python float, so nothing that depends on
-the parameters alone (the equilibrium polynomial's coefficients, ``w = omega r_d / v``,
-``v / r_d``) is ever built at full size. Per tile:
+Straight flight (``omega = 0``, every law variant, every point of any grid where
+``w = omega r_d / v`` is 0): the equilibrium is ``[0, 0, r_d]`` for every gain pair (see
+:meth:`analysis.relative.RelativeModel.equilibria`) and the characteristic polynomial factors as
+``(s + 1)(s^2 + K_A s + K_A + K_T)`` in units of ``v / r_d``, so the map is evaluated in closed
+form (cancellation-free quadratic roots; repeated roots and the degenerate ``K_T = K_A = 0``
+exact), written in place into the output.
+
+Fast path (:func:`stability_map`), sine law (Eq. 10), turning flight. The grid is cut into
+cache-sized tiles (:data:`CHUNK` points) that are evaluated by a thread pool (numpy releases the
+GIL in its loops). Inside a tile every parameter keeps its natural broadcast shape: a grid axis
+is an ``(n, 1)`` or ``(1, m)`` array, a fixed parameter a Python float, so nothing that depends
+on the parameters alone (the equilibrium polynomial's coefficients, ``w``, ``v / r_d``) is ever
+built at full size. Per tile:
 
 1. the equilibrium polynomial in ``u = rho / r_d`` (SymPy-derived closed-form coefficients in
-   ``w, K_T, K_A``) is solved by Newton's method from ``u = 1``, iterated until every step is
-   below ``1e-14 |u|`` (damped steps, kept in ``u > 0``, for the few that are not);
+   ``w, K_T, K_A``) is solved by Newton's method from ``u = 1`` (four steps on the whole tile,
+   then the few points still moving on a compacted subset; damped steps for the upstream law);
 2. the root is *certified* to be the closest root to 1 by a Cauchy bound on the deflated
    polynomial (no root of ``P(u) / (u - r)`` in the disc ``|u - 1| <= |r - 1|``), and to be a
-   valid forward equilibrium (``|sin lambda| <= 1``, not singular); uncertified points (rare)
-   fall back to the companion-matrix roots of the reference;
+   valid forward equilibrium (``|sin lambda| <= 1``); the sines come from the better
+   conditioned of two exact formulas (``_Derivation.sines``: the linear solve is singular at
+   ``K_A + K_T u = 0``). Uncertified points fall back to all roots of the polynomial: in closed
+   form for the downstream cubic (:func:`cubic_roots`), companion-matrix eigenvalues for the
+   upstream quintic;
 3. the characteristic cubic ``det(sI - A)`` (Eq. 19) is evaluated in dimensionless form: with
    ``rho = u r_d`` its coefficients are ``a_k = (v / r_d)^k A_k(sin, cos, u, K_T, K_A)`` (SymPy
    checks that ``A_k`` is free of ``v`` and ``r_d``), so the eigenvalues are ``v / r_d`` times
    the roots of the dimensionless cubic; the cosines are ``sqrt(1 - sin^2)`` (forward branch);
 4. one real root of the cubic in closed form (Cardano where the discriminant is positive, the
    trigonometric form, which gives the largest root, elsewhere; each on its own points only),
-   polished by two Newton steps; the spectral abscissa is the larger of that root and the
-   larger real part of the deflated quadratic's roots.
+   polished by a guarded Newton step; the spectral abscissa is the larger of that root and
+   the larger real part of the deflated quadratic's roots. Points near a multiple root go
+   through :func:`cubic_roots`, which merges clusters that rounding cannot resolve into their
+   mean (:func:`analysis.relative.merge_clusters`, the rule every eigenvalue of the package
+   follows, the reference's included).
 
 Small-angle law (Eq. 8): the equilibrium is a scalar equation in ``u`` per branch (see
 :mod:`analysis.relative`), bracketed on a per-point grid and refined by vectorized bisection,
 then polished by Newton on the full system; slower, tiled and threaded the same way.
 
 Reference (:func:`stability_map_reference`): the obvious implementation, companion-matrix
-roots with :func:`numpy.linalg.eigvals` for the equilibrium and :func:`numpy.linalg.eigvals` of
-the lambdified Jacobian, on full-size parameter arrays.
+roots with :func:`numpy.linalg.eigvals` for the equilibrium (``[0, 0, r_d]`` at straight flight)
+and :func:`numpy.linalg.eigvals` of the lambdified Jacobian (clusters merged), on full-size
+parameter arrays.
+
+Pointwise (:func:`spectral_abscissa`): the same fast path on parameter samples broadcast
+together (Monte Carlo samples of gains and speeds), tiled over the flattened samples.
+Verdict (:func:`stability_verdict`): :func:`analysis.relative.classify_abscissa` per cell.
 """
 from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from analysis.relative import RelativeModel, _derivation
+if TYPE_CHECKING:  # pragma: no cover
+    import xarray as xr
 
-__all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "spectral_abscissa", "cubic_roots",
-           "GRID_NAMES"]
+from analysis.relative import (
+    MARGINAL_RTOL,
+    RelativeModel,
+    _derivation,
+    check_parameter,
+    classify_abscissa,
+    merge_clusters,
+)
+
+__all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "spectral_abscissa",
+           "stability_verdict", "cubic_roots", "GRID_NAMES"]
 
 #: Names that may be put on a grid axis.
 GRID_NAMES = ("k_target", "k_attacker", "v", "r_d", "omega")
@@ -59,6 +90,9 @@ CHUNK = 1 << 14
 THREADS = None
 #: Relative Newton step below which the equilibrium separation counts as converged.
 _NEWTON_TOL = 1e-14
+#: Squared relative root distance below which the characteristic cubic counts as near a
+#: multiple root (then :func:`cubic_roots` with cluster merging decides, on those points only).
+_NEAR = 1e-8
 
 
 # ---------------------------------------------------------------------------------------------
@@ -79,14 +113,9 @@ def _validate(model, grid, fixed):
         raise ValueError(f"grid names {bad} are not parameters; accepted names: {GRID_NAMES}")
     axes = []
     for n in names:
-        try:
-            a = np.asarray(grid[n], dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"grid[{n!r}] must be a 1-D array of finite numbers, got {grid[n]!r:.100}") from exc
-        if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
+        a = check_parameter(n, grid[n], array=True, label=f"grid[{n!r}]")
+        if a.ndim != 1 or a.size == 0:
             raise ValueError(f"grid[{n!r}] must be a non-empty 1-D array of finite numbers, got shape {a.shape}")
-        if n in ("v", "r_d") and np.any(a <= 0):
-            raise ValueError(f"grid[{n!r}] must be > 0, got min {a.min()}")
         axes.append(a)
     values = {"k_target": model.k_target, "k_attacker": model.k_attacker}
     for n in ("v", "r_d", "omega", "k_target", "k_attacker"):
@@ -99,11 +128,7 @@ def _validate(model, grid, fixed):
             if n in values:
                 continue
             raise ValueError(f"{n} is required (a fixed value) when it is not on the grid")
-        if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)):
-            raise TypeError(f"{n} must be a real number, got {val!r}")
-        if not np.isfinite(val) or (n in ("v", "r_d") and val <= 0):
-            raise ValueError(f"{n} must be finite{' and > 0' if n in ('v', 'r_d') else ''}, got {val}")
-        values[n] = float(val)
+        values[n] = check_parameter(n, val)
     values = {n: float(values[n]) for n in GRID_NAMES if n not in names}
     fixed_values = dict(values)
     return names, axes, values, fixed_values
@@ -141,13 +166,51 @@ def _tile_params(names, axes, values, rows, cols):
     return P
 
 
+def _scale_of(names, axes, fixed_values):
+    """Eigenvalue scale ``v / r_d`` (1/s) over the grid, broadcastable to its shape."""
+    P = dict(fixed_values)
+    P[names[0]] = axes[0][:, None]
+    P[names[1]] = axes[1][None, :]
+    return np.asarray(P["v"] / P["r_d"])  # (1, 1), (n, 1), (1, m) or (n, m): never built larger
+
+
+def stability_verdict(da: xr.DataArray) -> xr.DataArray:
+    """Verdict ``"stable"`` / ``"marginal"`` / ``"unstable"`` of every cell of a map.
+
+    The same tolerance-aware rule as :attr:`analysis.relative.Equilibrium.verdict`
+    (:func:`analysis.relative.classify_abscissa`, relative tolerance ``MARGINAL_RTOL`` of the
+    eigenvalue scale ``v / r_d``); ``""`` where there is no equilibrium.
+
+    Parameters
+    ----------
+    da : xarray.DataArray, shape (n, m)
+        From :func:`stability_map` (or :func:`stability_map_reference`), spectral abscissa 1/s.
+
+    Returns
+    -------
+    xarray.DataArray of str, shape (n, m)
+        Named ``verdict``, same dims and coordinates as ``da``.
+    """
+    import xarray as xr
+
+    if not isinstance(da, xr.DataArray) or da.ndim != 2 or da.attrs.get("units") != "1/s":
+        raise TypeError(f"da must be the xarray.DataArray of stability_map, got {type(da).__name__}")
+    names = list(da.dims)
+    axes = [np.asarray(da[n].values, dtype=float) for n in names]
+    fixed = {k: float(da.attrs[k]) for k in GRID_NAMES if k not in names}
+    verdict = classify_abscissa(da.values, np.broadcast_to(_scale_of(names, axes, fixed), da.shape))
+    return xr.DataArray(verdict, coords=da.coords, dims=da.dims, name="verdict",
+                        attrs={"marginal_rtol": MARGINAL_RTOL})
+
+
 def _wrap_output(model, names, axes, fixed_values, sa, method):
     import xarray as xr
 
     shape = tuple(a.size for a in axes)
     sa = sa.reshape(shape)
     coords = {n: (n, a, {"units": _UNITS[n]}) for n, a in zip(names, axes)}
-    coords["stable"] = (tuple(names), sa < 0)
+    scale = _scale_of(names, axes, fixed_values)
+    coords["stable"] = (tuple(names), sa < (-MARGINAL_RTOL) * scale)
     attrs = {
         "units": "1/s",
         "long_name": "spectral abscissa of the relative-frame Jacobian at the nominal equilibrium",
@@ -155,6 +218,7 @@ def _wrap_output(model, names, axes, fixed_values, sa, method):
         "velocity": model.velocity,
         "model": model.name,
         "method": method,
+        "marginal_rtol": MARGINAL_RTOL,
     }
     for k, v in fixed_values.items():
         attrs[k] = v
@@ -203,7 +267,7 @@ def _residual_ok(c, u):
     return np.isfinite(u) & (u > 0) & (np.abs(p) <= 1e-12 * scale)
 
 
-def _newton_from_one(c, shape, iters=10, extra=40):
+def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
     """Newton's method from ``u = 1`` on ``sum_j c[j] u^(n-j)`` over a block.
 
     Parameters
@@ -218,6 +282,9 @@ def _newton_from_one(c, shape, iters=10, extra=40):
     extra : int
         Damped steps (kept in ``u > 0``, from ``u = 1`` again) for the points that did not
         converge.
+    block_iters : int
+        Steps taken on the whole block (convergence checked once, after them); the few points
+        still moving continue on a compacted subset, so that they do not cost full-block steps.
 
     Returns
     -------
@@ -232,32 +299,44 @@ def _newton_from_one(c, shape, iters=10, extra=40):
     st = np.empty(shape)
     lim = np.empty(shape)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for it in range(iters):
+        # a fixed number of steps on the whole block (from u = 1 the step sizes go as w^2,
+        # w^4, w^8, ...: four steps converge for the usual turns), checked once
+        nb = min(iters, block_iters)
+        for _ in range(nb):
             _horner_into(c, u, p, dp)
             np.divide(p, dp, out=st)
             u -= st
-            if it >= 2:
-                np.abs(st, out=st)
-                np.abs(u, out=lim)
-                lim *= _NEWTON_TOL
-                np.greater(st, lim, out=p)  # NaN compares False: never blocks the stop
-                if not p.any():
-                    break
-        conv = (st <= lim) & (u > 0)
+        np.abs(st, out=st)
+        np.multiply(u, _NEWTON_TOL, out=lim)
+        conv = st <= lim  # also requires u > 0; NaN compares False
         bad = np.flatnonzero(~conv)
         if bad.size:
             cl = [np.broadcast_to(x, shape).reshape(-1)[bad] for x in c]
-            ub = np.ones(bad.size)
+            ub = u.reshape(-1)[bad]
             pb = np.empty(bad.size)
             dpb = np.empty(bad.size)
-            for _ in range(extra):
+            for _ in range(iters - nb):  # plain steps on the subset
                 _horner_into(cl, ub, pb, dpb)
                 step = pb / dpb
-                step[~np.isfinite(step)] = 0.0
-                un = ub - step
-                ub = np.where(un > 0, un, 0.5 * ub)
+                ub = ub - step
+            step = np.abs(step) if iters > nb else np.full(bad.size, np.inf)
+            cb = (step <= _NEWTON_TOL * np.abs(ub)) & (ub > 0)
+            nc = np.flatnonzero(~cb)
+            if nc.size:  # damped steps from u = 1 again, kept in u > 0
+                cl2 = [x[nc] for x in cl]
+                ud = np.ones(nc.size)
+                pd = np.empty(nc.size)
+                dpd = np.empty(nc.size)
+                for _ in range(extra):
+                    _horner_into(cl2, ud, pd, dpd)
+                    step = pd / dpd
+                    step[~np.isfinite(step)] = 0.0
+                    un = ud - step
+                    ud = np.where(un > 0, un, 0.5 * ud)
+                ub[nc] = ud
+                cb[nc] = _residual_ok(cl2, ud)
             u.reshape(-1)[bad] = ub
-            conv.reshape(-1)[bad] = _residual_ok(cl, ub)
+            conv.reshape(-1)[bad] = cb
     return u, conv
 
 
@@ -312,6 +391,7 @@ def _roots_companion(c):
     out = np.full((N, n1 - 1), np.nan + 0j)
     scale = np.max(np.abs(c), axis=1)
     lead = np.argmax(np.abs(c) > 1e-14 * np.maximum(scale, 1e-300)[:, None], axis=1)
+    lead[~(scale > 0) | ~np.isfinite(scale)] = n1 - 1  # zero polynomial: no roots reported
     for L in np.unique(lead):
         idx = np.flatnonzero(lead == L)
         cc = c[idx, L:]
@@ -332,22 +412,37 @@ def _roots_companion(c):
 
 
 def _sine_state(d, u, w, kt, ka, r_d):
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s1, s2 = d._s_sine(u, w, kt, ka)
-    s1 = np.broadcast_to(s1, u.shape).astype(float)
-    s2 = np.broadcast_to(s2, u.shape).astype(float)
+    s1, s2 = d.sines(u, w, kt, ka)
     with np.errstate(invalid="ignore"):
-        sing = np.abs(d._singular(u, w, kt, ka)) < 1e-12 * (np.abs(kt) * u + np.abs(ka) + 1)
-    valid = (u > 0) & (np.abs(s1) <= 1 + 1e-12) & (np.abs(s2) <= 1 + 1e-12) & ~sing
+        valid = (u > 0) & (np.abs(s1) <= 1 + 1e-12) & (np.abs(s2) <= 1 + 1e-12) & (w != 0)
     return s1, s2, valid
 
 
-def _nominal_reference_sine(d, cols):
-    """Nominal equilibrium from all roots (companion eigenvalues); returns u, s1, s2, ok."""
+def _roots_closed_form(c):
+    """All roots of cubics (rows of ``c``, shape (N, 4)) in closed form (:func:`cubic_roots`);
+    rows with a nearly vanishing leading coefficient, and other degrees, by companion
+    eigenvalues. Complex (N, 3)."""
+    if c.shape[1] != 4:
+        return _roots_companion(c)
+    scale = np.max(np.abs(c), axis=1)
+    good = np.abs(c[:, 0]) >= 1e-6 * scale
+    out = np.empty((c.shape[0], 3), dtype=complex)
+    if good.any():
+        cg = c[good]
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            out[good] = cubic_roots(cg[:, 1] / cg[:, 0], cg[:, 2] / cg[:, 0], cg[:, 3] / cg[:, 0], merge=False)
+    if (~good).any():
+        out[~good] = _roots_companion(c[~good])
+    return out
+
+
+def _nominal_reference_sine(d, cols, roots_fun=None):
+    """Nominal equilibrium from all roots (companion eigenvalues, or ``roots_fun``); returns
+    u, s1, s2, ok."""
     w = cols["omega"] * cols["r_d"] / cols["v"]
     kt, ka = cols["k_target"], cols["k_attacker"]
     c = d.coeffs(w, kt, ka)
-    roots = _roots_companion(c)
+    roots = (roots_fun or _roots_companion)(c)
     real = np.isfinite(roots) & (np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real))) & (roots.real > 0)
     N, m = roots.shape
     best_u = np.full(N, np.nan)
@@ -366,9 +461,14 @@ def _nominal_reference_sine(d, cols):
         better = ok & (dist < best_d)
         best_u[better] = uj[better]
         best_d[better] = dist[better]
+    # straight flight: [0, 0, r_d] for every gain pair (RelativeModel._candidates)
+    straight = w == 0
+    best_u[straight] = 1.0
     ok = np.isfinite(best_u)
     u = np.where(ok, best_u, 1.0)
     s1, s2, _ = _sine_state(d, u, w, kt, ka, cols["r_d"])
+    s1[straight] = 0.0
+    s2[straight] = 0.0
     return u, s1, s2, ok
 
 
@@ -419,7 +519,7 @@ def _nominal_small_angle(d, cols, chunk=4000):
                 flo = np.where(left, fm, flo)
                 hi = np.where(left, hi, mid)
         u = np.where(has, 0.5 * (lo + hi), np.nan)
-        u[straight & ((kt1 + ka1) != 0)] = 1.0
+        u[straight] = 1.0  # [0, 0, r_d] for every gain pair (RelativeModel._candidates)
         u_out[sl] = u
     ok = np.isfinite(u_out)
     u = np.where(ok, u_out, 1.0)
@@ -436,10 +536,14 @@ def _polish_newton(d, x, cols, steps=3):
     for _ in range(steps):
         f = np.stack([np.broadcast_to(fi, x.shape[:1]) for fi in d._f_np(x[:, 0], x[:, 1], x[:, 2], *args)], axis=1)
         J = _jac_batch(d._J_np, x, args)
-        try:
-            dx = np.linalg.solve(J, -f[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            break
+        # singular or non-finite Jacobians (e.g. straight flight with K_T + K_A = 0): no step
+        with np.errstate(invalid="ignore", over="ignore"):
+            norm = np.max(np.abs(J), axis=(1, 2))
+            det = np.linalg.det(np.where(np.isfinite(J), J, 0.0))
+            good = np.isfinite(norm) & (np.abs(det) > 1e-12 * norm**3)
+        J[~good] = np.eye(3)
+        rhs = np.where(good[:, None] & np.isfinite(f), -f, 0.0)
+        dx = np.linalg.solve(J, rhs[..., None])[..., 0]
         xn = x + np.where(np.isfinite(dx), dx, 0.0)
         fn = np.stack([np.broadcast_to(fi, x.shape[:1]) for fi in d._f_np(xn[:, 0], xn[:, 1], xn[:, 2], *args)], axis=1)
         better = np.max(np.abs(fn), axis=1) < np.max(np.abs(f), axis=1)
@@ -487,12 +591,13 @@ def _trig_args(x, trig, cols):
 # ---------------------------------------------------------------------------------------------
 
 
-def _cubic_real_root(a2, a1, a0):
+def _cubic_real_root(a2, a1, a0, polish=1):
     """One real root of ``s^3 + a2 s^2 + a1 s + a0`` (arrays of one shape), polished.
 
     Cardano where the discriminant of the depressed cubic is positive (one real root), the
     trigonometric form elsewhere (three real roots; it gives the largest); each formula is
-    evaluated on its own points only. Two Newton steps follow.
+    evaluated on its own points only. ``polish`` guarded Newton steps follow (the closed forms
+    are accurate to ~1e-13 of the root scale: one step reaches rounding).
     """
     sh = a2 * (1.0 / 3.0)
     p = a1 - a2 * sh
@@ -545,7 +650,12 @@ def _cubic_real_root(a2, a1, a0):
     r -= sh
     f = np.empty_like(r)
     df = np.empty_like(r)
-    for _ in range(2):
+    # At a (nearly) multiple root f and f' both vanish to rounding and their ratio is
+    # meaningless: a step larger than 1e-6 of the root scale is not a polish, it is skipped.
+    lim = np.abs(r)
+    lim += np.abs(a2)
+    lim *= 1e-6
+    for _ in range(polish):
         np.add(r, a2, out=f)
         f *= r
         f += a1
@@ -556,9 +666,7 @@ def _cubic_real_root(a2, a1, a0):
         df *= r
         df += a1
         f /= df
-        if not np.isfinite(f).all():
-            f[~np.isfinite(f)] = 0.0
-        r -= f
+        r -= np.where(np.abs(f) <= lim, f, 0.0)  # NaN (f' = 0) compares False
     return r
 
 
@@ -573,27 +681,50 @@ def _cubic_abscissa(a2, a1, a0):
         b = a2 + r
         c = r * b
         c += a1
-        top = 0.25 * b * b
-        top -= c
-        np.maximum(top, 0.0, out=top)
+        disc = 0.25 * b * b
+        disc -= c
+        top = np.maximum(disc, 0.0)
         np.sqrt(top, out=top)
         b *= 0.5
-        top -= b
-        return np.maximum(top, r, out=top)
+        top -= b  # the quadratic's largest real part
+        # Points near a multiple root (the quadratic's roots close to each other, or the real
+        # root close to the quadratic's top root, against the root scale): the exact path of
+        # cubic_roots, which merges unresolvable clusters (analysis.relative.merge_clusters).
+        s2 = r * r
+        s2 += b * b
+        s2 += np.abs(c)
+        s2 *= _NEAR
+        gap = r - top
+        gap *= gap
+        gap -= np.minimum(disc, 0.0)  # |r - q|^2 for a complex pair
+        np.minimum(gap, np.abs(disc), out=gap)
+        near = gap <= s2
+        np.maximum(top, r, out=top)
+        idx = np.flatnonzero(near.reshape(-1))
+        if idx.size:
+            sub = [np.broadcast_to(a, top.shape).reshape(-1)[idx] for a in (a2, a1, a0)]
+            top.reshape(-1)[idx] = cubic_roots(*sub)[:, 0].real
+        return top
 
 
-def cubic_roots(a2, a1, a0):
+def cubic_roots(a2: ArrayLike, a1: ArrayLike, a0: ArrayLike, *, merge: bool = True) -> np.ndarray:
     """Roots of ``s^3 + a2 s^2 + a1 s + a0`` (batched), sorted by real part descending.
 
     This is the characteristic polynomial ``det(sI - A)`` of Eq. 19. One real root in closed
     form (Cardano where the discriminant is positive, the trigonometric form elsewhere),
-    polished by two Newton steps; the other two from the deflated quadratic (numerically
-    stable form).
+    polished by two Newton steps (skipped at a multiple root, where they are meaningless); the
+    other two from the deflated quadratic (numerically stable form). Roots closer than
+    ``CLUSTER_RTOL`` of the root scale ``sum |s_i|`` (three of them: ``300 CLUSTER_RTOL``,
+    rounding splits a triple root by ``~eps^(1/3)``) are replaced by their mean
+    (:func:`analysis.relative.merge_clusters`, as for every eigenvalue of the package), which
+    rounding does not move.
 
     Parameters
     ----------
     a2, a1, a0 : array_like, shape (N,)
         Coefficients (1/s, 1/s^2, 1/s^3).
+    merge : bool
+        Merge unresolvable clusters (default); ``False`` returns the raw closed-form roots.
 
     Returns
     -------
@@ -604,7 +735,7 @@ def cubic_roots(a2, a1, a0):
     if a2.ndim != 1:
         raise ValueError(f"cubic_roots: a2, a1, a0 must be 1-D (N,) arrays, got shape {a2.shape}")
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        r = _cubic_real_root(a2, a1, a0)
+        r = _cubic_real_root(a2, a1, a0, polish=2)
         b = a2 + r
         c = a1 + r * b
         d2 = 0.25 * b * b - c
@@ -626,7 +757,8 @@ def cubic_roots(a2, a1, a0):
     out.imag[:, 0] = np.where(r_first, 0.0, im)
     out.imag[:, 1] = np.where(r_first, im, np.where(r_last, -im, 0.0))
     out.imag[:, 2] = np.where(r_last, 0.0, -im)
-    return out
+    # unresolvable clusters (a multiple root split by rounding) -> their mean, as for eigvals
+    return merge_clusters(out) if merge else out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -639,7 +771,7 @@ def _char_kernel(lateral, velocity):
     """Dimensionless characteristic cubic of one law variant, lambdified once.
 
     With ``rho = u r_d`` (and ``omega = w v / r_d``) the coefficients of ``det(sI - A)`` are
-    ``a_k = (v / r_d)^k A_k``; returns ``(fun, uses_angles)`` with
+    ``a_k = (v / r_d)^k A_k``; returns ``(fun, uses_angles, uses_s1_c1)`` with
     ``fun(lambda_prev, lambda_k, S1, C1, S2, C2, u, w, k_target, k_attacker) -> [A2, A1, A0]``,
     or ``None`` when SymPy finds ``A_k`` depending on ``v`` or ``r_d`` (then the dimensional
     :attr:`_Derivation._char` is used).
@@ -657,8 +789,21 @@ def _char_kernel(lateral, velocity):
     if any(e.has(v) or e.has(r_d) for e in dimless):  # pragma: no cover - not for these models
         return None
     uses_angles = any(e.has(l1) or e.has(l2) for e in dimless)
+    if not uses_angles:
+        # Evaluated at an equilibrium only: the closing and rho rows give S1 and C1 in terms of
+        # S2, C2, u, w (e.g. downstream S1 = u (S2 + w), C1 = u C2), and C2^2 = 1 - S2^2 on the
+        # remainder; the coefficients shrink from ~50 to ~15 operations.
+        at = {S1: d.s1_at_equilibrium, C1: d.c1_at_equilibrium}
+        circle = sp.Poly(C2**2 - (1 - S2**2), C2)
+        reduced = []
+        for e in dimless:
+            num, den = sp.fraction(sp.cancel(sp.together(e.subs(at))))
+            num = sp.rem(sp.Poly(sp.expand(num), C2), circle).as_expr()
+            reduced.append(sp.factor(num) / sp.factor(den))
+        dimless = reduced
     args = (l1, l2, S1, C1, S2, C2, d.u, d.w, P["k_target"], P["k_attacker"])
-    return sp.lambdify(args, dimless, "numpy", cse=True), uses_angles
+    uses_s1c1 = any(e.has(S1) or e.has(C1) for e in dimless)
+    return sp.lambdify(args, dimless, "numpy", cse=True), uses_angles, uses_s1c1
 
 
 def _full(x, shape):
@@ -670,21 +815,116 @@ def _full(x, shape):
 
 
 def _sine_block_state(d, u, w, kt, ka):
-    """Sines of the equilibrium angles at separation ``u`` and validity, in broadcast form."""
+    """Sines of the equilibrium angles at separation ``u`` (``w != 0``) and validity, in
+    broadcast form; the better conditioned formula per point (see ``_Derivation.sines``)."""
     shape = u.shape
-    s1, s2 = (_full(s, shape) for s in d._s_sine(u, w, kt, ka))
-    sing = np.abs(np.broadcast_to(d._singular(u, w, kt, ka), shape))
-    lim = np.abs(kt) * u
-    lim += np.abs(ka) + 1.0
-    lim *= 1e-12
-    valid = sing >= lim
-    valid &= u > 0
+    den = _full(d._singular(u, w, kt, ka), shape)
+    if d._s2_num is not None:  # s2 = num / den, s1 from the closing row
+        s2 = _full(d._s2_num(u, w, kt, ka), shape)
+        s2 /= den
+        s1 = _full(d._s1_eq(u, w, s2), shape)
+    else:  # pragma: no cover - not for these models
+        s1, s2 = (_full(s, shape) for s in d._s_sine(u, w, kt, ka))
+    np.abs(den, out=den)
+    # linear solve loses (|K_T| u + |K_A|) / den digits, the geometric form (1 + w^2) / |w|
+    loss = np.abs(kt) * u
+    loss += np.abs(ka)
+    loss *= np.abs(w)
+    den *= 1.0 + w * w
+    geo = den < loss
+    geo |= ~np.isfinite(s2)  # s1 follows from s2
+    ig = np.flatnonzero(geo.reshape(-1))
+    if ig.size:
+        ub = u.reshape(-1)[ig]
+        wb = np.broadcast_to(w, shape).reshape(-1)[ig]
+        g1, g2 = (np.broadcast_to(x, ub.shape) for x in d._geo(ub, wb))
+        s1.reshape(-1)[ig] = g1
+        s2.reshape(-1)[ig] = g2
+    valid = u > 0
     valid &= np.abs(s1) <= 1 + 1e-12
     valid &= np.abs(s2) <= 1 + 1e-12
     return s1, s2, valid
 
 
-def _sine_tile(model, P, shape, full):
+def _straight_tile(P, shape, full, out=None):
+    """Straight flight (``w = 0``), every law variant: closed form at ``[0, 0, r_d]``.
+
+    There the Jacobian is block diagonal for all four variants: ``-v / r_d`` (the ``rho`` row)
+    and the block ``(v / r_d) [[-1, 1], [-K_T - 1, 1 - K_A]]``, so
+    ``det(sI - A) = (s + 1)(s^2 + K_A s + K_A + K_T)`` in units of ``v / r_d``. The quadratic's
+    roots are taken in the cancellation-free form; a double root (``K_A^2 = 4 (K_A + K_T)``)
+    or a root coinciding with ``-1`` (``K_T = -1``) is exact.
+    """
+    kt, ka = P["k_target"], P["k_attacker"]
+    scale = P["v"] / P["r_d"]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        h = np.multiply(ka, 0.5)
+        q = np.add(ka, kt)
+        disc = h * h - q
+        real = disc >= 0
+        sq = np.sqrt(np.abs(disc))
+        if not full:
+            # Largest real part of the quadratic's roots, cancellation-free: for h <= 0 it is
+            # -h + sqrt(max(disc, 0)) (both terms >= 0); for h > 0 it is the smaller-magnitude
+            # root -q / (h + sqrt(disc)) when real, -h when complex, i.e. the larger of the two.
+            sqr = np.maximum(disc, 0.0, out=disc)
+            np.sqrt(sqr, out=sqr)
+            hs = sqr + h
+            np.divide(q, hs, out=hs)
+            np.negative(hs, out=hs)
+            np.maximum(hs, -h, out=hs)
+            sqr -= h
+            top = np.where(h > 0, hs, sqr)
+            if out is None or top.shape != shape:
+                out = np.empty(shape)
+            np.maximum(top, -1.0, out=out)
+            out *= scale
+            return out, None, None, 0, None
+        r1 = -(h + np.copysign(sq, h))
+        r2 = np.where(r1 != 0, q / np.where(r1 != 0, r1, 1.0), 0.0)
+        top = np.where(real, np.maximum(r1, r2), -h)
+        sa = np.maximum(top, -1.0) * scale
+    sa = np.array(np.broadcast_to(sa, shape))
+    eig = state = None
+    if full:
+        pair_hi = np.where(real, np.maximum(r1, r2), -h) + 1j * np.where(real, 0.0, sq)
+        pair_lo = np.where(real, np.minimum(r1, r2), -h) - 1j * np.where(real, 0.0, sq)
+        e = np.stack(np.broadcast_arrays(pair_hi, pair_lo, np.full(np.shape(pair_hi), -1.0 + 0j)), axis=-1)
+        e = e * np.asarray(scale)[..., None]
+        e = np.broadcast_to(e, shape + (3,))
+        idx = np.argsort(-e.real, axis=-1, kind="stable")
+        eig = np.take_along_axis(e, idx, axis=-1)
+        state = np.zeros(shape + (3,))
+        state[..., 2] = np.broadcast_to(P["r_d"], shape)
+    return sa, eig, state, 0, None
+
+
+def _tile(model, tile_fun, P, shape, full, out=None):
+    """One tile: straight-flight points in closed form, the others by the law's tile function.
+
+    ``out``: optional array of ``shape`` that the straight-flight path writes into directly.
+    """
+    om = P["omega"]
+    if isinstance(om, float):
+        straight = np.asarray(om == 0.0)
+    else:
+        straight = np.asarray(om * P["r_d"] / P["v"]) == 0
+    if straight.all():
+        return _straight_tile(P, shape, full, out=out)
+    out = list(tile_fun(model, P, shape, full))
+    if straight.any():
+        st = _straight_tile(P, shape, full)
+        m = np.broadcast_to(straight, shape)
+        out[0][m] = st[0][m]
+        if full:
+            out[1][m] = st[1][m]
+            out[2][m] = st[2][m]
+        if out[4] is not None:  # deferred points that are straight flight are done
+            out[4] = out[4][~m.reshape(-1)[out[4]]]
+    return tuple(out)
+
+
+def _sine_tile(model, P, shape, full, direct=False):
     """Spectral abscissa (and, when ``full``, eigenvalues and states) of one tile, sine law.
 
     Parameters
@@ -696,11 +936,17 @@ def _sine_tile(model, P, shape, full):
         Tile shape ``(n, m)``.
     full : bool
         Also return eigenvalues ``(n, m, 3)`` (1/s) and states ``(n, m, 3)`` (rad, rad, m).
+    direct : bool
+        Equilibria from all roots of the polynomial (closed form for the cubic, companion
+        eigenvalues otherwise) instead of certified Newton: the fallback, called once for all
+        the points that the tiles deferred.
 
     Returns
     -------
     tuple
-        ``(sa, eig, state, fallback_points)``; ``eig, state`` are ``None`` unless ``full``.
+        ``(sa, eig, state, fallback_points, deferred)``; ``eig, state`` are ``None`` unless
+        ``full``; ``deferred`` the flat indices of the points left NaN for the fallback (``None``
+        when ``direct``).
     """
     d = _derivation(model.lateral, model.velocity)
     kern = _char_kernel(model.lateral, model.velocity)
@@ -708,22 +954,27 @@ def _sine_tile(model, P, shape, full):
     w = om * r_d / v
     c = [np.asarray(ci, dtype=float) for ci in d._coeffs(w, kt, ka)]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        u, conv = _newton_from_one(c, shape)
-        s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
-        ok = _certify_closest(c, u)
-        ok &= conv
-        ok &= valid
-        bad = np.flatnonzero(~ok.reshape(-1))
-        if bad.size:
-            sub = {k: np.broadcast_to(x, shape).reshape(-1)[bad] for k, x in P.items()}
-            ub, s1b, s2b, okb = _nominal_reference_sine(d, sub)
-            u.reshape(-1)[bad], s1.reshape(-1)[bad], s2.reshape(-1)[bad] = ub, s1b, s2b
-            ok.reshape(-1)[bad] = okb
-        np.clip(s1, -1.0, 1.0, out=s1)
-        np.clip(s2, -1.0, 1.0, out=s2)
-        C1 = np.sqrt((1.0 - s1) * (1.0 + s1))  # forward branch: cos >= 0
-        C2 = np.sqrt((1.0 - s2) * (1.0 + s2))
+        if direct:
+            # all roots in closed form for the downstream cubic, companion otherwise
+            flat = {k: np.broadcast_to(x, shape) for k, x in P.items()}
+            u, s1, s2, ok = _nominal_reference_sine(d, flat, roots_fun=_roots_closed_form)
+            bad = None
+        else:
+            # the downstream cubic's unconverged points go straight to the fallback; the upstream
+            # quintic first gets damped steps (its fallback is companion eigenvalues)
+            u, conv = _newton_from_one(c, shape, extra=0 if len(c) == 4 else 40)
+            s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
+            ok = _certify_closest(c, u)
+            ok &= conv
+            ok &= valid
+            bad = np.flatnonzero(~ok.reshape(-1))
+        need_c1 = full or kern is None or kern[2]
         need_angles = full or kern is None or kern[1]
+        if need_c1 or need_angles:
+            np.clip(s1, -1.0, 1.0, out=s1)
+        np.clip(s2, -1.0, 1.0, out=s2)
+        C1 = np.sqrt((1.0 - s1) * (1.0 + s1)) if need_c1 else None  # forward branch: cos >= 0
+        C2 = np.sqrt((1.0 - s2) * (1.0 + s2))
         l1 = np.arcsin(s1) if need_angles else None
         l2 = np.arcsin(s2) if need_angles else None
         scale = v / r_d
@@ -742,7 +993,7 @@ def _sine_tile(model, P, shape, full):
         eig[~ok] = np.nan
         state = np.stack(np.broadcast_arrays(l1, l2, u * r_d), axis=-1)
         state[~ok] = np.nan
-    return sa, eig, state, int(bad.size)
+    return sa, eig, state, int(np.size(bad)) if bad is not None else 0, bad
 
 
 def _flat_tile(model, P, shape, full):
@@ -750,19 +1001,33 @@ def _flat_tile(model, P, shape, full):
     cols = {k: np.broadcast_to(x, shape).reshape(-1).astype(float) for k, x in P.items()}
     eig, x = _evaluate_block(model, cols, fast=True)
     sa = eig[:, 0].real.copy().reshape(shape)
-    return sa, eig.reshape(shape + (3,)), x.reshape(shape + (3,)), 0
+    return sa, eig.reshape(shape + (3,)), x.reshape(shape + (3,)), 0, None
+
+
+def _tile_function(model):
+    """The law's tile function; the SymPy work (not thread-safe, cached) happens here, before
+    any pool starts."""
+    _derivation(model.lateral, model.velocity)
+    if model.lateral != "sine":
+        return _flat_tile
+    _char_kernel(model.lateral, model.velocity)
+    return _sine_tile
+
+
+def _map_tiles(run, tiles):
+    """``[run(t) for t in tiles]`` on a pool of :data:`THREADS` threads (numpy releases the GIL)."""
+    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
+    if nthreads > 1:
+        with ThreadPoolExecutor(max_workers=nthreads) as pool:
+            return list(pool.map(run, tiles))
+    return list(map(run, tiles))
 
 
 def _evaluate_fast(model, grid, fixed, full):
     """Tiled, threaded fast evaluation; returns names, axes, fixed values, sa, eig, x, nfall."""
     names, axes, values, fixed_values = _validate(model, grid, fixed)
     shape = (axes[0].size, axes[1].size)
-    # SymPy work (not thread-safe, cached) happens here, before the pool starts
-    _derivation(model.lateral, model.velocity)
-    tile_fun = _flat_tile
-    if model.lateral == "sine":
-        _char_kernel(model.lateral, model.velocity)
-        tile_fun = _sine_tile
+    tile_fun = _tile_function(model)
     sa = np.empty(shape)
     eig = np.empty(shape + (3,), dtype=complex) if full else None
     x = np.empty(shape + (3,)) if full else None
@@ -776,43 +1041,54 @@ def _evaluate_fast(model, grid, fixed, full):
         rows, cols = tile
         P = _tile_params(names, axes, values, rows, cols)
         tshape = (rows.stop - rows.start, cols.stop - cols.start)
-        s, e, xs, nf = tile_fun(model, P, tshape, full)
-        sa[rows, cols] = s
+        view = sa[rows, cols]
+        s, e, xs, nf, bad = _tile(model, tile_fun, P, tshape, full, out=view)
+        if s is not view:
+            view[...] = s
         if full:
             eig[rows, cols] = e
             x[rows, cols] = xs
-        return nf
+        if bad is None or not bad.size:
+            return nf, None
+        i, j = np.divmod(bad, tshape[1])
+        return nf, (i + rows.start, j + cols.start)
 
-    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
-    if nthreads > 1:
-        with ThreadPoolExecutor(max_workers=nthreads) as pool:
-            nfall = sum(pool.map(run, tiles))
-    else:
-        nfall = sum(map(run, tiles))
+    results = _map_tiles(run, tiles)
+    nfall = sum(r[0] for r in results)
+    deferred = [r[1] for r in results if r[1] is not None]
+    if deferred:  # one fallback call for every deferred point of every tile
+        I = np.concatenate([d_[0] for d_ in deferred])
+        J = np.concatenate([d_[1] for d_ in deferred])
+        P = dict(values)
+        P[names[0]], P[names[1]] = axes[0][I], axes[1][J]
+        P = {k: np.broadcast_to(np.asarray(p_, dtype=float), I.shape) for k, p_ in P.items()}
+        s, e, xs, _, _ = tile_fun(model, P, I.shape, full, direct=True)
+        sa[I, J] = s
+        if full:
+            eig[I, J] = e
+            x[I, J] = xs
     return names, axes, fixed_values, sa, eig, x, nfall
 
 
 def _evaluate_points(model, params):
     """Fast path on flat parameter columns (dict of ``(N,)`` arrays): the spectral abscissa."""
     N = params["v"].size
-    _derivation(model.lateral, model.velocity)
-    tile_fun = _flat_tile
-    if model.lateral == "sine":
-        _char_kernel(model.lateral, model.velocity)
-        tile_fun = _sine_tile
+    tile_fun = _tile_function(model)
     sa = np.empty(N)
     tiles = [slice(i, min(N, i + CHUNK)) for i in range(0, N, CHUNK)]
 
     def run(sl):
         P = {k: x[sl] for k, x in params.items()}
-        sa[sl] = tile_fun(model, P, (sl.stop - sl.start,), False)[0]
+        view = sa[sl]
+        s, _, _, _, bad = _tile(model, tile_fun, P, (sl.stop - sl.start,), False, out=view)
+        if s is not view:
+            view[...] = s
+        return None if bad is None or not bad.size else bad + sl.start
 
-    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
-    if nthreads > 1:
-        with ThreadPoolExecutor(max_workers=nthreads) as pool:
-            list(pool.map(run, tiles))
-    else:
-        list(map(run, tiles))
+    deferred = [b for b in _map_tiles(run, tiles) if b is not None]
+    if deferred:  # one fallback call for every deferred point
+        idx = np.concatenate(deferred)
+        sa[idx] = tile_fun(model, {k: x[idx] for k, x in params.items()}, idx.shape, False, direct=True)[0]
     return sa
 
 
@@ -832,7 +1108,7 @@ def _evaluate_block(model, cols, fast):
         J = np.where(np.isfinite(J), J, 0.0)
         eig = np.linalg.eigvals(J)
         idx = np.argsort(-eig.real, axis=1, kind="stable")
-        eig = np.take_along_axis(eig, idx, axis=1)
+        eig = merge_clusters(np.take_along_axis(eig, idx, axis=1))
     eig[~ok] = np.nan
     x[~ok] = np.nan
     return eig, x
@@ -850,7 +1126,9 @@ def _evaluate_reference(model, grid, fixed):
 # ---------------------------------------------------------------------------------------------
 
 
-def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
+def stability_map(model: RelativeModel, grid: Mapping[str, ArrayLike], *, v: float | None = None,
+                  r_d: float | None = None, omega: float | None = None, k_target: float | None = None,
+                  k_attacker: float | None = None) -> xr.DataArray:
     """Spectral abscissa at the nominal equilibrium over a 2-D parameter grid (fast).
 
     The nominal equilibrium generalizes Eq. 16; the spectral abscissa is the largest real part
@@ -878,17 +1156,21 @@ def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k
     -------
     xarray.DataArray, shape (n, m)
         Named ``spectral_abscissa``, units ``1/s``, dims the two grid names, NaN where no
-        nominal equilibrium exists; coordinate ``stable`` (bool, same dims) and attrs holding
-        the law variant, the fixed values and the number of fallback points
-        (``fallback_points``).
+        nominal equilibrium exists; coordinate ``stable`` (bool, same dims: the verdict
+        ``"stable"`` of :func:`stability_verdict`, i.e. abscissa below
+        ``-MARGINAL_RTOL v / r_d``) and attrs holding the law variant, the fixed values,
+        ``marginal_rtol`` and the number of points the certified Newton path left to the
+        all-roots fallback (``fallback_points``).
 
     Raises
     ------
     TypeError
         ``model`` not a :class:`RelativeModel`, or a fixed value not a real number.
     ValueError
-        Bad grid (not two known names, not 1-D finite, ``v``/``r_d`` not positive), a
-        parameter both on the grid and fixed, or a required fixed value missing.
+        Bad grid (not two known names, not 1-D), a parameter outside its accepted range
+        (:data:`analysis.relative.PARAMETER_RANGES`: finite, ``v`` and ``r_d`` in
+        [1e-6, 1e6] m/s and m, ``omega`` and the gains in [-1e6, 1e6]), a parameter both on
+        the grid and fixed, or a required fixed value missing.
 
     Examples
     --------
@@ -906,7 +1188,8 @@ def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k
     return da
 
 
-def spectral_abscissa(model: RelativeModel, *, v, r_d, omega, k_target=None, k_attacker=None) -> np.ndarray:
+def spectral_abscissa(model: RelativeModel, *, v: ArrayLike, r_d: ArrayLike, omega: ArrayLike,
+                      k_target: ArrayLike | None = None, k_attacker: ArrayLike | None = None) -> np.ndarray:
     """Spectral abscissa at the nominal equilibrium, pointwise (fast path of the map).
 
     The parameters are broadcast together (numpy rules) and every resulting point is one
@@ -952,17 +1235,7 @@ def spectral_abscissa(model: RelativeModel, *, v, r_d, omega, k_target=None, k_a
     raw = {"v": v, "r_d": r_d, "omega": omega,
            "k_target": model.k_target if k_target is None else k_target,
            "k_attacker": model.k_attacker if k_attacker is None else k_attacker}
-    arrays = {}
-    for n, val in raw.items():
-        try:
-            a = np.asarray(val, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"{n} must be a real number or an array of them, got {val!r:.100}") from exc
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{n} must be finite, got {val!r:.100}")
-        if n in ("v", "r_d") and np.any(a <= 0):
-            raise ValueError(f"{n} must be > 0, got min {a.min()}")
-        arrays[n] = a
+    arrays = {n: check_parameter(n, val, array=True) for n, val in raw.items()}
     try:
         b = np.broadcast_arrays(*arrays.values())
     except ValueError as exc:
@@ -973,7 +1246,9 @@ def spectral_abscissa(model: RelativeModel, *, v, r_d, omega, k_target=None, k_a
     return _evaluate_points(model, cols).reshape(shape)
 
 
-def stability_map_reference(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
+def stability_map_reference(model: RelativeModel, grid: Mapping[str, ArrayLike], *, v: float | None = None,
+                            r_d: float | None = None, omega: float | None = None,
+                            k_target: float | None = None, k_attacker: float | None = None) -> xr.DataArray:
     """Reference implementation of :func:`stability_map` (same arguments and result).
 
     Equilibrium separations from all roots of the equilibrium polynomial (batched companion
@@ -985,7 +1260,9 @@ def stability_map_reference(model, grid, *, v=None, r_d=None, omega=None, k_targ
     return _wrap_output(model, names, axes, fv, sa, "reference")
 
 
-def equilibrium_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
+def equilibrium_map(model: RelativeModel, grid: Mapping[str, ArrayLike], *, v: float | None = None,
+                    r_d: float | None = None, omega: float | None = None, k_target: float | None = None,
+                    k_attacker: float | None = None) -> xr.Dataset:
     """Nominal equilibria (cf. Eq. 16) and all eigenvalues (Eq. 19) over a grid, as a Dataset.
 
     Same arguments as :func:`stability_map`. Variables: ``spectral_abscissa`` (1/s),
