@@ -1,0 +1,291 @@
+"""Gain, phase and delay margins of the pair loop broken at the follower's turn-rate command.
+
+The follower's turn rate enters the relative dynamics (Eq. 14) only in the ``lambda_k`` row,
+and the law gives it as ``omega_k(x) = omega + lambda_k' - lambda_prev'`` (Eq. 15): with
+``K = d omega_k / dx = J[1] - J[0]`` (``J`` the Jacobian of Eq. 15 at the nominal equilibrium,
+Eq. 17) the open-loop kinematics are ``A_ol = J - e_2 K`` and the loop broken at the command is
+
+    L(s) = -K (sI - A_ol)^-1 e_2        (closed loop 1 + L(s) = 0  <=>  det(sI - J) = 0).
+
+A sensing or communication delay ``tau`` in the loop multiplies it by ``exp(-s tau)``. It leaves
+``|L(j w)|`` unchanged, so the closed loop first loses stability, as ``tau`` grows from 0, at a
+gain crossover ``w_i`` (``|L(j w_i)| = 1``), when ``w_i tau`` has eaten its phase margin: the
+exact delay margin is ``min_i PM_i / w_i`` (``PM_i`` in rad, in ``(0, 2 pi]``). The crossovers are
+the positive roots of ``|N(j w)|^2 - |D(j w)|^2`` in ``w^2`` (batched companion eigenvalues, as
+for the string-stability peak). The check uses python-control: ``stability_margins`` on ``L``
+and a bisection on the delay with a Pade model of ``exp(-s tau)`` (``control.pade``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from analysis.relative import RelativeModel, _check_real
+from analysis.string_stability import (_UNITS, _check_model, _columns, _even_square,
+                                       _grid, _linear_pairs, _points, _polyval,
+                                       _transfer_coefficients)
+
+__all__ = ["Margins", "margins", "delay_margin_points", "delay_margin_map", "PADE_ORDER"]
+
+#: Order of the Pade model of the delay used by the checks.
+PADE_ORDER = 10
+
+
+def _loops(model, cols, state):
+    """Dimensionless loop ``L(sigma)``, ``sigma = s r_d / v``: numerator, denominator (N, 4)."""
+    A, _, K, _, ok = _linear_pairs(model, cols, state, "lateral")
+    a = cols["v"] / cols["r_d"]
+    Kh = K / a[:, None]
+    A_ol = A.copy()
+    A_ol[:, 1, :] -= Kh
+    e2 = np.zeros_like(K)
+    e2[:, 1] = 1.0
+    num, den = _transfer_coefficients(A_ol, e2, -Kh, np.zeros(K.shape[0]))
+    return num, den, ok
+
+
+def _delay_margin(num, den):
+    """Exact delay margin (dimensionless time) and the gain crossovers, batched."""
+    from analysis.stability import _roots_companion
+
+    Pn, Qd = _even_square(num), _even_square(den)
+    m = Qd.shape[1]
+    Pn = np.concatenate([np.zeros((Pn.shape[0], m - Pn.shape[1])), Pn], axis=1)
+    gap = Qd - Pn
+    scale = np.max(np.abs(gap), axis=1, keepdims=True)
+    scale[scale == 0] = 1.0
+    gap = gap / scale
+    gap[np.abs(gap) < 1e-13] = 0.0
+    roots = _roots_companion(np.where(np.all(gap == 0, axis=1, keepdims=True), 1.0, gap))
+    real = np.isfinite(roots) & (np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real)))
+    x = np.where(real & (roots.real > 0), roots.real, np.nan)
+    w = np.sqrt(x)
+    s = 1j * w
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Lw = _polyval(num.astype(complex), s) / _polyval(den.astype(complex), s)
+        pm = np.mod(np.angle(Lw) + np.pi, 2 * np.pi)  # phase margin at each crossover, rad
+        pm = np.where(pm <= 0, 2 * np.pi, pm)
+        tau = pm / w
+    tau = np.where(np.isfinite(tau), tau, np.inf)
+    return tau.min(axis=1), w, pm
+
+
+@dataclass(frozen=True, eq=False)
+class Margins:
+    """Stability margins of the pair loop broken at the turn-rate command.
+
+    Attributes
+    ----------
+    loop : control.TransferFunction
+        ``L(s)`` without delay (time in s).
+    delay_s : float
+        Delay included in the margins below (s).
+    gain_margin : float
+        Gain margin (-, ``inf`` if the phase never crosses -180 deg), python-control's
+        ``stability_margins`` on ``L`` (``delay_s = 0``) or on ``L`` times a Pade model of the
+        delay (order :data:`PADE_ORDER`).
+    phase_margin_deg : float
+        Phase margin (deg), same source.
+    crossover_frequency : float
+        Gain crossover frequency of the smallest phase margin (rad/s).
+    phase_margin_exact_deg : float
+        ``min_i (PM_i - w_i delay)`` from the exact delay (deg).
+    delay_margin_s : float
+        Largest added delay before instability, exact (s): with ``delay_s`` already in the
+        loop, the margin that remains; ``0`` if the loop is already unstable.
+    delay_margin_pade_s : float
+        The same from a bisection on the delay with the Pade model (s), the check.
+    stable : bool
+        Closed loop stable with ``delay_s`` (exact: ``delay_margin_s > 0``).
+    params : dict
+        Operating point and gains.
+    """
+
+    loop: object
+    delay_s: float
+    gain_margin: float
+    phase_margin_deg: float
+    crossover_frequency: float
+    phase_margin_exact_deg: float
+    delay_margin_s: float
+    delay_margin_pade_s: float
+    stable: bool
+    params: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """JSON-friendly summary (SI units; ``None`` for infinities)."""
+        def f(x):
+            x = float(x)
+            return x if math.isfinite(x) else None
+
+        return {"gain_margin": f(self.gain_margin),
+                "gain_margin_db": f(20 * math.log10(self.gain_margin)) if self.gain_margin > 0 else None,
+                "phase_margin_deg": f(self.phase_margin_deg),
+                "phase_margin_exact_deg": f(self.phase_margin_exact_deg),
+                "crossover_frequency_rad_s": f(self.crossover_frequency),
+                "delay_s": self.delay_s, "delay_margin_s": f(self.delay_margin_s),
+                "delay_margin_pade_s": f(self.delay_margin_pade_s), "stable": bool(self.stable),
+                "params": dict(self.params)}
+
+
+def _pade_closed_loop_stable(loop, tau, order=PADE_ORDER):
+    import control
+
+    if tau <= 0:
+        cl = control.feedback(loop, 1)
+    else:
+        n, d = control.pade(tau, order)
+        cl = control.feedback(loop * control.tf(n, d), 1)
+    return bool(np.all(np.real(cl.poles()) < 0))
+
+
+def margins(model: RelativeModel, *, v: float, r_d: float, omega: float = 0.0,
+            delay_s: float = 0.0) -> Margins:
+    """Gain, phase and delay margins of the pair loop (see the module docstring).
+
+    Parameters
+    ----------
+    model : RelativeModel
+        Gains and law variant.
+    v : float
+        Speed (m/s), > 0.
+    r_d : float
+        Desired separation (m), > 0.
+    omega : float
+        Predecessor's turn rate (rad/s).
+    delay_s : float
+        Delay already in the loop (s), >= 0.
+
+    Returns
+    -------
+    Margins
+
+    Examples
+    --------
+    >>> m = margins(RelativeModel(), v=30.0, r_d=50.0)
+    >>> round(m.delay_margin_s, 3), m.stable
+    (0.484, True)
+    """
+    import control
+
+    _check_model(model)
+    v = _check_real("v", v, positive=True)
+    r_d = _check_real("r_d", r_d, positive=True)
+    omega = _check_real("omega", omega)
+    delay_s = _check_real("delay_s", delay_s)
+    if delay_s < 0:
+        raise ValueError(f"delay_s must be >= 0 (s), got {delay_s}")
+    eq = model.equilibrium(v=v, r_d=r_d, omega=omega)
+    cols = {"v": np.array([v]), "r_d": np.array([r_d]), "omega": np.array([omega]),
+            "k_target": np.array([model.k_target]), "k_attacker": np.array([model.k_attacker])}
+    num, den, _ = _loops(model, cols, eq.state[None, :])
+    a = v / r_d
+    k = np.arange(num.shape[1])
+    loop = control.minreal(control.tf(num[0] * a**k, den[0] * a**k), tol=1e-9 * max(1.0, a), verbose=False)
+    tau_hat, w_hat, pm = _delay_margin(num, den)
+    tau0 = float(tau_hat[0] / a)
+    w = w_hat[0] * a
+    ok = np.isfinite(w)
+    nominal_stable = bool(eq.spectral_abscissa < 0)
+    if not nominal_stable:
+        tau0 = 0.0
+    pm_exact = np.degrees(pm[0][ok] - w[ok] * delay_s)
+    pm_exact_deg = float(np.min(pm_exact)) if pm_exact.size else math.inf
+    remaining = max(0.0, tau0 - delay_s) if nominal_stable else 0.0
+    # python-control: margins of L, or of L times a Pade model of the delay
+    lp = loop
+    if delay_s > 0:
+        n_, d_ = control.pade(delay_s, PADE_ORDER)
+        lp = loop * control.tf(n_, d_)
+    gm, pmc, _, _, wpc, _ = control.stability_margins(lp)
+    # the check: bisection on the delay with the Pade model
+    if not _pade_closed_loop_stable(loop, 0.0):
+        tau_pade = 0.0
+    elif not math.isfinite(tau0):
+        tau_pade = math.inf
+    else:
+        lo, hi = 0.0, 2.0 * tau0
+        while _pade_closed_loop_stable(loop, hi) and hi < 1e3 * tau0:
+            lo, hi = hi, 2 * hi
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if _pade_closed_loop_stable(loop, mid) else (lo, mid)
+        tau_pade = 0.5 * (lo + hi)
+    tau_pade_remaining = max(0.0, tau_pade - delay_s)
+    params = {"v": v, "r_d": r_d, "omega": omega, "k_target": model.k_target,
+              "k_attacker": model.k_attacker, "lateral": model.lateral, "velocity": model.velocity}
+    return Margins(loop=loop, delay_s=delay_s, gain_margin=float(gm), phase_margin_deg=float(pmc),
+                   crossover_frequency=float(wpc) if np.isfinite(wpc) else math.nan,
+                   phase_margin_exact_deg=pm_exact_deg, delay_margin_s=remaining,
+                   delay_margin_pade_s=tau_pade_remaining, stable=bool(remaining > 0), params=params)
+
+
+def delay_margin_points(model: RelativeModel, *, v, r_d, omega, k_target=None, k_attacker=None):
+    """Exact delay margin pointwise (broadcast samples), the fast path of the map.
+
+    Parameters
+    ----------
+    model : RelativeModel
+        Law variant; its gains are the defaults.
+    v, r_d, omega : float or array_like
+        Speed (m/s, > 0), separation (m, > 0), turn rate (rad/s).
+    k_target, k_attacker : float or array_like, optional
+        Gains (-).
+
+    Returns
+    -------
+    numpy.ndarray, broadcast shape
+        Delay margin (s): 0 where the pair is unstable without delay, ``inf`` where no delay
+        destabilizes it, NaN where no nominal equilibrium exists.
+    """
+    _check_model(model)
+    shape, cols = _columns(model, {"v": v, "r_d": r_d, "omega": omega, "k_target": k_target,
+                                   "k_attacker": k_attacker})
+    sa, state = _points(model, cols)
+    num, den, ok = _loops(model, cols, state)
+    tau, _, _ = _delay_margin(num, den)
+    tau = tau * cols["r_d"] / cols["v"]
+    tau = np.where(sa < 0, tau, 0.0)
+    tau[~ok] = np.nan
+    return tau.reshape(shape)
+
+
+def delay_margin_map(model: RelativeModel, grid: dict, *, v=None, r_d=None, omega=None,
+                     k_target=None, k_attacker=None):
+    """Exact delay margin over a 2-D grid of any two of ``k_target, k_attacker, v, r_d, omega``.
+
+    Parameters
+    ----------
+    model : RelativeModel
+        Law variant; its gains are the defaults.
+    grid : dict of str to array_like
+        Exactly two axes, shapes (n,) and (m,) (gains -, ``v`` m/s, ``r_d`` m, ``omega`` rad/s).
+    v, r_d, omega : float, optional
+        Fixed values (m/s, m, rad/s) of the parameters not on the grid (required).
+    k_target, k_attacker : float, optional
+        Fixed gains when not on the grid; default the model's.
+
+    Returns
+    -------
+    xarray.DataArray, shape (n, m)
+        Named ``delay_margin`` (s), as :func:`delay_margin_points`.
+    """
+    import xarray as xr
+
+    _check_model(model)
+    fixed = {"v": v, "r_d": r_d, "omega": omega, "k_target": k_target, "k_attacker": k_attacker}
+    names, axes = _grid(grid, fixed)
+    P = {k: val for k, val in fixed.items() if k not in names}
+    P[names[0]] = axes[0][:, None]
+    P[names[1]] = axes[1][None, :]
+    tau = np.broadcast_to(delay_margin_points(model, **P), (axes[0].size, axes[1].size))
+    coords = {n: (n, a, {"units": _UNITS[n]}) for n, a in zip(names, axes)}
+    attrs = {"units": "s", "long_name": "delay margin of the pair loop (turn-rate command)",
+             "lateral": model.lateral, "velocity": model.velocity, "model": model.name}
+    for k, val in fixed.items():
+        if k not in names:
+            attrs[k] = float(getattr(model, k) if val is None else val)
+            attrs[f"{k}_units"] = _UNITS[k]
+    return xr.DataArray(np.array(tau), coords=coords, dims=tuple(names), name="delay_margin", attrs=attrs)
