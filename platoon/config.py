@@ -278,6 +278,12 @@ class PlatoonSpec:
     omega_d_dps : float or "path"
         Direct mode: constant turn-rate command (deg/s), or ``"path"`` for the path's curvature
         times ``v_d`` at the distance flown (open-loop feed-forward).
+    omega_d_sine_dps : float
+        Direct mode: amplitude of a sinusoidal turn-rate command ``A cos(2 pi t / T)`` added to
+        ``omega_d`` (deg/s); 0 (default) for none. A small lateral manoeuvre of the leader at
+        one frequency, e.g. to measure string stability.
+    omega_d_sine_period_s : float
+        Its period ``T`` (s), > 0.
     start_s_m : float
         Arclength of the leader's initial position on the path (m); default (None) puts the
         whole platoon on an open path.
@@ -297,6 +303,8 @@ class PlatoonSpec:
     v_d_mps: float = 30.0
     leader: str = "target"
     omega_d_dps: Any = "path"
+    omega_d_sine_dps: float = 0.0
+    omega_d_sine_period_s: float = 10.0
     start_s_m: Any = None
     spacing_m: Any = None
     initial_cross_track_m: Any = 0.0
@@ -312,6 +320,8 @@ class PlatoonSpec:
         _choice(self, "leader", LEADER_MODES)
         if self.omega_d_dps != "path":
             _number(self, "omega_d_dps", unit="deg/s", word='a number (deg/s) or "path"')
+        _number(self, "omega_d_sine_dps", unit="deg/s")
+        _number(self, "omega_d_sine_period_s", low=0, unit="s")
         _number(self, "start_s_m", optional=True, unit="m")
         _number(self, "spacing_m", low=0, optional=True, unit="m")
         for name in ("initial_cross_track_m", "initial_heading_deg"):

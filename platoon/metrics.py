@@ -17,6 +17,8 @@ __all__ = [
     "collisions_from_separation",
     "chi2_mean_bounds",
     "fraction_inside",
+    "peak_deviation",
+    "string_amplification",
 ]
 
 
@@ -226,3 +228,60 @@ def fraction_inside(samples, dof, probability=0.95):
     a = (1 - probability) / 2
     lo, hi = chi2.ppf(a, d[ok]), chi2.ppf(1 - a, d[ok])
     return float(np.mean((s[ok] >= lo) & (s[ok] <= hi)))
+
+
+def peak_deviation(deviation, time, *, t_from=0.0):
+    """Peak deviation of every agent about its mean: half the peak-to-peak value.
+
+    For a steady oscillation (a leader weaving at one frequency, after the transient) it is
+    the amplitude of each agent's oscillation.
+
+    Parameters
+    ----------
+    deviation : array_like, shape (T, ...)
+        A deviation per time step, e.g. the cross-track error ``(T, n)`` (m).
+    time : array_like, shape (T,)
+        Times (s).
+    t_from : float
+        Start of the window (s): only samples with ``time >= t_from`` count.
+
+    Returns
+    -------
+    numpy.ndarray, shape (...)
+        Same unit as ``deviation``.
+
+    Examples
+    --------
+    >>> t = np.linspace(0.0, 10.0, 1001)
+    >>> float(np.round(peak_deviation(3.0 + 2.0 * np.sin(2 * np.pi * t), t)[()], 6))
+    2.0
+    """
+    e = np.asarray(deviation, dtype=float)
+    t = np.asarray(time, dtype=float)
+    if t.ndim != 1 or e.shape[:1] != t.shape:
+        raise ValueError(f"deviation must have shape (T, ...) and time (T,), got {e.shape} and {t.shape}")
+    window = t >= t_from
+    if window.sum() < 2:
+        raise ValueError(f"t_from={t_from!r} s leaves fewer than two samples (time ends at {t[-1]!r} s)")
+    w = e[window]
+    return 0.5 * (np.nanmax(w, axis=0) - np.nanmin(w, axis=0))
+
+
+def string_amplification(peaks, axis=-1):
+    """Amplification from each agent to the next: ``peaks[k] / peaks[k - 1]``.
+
+    Parameters
+    ----------
+    peaks : array_like, shape (..., n)
+        Peak deviation of each agent, leader first (any unit).
+    axis : int
+        The agent axis.
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., n - 1)
+        Ratios (-), to compare with ``|G(j w)|`` of :func:`analysis.string_stability`.
+    """
+    p = np.moveaxis(np.asarray(peaks, dtype=float), axis, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.moveaxis(p[..., 1:] / p[..., :-1], -1, axis)

@@ -303,6 +303,9 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     omega_const = np.array([0.0 if p.omega_d_dps == "path" else math.radians(p.omega_d_dps)
                             for p in config.platoons])
     omega_from_path = np.array([p.omega_d_dps == "path" for p in config.platoons])
+    omega_sine = np.array([math.radians(p.omega_d_sine_dps) for p in config.platoons])
+    sine_rate = np.array([2 * math.pi / p.omega_d_sine_period_s for p in config.platoons])
+    has_sine = bool(np.any(omega_sine != 0))
     r_d = _initial_r_d(config)
     s_target = s_leader + r_d
     s_flown = s_leader.copy()
@@ -401,6 +404,10 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
             r_d_rec[k] = r_d
         kappa = target.curvature(s_flown)
         omega_leader = np.where(omega_from_path, v_d * kappa, omega_const)
+        if has_sine:
+            # the mean of A cos(2 pi t / T) over the step, held: the leader's heading is then
+            # exact at every step (the value at t would bias it by A dt / 2, a lateral drift)
+            omega_leader = omega_leader + omega_sine * (np.sin(sine_rate * (t + dt)) - np.sin(sine_rate * t)) / (sine_rate * dt)
         cmd = guidance.commands(
             x_ctrl, active, r_d=r_d, v_d=v_d, leader_target=leader_target, x_target=x_target,
             omega_leader=omega_leader, override=events.apply(t, eps), v_now=v_now, dt=dt,
