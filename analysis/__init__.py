@@ -14,6 +14,14 @@ __all__ = [
     "spectral_abscissa",
     "check_paper_equations",
     "find_phase_portrait",
+    "PlatoonChain",
+    "string_stability",
+    "string_stability_map",
+    "string_stability_condition",
+    "probability_of_instability",
+    "robustness_map",
+    "margins",
+    "delay_margin_map",
 ]
 
 _LAZY = {
@@ -25,6 +33,14 @@ _LAZY = {
     "spectral_abscissa": "analysis.stability",
     "check_paper_equations": "analysis.paper",
     "find_phase_portrait": "analysis.portrait",
+    "PlatoonChain": "analysis.chain",
+    "string_stability": "analysis.string_stability",
+    "string_stability_map": "analysis.string_stability",
+    "string_stability_condition": "analysis.string_stability",
+    "probability_of_instability": "analysis.robustness",
+    "robustness_map": "analysis.robustness",
+    "margins": "analysis.margins",
+    "delay_margin_map": "analysis.margins",
 }
 
 

@@ -23,6 +23,13 @@ __all__ = [
     "plot_eigenvalues",
     "state_label",
     "parameter_label",
+    "MapArtists",
+    "BodeArtists",
+    "plot_string_bode",
+    "plot_string_stability_map",
+    "plot_string_amplification",
+    "plot_robustness_map",
+    "plot_delay_margin_map",
 ]
 
 _STATE_NAMES = ("lambda_prev", "lambda_k", "rho")
@@ -520,3 +527,258 @@ def _eigen_items(eq):
         "eq must be an Equilibrium (with .eigenvalues), a sequence of them, or an array of "
         f"complex eigenvalues, got {type(eq).__name__}"
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# Beyond the pair: string stability, robustness, delay margins
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class MapArtists:
+    """Handles of the maps of :func:`plot_string_stability_map`, :func:`plot_robustness_map`
+    and :func:`plot_delay_margin_map`.
+
+    Attributes
+    ----------
+    figure, ax : matplotlib Figure and Axes
+    mesh : QuadMesh
+    contour : ContourSet or None
+        The highlighted level (string-stability boundary, probability 0.5, ...), None when the
+        map does not cross it.
+    lines : list of Line2D
+        Extra lines (e.g. the symbolic boundary ``K_A - K_T = 2``).
+    colorbar : Colorbar
+    legend : Legend or None
+    """
+
+    figure: object
+    ax: object
+    mesh: object
+    contour: object
+    lines: list
+    colorbar: object
+    legend: object
+
+
+@dataclass
+class BodeArtists:
+    """Handles of :func:`plot_string_bode` and :func:`plot_string_amplification`.
+
+    Attributes
+    ----------
+    figure, ax : matplotlib Figure and Axes
+    lines : list of Line2D
+        One (or two) per curve.
+    legend : Legend
+    """
+
+    figure: object
+    ax: object
+    lines: list
+    legend: object
+
+
+def _check_map(da, what):
+    if not hasattr(da, "dims") or not hasattr(da, "coords"):
+        raise TypeError(f"da must be an xarray.DataArray from {what}, got {type(da).__name__}")
+    if da.ndim != 2 or any(d not in _PARAM_EDGE for d in da.dims):
+        raise ValueError(f"da must be two-dimensional over parameters among {sorted(_PARAM_EDGE)}, "
+                         f"got dims {da.dims}")
+
+
+def _map(da, ax, *, cmap, norm, label, level, level_label, title):
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    xname, yname = da.dims
+    x = np.asarray(da.coords[xname], dtype=float) * _PARAM_EDGE[xname][2]
+    y = np.asarray(da.coords[yname], dtype=float) * _PARAM_EDGE[yname][2]
+    C = np.asarray(da.values, dtype=float).T
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 4.8), layout="constrained")
+    fig = ax.figure
+    mesh = ax.pcolormesh(_edges(x), _edges(y), np.ma.masked_invalid(C), cmap=cmap, norm=norm,
+                         shading="flat")
+    contour = None
+    handles = []
+    good = C[np.isfinite(C)]
+    if level is not None and good.size and good.min() < level < good.max() and min(C.shape) >= 2:
+        X, Y = np.meshgrid(x, y)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            contour = ax.contour(X, Y, np.ma.masked_invalid(C), levels=[level], colors="k", linewidths=1.5)
+        handles.append(Line2D([], [], color="k", lw=1.5, label=level_label))
+    cbar = fig.colorbar(mesh, ax=ax)
+    cbar.set_label(label)
+    ax.set_xlabel(parameter_label(xname))
+    ax.set_ylabel(parameter_label(yname))
+    ax.set_title(title, fontsize=9)
+    return MapArtists(fig, ax, mesh, contour, [], cbar, None), handles
+
+
+def plot_string_stability_map(da, *, ax=None, boundary: bool = True) -> MapArtists:
+    """Draw ``||G||_inf`` over two parameters, the level 1 and the symbolic boundary.
+
+    Parameters
+    ----------
+    da : xarray.DataArray, shape (n0, n1)
+        From :func:`analysis.string_stability.string_stability_map` (-).
+    ax : Axes, optional
+        Default: a new figure.
+    boundary : bool
+        Draw the straight-flight condition ``K_A - K_T = 2`` when the axes are the two gains.
+
+    Returns
+    -------
+    MapArtists
+    """
+    _check_map(da, "string_stability_map")
+    from matplotlib.colors import LogNorm
+    from matplotlib.lines import Line2D
+
+    vals = np.asarray(da.values, dtype=float)
+    vals = vals[np.isfinite(vals)]
+    hi = max(float(vals.max()) if vals.size else 2.0, 1.0 + 1e-6)
+    art, handles = _map(da, ax, cmap="magma_r", norm=LogNorm(vmin=1.0, vmax=hi),
+                        label=r"$\|G\|_\infty$ predecessor $\to$ follower (-)", level=1.0 + 1e-6,
+                        level_label=r"$\|G\|_\infty = 1$ (computed)",
+                        title=f"String stability ({da.attrs.get('channel', '')}), "
+                              f"omega = {np.degrees(da.attrs.get('omega', np.nan)):.3g} deg/s")
+    if boundary and set(da.dims) == {"k_target", "k_attacker"}:
+        kt = np.asarray(da.coords["k_target"], dtype=float)
+        line_x = kt if da.dims[0] == "k_target" else kt + 2
+        line_y = kt + 2 if da.dims[0] == "k_target" else kt
+        (ln,) = art.ax.plot(line_x, line_y, "c--", lw=1.2)
+        art.ax.set_xlim(art.ax.get_xlim())
+        art.lines.append(ln)
+        handles.append(Line2D([], [], color="c", ls="--", label=r"$K_A - K_T = 2$ (SymPy, straight flight)"))
+    if {"k_target", "k_attacker"} <= set(da.dims):
+        (pt,) = art.ax.plot(*((2.0, 4.0) if da.dims[0] == "k_target" else (4.0, 2.0)), "w*", ms=11, mec="k")
+        art.lines.append(pt)
+        handles.append(Line2D([], [], color="w", marker="*", ls="", mec="k", ms=9, label="paper (2, 4)"))
+    if handles:
+        art.legend = art.ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.9)
+    return art
+
+
+def plot_string_bode(results, *, ax=None, labels=None) -> BodeArtists:
+    """Bode magnitude ``|G(j w)|`` of one or several :class:`StringStability` results.
+
+    Parameters
+    ----------
+    results : sequence of analysis.string_stability.StringStability
+    ax : Axes, optional
+    labels : sequence of str, optional
+        Default: the gains and ``||G||_inf``.
+
+    Returns
+    -------
+    BodeArtists
+    """
+    import matplotlib.pyplot as plt
+
+    results = list(results)
+    if not results or not all(hasattr(r, "magnitude") and hasattr(r, "frequency") for r in results):
+        raise TypeError("results must be a non-empty sequence of StringStability objects")
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 4), layout="constrained")
+    lines = []
+    for i, r in enumerate(results):
+        lab = labels[i] if labels is not None else (
+            f"K_T={r.params['k_target']:g}, K_A={r.params['k_attacker']:g}: "
+            f"||G||inf={r.hinf:.3f}" + (" (string stable)" if r.string_stable else ""))
+        (ln,) = ax.semilogx(r.frequency, 20 * np.log10(r.magnitude), label=lab)
+        lines.append(ln)
+    lines.append(ax.axhline(0.0, color="k", lw=0.8, ls=":"))
+    ax.set_xlabel("frequency (rad/s)")
+    ax.set_ylabel(r"$|G(j\omega)|$ (dB)")
+    ax.set_title(f"Predecessor-to-follower transfer ({results[0].channel})", fontsize=9)
+    legend = ax.legend(fontsize=7)
+    return BodeArtists(ax.figure, ax, lines, legend)
+
+
+def plot_string_amplification(peaks, predicted, *, ax=None, labels=None) -> BodeArtists:
+    """Measured peak deviation down the chain against ``|G(j w)|^k`` (time-domain proof).
+
+    Parameters
+    ----------
+    peaks : sequence of array_like, each shape (n,)
+        Peak deviation of each agent (m), leader first, one array per run.
+    predicted : sequence of float
+        ``|G(j w)|`` of each run (-).
+    ax : Axes, optional
+    labels : sequence of str, optional
+
+    Returns
+    -------
+    BodeArtists
+    """
+    import matplotlib.pyplot as plt
+
+    peaks = [np.asarray(p, dtype=float) for p in peaks]
+    if len(peaks) != len(predicted) or not peaks:
+        raise ValueError(f"peaks and predicted must have the same non-zero length, got {len(peaks)} and {len(predicted)}")
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 4), layout="constrained")
+    lines = []
+    for i, (p, g) in enumerate(zip(peaks, predicted)):
+        k = np.arange(p.size)
+        lab = labels[i] if labels is not None else f"run {i}"
+        (m,) = ax.semilogy(k, p / p[0], "o", ms=4, label=f"{lab}: simulated")
+        (ln,) = ax.semilogy(k, float(g) ** k, "-", color=m.get_color(), lw=1, label=f"{lab}: |G(jw)|^k = {g:.4f}^k")
+        lines += [m, ln]
+    ax.set_xlabel("agent index k (0 = leader)")
+    ax.set_ylabel("peak cross-track deviation / leader's (-)")
+    ax.set_title("Time-domain amplification down the chain", fontsize=9)
+    legend = ax.legend(fontsize=7)
+    return BodeArtists(ax.figure, ax, lines, legend)
+
+
+def plot_robustness_map(da, *, ax=None) -> MapArtists:
+    """Draw the probability of instability over the nominal gains, with its 0.5 level.
+
+    Parameters
+    ----------
+    da : xarray.DataArray, shape (n0, n1)
+        From :func:`analysis.robustness.robustness_map` (-).
+    ax : Axes, optional
+
+    Returns
+    -------
+    MapArtists
+    """
+    _check_map(da, "robustness_map")
+    from matplotlib.colors import Normalize
+
+    art, handles = _map(da, ax, cmap="viridis", norm=Normalize(0.0, 1.0),
+                        label="probability of instability (-)", level=0.5, level_label="probability 0.5",
+                        title=f"Probability of instability ({da.attrs.get('criterion', '')}, "
+                              f"gain sigma {da.attrs.get('gain_sigma', float('nan')):.0%})")
+    if handles:
+        art.legend = art.ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.9)
+    return art
+
+
+def plot_delay_margin_map(da, *, ax=None) -> MapArtists:
+    """Draw the delay margin (s) over two parameters.
+
+    Parameters
+    ----------
+    da : xarray.DataArray, shape (n0, n1)
+        From :func:`analysis.margins.delay_margin_map` (s).
+    ax : Axes, optional
+
+    Returns
+    -------
+    MapArtists
+    """
+    _check_map(da, "delay_margin_map")
+    from matplotlib.colors import Normalize
+
+    vals = np.asarray(da.values, dtype=float)
+    vals = vals[np.isfinite(vals)]
+    hi = float(np.percentile(vals, 98)) if vals.size else 1.0
+    art, handles = _map(da, ax, cmap="cividis", norm=Normalize(0.0, hi or 1.0), label="delay margin (s)",
+                        level=None, level_label="", title="Delay margin of the pair loop (turn-rate command)")
+    return art
