@@ -83,9 +83,12 @@ class Margins:
     delay_s : float
         Delay included in the margins below (s).
     gain_margin : float
-        Gain margin (-, ``inf`` if the phase never crosses -180 deg), python-control's
-        ``stability_margins`` on ``L`` (``delay_s = 0``) or on ``L`` times a Pade model of the
-        delay (order :data:`PADE_ORDER`).
+        Upward gain margin (-, ``inf`` if no phase crossover has ``|L| < 1``), from
+        python-control's ``stability_margins(..., returnall=True)`` on ``L`` (``delay_s = 0``)
+        or on ``L`` times a Pade model of the delay (order :data:`PADE_ORDER`).
+    gain_reduction_margin : float
+        Downward gain margin (-, 0 if none): in a turn the open loop has slow poles and the
+        loop is conditionally stable, a gain reduced by this factor destabilizes it.
     phase_margin_deg : float
         Phase margin (deg), same source.
     crossover_frequency : float
@@ -106,6 +109,7 @@ class Margins:
     loop: object
     delay_s: float
     gain_margin: float
+    gain_reduction_margin: float
     phase_margin_deg: float
     crossover_frequency: float
     phase_margin_exact_deg: float
@@ -122,6 +126,7 @@ class Margins:
 
         return {"gain_margin": f(self.gain_margin),
                 "gain_margin_db": f(20 * math.log10(self.gain_margin)) if self.gain_margin > 0 else None,
+                "gain_reduction_margin": f(self.gain_reduction_margin),
                 "phase_margin_deg": f(self.phase_margin_deg),
                 "phase_margin_exact_deg": f(self.phase_margin_exact_deg),
                 "crossover_frequency_rad_s": f(self.crossover_frequency),
@@ -199,7 +204,17 @@ def margins(model: RelativeModel, *, v: float, r_d: float, omega: float = 0.0,
     if delay_s > 0:
         n_, d_ = control.pade(delay_s, PADE_ORDER)
         lp = loop * control.tf(n_, d_)
-    gm, pmc, _, _, wpc, _ = control.stability_margins(lp)
+    gms, pms, _, wgs, wps, _ = control.stability_margins(lp, returnall=True)
+    gms, pms, wps = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (gms, pms, wps))
+    up = gms[np.isfinite(gms) & (gms > 1)]
+    down = gms[np.isfinite(gms) & (gms > 0) & (gms < 1)]
+    gm = float(up.min()) if up.size else math.inf
+    gm_down = float(down.max()) if down.size else 0.0
+    if pms.size:
+        i = int(np.argmin(pms))
+        pmc, wpc = float(pms[i]), float(wps[i])
+    else:
+        pmc, wpc = math.inf, math.nan
     # the check: bisection on the delay with the Pade model
     if not _pade_closed_loop_stable(loop, 0.0):
         tau_pade = 0.0
@@ -216,8 +231,8 @@ def margins(model: RelativeModel, *, v: float, r_d: float, omega: float = 0.0,
     tau_pade_remaining = max(0.0, tau_pade - delay_s)
     params = {"v": v, "r_d": r_d, "omega": omega, "k_target": model.k_target,
               "k_attacker": model.k_attacker, "lateral": model.lateral, "velocity": model.velocity}
-    return Margins(loop=loop, delay_s=delay_s, gain_margin=float(gm), phase_margin_deg=float(pmc),
-                   crossover_frequency=float(wpc) if np.isfinite(wpc) else math.nan,
+    return Margins(loop=loop, delay_s=delay_s, gain_margin=gm, gain_reduction_margin=gm_down,
+                   phase_margin_deg=pmc, crossover_frequency=wpc,
                    phase_margin_exact_deg=pm_exact_deg, delay_margin_s=remaining,
                    delay_margin_pade_s=tau_pade_remaining, stable=bool(remaining > 0), params=params)
 

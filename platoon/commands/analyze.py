@@ -18,6 +18,21 @@ Subcommands
     Phase portrait (Fig. 11): six trajectories, the equilibrium, the vector field; a PNG
     (``FILE_OR_DIR`` ending in ``.png``, else ``DIR/phase_portrait.png``).
 
+``platoon analyze string [params] [--channel lateral|spacing] [--json] [--out DIR]``
+    String stability of the chain: ``||G||_inf`` of the predecessor -> follower transfer, the
+    peak frequency, the verdict and the straight-flight condition ``K_A - K_T >= 2`` (SymPy).
+    ``--json``: ``hinf``, ``string_stable``, ``peak_frequency_rad_s``, ``channel``,
+    ``pair_stable``, ``condition``, ``boundary_value``, ``params``. ``--out``: ``string_bode.png``,
+    ``string_stability_map.nc``/``.png`` (gains), and unless ``--no-time-domain``
+    ``string_amplification.png`` (the ``string`` scenario for two gain pairs).
+``platoon analyze robustness [params] [--gain-sigma S] [--v-sigma S] [--samples N] [--seed N]
+[--criterion stability|string_stability] [--json] [--out DIR]``
+    Probability of instability with normal gains ``N(K, S K)`` (and a normal speed), its 95 %
+    Clopper-Pearson interval; ``--out``: ``robustness_map.nc``/``.png`` over the nominal gains.
+``platoon analyze margins [params] [--delay-s D] [--json] [--out DIR]``
+    Gain and phase margins of the pair loop broken at the turn-rate command, the exact delay
+    margin and its Pade check; ``--out``: ``delay_margin_map.nc``/``.png`` over the gains.
+
 Parameters common to all (defaults: the paper's Fig. 11): ``--v 30`` (m/s), ``--r-d 50`` (m),
 ``--omega-deg 3`` (deg/s), ``--k-target 2``, ``--k-attacker 4``, ``--lateral sine``
 (or ``small_angle``), ``--velocity downstream`` (or ``upstream``).
@@ -77,6 +92,7 @@ def register(sub):
     pp.add_argument("--t-final", type=float, default=60.0,
                     help="integration time, s (default %(default)s)")
     pp.set_defaults(func=run_portrait)
+    _register_beyond(s)
 
 
 def _add_params(p):
@@ -316,4 +332,275 @@ def run_portrait(args) -> int:
     n_conv = sum(tr.converged for tr in portrait.trajectories)
     print(f"{n_conv} of {len(portrait.trajectories)} trajectories converged to the equilibrium; "
           "final distances " + ", ".join(f"{d:.1e}" for d in portrait.final_distances))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Beyond the pair: string stability, stochastic robustness, margins
+# ---------------------------------------------------------------------------------------------
+
+CHANNELS = ("lateral", "spacing")
+CRITERIA = ("stability", "string_stability")
+#: Reference gains drawn beside the user's in the Bode plot: inside and outside K_A - K_T >= 2.
+_BODE_REFERENCES = ((1.0, 4.0), (4.0, 4.0))
+
+
+def _register_beyond(s):
+    st = s.add_parser("string", help="string stability of the chain (JSON, netCDF + PNG)",
+                      description="Peak predecessor-to-follower gain ||G||_inf of the chain, its "
+                      "frequency and the verdict (string stable when ||G||_inf <= 1), with the "
+                      "straight-flight condition derived by SymPy.")
+    _add_params(st)
+    st.add_argument("--channel", default="lateral", help="lateral (turn rate, cross-track) or spacing "
+                    "(speed) (default %(default)s)")
+    st.add_argument("--n", type=int, default=60, help="map points per gain axis (default %(default)s)")
+    st.add_argument("--no-time-domain", action="store_true",
+                    help="with --out: skip the two 90 s runs of the 'string' scenario")
+    st.add_argument("--json", action="store_true", help="print one JSON object (SI units)")
+    st.add_argument("--out", default=None, help="folder for netCDF and PNG (default: none)")
+    st.set_defaults(func=run_string)
+
+    rb = s.add_parser("robustness", help="probability of instability under random gains (JSON, netCDF + PNG)",
+                      description="Stochastic robustness: the gains drawn from normal distributions "
+                      "N(K, sigma K) (and the speed from N(v, sigma v)), the probability that the pair "
+                      "is unstable (or not string stable) with its 95 % Clopper-Pearson interval.")
+    _add_params(rb)
+    rb.add_argument("--gain-sigma", type=float, default=0.2,
+                    help="relative standard deviation of both gains (default %(default)s)")
+    rb.add_argument("--v-sigma", type=float, default=0.0,
+                    help="relative standard deviation of the speed, truncated at 0 (default %(default)s)")
+    rb.add_argument("--samples", type=int, default=100000, help="Monte Carlo samples (default %(default)s)")
+    rb.add_argument("--seed", type=int, default=0, help="seed (default %(default)s)")
+    rb.add_argument("--criterion", default="stability", help="stability or string_stability (default %(default)s)")
+    rb.add_argument("--n", type=int, default=25, help="map points per gain axis (default %(default)s)")
+    rb.add_argument("--map-samples", type=int, default=2000, help="samples per map point (default %(default)s)")
+    rb.add_argument("--json", action="store_true", help="print one JSON object")
+    rb.add_argument("--out", default=None, help="folder for netCDF and PNG (default: none)")
+    rb.set_defaults(func=run_robustness)
+
+    mg = s.add_parser("margins", help="gain, phase and delay margins of the pair loop (JSON, netCDF + PNG)",
+                      description="Margins of the pair loop broken at the follower's turn-rate command "
+                      "(python-control), the exact delay margin and its check with a Pade model.")
+    _add_params(mg)
+    mg.add_argument("--delay-s", type=float, default=0.0, help="delay already in the loop, s (default %(default)s)")
+    mg.add_argument("--n", type=int, default=60, help="map points per gain axis (default %(default)s)")
+    mg.add_argument("--json", action="store_true", help="print one JSON object")
+    mg.add_argument("--out", default=None, help="folder for netCDF and PNG (default: none)")
+    mg.set_defaults(func=run_margins)
+
+
+def _check_count(name, value, low, high):
+    if not low <= value <= high:
+        raise ValueError(f"{name} must be an integer from {low} to {high}, got {value!r}")
+
+
+def _out_dir(args):
+    if args.out is None:
+        return None
+    from analysis.files import check_output_dir
+
+    return check_output_dir(args.out)
+
+
+def _save(da, out, stem):
+    """Write ``da`` as ``out/stem.nc`` (atomically) with netCDF-safe attributes."""
+    import numpy as np
+
+    from analysis.files import atomic_path
+
+    saved = da.copy()
+    saved.attrs = {k: (v if isinstance(v, (str, int, float, np.integer, np.floating)) and not isinstance(v, bool)
+                       else str(v)) for k, v in da.attrs.items()}
+    for name in list(saved.coords):
+        if saved.coords[name].dtype == bool:
+            saved.coords[name] = saved.coords[name].astype("int8")
+    nc = out / f"{stem}.nc"
+    with atomic_path(nc) as tmp:
+        saved.to_netcdf(tmp)
+    return nc
+
+
+def _savefig(art, path):
+    import matplotlib.pyplot as plt
+
+    from analysis.files import atomic_path
+
+    with atomic_path(path) as tmp:
+        art.figure.savefig(tmp, dpi=120, format="png")
+    plt.close(art.figure)
+    return path
+
+
+def _gain_grid(n):
+    import numpy as np
+
+    return {"k_target": np.linspace(0.1, 10.0, n), "k_attacker": np.linspace(0.1, 10.0, n)}
+
+
+def run_string(args) -> int:
+    params = _validate_params(args)
+    if args.channel not in CHANNELS:
+        raise ValueError(f"--channel must be one of {', '.join(CHANNELS)}, got {args.channel!r}")
+    _check_count("--n", args.n, 2, 2000)
+    out = _out_dir(args)
+    import json
+
+    from analysis.string_stability import string_stability, string_stability_condition
+
+    model = _model(args)
+    ss = string_stability(model, v=params["v"], r_d=params["r_d"], omega=params["omega"], channel=args.channel)
+    cond = string_stability_condition(args.lateral, args.velocity)
+    margin = cond.margin(params["k_target"], params["k_attacker"])
+    rec = _jsonable({**{k: v for k, v in ss.to_dict().items() if k not in ("numerator", "denominator")},
+                     "condition": f"{cond.condition} (straight flight, lateral, where the pair is stable)",
+                     "boundary_value": margin,
+                     "numerator": ss.to_dict()["numerator"], "denominator": ss.to_dict()["denominator"],
+                     "params": {**params, "omega_deg": float(args.omega_deg)}})
+    written = []
+    if out is not None:
+        written = _string_outputs(args, params, model, ss, out)
+    if args.json:
+        print(json.dumps(rec))
+    else:
+        side = ("on the boundary of" if abs(margin) < 1e-12 else
+                ("inside" if margin > 0 else "outside"))
+        print(f"model: lateral={args.lateral}, velocity={args.velocity}, K_T={args.k_target:g}, K_A={args.k_attacker:g}")
+        print(f"parameters: v={params['v']:g} m/s, r_d={params['r_d']:g} m, omega={args.omega_deg:g} deg/s, "
+              f"channel={args.channel}")
+        print(f"||G||_inf = {ss.hinf:.6f} at {ss.peak_frequency:.4g} rad/s: "
+              f"{'string stable' if ss.string_stable else 'NOT string stable'}"
+              f"{'' if ss.pair_stable else ' (the pair itself is unstable)'}")
+        print(f"straight-flight condition (SymPy): {cond.condition}; K_A - K_T - 2 = {margin:+.4g}: "
+              f"{side} the string-stable region")
+        for path in written:
+            print(f"wrote {path}")
+    return 0
+
+
+def _string_outputs(args, params, model, ss, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from analysis.plotting import plot_string_amplification, plot_string_bode, plot_string_stability_map
+    from analysis.relative import RelativeModel
+    from analysis.string_stability import string_stability, string_stability_map
+
+    written = []
+    refs = [string_stability(RelativeModel(kt, ka, args.lateral, args.velocity), v=params["v"], r_d=params["r_d"],
+                             omega=params["omega"], channel=args.channel, frequencies=ss.frequency)
+            for kt, ka in _BODE_REFERENCES if (kt, ka) != (params["k_target"], params["k_attacker"])]
+    written.append(_savefig(plot_string_bode([ss] + refs), out / "string_bode.png"))
+    da = string_stability_map(model, _gain_grid(args.n), channel=args.channel, v=params["v"], r_d=params["r_d"],
+                              omega=params["omega"])
+    written.append(_save(da, out, "string_stability_map"))
+    written.append(_savefig(plot_string_stability_map(da), out / "string_stability_map.png"))
+    if not args.no_time_domain:
+        from platoon.chain_response import measure_string_amplification
+
+        runs = [measure_string_amplification(k_target=kt, k_attacker=ka) for kt, ka in ((2.0, 4.0), (4.0, 4.0))]
+        art = plot_string_amplification([r.peaks for r in runs], [r.predicted for r in runs],
+                                        labels=[f"K_T={r.k_target:g}, K_A={r.k_attacker:g}" for r in runs])
+        written.append(_savefig(art, out / "string_amplification.png"))
+    return written
+
+
+def run_robustness(args) -> int:
+    params = _validate_params(args)
+    _finite("--gain-sigma", args.gain_sigma, "", positive=False)
+    _finite("--v-sigma", args.v_sigma, "", positive=False)
+    if args.gain_sigma < 0 or args.v_sigma < 0:
+        raise ValueError(f"--gain-sigma and --v-sigma must be >= 0, got {args.gain_sigma!r} and {args.v_sigma!r}")
+    _check_count("--samples", args.samples, 1, 10**8)
+    _check_count("--map-samples", args.map_samples, 1, 10**6)
+    _check_count("--n", args.n, 2, 200)
+    if args.seed < 0:
+        raise ValueError(f"--seed must be an integer >= 0, got {args.seed!r}")
+    if args.criterion not in CRITERIA:
+        raise ValueError(f"--criterion must be one of {', '.join(CRITERIA)}, got {args.criterion!r}")
+    out = _out_dir(args)
+    import json
+
+    from scipy import stats
+
+    from analysis.robustness import probability_of_instability, robustness_map
+
+    model = _model(args)
+    dist = {}
+    for k in ("k_target", "k_attacker"):
+        dist[k] = stats.norm(params[k], args.gain_sigma * abs(params[k])) if args.gain_sigma > 0 else None
+    dist = {k: d for k, d in dist.items() if d is not None}
+    v_dist = {}
+    if args.v_sigma > 0:
+        sd = args.v_sigma * params["v"]
+        v_dist["v"] = stats.truncnorm(-params["v"] / sd, math.inf, loc=params["v"], scale=sd)
+    fixed = {k: params[k] for k in ("v", "r_d", "omega") if k not in v_dist}
+    if not dist and not v_dist:
+        raise ValueError("nothing is random: give --gain-sigma > 0 or --v-sigma > 0")
+    res = probability_of_instability(model, distributions={**dist, **v_dist}, samples=args.samples, seed=args.seed,
+                                     criterion=args.criterion, **fixed,
+                                     **{k: params[k] for k in ("k_target", "k_attacker") if k not in dist})
+    written = []
+    if out is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from analysis.plotting import plot_robustness_map
+
+        da = robustness_map(model, _gain_grid(args.n), gain_sigma=args.gain_sigma, distributions=v_dist or None,
+                            samples=args.map_samples, seed=args.seed, criterion=args.criterion, **fixed)
+        written = [_save(da, out, "robustness_map"), _savefig(plot_robustness_map(da), out / "robustness_map.png")]
+    rec = _jsonable({**res.to_dict(), "gain_sigma": args.gain_sigma, "v_sigma": args.v_sigma,
+                     "params": {**params, "omega_deg": float(args.omega_deg)}})
+    if args.json:
+        print(json.dumps(rec))
+        return 0
+    lo, hi = res.interval
+    print(f"model: lateral={args.lateral}, velocity={args.velocity}, nominal K_T={args.k_target:g}, "
+          f"K_A={args.k_attacker:g}; gains N(K, {args.gain_sigma:g} K), speed sigma {args.v_sigma:g} v")
+    print(f"parameters: v={params['v']:g} m/s, r_d={params['r_d']:g} m, omega={args.omega_deg:g} deg/s")
+    print(f"P(not {args.criterion.replace('_', ' ')}) = {res.probability:.5f} "
+          f"(95 % Clopper-Pearson {lo:.5f} .. {hi:.5f}; {int(res.unstable.sum())} of {res.n_samples} samples, "
+          f"seed {res.seed})")
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+def run_margins(args) -> int:
+    params = _validate_params(args)
+    _finite("--delay-s", args.delay_s, "s")
+    if args.delay_s < 0:
+        raise ValueError(f"--delay-s must be >= 0 s, got {args.delay_s!r}")
+    _check_count("--n", args.n, 2, 2000)
+    out = _out_dir(args)
+    import json
+
+    from analysis.margins import delay_margin_map, margins
+
+    model = _model(args)
+    m = margins(model, v=params["v"], r_d=params["r_d"], omega=params["omega"], delay_s=args.delay_s)
+    written = []
+    if out is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from analysis.plotting import plot_delay_margin_map
+
+        da = delay_margin_map(model, _gain_grid(args.n), v=params["v"], r_d=params["r_d"], omega=params["omega"])
+        written = [_save(da, out, "delay_margin_map"), _savefig(plot_delay_margin_map(da), out / "delay_margin_map.png")]
+    rec = _jsonable({**m.to_dict(), "params": {**params, "omega_deg": float(args.omega_deg)}})
+    if args.json:
+        print(json.dumps(rec))
+        return 0
+    gm = "inf" if not math.isfinite(m.gain_margin) else f"{m.gain_margin:.4g} ({20 * math.log10(m.gain_margin):.2f} dB)"
+    print(f"model: lateral={args.lateral}, velocity={args.velocity}, K_T={args.k_target:g}, K_A={args.k_attacker:g}")
+    print(f"parameters: v={params['v']:g} m/s, r_d={params['r_d']:g} m, omega={args.omega_deg:g} deg/s, "
+          f"delay {args.delay_s:g} s")
+    if m.gain_reduction_margin > 0:
+        gm += f" (gain reduction margin {m.gain_reduction_margin:.3g})"
+    print(f"gain margin {gm}, phase margin {m.phase_margin_deg:.3f} deg at {m.crossover_frequency:.4g} rad/s")
+    print(f"delay margin {m.delay_margin_s:.6f} s (exact), {m.delay_margin_pade_s:.6f} s (Pade order 10): "
+          f"{'stable' if m.stable else 'unstable'}")
+    for path in written:
+        print(f"wrote {path}")
     return 0
