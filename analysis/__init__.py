@@ -34,13 +34,13 @@ _LAZY = {
     "check_paper_equations": "analysis.paper",
     "find_phase_portrait": "analysis.portrait",
     "PlatoonChain": "analysis.chain",
-    "string_stability": "analysis.string_stability",
-    "string_stability_map": "analysis.string_stability",
-    "string_stability_condition": "analysis.string_stability",
+    "string_stability": "analysis.strings",
+    "string_stability_map": "analysis.strings",
+    "string_stability_condition": "analysis.strings",
     "probability_of_instability": "analysis.robustness",
     "robustness_map": "analysis.robustness",
-    "margins": "analysis.margins",
-    "delay_margin_map": "analysis.margins",
+    "margins": "analysis.loop_margins",
+    "delay_margin_map": "analysis.loop_margins",
 }
 
 

@@ -623,7 +623,7 @@ def plot_string_stability_map(da, *, ax=None, boundary: bool = True) -> MapArtis
     Parameters
     ----------
     da : xarray.DataArray, shape (n0, n1)
-        From :func:`analysis.string_stability.string_stability_map` (-).
+        From :func:`analysis.strings.string_stability_map` (-).
     ax : Axes, optional
         Default: a new figure.
     boundary : bool
@@ -667,7 +667,7 @@ def plot_string_bode(results, *, ax=None, labels=None) -> BodeArtists:
 
     Parameters
     ----------
-    results : sequence of analysis.string_stability.StringStability
+    results : sequence of analysis.strings.StringStability
     ax : Axes, optional
     labels : sequence of str, optional
         Default: the gains and ``||G||_inf``.
@@ -766,7 +766,7 @@ def plot_delay_margin_map(da, *, ax=None) -> MapArtists:
     Parameters
     ----------
     da : xarray.DataArray, shape (n0, n1)
-        From :func:`analysis.margins.delay_margin_map` (s).
+        From :func:`analysis.loop_margins.delay_margin_map` (s).
     ax : Axes, optional
 
     Returns

@@ -4,7 +4,7 @@ Parameters of the pair (``k_target``, ``k_attacker``, ``v``, ``r_d``, ``omega``)
 frozen :mod:`scipy.stats` distributions; every sample is judged by the fast pointwise code
 (:func:`analysis.stability.spectral_abscissa` for ``criterion="stability"``: the nominal
 equilibrium of Eq. 16 exists and every eigenvalue of Eq. 17-19 has a negative real part;
-:func:`analysis.string_stability.hinf_points` for ``criterion="string_stability"``: stable and
+:func:`analysis.strings.hinf_points` for ``criterion="string_stability"``: stable and
 ``||G||_inf <= 1``). A sample without a nominal equilibrium counts as unstable. The probability
 of instability is the fraction of unstable samples, with its exact 95 % Clopper-Pearson
 interval (:meth:`scipy.stats.binomtest`).
@@ -65,7 +65,7 @@ def _unstable(model, criterion, params):
 
             sa = spectral_abscissa(model, **params)
             return ~(sa < 0)
-        from analysis.string_stability import STRING_TOL, hinf_points
+        from analysis.strings import STRING_TOL, hinf_points
 
         h, _, sa = hinf_points(model, **params)
         return ~((sa < 0) & (h <= 1 + STRING_TOL))

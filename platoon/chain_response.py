@@ -3,7 +3,7 @@
 The leader of a straight 20-agent chain weaves with a small sinusoidal turn rate at ``w``
 (``omega_d_sine_dps``, ``omega_d_sine_period_s``); after the transient every agent oscillates
 across the path with the amplitude of its predecessor times ``|G(j w)|``, the predecessor ->
-follower transfer of :func:`analysis.string_stability.string_stability`. This module runs the
+follower transfer of :func:`analysis.strings.string_stability`. This module runs the
 scenario and measures each agent's peak deviation (:func:`platoon.metrics.peak_deviation`).
 """
 from __future__ import annotations
@@ -74,7 +74,7 @@ def measure_string_amplification(*, k_target: float = 2.0, k_attacker: float = 4
     StringMeasurement
     """
     from analysis.relative import RelativeModel
-    from analysis.string_stability import string_stability
+    from analysis.strings import string_stability
     from platoon.config import load_scenario
     from platoon.metrics import peak_deviation, string_amplification
     from platoon.simulate import simulate

@@ -280,7 +280,7 @@ def string_amplification(peaks, axis=-1):
     Returns
     -------
     numpy.ndarray, shape (..., n - 1)
-        Ratios (-), to compare with ``|G(j w)|`` of :func:`analysis.string_stability`.
+        Ratios (-), to compare with ``|G(j w)|`` of :func:`analysis.strings.string_stability`.
     """
     p = np.moveaxis(np.asarray(peaks, dtype=float), axis, -1)
     with np.errstate(divide="ignore", invalid="ignore"):

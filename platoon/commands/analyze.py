@@ -445,7 +445,7 @@ def run_string(args) -> int:
     out = _out_dir(args)
     import json
 
-    from analysis.string_stability import string_stability, string_stability_condition
+    from analysis.strings import string_stability, string_stability_condition
 
     model = _model(args)
     ss = string_stability(model, v=params["v"], r_d=params["r_d"], omega=params["omega"], channel=args.channel)
@@ -483,7 +483,7 @@ def _string_outputs(args, params, model, ss, out):
     matplotlib.use("Agg")
     from analysis.plotting import plot_string_amplification, plot_string_bode, plot_string_stability_map
     from analysis.relative import RelativeModel
-    from analysis.string_stability import string_stability, string_stability_map
+    from analysis.strings import string_stability, string_stability_map
 
     written = []
     refs = [string_stability(RelativeModel(kt, ka, args.lateral, args.velocity), v=params["v"], r_d=params["r_d"],
@@ -575,7 +575,7 @@ def run_margins(args) -> int:
     out = _out_dir(args)
     import json
 
-    from analysis.margins import delay_margin_map, margins
+    from analysis.loop_margins import delay_margin_map, margins
 
     model = _model(args)
     m = margins(model, v=params["v"], r_d=params["r_d"], omega=params["omega"], delay_s=args.delay_s)

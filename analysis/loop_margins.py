@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from analysis.relative import RelativeModel, _check_real
-from analysis.string_stability import (_UNITS, _check_model, _columns, _even_square,
+from analysis.strings import (_UNITS, _check_model, _columns, _even_square,
                                        _grid, _linear_pairs, _points, _polyval,
                                        _transfer_coefficients)
 
