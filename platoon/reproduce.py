@@ -29,6 +29,7 @@ SECTIONS = {
     "stability": "platoon.claims.stability:section",
     "single_platoon": "platoon.claims.single:section",
     "fleet": "platoon.claims.fleet:section",
+    "beyond": "platoon.claims.beyond:section",
 }
 
 
