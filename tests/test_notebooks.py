@@ -9,6 +9,7 @@ NOTEBOOKS = [
     "01_stability_analysis.ipynb",
     "02_cooperative_localization.ipynb",
     "03_airspace_scenarios.ipynb",
+    "04_string_stability_and_robustness.ipynb",
 ]
 
 
