@@ -89,12 +89,10 @@ def _pair_function(name):
     x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 5)
     xd = f(x, p)
     y = ca.vertcat(p[2] + xd[1] - xd[0], (p[0] * ca.cos(x[0]) - xd[2]) / ca.cos(x[1]))
-    u = ca.vertcat(p[2], p[0])
     jp = ca.jacobian(xd, p)
     jyp = ca.jacobian(y, p)
     B = ca.horzcat(jp[:, 2], jp[:, 0])
     D = ca.horzcat(jyp[:, 2], jyp[:, 0])
-    del u
     return ca.Function("pair_linear", [x, p], [ca.jacobian(xd, x), B, ca.jacobian(y, x), D],
                        ["x", "p"], ["A", "B", "C", "D"])
 
@@ -338,7 +336,19 @@ class StringStability:
                 "params": dict(self.params)}
 
     def plot(self, *, ax=None, **kwargs):
-        """Bode magnitude; see :func:`analysis.plotting.plot_string_bode`."""
+        """Bode magnitude; see :func:`analysis.plotting.plot_string_bode`.
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Default: a new figure.
+        **kwargs
+            Passed to :func:`analysis.plotting.plot_string_bode`.
+
+        Returns
+        -------
+        analysis.plotting.BodeArtists
+        """
         from analysis.plotting import plot_string_bode
 
         return plot_string_bode([self], ax=ax, **kwargs)
@@ -544,7 +554,17 @@ class StringCondition:
     symbols: dict
 
     def margin(self, k_target: float, k_attacker: float) -> float:
-        """Value of :attr:`boundary` at the given gains (>= 0: string stable; 0: on it)."""
+        """Value of :attr:`boundary` at the given gains (>= 0: string stable; 0: on it).
+
+        Parameters
+        ----------
+        k_target, k_attacker : float
+            Gains K_T, K_A (-).
+
+        Returns
+        -------
+        float
+        """
         s = self.symbols
         return float(self.boundary.subs({s["k_target"]: k_target, s["k_attacker"]: k_attacker}))
 
