@@ -44,10 +44,17 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from analysis.relative import RelativeModel, _derivation
+from analysis.relative import (
+    MARGINAL_RTOL,
+    RelativeModel,
+    _derivation,
+    check_parameter,
+    classify_abscissa,
+    merge_clusters,
+)
 
-__all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "spectral_abscissa", "cubic_roots",
-           "GRID_NAMES"]
+__all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "spectral_abscissa",
+           "stability_verdict", "cubic_roots", "GRID_NAMES"]
 
 #: Names that may be put on a grid axis.
 GRID_NAMES = ("k_target", "k_attacker", "v", "r_d", "omega")
@@ -59,6 +66,9 @@ CHUNK = 1 << 14
 THREADS = None
 #: Relative Newton step below which the equilibrium separation counts as converged.
 _NEWTON_TOL = 1e-14
+#: Squared relative root distance below which the characteristic cubic counts as near a
+#: multiple root (then :func:`cubic_roots` with cluster merging decides, on those points only).
+_NEAR = 1e-8
 
 
 # ---------------------------------------------------------------------------------------------
@@ -79,14 +89,9 @@ def _validate(model, grid, fixed):
         raise ValueError(f"grid names {bad} are not parameters; accepted names: {GRID_NAMES}")
     axes = []
     for n in names:
-        try:
-            a = np.asarray(grid[n], dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"grid[{n!r}] must be a 1-D array of finite numbers, got {grid[n]!r:.100}") from exc
-        if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
+        a = check_parameter(n, grid[n], array=True, label=f"grid[{n!r}]")
+        if a.ndim != 1 or a.size == 0:
             raise ValueError(f"grid[{n!r}] must be a non-empty 1-D array of finite numbers, got shape {a.shape}")
-        if n in ("v", "r_d") and np.any(a <= 0):
-            raise ValueError(f"grid[{n!r}] must be > 0, got min {a.min()}")
         axes.append(a)
     values = {"k_target": model.k_target, "k_attacker": model.k_attacker}
     for n in ("v", "r_d", "omega", "k_target", "k_attacker"):
@@ -99,11 +104,7 @@ def _validate(model, grid, fixed):
             if n in values:
                 continue
             raise ValueError(f"{n} is required (a fixed value) when it is not on the grid")
-        if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)):
-            raise TypeError(f"{n} must be a real number, got {val!r}")
-        if not np.isfinite(val) or (n in ("v", "r_d") and val <= 0):
-            raise ValueError(f"{n} must be finite{' and > 0' if n in ('v', 'r_d') else ''}, got {val}")
-        values[n] = float(val)
+        values[n] = check_parameter(n, val)
     values = {n: float(values[n]) for n in GRID_NAMES if n not in names}
     fixed_values = dict(values)
     return names, axes, values, fixed_values
@@ -141,13 +142,51 @@ def _tile_params(names, axes, values, rows, cols):
     return P
 
 
+def _scale_of(names, axes, fixed_values):
+    """Eigenvalue scale ``v / r_d`` (1/s) over the grid, broadcastable to its shape."""
+    P = dict(fixed_values)
+    P[names[0]] = axes[0][:, None]
+    P[names[1]] = axes[1][None, :]
+    return np.asarray(P["v"] / P["r_d"])  # (1, 1), (n, 1), (1, m) or (n, m): never built larger
+
+
+def stability_verdict(da):
+    """Verdict ``"stable"`` / ``"marginal"`` / ``"unstable"`` of every cell of a map.
+
+    The same tolerance-aware rule as :attr:`analysis.relative.Equilibrium.verdict`
+    (:func:`analysis.relative.classify_abscissa`, relative tolerance ``MARGINAL_RTOL`` of the
+    eigenvalue scale ``v / r_d``); ``""`` where there is no equilibrium.
+
+    Parameters
+    ----------
+    da : xarray.DataArray, shape (n, m)
+        From :func:`stability_map` (or :func:`stability_map_reference`), spectral abscissa 1/s.
+
+    Returns
+    -------
+    xarray.DataArray of str, shape (n, m)
+        Named ``verdict``, same dims and coordinates as ``da``.
+    """
+    import xarray as xr
+
+    if not isinstance(da, xr.DataArray) or da.ndim != 2 or da.attrs.get("units") != "1/s":
+        raise TypeError(f"da must be the xarray.DataArray of stability_map, got {type(da).__name__}")
+    names = list(da.dims)
+    axes = [np.asarray(da[n].values, dtype=float) for n in names]
+    fixed = {k: float(da.attrs[k]) for k in GRID_NAMES if k not in names}
+    verdict = classify_abscissa(da.values, np.broadcast_to(_scale_of(names, axes, fixed), da.shape))
+    return xr.DataArray(verdict, coords=da.coords, dims=da.dims, name="verdict",
+                        attrs={"marginal_rtol": MARGINAL_RTOL})
+
+
 def _wrap_output(model, names, axes, fixed_values, sa, method):
     import xarray as xr
 
     shape = tuple(a.size for a in axes)
     sa = sa.reshape(shape)
     coords = {n: (n, a, {"units": _UNITS[n]}) for n, a in zip(names, axes)}
-    coords["stable"] = (tuple(names), sa < 0)
+    scale = _scale_of(names, axes, fixed_values)
+    coords["stable"] = (tuple(names), sa < (-MARGINAL_RTOL) * scale)
     attrs = {
         "units": "1/s",
         "long_name": "spectral abscissa of the relative-frame Jacobian at the nominal equilibrium",
@@ -155,6 +194,7 @@ def _wrap_output(model, names, axes, fixed_values, sa, method):
         "velocity": model.velocity,
         "model": model.name,
         "method": method,
+        "marginal_rtol": MARGINAL_RTOL,
     }
     for k, v in fixed_values.items():
         attrs[k] = v
@@ -203,7 +243,7 @@ def _residual_ok(c, u):
     return np.isfinite(u) & (u > 0) & (np.abs(p) <= 1e-12 * scale)
 
 
-def _newton_from_one(c, shape, iters=10, extra=40):
+def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
     """Newton's method from ``u = 1`` on ``sum_j c[j] u^(n-j)`` over a block.
 
     Parameters
@@ -218,6 +258,9 @@ def _newton_from_one(c, shape, iters=10, extra=40):
     extra : int
         Damped steps (kept in ``u > 0``, from ``u = 1`` again) for the points that did not
         converge.
+    block_iters : int
+        Steps taken on the whole block (convergence checked once, after them); the few points
+        still moving continue on a compacted subset, so that they do not cost full-block steps.
 
     Returns
     -------
@@ -232,32 +275,44 @@ def _newton_from_one(c, shape, iters=10, extra=40):
     st = np.empty(shape)
     lim = np.empty(shape)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for it in range(iters):
+        # a fixed number of steps on the whole block (from u = 1 the step sizes go as w^2,
+        # w^4, w^8, ...: four steps converge for the usual turns), checked once
+        nb = min(iters, block_iters)
+        for _ in range(nb):
             _horner_into(c, u, p, dp)
             np.divide(p, dp, out=st)
             u -= st
-            if it >= 2:
-                np.abs(st, out=st)
-                np.abs(u, out=lim)
-                lim *= _NEWTON_TOL
-                np.greater(st, lim, out=p)  # NaN compares False: never blocks the stop
-                if not p.any():
-                    break
-        conv = (st <= lim) & (u > 0)
+        np.abs(st, out=st)
+        np.multiply(u, _NEWTON_TOL, out=lim)
+        conv = st <= lim  # also requires u > 0; NaN compares False
         bad = np.flatnonzero(~conv)
         if bad.size:
             cl = [np.broadcast_to(x, shape).reshape(-1)[bad] for x in c]
-            ub = np.ones(bad.size)
+            ub = u.reshape(-1)[bad]
             pb = np.empty(bad.size)
             dpb = np.empty(bad.size)
-            for _ in range(extra):
+            for _ in range(iters - nb):  # plain steps on the subset
                 _horner_into(cl, ub, pb, dpb)
                 step = pb / dpb
-                step[~np.isfinite(step)] = 0.0
-                un = ub - step
-                ub = np.where(un > 0, un, 0.5 * ub)
+                ub = ub - step
+            step = np.abs(step) if iters > nb else np.full(bad.size, np.inf)
+            cb = (step <= _NEWTON_TOL * np.abs(ub)) & (ub > 0)
+            nc = np.flatnonzero(~cb)
+            if nc.size:  # damped steps from u = 1 again, kept in u > 0
+                cl2 = [x[nc] for x in cl]
+                ud = np.ones(nc.size)
+                pd = np.empty(nc.size)
+                dpd = np.empty(nc.size)
+                for _ in range(extra):
+                    _horner_into(cl2, ud, pd, dpd)
+                    step = pd / dpd
+                    step[~np.isfinite(step)] = 0.0
+                    un = ud - step
+                    ud = np.where(un > 0, un, 0.5 * ud)
+                ub[nc] = ud
+                cb[nc] = _residual_ok(cl2, ud)
             u.reshape(-1)[bad] = ub
-            conv.reshape(-1)[bad] = _residual_ok(cl, ub)
+            conv.reshape(-1)[bad] = cb
     return u, conv
 
 
@@ -312,6 +367,7 @@ def _roots_companion(c):
     out = np.full((N, n1 - 1), np.nan + 0j)
     scale = np.max(np.abs(c), axis=1)
     lead = np.argmax(np.abs(c) > 1e-14 * np.maximum(scale, 1e-300)[:, None], axis=1)
+    lead[~(scale > 0) | ~np.isfinite(scale)] = n1 - 1  # zero polynomial: no roots reported
     for L in np.unique(lead):
         idx = np.flatnonzero(lead == L)
         cc = c[idx, L:]
@@ -332,22 +388,37 @@ def _roots_companion(c):
 
 
 def _sine_state(d, u, w, kt, ka, r_d):
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s1, s2 = d._s_sine(u, w, kt, ka)
-    s1 = np.broadcast_to(s1, u.shape).astype(float)
-    s2 = np.broadcast_to(s2, u.shape).astype(float)
+    s1, s2 = d.sines(u, w, kt, ka)
     with np.errstate(invalid="ignore"):
-        sing = np.abs(d._singular(u, w, kt, ka)) < 1e-12 * (np.abs(kt) * u + np.abs(ka) + 1)
-    valid = (u > 0) & (np.abs(s1) <= 1 + 1e-12) & (np.abs(s2) <= 1 + 1e-12) & ~sing
+        valid = (u > 0) & (np.abs(s1) <= 1 + 1e-12) & (np.abs(s2) <= 1 + 1e-12) & (w != 0)
     return s1, s2, valid
 
 
-def _nominal_reference_sine(d, cols):
-    """Nominal equilibrium from all roots (companion eigenvalues); returns u, s1, s2, ok."""
+def _roots_closed_form(c):
+    """All roots of cubics (rows of ``c``, shape (N, 4)) in closed form (:func:`cubic_roots`);
+    rows with a nearly vanishing leading coefficient, and other degrees, by companion
+    eigenvalues. Complex (N, 3)."""
+    if c.shape[1] != 4:
+        return _roots_companion(c)
+    scale = np.max(np.abs(c), axis=1)
+    good = np.abs(c[:, 0]) >= 1e-6 * scale
+    out = np.empty((c.shape[0], 3), dtype=complex)
+    if good.any():
+        cg = c[good]
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            out[good] = cubic_roots(cg[:, 1] / cg[:, 0], cg[:, 2] / cg[:, 0], cg[:, 3] / cg[:, 0])
+    if (~good).any():
+        out[~good] = _roots_companion(c[~good])
+    return out
+
+
+def _nominal_reference_sine(d, cols, roots_fun=None):
+    """Nominal equilibrium from all roots (companion eigenvalues, or ``roots_fun``); returns
+    u, s1, s2, ok."""
     w = cols["omega"] * cols["r_d"] / cols["v"]
     kt, ka = cols["k_target"], cols["k_attacker"]
     c = d.coeffs(w, kt, ka)
-    roots = _roots_companion(c)
+    roots = (roots_fun or _roots_companion)(c)
     real = np.isfinite(roots) & (np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real))) & (roots.real > 0)
     N, m = roots.shape
     best_u = np.full(N, np.nan)
@@ -366,9 +437,14 @@ def _nominal_reference_sine(d, cols):
         better = ok & (dist < best_d)
         best_u[better] = uj[better]
         best_d[better] = dist[better]
+    # straight flight: [0, 0, r_d] for every gain pair (RelativeModel._candidates)
+    straight = w == 0
+    best_u[straight] = 1.0
     ok = np.isfinite(best_u)
     u = np.where(ok, best_u, 1.0)
     s1, s2, _ = _sine_state(d, u, w, kt, ka, cols["r_d"])
+    s1[straight] = 0.0
+    s2[straight] = 0.0
     return u, s1, s2, ok
 
 
@@ -419,7 +495,7 @@ def _nominal_small_angle(d, cols, chunk=4000):
                 flo = np.where(left, fm, flo)
                 hi = np.where(left, hi, mid)
         u = np.where(has, 0.5 * (lo + hi), np.nan)
-        u[straight & ((kt1 + ka1) != 0)] = 1.0
+        u[straight] = 1.0  # [0, 0, r_d] for every gain pair (RelativeModel._candidates)
         u_out[sl] = u
     ok = np.isfinite(u_out)
     u = np.where(ok, u_out, 1.0)
@@ -436,10 +512,14 @@ def _polish_newton(d, x, cols, steps=3):
     for _ in range(steps):
         f = np.stack([np.broadcast_to(fi, x.shape[:1]) for fi in d._f_np(x[:, 0], x[:, 1], x[:, 2], *args)], axis=1)
         J = _jac_batch(d._J_np, x, args)
-        try:
-            dx = np.linalg.solve(J, -f[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            break
+        # singular or non-finite Jacobians (e.g. straight flight with K_T + K_A = 0): no step
+        with np.errstate(invalid="ignore", over="ignore"):
+            norm = np.max(np.abs(J), axis=(1, 2))
+            det = np.linalg.det(np.where(np.isfinite(J), J, 0.0))
+            good = np.isfinite(norm) & (np.abs(det) > 1e-12 * norm**3)
+        J[~good] = np.eye(3)
+        rhs = np.where(good[:, None] & np.isfinite(f), -f, 0.0)
+        dx = np.linalg.solve(J, rhs[..., None])[..., 0]
         xn = x + np.where(np.isfinite(dx), dx, 0.0)
         fn = np.stack([np.broadcast_to(fi, x.shape[:1]) for fi in d._f_np(xn[:, 0], xn[:, 1], xn[:, 2], *args)], axis=1)
         better = np.max(np.abs(fn), axis=1) < np.max(np.abs(f), axis=1)
@@ -545,6 +625,11 @@ def _cubic_real_root(a2, a1, a0):
     r -= sh
     f = np.empty_like(r)
     df = np.empty_like(r)
+    # At a (nearly) multiple root f and f' both vanish to rounding and their ratio is
+    # meaningless: a step larger than 1e-6 of the root scale is not a polish, it is skipped.
+    lim = np.abs(r)
+    lim += np.abs(a2)
+    lim *= 1e-6
     for _ in range(2):
         np.add(r, a2, out=f)
         f *= r
@@ -556,9 +641,7 @@ def _cubic_real_root(a2, a1, a0):
         df *= r
         df += a1
         f /= df
-        if not np.isfinite(f).all():
-            f[~np.isfinite(f)] = 0.0
-        r -= f
+        r -= np.where(np.abs(f) <= lim, f, 0.0)  # NaN (f' = 0) compares False
     return r
 
 
@@ -573,13 +656,30 @@ def _cubic_abscissa(a2, a1, a0):
         b = a2 + r
         c = r * b
         c += a1
-        top = 0.25 * b * b
-        top -= c
-        np.maximum(top, 0.0, out=top)
+        disc = 0.25 * b * b
+        disc -= c
+        top = np.maximum(disc, 0.0)
         np.sqrt(top, out=top)
         b *= 0.5
-        top -= b
-        return np.maximum(top, r, out=top)
+        top -= b  # the quadratic's largest real part
+        # Points near a multiple root (the quadratic's roots close to each other, or the real
+        # root close to the quadratic's top root, against the root scale): the exact path of
+        # cubic_roots, which merges unresolvable clusters (analysis.relative.merge_clusters).
+        s2 = r * r
+        s2 += b * b
+        s2 += np.abs(c)
+        s2 *= _NEAR
+        gap = r - top
+        gap *= gap
+        gap -= np.minimum(disc, 0.0)  # |r - q|^2 for a complex pair
+        np.minimum(gap, np.abs(disc), out=gap)
+        near = gap <= s2
+        np.maximum(top, r, out=top)
+        idx = np.flatnonzero(near.reshape(-1))
+        if idx.size:
+            sub = [np.broadcast_to(a, top.shape).reshape(-1)[idx] for a in (a2, a1, a0)]
+            top.reshape(-1)[idx] = cubic_roots(*sub)[:, 0].real
+        return top
 
 
 def cubic_roots(a2, a1, a0):
@@ -587,8 +687,12 @@ def cubic_roots(a2, a1, a0):
 
     This is the characteristic polynomial ``det(sI - A)`` of Eq. 19. One real root in closed
     form (Cardano where the discriminant is positive, the trigonometric form elsewhere),
-    polished by two Newton steps; the other two from the deflated quadratic (numerically
-    stable form).
+    polished by two Newton steps (skipped at a multiple root, where they are meaningless); the
+    other two from the deflated quadratic (numerically stable form). Roots closer than
+    ``CLUSTER_RTOL`` of the root scale ``sum |s_i|`` (three of them: ``300 CLUSTER_RTOL``,
+    rounding splits a triple root by ``~eps^(1/3)``) are replaced by their mean
+    (:func:`analysis.relative.merge_clusters`, as for every eigenvalue of the package), which
+    rounding does not move.
 
     Parameters
     ----------
@@ -626,7 +730,8 @@ def cubic_roots(a2, a1, a0):
     out.imag[:, 0] = np.where(r_first, 0.0, im)
     out.imag[:, 1] = np.where(r_first, im, np.where(r_last, -im, 0.0))
     out.imag[:, 2] = np.where(r_last, 0.0, -im)
-    return out
+    # unresolvable clusters (a multiple root split by rounding) -> their mean, as for eigvals
+    return merge_clusters(out)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -670,18 +775,104 @@ def _full(x, shape):
 
 
 def _sine_block_state(d, u, w, kt, ka):
-    """Sines of the equilibrium angles at separation ``u`` and validity, in broadcast form."""
+    """Sines of the equilibrium angles at separation ``u`` (``w != 0``) and validity, in
+    broadcast form; the better conditioned formula per point (see ``_Derivation.sines``)."""
     shape = u.shape
     s1, s2 = (_full(s, shape) for s in d._s_sine(u, w, kt, ka))
-    sing = np.abs(np.broadcast_to(d._singular(u, w, kt, ka), shape))
-    lim = np.abs(kt) * u
-    lim += np.abs(ka) + 1.0
-    lim *= 1e-12
-    valid = sing >= lim
-    valid &= u > 0
+    den = np.abs(np.broadcast_to(d._singular(u, w, kt, ka), shape))
+    # linear solve loses (|K_T| u + |K_A|) / den digits, the geometric form (1 + w^2) / |w|
+    loss = np.abs(kt) * u
+    loss += np.abs(ka)
+    loss *= np.abs(w)
+    geo = den * (1.0 + w * w) < loss
+    geo |= ~np.isfinite(s1) | ~np.isfinite(s2)
+    ig = np.flatnonzero(geo.reshape(-1))
+    if ig.size:
+        ub = u.reshape(-1)[ig]
+        wb = np.broadcast_to(w, shape).reshape(-1)[ig]
+        g1, g2 = (np.broadcast_to(x, ub.shape) for x in d._geo(ub, wb))
+        s1.reshape(-1)[ig] = g1
+        s2.reshape(-1)[ig] = g2
+    valid = u > 0
     valid &= np.abs(s1) <= 1 + 1e-12
     valid &= np.abs(s2) <= 1 + 1e-12
     return s1, s2, valid
+
+
+def _straight_tile(P, shape, full, out=None):
+    """Straight flight (``w = 0``), every law variant: closed form at ``[0, 0, r_d]``.
+
+    There the Jacobian is block diagonal for all four variants: ``-v / r_d`` (the ``rho`` row)
+    and the block ``(v / r_d) [[-1, 1], [-K_T - 1, 1 - K_A]]``, so
+    ``det(sI - A) = (s + 1)(s^2 + K_A s + K_A + K_T)`` in units of ``v / r_d``. The quadratic's
+    roots are taken in the cancellation-free form; a double root (``K_A^2 = 4 (K_A + K_T)``)
+    or a root coinciding with ``-1`` (``K_T = -1``) is exact.
+    """
+    kt, ka = P["k_target"], P["k_attacker"]
+    scale = P["v"] / P["r_d"]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        h = np.multiply(ka, 0.5)
+        q = np.add(ka, kt)
+        disc = h * h - q
+        real = disc >= 0
+        sq = np.sqrt(np.abs(disc))
+        if not full:
+            # Largest real part of the quadratic's roots, cancellation-free: for h <= 0 it is
+            # -h + sqrt(max(disc, 0)) (both terms >= 0); for h > 0 it is the smaller-magnitude
+            # root -q / (h + sqrt(disc)) when real, -h when complex, i.e. the larger of the two.
+            sqr = np.maximum(disc, 0.0, out=disc)
+            np.sqrt(sqr, out=sqr)
+            hs = sqr + h
+            np.divide(q, hs, out=hs)
+            np.negative(hs, out=hs)
+            np.maximum(hs, -h, out=hs)
+            sqr -= h
+            top = np.where(h > 0, hs, sqr)
+            if out is None or top.shape != shape:
+                out = np.empty(shape)
+            np.maximum(top, -1.0, out=out)
+            out *= scale
+            return out, None, None, 0
+        r1 = -(h + np.copysign(sq, h))
+        r2 = np.where(r1 != 0, q / np.where(r1 != 0, r1, 1.0), 0.0)
+        top = np.where(real, np.maximum(r1, r2), -h)
+        sa = np.maximum(top, -1.0) * scale
+    sa = np.array(np.broadcast_to(sa, shape))
+    eig = state = None
+    if full:
+        pair_hi = np.where(real, np.maximum(r1, r2), -h) + 1j * np.where(real, 0.0, sq)
+        pair_lo = np.where(real, np.minimum(r1, r2), -h) - 1j * np.where(real, 0.0, sq)
+        e = np.stack(np.broadcast_arrays(pair_hi, pair_lo, np.full(np.shape(pair_hi), -1.0 + 0j)), axis=-1)
+        e = e * np.asarray(scale)[..., None]
+        e = np.broadcast_to(e, shape + (3,))
+        idx = np.argsort(-e.real, axis=-1, kind="stable")
+        eig = np.take_along_axis(e, idx, axis=-1)
+        state = np.zeros(shape + (3,))
+        state[..., 2] = np.broadcast_to(P["r_d"], shape)
+    return sa, eig, state, 0
+
+
+def _tile(model, tile_fun, P, shape, full, out=None):
+    """One tile: straight-flight points in closed form, the others by the law's tile function.
+
+    ``out``: optional array of ``shape`` that the straight-flight path writes into directly.
+    """
+    om = P["omega"]
+    if isinstance(om, float):
+        straight = np.asarray(om == 0.0)
+    else:
+        straight = np.asarray(om * P["r_d"] / P["v"]) == 0
+    if straight.all():
+        return _straight_tile(P, shape, full, out=out)
+    out = tile_fun(model, P, shape, full)
+    if straight.any():
+        st = _straight_tile(P, shape, full)
+        m = np.broadcast_to(straight, shape)
+        out[0][m] = st[0][m]
+        if full:
+            out[1][m] = st[1][m]
+            out[2][m] = st[2][m]
+    return out
 
 
 def _sine_tile(model, P, shape, full):
@@ -708,7 +899,9 @@ def _sine_tile(model, P, shape, full):
     w = om * r_d / v
     c = [np.asarray(ci, dtype=float) for ci in d._coeffs(w, kt, ka)]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        u, conv = _newton_from_one(c, shape)
+        # the downstream cubic's unconverged points go straight to its closed-form roots; the
+        # upstream quintic first gets damped steps (its fallback is companion eigenvalues)
+        u, conv = _newton_from_one(c, shape, extra=0 if len(c) == 4 else 40)
         s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
         ok = _certify_closest(c, u)
         ok &= conv
@@ -716,7 +909,8 @@ def _sine_tile(model, P, shape, full):
         bad = np.flatnonzero(~ok.reshape(-1))
         if bad.size:
             sub = {k: np.broadcast_to(x, shape).reshape(-1)[bad] for k, x in P.items()}
-            ub, s1b, s2b, okb = _nominal_reference_sine(d, sub)
+            # all roots in closed form for the downstream cubic, companion otherwise
+            ub, s1b, s2b, okb = _nominal_reference_sine(d, sub, roots_fun=_roots_closed_form)
             u.reshape(-1)[bad], s1.reshape(-1)[bad], s2.reshape(-1)[bad] = ub, s1b, s2b
             ok.reshape(-1)[bad] = okb
         np.clip(s1, -1.0, 1.0, out=s1)
@@ -776,8 +970,10 @@ def _evaluate_fast(model, grid, fixed, full):
         rows, cols = tile
         P = _tile_params(names, axes, values, rows, cols)
         tshape = (rows.stop - rows.start, cols.stop - cols.start)
-        s, e, xs, nf = tile_fun(model, P, tshape, full)
-        sa[rows, cols] = s
+        view = sa[rows, cols]
+        s, e, xs, nf = _tile(model, tile_fun, P, tshape, full, out=view)
+        if s is not view:
+            view[...] = s
         if full:
             eig[rows, cols] = e
             x[rows, cols] = xs
@@ -805,7 +1001,10 @@ def _evaluate_points(model, params):
 
     def run(sl):
         P = {k: x[sl] for k, x in params.items()}
-        sa[sl] = tile_fun(model, P, (sl.stop - sl.start,), False)[0]
+        view = sa[sl]
+        s = _tile(model, tile_fun, P, (sl.stop - sl.start,), False, out=view)[0]
+        if s is not view:
+            view[...] = s
 
     nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
     if nthreads > 1:
@@ -832,7 +1031,7 @@ def _evaluate_block(model, cols, fast):
         J = np.where(np.isfinite(J), J, 0.0)
         eig = np.linalg.eigvals(J)
         idx = np.argsort(-eig.real, axis=1, kind="stable")
-        eig = np.take_along_axis(eig, idx, axis=1)
+        eig = merge_clusters(np.take_along_axis(eig, idx, axis=1))
     eig[~ok] = np.nan
     x[~ok] = np.nan
     return eig, x
@@ -952,17 +1151,7 @@ def spectral_abscissa(model: RelativeModel, *, v, r_d, omega, k_target=None, k_a
     raw = {"v": v, "r_d": r_d, "omega": omega,
            "k_target": model.k_target if k_target is None else k_target,
            "k_attacker": model.k_attacker if k_attacker is None else k_attacker}
-    arrays = {}
-    for n, val in raw.items():
-        try:
-            a = np.asarray(val, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"{n} must be a real number or an array of them, got {val!r:.100}") from exc
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{n} must be finite, got {val!r:.100}")
-        if n in ("v", "r_d") and np.any(a <= 0):
-            raise ValueError(f"{n} must be > 0, got min {a.min()}")
-        arrays[n] = a
+    arrays = {n: check_parameter(n, val, array=True) for n, val in raw.items()}
     try:
         b = np.broadcast_arrays(*arrays.values())
     except ValueError as exc:
