@@ -43,7 +43,7 @@ import math
 import numpy as np
 
 from analysis.models import build_casadi
-from analysis.relative import RelativeModel, _check_real
+from analysis.relative import RelativeModel, check_parameter
 
 __all__ = ["PlatoonChain", "ChainEquilibrium"]
 
@@ -197,9 +197,9 @@ class PlatoonChain:
         ValueError
             Bad parameters, or a pair without a forward equilibrium.
         """
-        v = _check_real("v", v, positive=True)
-        r_d = _check_real("r_d", r_d, positive=True)
-        omega = _check_real("omega", omega)
+        v = check_parameter("v", v)
+        r_d = check_parameter("r_d", r_d)
+        omega = check_parameter("omega", omega)
         n = self.n_agents
         z = np.zeros((n, 3))
         speed = np.empty(n)

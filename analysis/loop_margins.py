@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from analysis.relative import RelativeModel, _check_real
+from analysis.checks import check_finite
+from analysis.relative import RelativeModel, check_parameter, classify_abscissa
 from analysis.strings import (_UNITS, _check_model, _columns, _even_square,
                                        _grid, _linear_pairs, _points, _polyval,
                                        _transfer_coefficients)
@@ -176,10 +177,10 @@ def margins(model: RelativeModel, *, v: float, r_d: float, omega: float = 0.0,
     import control
 
     _check_model(model)
-    v = _check_real("v", v, positive=True)
-    r_d = _check_real("r_d", r_d, positive=True)
-    omega = _check_real("omega", omega)
-    delay_s = _check_real("delay_s", delay_s)
+    v = check_parameter("v", v)
+    r_d = check_parameter("r_d", r_d)
+    omega = check_parameter("omega", omega)
+    delay_s = check_finite(delay_s, "delay_s", unit="s")
     if delay_s < 0:
         raise ValueError(f"delay_s must be >= 0 (s), got {delay_s}")
     eq = model.equilibrium(v=v, r_d=r_d, omega=omega)
@@ -193,7 +194,7 @@ def margins(model: RelativeModel, *, v: float, r_d: float, omega: float = 0.0,
     tau0 = float(tau_hat[0] / a)
     w = w_hat[0] * a
     ok = np.isfinite(w)
-    nominal_stable = bool(eq.spectral_abscissa < 0)
+    nominal_stable = bool(eq.stable)
     if not nominal_stable:
         tau0 = 0.0
     pm_exact = np.degrees(pm[0][ok] - w[ok] * delay_s)
@@ -262,7 +263,7 @@ def delay_margin_points(model: RelativeModel, *, v, r_d, omega, k_target=None, k
     num, den, ok = _loops(model, cols, state)
     tau, _, _ = _delay_margin(num, den)
     tau = tau * cols["r_d"] / cols["v"]
-    tau = np.where(sa < 0, tau, 0.0)
+    tau = np.where(classify_abscissa(sa, cols["v"] / cols["r_d"]) == "stable", tau, 0.0)
     tau[~ok] = np.nan
     return tau.reshape(shape)
 

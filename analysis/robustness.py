@@ -5,7 +5,8 @@ frozen :mod:`scipy.stats` distributions; every sample is judged by the fast poin
 (:func:`analysis.stability.spectral_abscissa` for ``criterion="stability"``: the nominal
 equilibrium of Eq. 16 exists and every eigenvalue of Eq. 17-19 has a negative real part;
 :func:`analysis.strings.hinf_points` for ``criterion="string_stability"``: stable and
-``||G||_inf <= 1``). A sample without a nominal equilibrium counts as unstable. The probability
+``||G||_inf <= 1``). A sample without a nominal equilibrium, or whose verdict is marginal
+(:func:`analysis.relative.classify_abscissa`), counts as unstable. The probability
 of instability is the fraction of unstable samples, with its exact 95 % Clopper-Pearson
 interval (:meth:`scipy.stats.binomtest`).
 """
@@ -58,17 +59,20 @@ def _check_criterion(criterion):
 
 
 def _unstable(model, criterion, params):
-    """Boolean array: True where the sample is unstable by ``criterion``."""
+    """Boolean array: True where the sample is unstable by ``criterion`` (marginal included)."""
+    from analysis.relative import classify_abscissa
+
+    scale = np.asarray(params["v"]) / np.asarray(params["r_d"])
     with np.errstate(invalid="ignore"):
         if criterion == "stability":
             from analysis.stability import spectral_abscissa
 
             sa = spectral_abscissa(model, **params)
-            return ~(sa < 0)
+            return classify_abscissa(sa, scale) != "stable"
         from analysis.strings import STRING_TOL, hinf_points
 
         h, _, sa = hinf_points(model, **params)
-        return ~((sa < 0) & (h <= 1 + STRING_TOL))
+        return ~((classify_abscissa(sa, scale) == "stable") & (h <= 1 + STRING_TOL))
 
 
 def _clopper_pearson(k, n, confidence=0.95):

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from analysis.relative import RelativeModel, _check_real
+from analysis.relative import RelativeModel, check_parameter, classify_abscissa
 
 __all__ = [
     "StringStability",
@@ -115,7 +115,7 @@ def _points(model, cols):
     for s in range(0, N, st.CHUNK):
         sl = slice(s, min(N, s + st.CHUNK))
         P = {k: x[sl] for k, x in cols.items()}
-        a, _, xs, _ = tile(model, P, (sl.stop - sl.start,), True)
+        a, _, xs, _ = st._tile(model, tile, P, (sl.stop - sl.start,), True)
         sa[sl] = a
         state[sl] = xs
     return sa, state
@@ -221,17 +221,7 @@ def _columns(model, params):
     raw = {"v": params["v"], "r_d": params["r_d"], "omega": params["omega"],
            "k_target": model.k_target if params.get("k_target") is None else params["k_target"],
            "k_attacker": model.k_attacker if params.get("k_attacker") is None else params["k_attacker"]}
-    arrays = {}
-    for n, val in raw.items():
-        try:
-            a = np.asarray(val, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"{n} must be a real number or an array of them, got {val!r:.100}") from exc
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{n} must be finite, got {val!r:.100}")
-        if n in ("v", "r_d") and np.any(a <= 0):
-            raise ValueError(f"{n} must be > 0 ({_UNITS[n]}), got min {a.min()}")
-        arrays[n] = a
+    arrays = {n: check_parameter(n, val, array=True) for n, val in raw.items()}
     try:
         b = np.broadcast_arrays(*arrays.values())
     except ValueError as exc:
@@ -269,7 +259,8 @@ def hinf_points(model: RelativeModel, *, v, r_d, omega, k_target=None, k_attacke
     peak_frequency : numpy.ndarray, broadcast shape
         Frequency of the peak (rad/s); 0 for a string-stable point, ``inf`` if at infinity.
     spectral_abscissa : numpy.ndarray, broadcast shape
-        Of the pair (1/s), as :func:`analysis.stability.spectral_abscissa`.
+        Of the pair (1/s), as :func:`analysis.stability.spectral_abscissa`; the pair is stable
+        where :func:`analysis.relative.classify_abscissa` says ``"stable"``.
     """
     _check_model(model)
     _check_channel(model, channel)
@@ -394,9 +385,9 @@ def string_stability(model: RelativeModel, *, v: float, r_d: float, omega: float
 
     _check_model(model)
     _check_channel(model, channel)
-    v = _check_real("v", v, positive=True)
-    r_d = _check_real("r_d", r_d, positive=True)
-    omega = _check_real("omega", omega)
+    v = check_parameter("v", v)
+    r_d = check_parameter("r_d", r_d)
+    omega = check_parameter("omega", omega)
     a = v / r_d
     if frequencies is not None:
         fr = np.asarray(frequencies, dtype=float)
@@ -419,7 +410,7 @@ def string_stability(model: RelativeModel, *, v: float, r_d: float, omega: float
         if np.isfinite(peak) and peak > 0:
             fr = np.unique(np.append(fr, peak))
     mag = np.abs(tf(1j * fr))
-    pair_stable = bool(eq.spectral_abscissa < 0)
+    pair_stable = bool(eq.stable)
     params = {"v": v, "r_d": r_d, "omega": omega, "k_target": model.k_target,
               "k_attacker": model.k_attacker, "lateral": model.lateral, "velocity": model.velocity}
     hinf = float(h[0])
@@ -510,7 +501,7 @@ def string_stability_map(model: RelativeModel, grid: dict, *, channel: str = "la
     h, peak, sa = (np.broadcast_to(a, shape) for a in (h, peak, sa))
     dims = tuple(names)
     coords = {n: (n, a, {"units": _UNITS[n]}) for n, a in zip(names, axes)}
-    pair_stable = sa < 0
+    pair_stable = classify_abscissa(sa, np.broadcast_to(P["v"], shape) / np.broadcast_to(P["r_d"], shape)) == "stable"
     coords["pair_stable"] = (dims, pair_stable)
     coords["string_stable"] = (dims, pair_stable & (h <= 1 + STRING_TOL))
     coords["peak_frequency"] = (dims, peak, {"units": "rad/s"})

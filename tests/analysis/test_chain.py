@@ -77,7 +77,7 @@ def test_bad_input():
         PlatoonChain(RelativeModel(velocity="upstream"), 3)
     with pytest.raises(TypeError, match="RelativeModel"):
         PlatoonChain("model", 3)
-    with pytest.raises(ValueError, match="v must be > 0"):
+    with pytest.raises(ValueError, match="v must be"):
         PlatoonChain(RelativeModel(), 3).linearize(v=0.0, r_d=50.0)
-    with pytest.raises(ValueError, match="r_d must be > 0"):
+    with pytest.raises(ValueError, match="r_d must be"):
         PlatoonChain(RelativeModel(), 3).linearize(v=30.0, r_d=-1.0)

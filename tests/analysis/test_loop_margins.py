@@ -82,7 +82,7 @@ def test_map_matches_pointwise():
 def test_bad_input():
     with pytest.raises(ValueError, match="delay_s"):
         margins(RelativeModel(), v=30.0, r_d=50.0, delay_s=-0.1)
-    with pytest.raises(ValueError, match="v must be > 0"):
+    with pytest.raises(ValueError, match="v must be"):
         margins(RelativeModel(), v=-1.0, r_d=50.0)
-    with pytest.raises(ValueError, match="r_d must be > 0"):
+    with pytest.raises(ValueError, match="r_d must be"):
         margins(RelativeModel(), v=30.0, r_d=0.0)

@@ -80,8 +80,8 @@ def test_map_matches_pointwise_and_shape():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"v": 0.0, "r_d": 50.0}, "v must be > 0"),
-    ({"v": 30.0, "r_d": -5.0}, "r_d must be > 0"),
+    ({"v": 0.0, "r_d": 50.0}, "v must be"),
+    ({"v": 30.0, "r_d": -5.0}, "r_d must be"),
     ({"v": 30.0, "r_d": 50.0, "channel": "vertical"}, "channel"),
     ({"v": 30.0, "r_d": 50.0, "frequencies": [-1.0]}, "frequencies"),
 ])
@@ -97,5 +97,5 @@ def test_bad_input_map_and_channel():
         string_stability_map(RelativeModel(), {"v": [1.0]}, r_d=50.0, omega=0.0)
     with pytest.raises(ValueError, match="required"):
         string_stability_map(RelativeModel(), {"k_target": [1.0], "k_attacker": [4.0]}, v=30.0)
-    with pytest.raises(ValueError, match="v must be > 0"):
+    with pytest.raises(ValueError, match="v must be"):
         string_stability_map(RelativeModel(), {"v": [0.0, 1.0], "omega": [0.0]}, r_d=50.0)
