@@ -45,8 +45,11 @@ import numpy as np
 from analysis.models import build_casadi
 from analysis.relative import RelativeModel, check_parameter
 
-__all__ = ["PlatoonChain", "ChainEquilibrium"]
+__all__ = ["PlatoonChain", "ChainEquilibrium", "INTERCONNECT_MAX_AGENTS"]
 
+#: Longest chain joined with ``control.interconnect`` by :meth:`PlatoonChain.linearize`
+#: (``method="auto"``); longer chains are joined as a cascade (the same matrices).
+INTERCONNECT_MAX_AGENTS = 40
 #: Speed saturation used in the linearization (m/s): Eq. 11's ``v_max`` is not active at a
 #: steady motion, so it is put out of reach.
 _V_MAX = 1e9
@@ -260,11 +263,15 @@ class PlatoonChain:
                                                      name=name))
         return systems, eq
 
-    def linearize(self, v: float, r_d: float, omega: float = 0.0):
+    def linearize(self, v: float, r_d: float, omega: float = 0.0, *, method: str = "auto"):
         """Linear model of the whole chain about its steady motion (``control.StateSpace``).
 
         Each agent is linearized exactly (CasADi Jacobians of the ``motion`` and ``guidance``
-        models at the pair equilibria) and the agents are joined with ``control.interconnect``.
+        models at the pair equilibria) and the agents are joined with ``control.interconnect``
+        (signals matched by name). ``interconnect`` re-linearizes its result numerically
+        through the chain's algebraic feedthrough (agent ``k``'s speed command passes its
+        predecessor's on), which costs ``O(n^3)`` (minutes at 200 agents); for long chains the
+        same connections are made as a cascade in ``O(n^2)``, identical matrices (tested).
         Every signal is a deviation from the steady motion.
 
         Parameters
@@ -275,6 +282,9 @@ class PlatoonChain:
             Desired separation (m), > 0.
         omega : float
             Leader's turn rate (rad/s); 0 is straight flight.
+        method : {"auto", "interconnect", "cascade"}
+            How the agents are joined; ``"auto"``: ``interconnect`` up to
+            :data:`INTERCONNECT_MAX_AGENTS` agents, ``cascade`` beyond.
 
         Returns
         -------
@@ -287,13 +297,62 @@ class PlatoonChain:
         """
         import control
 
+        if method not in ("auto", "interconnect", "cascade"):
+            raise ValueError(f"method must be 'auto', 'interconnect' or 'cascade', got {method!r}")
+        if method == "auto":
+            method = "interconnect" if self.n_agents <= INTERCONNECT_MAX_AGENTS else "cascade"
         systems, eq = self._subsystems(v, r_d, omega, linear=True)
-        sys = control.interconnect(systems, inplist=self.input_labels, outlist=self.output_labels,
-                                   inputs=self.input_labels, outputs=self.output_labels,
-                                   name=f"chain{self.n_agents}_linearized", check_unused=False)
-        sys = control.StateSpace(sys, remove_useless_states=False)
+        if method == "interconnect":
+            sys = control.interconnect(systems, inplist=self.input_labels, outlist=self.output_labels,
+                                       inputs=self.input_labels, outputs=self.output_labels,
+                                       name=f"chain{self.n_agents}_linearized", check_unused=False)
+        else:
+            sys = self._join_as_cascade(systems)
+        # a plain StateSpace with the exact matrices (converting an interconnected system
+        # itself would re-linearize it numerically)
+        sys = control.StateSpace(sys.A, sys.B, sys.C, sys.D, states=self.state_labels, inputs=self.input_labels,
+                                 outputs=self.output_labels, name=f"chain{self.n_agents}_linearized",
+                                 remove_useless_states=False)
         sys.equilibrium = eq
         return sys
+
+    def _join_as_cascade(self, systems):
+        """The same connections, exploiting that agent ``k`` only feeds agent ``k + 1``.
+
+        With agent ``k``'s inputs ``u_k = M_k x + N_k u`` (``x`` all states, ``u`` the external
+        inputs) its rows are ``A_k x_k + B_k (M_k x + N_k u)`` and its outputs
+        ``C_k x_k + D_k (M_k x + N_k u)``; ``M_{k+1}, N_{k+1}`` are read off those outputs.
+        """
+        import control
+
+        n = self.n_agents
+        nx, labels_in = 3 * n, self.input_labels
+        col = {name: i for i, name in enumerate(labels_in)}
+        A = np.zeros((nx, nx))
+        B = np.zeros((nx, len(labels_in)))
+        C = np.zeros((2 * n - 1, nx))
+        D = np.zeros((2 * n - 1, len(labels_in)))
+        prev_y = prev_d = None
+        for k, sk in enumerate(systems):
+            M = np.zeros((sk.ninputs, nx))
+            N = np.zeros((sk.ninputs, len(labels_in)))
+            for i, name in enumerate(sk.input_labels):
+                if name in col:
+                    N[i, col[name]] = 1.0
+                else:  # one of the predecessor's first four outputs (qx, qy, phi, v)
+                    j = list(systems[k - 1].output_labels).index(name)
+                    M[i], N[i] = prev_y[j], prev_d[j]
+            rows = slice(3 * k, 3 * k + 3)
+            A[rows] = sk.B @ M
+            A[rows, rows] += sk.A
+            B[rows] = sk.B @ N
+            prev_y = sk.D @ M
+            prev_y[:, rows] += sk.C
+            prev_d = sk.D @ N
+            C[k], D[k] = prev_y[4], prev_d[4]  # cross_track[k]
+            if k:
+                C[n - 1 + k], D[n - 1 + k] = prev_y[5], prev_d[5]  # spacing_error[k]
+        return control.StateSpace(A, B, C, D, remove_useless_states=False)
 
     def nonlinear_system(self, v: float, r_d: float, omega: float = 0.0):
         """The same chain, nonlinear (``control.InterconnectedSystem``), in the moving frame.

@@ -81,3 +81,23 @@ def test_bad_input():
         PlatoonChain(RelativeModel(), 3).linearize(v=0.0, r_d=50.0)
     with pytest.raises(ValueError, match="r_d must be"):
         PlatoonChain(RelativeModel(), 3).linearize(v=30.0, r_d=-1.0)
+
+
+@pytest.mark.parametrize("omega", [0.0, np.radians(3.0)])
+def test_cascade_equals_interconnect(omega):
+    chain = PlatoonChain(RelativeModel(3.0, 4.0), 5)
+    a = chain.linearize(v=30.0, r_d=50.0, omega=omega, method="interconnect")
+    b = chain.linearize(v=30.0, r_d=50.0, omega=omega, method="cascade")
+    for m in "ABCD":
+        assert_allclose(getattr(b, m), getattr(a, m), rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="method"):
+        chain.linearize(v=30.0, r_d=50.0, method="fast")
+
+
+def test_long_chain_is_a_power_of_G():
+    lin = PlatoonChain(RelativeModel(), 200).linearize(v=30.0, r_d=50.0)
+    assert lin.nstates == 600 and lin.noutputs == 399
+    G = string_stability(RelativeModel(), v=30.0, r_d=50.0).transfer
+    w = 0.3
+    H = lin(1j * w)[:200, 0]
+    assert_allclose(H[150:] / H[149:-1], G(1j * w), rtol=1e-7, atol=1e-12)
