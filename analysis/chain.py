@@ -263,7 +263,7 @@ class PlatoonChain:
                                                      name=name))
         return systems, eq
 
-    def linearize(self, v: float, r_d: float, omega: float = 0.0, *, method: str = "auto"):
+    def linearize(self, v: float, r_d: float, omega: float = 0.0, *, method: str = "auto") -> "control.StateSpace":
         """Linear model of the whole chain about its steady motion (``control.StateSpace``).
 
         Each agent is linearized exactly (CasADi Jacobians of the ``motion`` and ``guidance``
@@ -354,7 +354,7 @@ class PlatoonChain:
                 C[n - 1 + k], D[n - 1 + k] = prev_y[5], prev_d[5]  # spacing_error[k]
         return control.StateSpace(A, B, C, D, remove_useless_states=False)
 
-    def nonlinear_system(self, v: float, r_d: float, omega: float = 0.0):
+    def nonlinear_system(self, v: float, r_d: float, omega: float = 0.0) -> "control.InterconnectedSystem":
         """The same chain, nonlinear (``control.InterconnectedSystem``), in the moving frame.
 
         Inputs are absolute (``omega_cmd`` rad/s, ``v_cmd`` m/s, disturbances); states

@@ -238,7 +238,7 @@ def margins(model: RelativeModel, *, v: float, r_d: float, omega: float = 0.0,
                    delay_margin_pade_s=tau_pade_remaining, stable=bool(remaining > 0), params=params)
 
 
-def delay_margin_points(model: RelativeModel, *, v, r_d, omega, k_target=None, k_attacker=None):
+def delay_margin_points(model: RelativeModel, *, v, r_d, omega, k_target=None, k_attacker=None) -> np.ndarray:
     """Exact delay margin pointwise (broadcast samples), the fast path of the map.
 
     Parameters
@@ -269,7 +269,7 @@ def delay_margin_points(model: RelativeModel, *, v, r_d, omega, k_target=None, k
 
 
 def delay_margin_map(model: RelativeModel, grid: dict, *, v=None, r_d=None, omega=None,
-                     k_target=None, k_attacker=None):
+                     k_target=None, k_attacker=None) -> "xarray.DataArray":
     """Exact delay margin over a 2-D grid of any two of ``k_target, k_attacker, v, r_d, omega``.
 
     Parameters

@@ -649,8 +649,10 @@ def plot_string_stability_map(da, *, ax=None, boundary: bool = True) -> MapArtis
         kt = np.asarray(da.coords["k_target"], dtype=float)
         line_x = kt if da.dims[0] == "k_target" else kt + 2
         line_y = kt + 2 if da.dims[0] == "k_target" else kt
+        xlim, ylim = art.ax.get_xlim(), art.ax.get_ylim()
         (ln,) = art.ax.plot(line_x, line_y, "c--", lw=1.2)
-        art.ax.set_xlim(art.ax.get_xlim())
+        art.ax.set_xlim(xlim)
+        art.ax.set_ylim(ylim)
         art.lines.append(ln)
         handles.append(Line2D([], [], color="c", ls="--", label=r"$K_A - K_T = 2$ (SymPy, straight flight)"))
     if {"k_target", "k_attacker"} <= set(da.dims):

@@ -204,7 +204,7 @@ def probability_of_instability(model: RelativeModel, *, distributions: dict, sam
 
 
 def robustness_map(model: RelativeModel, grid: dict, *, gain_sigma: float = 0.2, distributions=None,
-                   samples: int = 1000, seed: int = 0, criterion: str = "stability", **fixed):
+                   samples: int = 1000, seed: int = 0, criterion: str = "stability", **fixed) -> "xarray.DataArray":
     """Probability of instability over a grid of nominal gains.
 
     At every nominal ``(K_T, K_A)`` of the grid the gains are ``K (1 + gain_sigma z)`` with

@@ -231,7 +231,7 @@ def _columns(model, params):
 
 
 def hinf_points(model: RelativeModel, *, v, r_d, omega, k_target=None, k_attacker=None,
-                channel: str = "lateral"):
+                channel: str = "lateral") -> tuple:
     """Peak predecessor -> follower gain ``||G||_inf`` pointwise (the fast path of the map).
 
     The parameters are broadcast together; each point is one sample (Monte Carlo samples, or
@@ -453,7 +453,7 @@ def _grid(grid, fixed):
 
 
 def string_stability_map(model: RelativeModel, grid: dict, *, channel: str = "lateral", v=None,
-                         r_d=None, omega=None, k_target=None, k_attacker=None):
+                         r_d=None, omega=None, k_target=None, k_attacker=None) -> "xarray.DataArray":
     """``||G||_inf`` over a 2-D grid of any two of ``k_target, k_attacker, v, r_d, omega``.
 
     Vectorized over the grid (one equilibrium solve through the stability map's fast path,

@@ -230,7 +230,7 @@ def fraction_inside(samples, dof, probability=0.95):
     return float(np.mean((s[ok] >= lo) & (s[ok] <= hi)))
 
 
-def peak_deviation(deviation, time, *, t_from=0.0):
+def peak_deviation(deviation, time, *, t_from: float = 0.0) -> np.ndarray:
     """Peak deviation of every agent about its mean: half the peak-to-peak value.
 
     For a steady oscillation (a leader weaving at one frequency, after the transient) it is
@@ -267,7 +267,7 @@ def peak_deviation(deviation, time, *, t_from=0.0):
     return 0.5 * (np.nanmax(w, axis=0) - np.nanmin(w, axis=0))
 
 
-def string_amplification(peaks, axis=-1):
+def string_amplification(peaks, axis: int = -1) -> np.ndarray:
     """Amplification from each agent to the next: ``peaks[k] / peaks[k - 1]``.
 
     Parameters
