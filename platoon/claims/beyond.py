@@ -144,7 +144,7 @@ def section(out_dir: Path, *, quick: bool) -> list:
         claim="probability of instability with the gains 20 % uncertain (normal), v = 30 m/s, r_d = 50 m, "
               "omega = 3 deg/s",
         paper=NOT_IN_PAPER,
-        toolkit=f"unstable pair: {ps.probability:.4f} (95 % CI {ps.interval[0]:.4f}..{ps.interval[1]:.4f}); "
+        toolkit=f"unstable pair: {ps.probability:.4g} (95 % CI {ps.interval[0]:.3g}..{ps.interval[1]:.3g}); "
                 f"not string stable: {pss.probability:.4f} ({pss.interval[0]:.4f}..{pss.interval[1]:.4f}), "
                 f"{samples} samples: the pair is robust, the string property is a coin toss at the paper's gains "
                 f"(check at straight flight: {straight.probability:.4f}, exact integral {exact:.4f})",
