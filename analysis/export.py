@@ -52,6 +52,7 @@ import tempfile
 import time
 import types
 import warnings
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -144,7 +145,7 @@ def function_names() -> tuple:
     return tuple(names)
 
 
-def expected_signatures(models=None) -> dict:
+def expected_signatures(models: types.ModuleType | None = None) -> dict:
     """Input and output names and shapes of every exported function, from the model table.
 
     Derived from :data:`analysis.models.MODELS` without building anything (the Jacobian of the
@@ -173,7 +174,8 @@ def expected_signatures(models=None) -> dict:
     return sig
 
 
-def compute_key(sources=None, casadi_version: str | None = None) -> str:
+def compute_key(sources: Iterable[str | os.PathLike] | None = None,
+                casadi_version: str | None = None) -> str:
     """Content hash of the generated functions.
 
     Parameters
@@ -231,7 +233,7 @@ def _models_from_bytes(data: bytes, filename: str):
     return module
 
 
-def cache_root(cache_dir=None) -> Path:
+def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
     """Root of the cache of generated functions.
 
     Parameters
@@ -257,7 +259,7 @@ def cache_root(cache_dir=None) -> Path:
     return Path(cache_dir).expanduser().resolve()
 
 
-def folder_for(key: str, cache_dir=None) -> Path:
+def folder_for(key: str, cache_dir: str | os.PathLike | None = None) -> Path:
     """Cache folder of a key.
 
     Parameters
@@ -275,7 +277,7 @@ def folder_for(key: str, cache_dir=None) -> Path:
     return cache_root(cache_dir) / "generated" / key[:16]
 
 
-def build_functions(models=None) -> dict:
+def build_functions(models: types.ModuleType | None = None) -> dict:
     """Build every exported function in memory, with dense outputs.
 
     Parameters
@@ -412,7 +414,8 @@ def _write_c_sources(functions: dict, folder: Path, key: str, casadi_real: str =
     (folder / BATCH_SOURCE).write_text("\n".join(parts))
 
 
-def compile_library(folder, compiler: str | None = None, *, extra_flags=()) -> tuple:
+def compile_library(folder: str | os.PathLike, compiler: str | None = None, *,
+                    extra_flags: Sequence[str] = ()) -> tuple:
     """Compile the C sources of a folder into its shared library.
 
     Parameters
@@ -461,7 +464,7 @@ def compile_library(folder, compiler: str | None = None, *, extra_flags=()) -> t
 # ---------------------------------------------------------------------------------------------
 
 
-def read_manifest(folder) -> dict:
+def read_manifest(folder: str | os.PathLike) -> dict:
     """Read ``manifest.json`` of a generated folder.
 
     Parameters
@@ -539,7 +542,7 @@ def _generate(folder: Path, key: str, compile: bool, casadi_real: str = "double"
     return manifest
 
 
-def verify_folder(folder, key: str | None = None) -> list:
+def verify_folder(folder: str | os.PathLike, key: str | None = None) -> list:
     """Check a generated folder against its manifest and against what this toolkit expects.
 
     The one integrity check of generated code, run by :func:`export_functions` before it
@@ -560,8 +563,6 @@ def verify_folder(folder, key: str | None = None) -> list:
         expected; a function without its file; a file listed in the manifest that is missing
         or whose sha256 differs (a truncated ``motion.casadi``, a damaged library).
     """
-    import casadi
-
     folder = Path(folder)
     key = compute_key() if key is None else key
     try:
@@ -570,6 +571,29 @@ def verify_folder(folder, key: str | None = None) -> list:
         return [f"{folder / MANIFEST_NAME} is missing"]
     except (ValueError, OSError) as exc:
         return [str(exc).split("; delete")[0]]
+    problems = _header_problems(manifest, key)
+    functions, files = manifest.get("functions"), manifest.get("files")
+    if not isinstance(functions, list) or not all(isinstance(f, dict) for f in functions):
+        return problems + ["the manifest lists no functions"]
+    if not isinstance(files, dict):
+        return problems + ["the manifest lists no file hashes"]
+    problems += _function_problems(functions, files)
+    if manifest.get("compiled") and LIBRARY_NAME not in files:
+        problems.append(f"{LIBRARY_NAME} has no hash in the manifest")
+    for name, digest in sorted(files.items()):
+        path = folder / str(name)
+        if Path(str(name)).name != name:
+            problems.append(f"file {name!r} is not a plain file name")
+        elif not path.is_file():
+            problems.append(f"{path} is missing")
+        elif sha256_file(path) != digest:
+            problems.append(f"{path} does not match the sha256 in its manifest")
+    return problems
+
+
+def _header_problems(manifest: dict, key: str) -> list:
+    import casadi
+
     problems = []
     checks = (("format_version", FORMAT_VERSION), ("key", key),
               ("casadi_version", casadi.__version__), ("casadi_real", "double"))
@@ -578,14 +602,13 @@ def verify_folder(folder, key: str | None = None) -> list:
         if got != want:
             shown = (lambda v: f"{str(v)[:16]}...") if name == "key" else repr
             problems.append(f"{name} {shown(got)} != expected {shown(want)}")
+    return problems
+
+
+def _function_problems(functions: list, files: dict) -> list:
     expected = expected_signatures()
-    functions = manifest.get("functions")
-    files = manifest.get("files")
-    if not isinstance(functions, list) or not all(isinstance(f, dict) for f in functions):
-        return problems + ["the manifest lists no functions"]
-    if not isinstance(files, dict):
-        return problems + ["the manifest lists no file hashes"]
     listed = {f.get("name"): f for f in functions}
+    problems = []
     missing = sorted(set(expected) - set(listed))
     extra = sorted(set(listed) - set(expected), key=str)
     if missing:
@@ -602,16 +625,6 @@ def verify_folder(folder, key: str | None = None) -> list:
                 problems.append(f"{name} {part} {got} != expected {expected[name][part]}")
         if listed[name].get("file") not in files:
             problems.append(f"{name}: its file {listed[name].get('file')!r} has no hash in the manifest")
-    if manifest.get("compiled") and LIBRARY_NAME not in files:
-        problems.append(f"{LIBRARY_NAME} has no hash in the manifest")
-    for name, digest in sorted(files.items()):
-        path = folder / str(name)
-        if Path(str(name)).name != name:
-            problems.append(f"file {name!r} is not a plain file name")
-        elif not path.is_file():
-            problems.append(f"{path} is missing")
-        elif sha256_file(path) != digest:
-            problems.append(f"{path} does not match the sha256 in its manifest")
     return problems
 
 
@@ -623,14 +636,19 @@ def _folder_lock(folder: Path):
     of two processes finding the same damaged folder, one rebuilds it and the other then finds
     it sound. The lock files live in ``<root>/locks/``, beside the folders, never inside one.
     """
-    locks = folder.parent.parent / "locks"
-    locks.mkdir(parents=True, exist_ok=True)
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX: the rename race below still holds
         yield
         return
-    with open(locks / f"{folder.name}.lock", "a+b") as fh:
+    locks = folder.parent.parent / "locks"
+    try:
+        locks.mkdir(parents=True, exist_ok=True)
+        fh = open(locks / f"{folder.name}.lock", "a+b")  # noqa: SIM115 - closed below
+    except OSError:  # a read-only cache: nobody writes it through us, a sound folder is reused
+        yield
+        return
+    with fh:
         fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
         try:
             yield
@@ -648,7 +666,8 @@ def _clean_stale_temporaries(parent: Path, max_age: float = 3600.0):
             pass
 
 
-def export_functions(out=None, *, cache_dir=None, compile: bool | None = None,
+def export_functions(out: str | os.PathLike | None = None, *,
+                     cache_dir: str | os.PathLike | None = None, compile: bool | None = None,
                      force: bool = False, casadi_real: str = "double") -> ExportResult:
     """Export every generated function (the one call behind ``platoon export``).
 
@@ -711,9 +730,9 @@ def export_functions(out=None, *, cache_dir=None, compile: bool | None = None,
     parent = folder.parent
     parent.mkdir(parents=True, exist_ok=True)
     with _folder_lock(folder):
-        problems = ["regeneration forced"] if force else verify_folder(folder, key)
-        repaired = tuple(problems) if folder.exists() and problems else ()
-        manifest = None if problems else read_manifest(folder)
+        problems = () if force else tuple(verify_folder(folder, key))
+        repaired = problems if folder.exists() else ()
+        manifest = None if force or problems else read_manifest(folder)
         created = False
         if manifest is not None and want_compile and not manifest.get("compiled"):
             manifest = _add_library(folder, manifest)
@@ -780,7 +799,7 @@ def _add_library(folder: Path, manifest: dict) -> dict:
     return manifest
 
 
-def load_external(name: str, folder):
+def load_external(name: str, folder: str | os.PathLike) -> "casadi.Function":  # noqa: F821
     """A compiled function as a ``casadi.external``, by absolute path.
 
     Parameters

@@ -33,8 +33,9 @@ import os
 import secrets
 import shutil
 import tempfile
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
 
 __all__ = [
     "OutputPathError",
@@ -101,12 +102,13 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
     Examples
     --------
-    >>> import tempfile, pathlib
-    >>> target = pathlib.Path(tempfile.mkdtemp()) / "a.txt"
-    >>> with atomic_path(target) as tmp:
-    ...     _ = tmp.write_text("complete")
-    >>> target.read_text()
-    'complete'
+    >>> import pathlib, tempfile
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     target = pathlib.Path(folder) / "a.txt"
+    ...     with atomic_path(target) as tmp:
+    ...         _ = tmp.write_text("complete")
+    ...     print(target.read_text(), sorted(p.name for p in target.parent.iterdir()))
+    complete ['a.txt']
     """
     path = Path(path)
     tmp = _temporary_sibling(path)
@@ -164,8 +166,10 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
 
 def write_json_atomic(path: str | os.PathLike, obj: Any, *, indent: int | None = 1,
                       default: Callable | None = None, sort_keys: bool = False) -> Path:
-    """Write ``obj`` as JSON to ``path`` atomically (the text is built before the file is opened,
-    so an object that cannot be serialized leaves nothing behind).
+    """Write ``obj`` as JSON to ``path`` atomically.
+
+    The text is built before the file is opened, so an object that cannot be serialized leaves
+    nothing behind.
 
     Parameters
     ----------

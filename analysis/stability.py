@@ -5,44 +5,68 @@ nominal equilibrium (forward branch, separation closest to ``r_d``; see
 :meth:`analysis.relative.RelativeModel.equilibrium`) is found and the spectral abscissa (largest
 real part of the eigenvalues of the Jacobian there, Eq. 17-19, 1/s) is returned.
 
-Fast path (:func:`stability_map`), sine law (Eq. 10). The grid is cut into cache-sized tiles
-(:data:`CHUNK` points) that are evaluated by a thread pool (numpy releases the GIL in its
-loops). Inside a tile every parameter keeps its natural broadcast shape: a grid axis is an
-``(n, 1)`` or ``(1, m)`` array, a fixed parameter a Python float, so nothing that depends on
-the parameters alone (the equilibrium polynomial's coefficients, ``w = omega r_d / v``,
-``v / r_d``) is ever built at full size. Per tile:
+Straight flight (``omega = 0``, every law variant, every point of any grid where
+``w = omega r_d / v`` is 0): the equilibrium is ``[0, 0, r_d]`` for every gain pair (see
+:meth:`analysis.relative.RelativeModel.equilibria`) and the characteristic polynomial factors as
+``(s + 1)(s^2 + K_A s + K_A + K_T)`` in units of ``v / r_d``, so the map is evaluated in closed
+form (cancellation-free quadratic roots; repeated roots and the degenerate ``K_T = K_A = 0``
+exact), written in place into the output.
+
+Fast path (:func:`stability_map`), sine law (Eq. 10), turning flight. The grid is cut into
+cache-sized tiles (:data:`CHUNK` points) that are evaluated by a thread pool (numpy releases the
+GIL in its loops). Inside a tile every parameter keeps its natural broadcast shape: a grid axis
+is an ``(n, 1)`` or ``(1, m)`` array, a fixed parameter a Python float, so nothing that depends
+on the parameters alone (the equilibrium polynomial's coefficients, ``w``, ``v / r_d``) is ever
+built at full size. Per tile:
 
 1. the equilibrium polynomial in ``u = rho / r_d`` (SymPy-derived closed-form coefficients in
-   ``w, K_T, K_A``) is solved by Newton's method from ``u = 1``, iterated until every step is
-   below ``1e-14 |u|`` (damped steps, kept in ``u > 0``, for the few that are not);
+   ``w, K_T, K_A``) is solved by Newton's method from ``u = 1`` (four steps on the whole tile,
+   then the few points still moving on a compacted subset; damped steps for the upstream law);
 2. the root is *certified* to be the closest root to 1 by a Cauchy bound on the deflated
    polynomial (no root of ``P(u) / (u - r)`` in the disc ``|u - 1| <= |r - 1|``), and to be a
-   valid forward equilibrium (``|sin lambda| <= 1``, not singular); uncertified points (rare)
-   fall back to the companion-matrix roots of the reference;
+   valid forward equilibrium (``|sin lambda| <= 1``); the sines come from the better
+   conditioned of two exact formulas (``_Derivation.sines``: the linear solve is singular at
+   ``K_A + K_T u = 0``). Uncertified points fall back to all roots of the polynomial: in closed
+   form for the downstream cubic (:func:`cubic_roots`), companion-matrix eigenvalues for the
+   upstream quintic;
 3. the characteristic cubic ``det(sI - A)`` (Eq. 19) is evaluated in dimensionless form: with
    ``rho = u r_d`` its coefficients are ``a_k = (v / r_d)^k A_k(sin, cos, u, K_T, K_A)`` (SymPy
    checks that ``A_k`` is free of ``v`` and ``r_d``), so the eigenvalues are ``v / r_d`` times
    the roots of the dimensionless cubic; the cosines are ``sqrt(1 - sin^2)`` (forward branch);
 4. one real root of the cubic in closed form (Cardano where the discriminant is positive, the
    trigonometric form, which gives the largest root, elsewhere; each on its own points only),
-   polished by two Newton steps; the spectral abscissa is the larger of that root and the
-   larger real part of the deflated quadratic's roots.
+   polished by a guarded Newton step; the spectral abscissa is the larger of that root and
+   the larger real part of the deflated quadratic's roots. Points near a multiple root go
+   through :func:`cubic_roots`, which merges clusters that rounding cannot resolve into their
+   mean (:func:`analysis.relative.merge_clusters`, the rule every eigenvalue of the package
+   follows, the reference's included).
 
 Small-angle law (Eq. 8): the equilibrium is a scalar equation in ``u`` per branch (see
 :mod:`analysis.relative`), bracketed on a per-point grid and refined by vectorized bisection,
 then polished by Newton on the full system; slower, tiled and threaded the same way.
 
 Reference (:func:`stability_map_reference`): the obvious implementation, companion-matrix
-roots with :func:`numpy.linalg.eigvals` for the equilibrium and :func:`numpy.linalg.eigvals` of
-the lambdified Jacobian, on full-size parameter arrays.
+roots with :func:`numpy.linalg.eigvals` for the equilibrium (``[0, 0, r_d]`` at straight flight)
+and :func:`numpy.linalg.eigvals` of the lambdified Jacobian (clusters merged), on full-size
+parameter arrays.
+
+Pointwise (:func:`spectral_abscissa`): the same fast path on parameter samples broadcast
+together (Monte Carlo samples of gains and speeds), tiled over the flattened samples.
+Verdict (:func:`stability_verdict`): :func:`analysis.relative.classify_abscissa` per cell.
 """
 from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:  # pragma: no cover
+    import xarray as xr
 
 from analysis.relative import (
     MARGINAL_RTOL,
@@ -150,7 +174,7 @@ def _scale_of(names, axes, fixed_values):
     return np.asarray(P["v"] / P["r_d"])  # (1, 1), (n, 1), (1, m) or (n, m): never built larger
 
 
-def stability_verdict(da):
+def stability_verdict(da: xr.DataArray) -> xr.DataArray:
     """Verdict ``"stable"`` / ``"marginal"`` / ``"unstable"`` of every cell of a map.
 
     The same tolerance-aware rule as :attr:`analysis.relative.Equilibrium.verdict`
@@ -406,7 +430,7 @@ def _roots_closed_form(c):
     if good.any():
         cg = c[good]
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            out[good] = cubic_roots(cg[:, 1] / cg[:, 0], cg[:, 2] / cg[:, 0], cg[:, 3] / cg[:, 0])
+            out[good] = cubic_roots(cg[:, 1] / cg[:, 0], cg[:, 2] / cg[:, 0], cg[:, 3] / cg[:, 0], merge=False)
     if (~good).any():
         out[~good] = _roots_companion(c[~good])
     return out
@@ -567,12 +591,13 @@ def _trig_args(x, trig, cols):
 # ---------------------------------------------------------------------------------------------
 
 
-def _cubic_real_root(a2, a1, a0):
+def _cubic_real_root(a2, a1, a0, polish=1):
     """One real root of ``s^3 + a2 s^2 + a1 s + a0`` (arrays of one shape), polished.
 
     Cardano where the discriminant of the depressed cubic is positive (one real root), the
     trigonometric form elsewhere (three real roots; it gives the largest); each formula is
-    evaluated on its own points only. Two Newton steps follow.
+    evaluated on its own points only. ``polish`` guarded Newton steps follow (the closed forms
+    are accurate to ~1e-13 of the root scale: one step reaches rounding).
     """
     sh = a2 * (1.0 / 3.0)
     p = a1 - a2 * sh
@@ -630,7 +655,7 @@ def _cubic_real_root(a2, a1, a0):
     lim = np.abs(r)
     lim += np.abs(a2)
     lim *= 1e-6
-    for _ in range(2):
+    for _ in range(polish):
         np.add(r, a2, out=f)
         f *= r
         f += a1
@@ -682,7 +707,7 @@ def _cubic_abscissa(a2, a1, a0):
         return top
 
 
-def cubic_roots(a2, a1, a0):
+def cubic_roots(a2: ArrayLike, a1: ArrayLike, a0: ArrayLike, *, merge: bool = True) -> np.ndarray:
     """Roots of ``s^3 + a2 s^2 + a1 s + a0`` (batched), sorted by real part descending.
 
     This is the characteristic polynomial ``det(sI - A)`` of Eq. 19. One real root in closed
@@ -698,6 +723,8 @@ def cubic_roots(a2, a1, a0):
     ----------
     a2, a1, a0 : array_like, shape (N,)
         Coefficients (1/s, 1/s^2, 1/s^3).
+    merge : bool
+        Merge unresolvable clusters (default); ``False`` returns the raw closed-form roots.
 
     Returns
     -------
@@ -708,7 +735,7 @@ def cubic_roots(a2, a1, a0):
     if a2.ndim != 1:
         raise ValueError(f"cubic_roots: a2, a1, a0 must be 1-D (N,) arrays, got shape {a2.shape}")
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        r = _cubic_real_root(a2, a1, a0)
+        r = _cubic_real_root(a2, a1, a0, polish=2)
         b = a2 + r
         c = a1 + r * b
         d2 = 0.25 * b * b - c
@@ -731,7 +758,7 @@ def cubic_roots(a2, a1, a0):
     out.imag[:, 1] = np.where(r_first, im, np.where(r_last, -im, 0.0))
     out.imag[:, 2] = np.where(r_last, 0.0, -im)
     # unresolvable clusters (a multiple root split by rounding) -> their mean, as for eigvals
-    return merge_clusters(out)
+    return merge_clusters(out) if merge else out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -744,7 +771,7 @@ def _char_kernel(lateral, velocity):
     """Dimensionless characteristic cubic of one law variant, lambdified once.
 
     With ``rho = u r_d`` (and ``omega = w v / r_d``) the coefficients of ``det(sI - A)`` are
-    ``a_k = (v / r_d)^k A_k``; returns ``(fun, uses_angles)`` with
+    ``a_k = (v / r_d)^k A_k``; returns ``(fun, uses_angles, uses_s1_c1)`` with
     ``fun(lambda_prev, lambda_k, S1, C1, S2, C2, u, w, k_target, k_attacker) -> [A2, A1, A0]``,
     or ``None`` when SymPy finds ``A_k`` depending on ``v`` or ``r_d`` (then the dimensional
     :attr:`_Derivation._char` is used).
@@ -762,8 +789,21 @@ def _char_kernel(lateral, velocity):
     if any(e.has(v) or e.has(r_d) for e in dimless):  # pragma: no cover - not for these models
         return None
     uses_angles = any(e.has(l1) or e.has(l2) for e in dimless)
+    if not uses_angles:
+        # Evaluated at an equilibrium only: the closing and rho rows give S1 and C1 in terms of
+        # S2, C2, u, w (e.g. downstream S1 = u (S2 + w), C1 = u C2), and C2^2 = 1 - S2^2 on the
+        # remainder; the coefficients shrink from ~50 to ~15 operations.
+        at = {S1: d.s1_at_equilibrium, C1: d.c1_at_equilibrium}
+        circle = sp.Poly(C2**2 - (1 - S2**2), C2)
+        reduced = []
+        for e in dimless:
+            num, den = sp.fraction(sp.cancel(sp.together(e.subs(at))))
+            num = sp.rem(sp.Poly(sp.expand(num), C2), circle).as_expr()
+            reduced.append(sp.factor(num) / sp.factor(den))
+        dimless = reduced
     args = (l1, l2, S1, C1, S2, C2, d.u, d.w, P["k_target"], P["k_attacker"])
-    return sp.lambdify(args, dimless, "numpy", cse=True), uses_angles
+    uses_s1c1 = any(e.has(S1) or e.has(C1) for e in dimless)
+    return sp.lambdify(args, dimless, "numpy", cse=True), uses_angles, uses_s1c1
 
 
 def _full(x, shape):
@@ -832,7 +872,7 @@ def _straight_tile(P, shape, full, out=None):
                 out = np.empty(shape)
             np.maximum(top, -1.0, out=out)
             out *= scale
-            return out, None, None, 0
+            return out, None, None, 0, None
         r1 = -(h + np.copysign(sq, h))
         r2 = np.where(r1 != 0, q / np.where(r1 != 0, r1, 1.0), 0.0)
         top = np.where(real, np.maximum(r1, r2), -h)
@@ -849,7 +889,7 @@ def _straight_tile(P, shape, full, out=None):
         eig = np.take_along_axis(e, idx, axis=-1)
         state = np.zeros(shape + (3,))
         state[..., 2] = np.broadcast_to(P["r_d"], shape)
-    return sa, eig, state, 0
+    return sa, eig, state, 0, None
 
 
 def _tile(model, tile_fun, P, shape, full, out=None):
@@ -864,7 +904,7 @@ def _tile(model, tile_fun, P, shape, full, out=None):
         straight = np.asarray(om * P["r_d"] / P["v"]) == 0
     if straight.all():
         return _straight_tile(P, shape, full, out=out)
-    out = tile_fun(model, P, shape, full)
+    out = list(tile_fun(model, P, shape, full))
     if straight.any():
         st = _straight_tile(P, shape, full)
         m = np.broadcast_to(straight, shape)
@@ -872,10 +912,12 @@ def _tile(model, tile_fun, P, shape, full, out=None):
         if full:
             out[1][m] = st[1][m]
             out[2][m] = st[2][m]
-    return out
+        if out[4] is not None:  # deferred points that are straight flight are done
+            out[4] = out[4][~m.reshape(-1)[out[4]]]
+    return tuple(out)
 
 
-def _sine_tile(model, P, shape, full):
+def _sine_tile(model, P, shape, full, direct=False):
     """Spectral abscissa (and, when ``full``, eigenvalues and states) of one tile, sine law.
 
     Parameters
@@ -887,11 +929,17 @@ def _sine_tile(model, P, shape, full):
         Tile shape ``(n, m)``.
     full : bool
         Also return eigenvalues ``(n, m, 3)`` (1/s) and states ``(n, m, 3)`` (rad, rad, m).
+    direct : bool
+        Equilibria from all roots of the polynomial (closed form for the cubic, companion
+        eigenvalues otherwise) instead of certified Newton: the fallback, called once for all
+        the points that the tiles deferred.
 
     Returns
     -------
     tuple
-        ``(sa, eig, state, fallback_points)``; ``eig, state`` are ``None`` unless ``full``.
+        ``(sa, eig, state, fallback_points, deferred)``; ``eig, state`` are ``None`` unless
+        ``full``; ``deferred`` the flat indices of the points left NaN for the fallback (``None``
+        when ``direct``).
     """
     d = _derivation(model.lateral, model.velocity)
     kern = _char_kernel(model.lateral, model.velocity)
@@ -899,25 +947,27 @@ def _sine_tile(model, P, shape, full):
     w = om * r_d / v
     c = [np.asarray(ci, dtype=float) for ci in d._coeffs(w, kt, ka)]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        # the downstream cubic's unconverged points go straight to its closed-form roots; the
-        # upstream quintic first gets damped steps (its fallback is companion eigenvalues)
-        u, conv = _newton_from_one(c, shape, extra=0 if len(c) == 4 else 40)
-        s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
-        ok = _certify_closest(c, u)
-        ok &= conv
-        ok &= valid
-        bad = np.flatnonzero(~ok.reshape(-1))
-        if bad.size:
-            sub = {k: np.broadcast_to(x, shape).reshape(-1)[bad] for k, x in P.items()}
+        if direct:
             # all roots in closed form for the downstream cubic, companion otherwise
-            ub, s1b, s2b, okb = _nominal_reference_sine(d, sub, roots_fun=_roots_closed_form)
-            u.reshape(-1)[bad], s1.reshape(-1)[bad], s2.reshape(-1)[bad] = ub, s1b, s2b
-            ok.reshape(-1)[bad] = okb
-        np.clip(s1, -1.0, 1.0, out=s1)
-        np.clip(s2, -1.0, 1.0, out=s2)
-        C1 = np.sqrt((1.0 - s1) * (1.0 + s1))  # forward branch: cos >= 0
-        C2 = np.sqrt((1.0 - s2) * (1.0 + s2))
+            flat = {k: np.broadcast_to(x, shape) for k, x in P.items()}
+            u, s1, s2, ok = _nominal_reference_sine(d, flat, roots_fun=_roots_closed_form)
+            bad = None
+        else:
+            # the downstream cubic's unconverged points go straight to the fallback; the upstream
+            # quintic first gets damped steps (its fallback is companion eigenvalues)
+            u, conv = _newton_from_one(c, shape, extra=0 if len(c) == 4 else 40)
+            s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
+            ok = _certify_closest(c, u)
+            ok &= conv
+            ok &= valid
+            bad = np.flatnonzero(~ok.reshape(-1))
+        need_c1 = full or kern is None or kern[2]
         need_angles = full or kern is None or kern[1]
+        if need_c1 or need_angles:
+            np.clip(s1, -1.0, 1.0, out=s1)
+        np.clip(s2, -1.0, 1.0, out=s2)
+        C1 = np.sqrt((1.0 - s1) * (1.0 + s1)) if need_c1 else None  # forward branch: cos >= 0
+        C2 = np.sqrt((1.0 - s2) * (1.0 + s2))
         l1 = np.arcsin(s1) if need_angles else None
         l2 = np.arcsin(s2) if need_angles else None
         scale = v / r_d
@@ -936,7 +986,7 @@ def _sine_tile(model, P, shape, full):
         eig[~ok] = np.nan
         state = np.stack(np.broadcast_arrays(l1, l2, u * r_d), axis=-1)
         state[~ok] = np.nan
-    return sa, eig, state, int(bad.size)
+    return sa, eig, state, int(np.size(bad)) if bad is not None else 0, bad
 
 
 def _flat_tile(model, P, shape, full):
@@ -944,19 +994,33 @@ def _flat_tile(model, P, shape, full):
     cols = {k: np.broadcast_to(x, shape).reshape(-1).astype(float) for k, x in P.items()}
     eig, x = _evaluate_block(model, cols, fast=True)
     sa = eig[:, 0].real.copy().reshape(shape)
-    return sa, eig.reshape(shape + (3,)), x.reshape(shape + (3,)), 0
+    return sa, eig.reshape(shape + (3,)), x.reshape(shape + (3,)), 0, None
+
+
+def _tile_function(model):
+    """The law's tile function; the SymPy work (not thread-safe, cached) happens here, before
+    any pool starts."""
+    _derivation(model.lateral, model.velocity)
+    if model.lateral != "sine":
+        return _flat_tile
+    _char_kernel(model.lateral, model.velocity)
+    return _sine_tile
+
+
+def _map_tiles(run, tiles):
+    """``[run(t) for t in tiles]`` on a pool of :data:`THREADS` threads (numpy releases the GIL)."""
+    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
+    if nthreads > 1:
+        with ThreadPoolExecutor(max_workers=nthreads) as pool:
+            return list(pool.map(run, tiles))
+    return list(map(run, tiles))
 
 
 def _evaluate_fast(model, grid, fixed, full):
     """Tiled, threaded fast evaluation; returns names, axes, fixed values, sa, eig, x, nfall."""
     names, axes, values, fixed_values = _validate(model, grid, fixed)
     shape = (axes[0].size, axes[1].size)
-    # SymPy work (not thread-safe, cached) happens here, before the pool starts
-    _derivation(model.lateral, model.velocity)
-    tile_fun = _flat_tile
-    if model.lateral == "sine":
-        _char_kernel(model.lateral, model.velocity)
-        tile_fun = _sine_tile
+    tile_fun = _tile_function(model)
     sa = np.empty(shape)
     eig = np.empty(shape + (3,), dtype=complex) if full else None
     x = np.empty(shape + (3,)) if full else None
@@ -971,47 +1035,53 @@ def _evaluate_fast(model, grid, fixed, full):
         P = _tile_params(names, axes, values, rows, cols)
         tshape = (rows.stop - rows.start, cols.stop - cols.start)
         view = sa[rows, cols]
-        s, e, xs, nf = _tile(model, tile_fun, P, tshape, full, out=view)
+        s, e, xs, nf, bad = _tile(model, tile_fun, P, tshape, full, out=view)
         if s is not view:
             view[...] = s
         if full:
             eig[rows, cols] = e
             x[rows, cols] = xs
-        return nf
+        if bad is None or not bad.size:
+            return nf, None
+        i, j = np.divmod(bad, tshape[1])
+        return nf, (i + rows.start, j + cols.start)
 
-    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
-    if nthreads > 1:
-        with ThreadPoolExecutor(max_workers=nthreads) as pool:
-            nfall = sum(pool.map(run, tiles))
-    else:
-        nfall = sum(map(run, tiles))
+    results = _map_tiles(run, tiles)
+    nfall = sum(r[0] for r in results)
+    deferred = [r[1] for r in results if r[1] is not None]
+    if deferred:  # one fallback call for every deferred point of every tile
+        I = np.concatenate([d_[0] for d_ in deferred])
+        J = np.concatenate([d_[1] for d_ in deferred])
+        P = dict(values)
+        P[names[0]], P[names[1]] = axes[0][I], axes[1][J]
+        P = {k: np.broadcast_to(np.asarray(p_, dtype=float), I.shape) for k, p_ in P.items()}
+        s, e, xs, _, _ = tile_fun(model, P, I.shape, full, direct=True)
+        sa[I, J] = s
+        if full:
+            eig[I, J] = e
+            x[I, J] = xs
     return names, axes, fixed_values, sa, eig, x, nfall
 
 
 def _evaluate_points(model, params):
     """Fast path on flat parameter columns (dict of ``(N,)`` arrays): the spectral abscissa."""
     N = params["v"].size
-    _derivation(model.lateral, model.velocity)
-    tile_fun = _flat_tile
-    if model.lateral == "sine":
-        _char_kernel(model.lateral, model.velocity)
-        tile_fun = _sine_tile
+    tile_fun = _tile_function(model)
     sa = np.empty(N)
     tiles = [slice(i, min(N, i + CHUNK)) for i in range(0, N, CHUNK)]
 
     def run(sl):
         P = {k: x[sl] for k, x in params.items()}
         view = sa[sl]
-        s = _tile(model, tile_fun, P, (sl.stop - sl.start,), False, out=view)[0]
+        s, _, _, _, bad = _tile(model, tile_fun, P, (sl.stop - sl.start,), False, out=view)
         if s is not view:
             view[...] = s
+        return None if bad is None or not bad.size else bad + sl.start
 
-    nthreads = min(len(tiles), THREADS or os.cpu_count() or 1)
-    if nthreads > 1:
-        with ThreadPoolExecutor(max_workers=nthreads) as pool:
-            list(pool.map(run, tiles))
-    else:
-        list(map(run, tiles))
+    deferred = [b for b in _map_tiles(run, tiles) if b is not None]
+    if deferred:  # one fallback call for every deferred point
+        idx = np.concatenate(deferred)
+        sa[idx] = tile_fun(model, {k: x[idx] for k, x in params.items()}, idx.shape, False, direct=True)[0]
     return sa
 
 
@@ -1049,7 +1119,9 @@ def _evaluate_reference(model, grid, fixed):
 # ---------------------------------------------------------------------------------------------
 
 
-def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
+def stability_map(model: RelativeModel, grid: Mapping[str, ArrayLike], *, v: float | None = None,
+                  r_d: float | None = None, omega: float | None = None, k_target: float | None = None,
+                  k_attacker: float | None = None) -> xr.DataArray:
     """Spectral abscissa at the nominal equilibrium over a 2-D parameter grid (fast).
 
     The nominal equilibrium generalizes Eq. 16; the spectral abscissa is the largest real part
@@ -1077,17 +1149,21 @@ def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k
     -------
     xarray.DataArray, shape (n, m)
         Named ``spectral_abscissa``, units ``1/s``, dims the two grid names, NaN where no
-        nominal equilibrium exists; coordinate ``stable`` (bool, same dims) and attrs holding
-        the law variant, the fixed values and the number of fallback points
-        (``fallback_points``).
+        nominal equilibrium exists; coordinate ``stable`` (bool, same dims: the verdict
+        ``"stable"`` of :func:`stability_verdict`, i.e. abscissa below
+        ``-MARGINAL_RTOL v / r_d``) and attrs holding the law variant, the fixed values,
+        ``marginal_rtol`` and the number of points the certified Newton path left to the
+        all-roots fallback (``fallback_points``).
 
     Raises
     ------
     TypeError
         ``model`` not a :class:`RelativeModel`, or a fixed value not a real number.
     ValueError
-        Bad grid (not two known names, not 1-D finite, ``v``/``r_d`` not positive), a
-        parameter both on the grid and fixed, or a required fixed value missing.
+        Bad grid (not two known names, not 1-D), a parameter outside its accepted range
+        (:data:`analysis.relative.PARAMETER_RANGES`: finite, ``v`` and ``r_d`` in
+        [1e-6, 1e6] m/s and m, ``omega`` and the gains in [-1e6, 1e6]), a parameter both on
+        the grid and fixed, or a required fixed value missing.
 
     Examples
     --------
@@ -1105,7 +1181,8 @@ def stability_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k
     return da
 
 
-def spectral_abscissa(model: RelativeModel, *, v, r_d, omega, k_target=None, k_attacker=None) -> np.ndarray:
+def spectral_abscissa(model: RelativeModel, *, v: ArrayLike, r_d: ArrayLike, omega: ArrayLike,
+                      k_target: ArrayLike | None = None, k_attacker: ArrayLike | None = None) -> np.ndarray:
     """Spectral abscissa at the nominal equilibrium, pointwise (fast path of the map).
 
     The parameters are broadcast together (numpy rules) and every resulting point is one
@@ -1162,7 +1239,9 @@ def spectral_abscissa(model: RelativeModel, *, v, r_d, omega, k_target=None, k_a
     return _evaluate_points(model, cols).reshape(shape)
 
 
-def stability_map_reference(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
+def stability_map_reference(model: RelativeModel, grid: Mapping[str, ArrayLike], *, v: float | None = None,
+                            r_d: float | None = None, omega: float | None = None,
+                            k_target: float | None = None, k_attacker: float | None = None) -> xr.DataArray:
     """Reference implementation of :func:`stability_map` (same arguments and result).
 
     Equilibrium separations from all roots of the equilibrium polynomial (batched companion
@@ -1174,7 +1253,9 @@ def stability_map_reference(model, grid, *, v=None, r_d=None, omega=None, k_targ
     return _wrap_output(model, names, axes, fv, sa, "reference")
 
 
-def equilibrium_map(model, grid, *, v=None, r_d=None, omega=None, k_target=None, k_attacker=None):
+def equilibrium_map(model: RelativeModel, grid: Mapping[str, ArrayLike], *, v: float | None = None,
+                    r_d: float | None = None, omega: float | None = None, k_target: float | None = None,
+                    k_attacker: float | None = None) -> xr.Dataset:
     """Nominal equilibria (cf. Eq. 16) and all eigenvalues (Eq. 19) over a grid, as a Dataset.
 
     Same arguments as :func:`stability_map`. Variables: ``spectral_abscissa`` (1/s),

@@ -18,9 +18,9 @@ A *sweep spec* (TOML) names a base scenario and the values to vary::
     n = 16
     seed = 7
     [monte_carlo.parameters]
-    "guidance.k_t" = { distribution = "uniform", low = 1.0, high = 3.0 }
-    "sensors.radar_sigma_bearing_deg" = { distribution = "loguniform", low = 0.1, high = 2.0 }
-    "guidance.velocity_law" = { distribution = "choice", values = ["downstream", "upstream"] }
+    "guidance.k_target" = { distribution = "uniform", low = 1.0, high = 3.0 }
+    "sensors.radar_azimuth_deg" = { distribution = "loguniform", low = 0.1, high = 2.0 }
+    "guidance.velocity" = { distribution = "choice", values = ["downstream", "upstream"] }
 
 Every key is a dotted scenario key understood by ``platoon.config.load_scenario(...,
 overrides=...)``. Cases are the product grid x samples x seeds.
@@ -38,7 +38,10 @@ failure may come from a lost worker), unless ``retry_failed=False`` (``--keep-fa
 At the end the parts of the spec's cases are gathered into one :class:`xarray.Dataset` (a
 dimension per swept key, plus ``sample`` and ``seed``; the summary metrics as variables; an
 ``error`` string variable, empty for a case that succeeded, with NaN metrics otherwise),
-written atomically to netCDF.
+written atomically to netCDF. Before any work :func:`run_sweep` checks the spec, the first case
+(its keys and its memory, :func:`platoon.memory.check_memory`), ``out`` (:func:`check_sweep_out`)
+and that the scheduler answers (:func:`check_scheduler`, a 3 s connection timeout); seeds (and
+``monte_carlo.seed``) are integers from 0 to 2**64 - 1.
 """
 from __future__ import annotations
 
@@ -50,6 +53,7 @@ import os
 import time
 import tomllib
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -229,8 +233,9 @@ VERSIONED_SOURCES = (
 
 
 def code_version() -> str:
-    """Digest of the toolkit version and of the sources a case's numbers depend on
-    (:data:`VERSIONED_SOURCES`): editing one of them makes stored cases stale.
+    """Digest of the toolkit version and of the sources a case's numbers depend on.
+
+    The sources are :data:`VERSIONED_SOURCES`: editing one of them makes stored cases stale.
 
     Returns
     -------
@@ -311,7 +316,8 @@ def _sample(name, dist: dict, n: int, rng, where):
     return tuple(int(v) for v in rng.integers(a, b + 1, n))
 
 
-def load_sweep(spec, *, base_dir=None) -> SweepSpec:
+def load_sweep(spec: str | os.PathLike | dict, *,
+               base_dir: str | os.PathLike | None = None) -> SweepSpec:
     """Read and validate a sweep spec.
 
     Parameters
@@ -326,43 +332,14 @@ def load_sweep(spec, *, base_dir=None) -> SweepSpec:
     -------
     SweepSpec
     """
-    if isinstance(spec, dict):
-        table, where = spec, "<sweep spec>"
-        spec_dir = Path(base_dir or ".")
-    elif isinstance(spec, (str, Path)):
-        path = Path(spec)
-        if not path.is_file() and (SWEEP_DIR / f"{spec}.toml").is_file():
-            path = SWEEP_DIR / f"{spec}.toml"  # a shipped sweep, by name
-        if not path.is_file():
-            shipped = sorted(q.stem for q in SWEEP_DIR.glob("*.toml"))
-            raise ValueError(
-                f"sweep spec {str(spec)!r} not found: give a TOML file or one of {shipped}"
-            )
-        try:
-            table = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{path}: not valid TOML: {exc}") from None
-        where = str(path)
-        spec_dir = Path(base_dir) if base_dir else path.resolve().parent
-    else:
-        raise TypeError(f"spec must be a path or a dict, got {type(spec).__name__}")
+    table, where, spec_dir = _read_spec(spec, base_dir)
     unknown = sorted(set(table) - _SPEC_KEYS)
     if unknown:
         raise ValueError(f"{where}: unknown key(s) {unknown}; accepted: {sorted(_SPEC_KEYS)}")
     if "base" not in table:
         raise ValueError(f"{where}: missing 'base' (the scenario to sweep over)")
     base, base_text = _resolve_base(table["base"], spec_dir)
-    seeds = table.get("seeds")
-    if seeds is None:
-        seeds = (None,)
-    else:
-        if not isinstance(seeds, list) or not seeds:
-            raise ValueError(f"{where}: seeds must be a non-empty list of integers, got {seeds!r}")
-        for k, s in enumerate(seeds):
-            check_seed(s, f"{where}: seeds[{k}]")
-        if len(set(seeds)) != len(seeds):
-            raise ValueError(f"{where}: seeds must be distinct, got {seeds!r}")
-        seeds = tuple(seeds)
+    seeds = _parse_seeds(table.get("seeds"), where)
     metrics = table.get("metrics", list(METRICS))
     if not isinstance(metrics, list) or not metrics or any(m not in METRICS for m in metrics):
         raise ValueError(f"{where}: metrics must be a non-empty list of {list(METRICS)}, got {metrics!r}")
@@ -370,7 +347,49 @@ def load_sweep(spec, *, base_dir=None) -> SweepSpec:
     if not isinstance(overrides, dict):
         raise TypeError(f"{where}: [overrides] must be a table, got {overrides!r}")
     overrides = _flatten(overrides)
-    grid_t = table.get("grid", {})
+    grid = _parse_grid(table.get("grid", {}), where)
+    samples = _parse_monte_carlo(table.get("monte_carlo"), where)
+    clash = (set(grid) & set(samples)) | ((set(grid) | set(samples)) & set(overrides))
+    if clash:
+        raise ValueError(f"{where}: key(s) {sorted(clash)} appear in more than one of grid, monte_carlo, overrides")
+    reserved = {"sample", "seed", "agent"} & set(grid)
+    if reserved:
+        raise ValueError(f"{where}: grid keys {sorted(reserved)} are reserved dimension names; use 'seeds'")
+    return SweepSpec(base, base_text, seeds, tuple(metrics), overrides, grid, samples, where)
+
+
+def _read_spec(spec, base_dir) -> tuple:
+    """``(table, where, spec_dir)`` of a spec given as a dict, a TOML path or a shipped name."""
+    if isinstance(spec, dict):
+        return spec, "<sweep spec>", Path(base_dir or ".")
+    if not isinstance(spec, (str, Path)):
+        raise TypeError(f"spec must be a path or a dict, got {type(spec).__name__}")
+    path = Path(spec)
+    if not path.is_file() and (SWEEP_DIR / f"{spec}.toml").is_file():
+        path = SWEEP_DIR / f"{spec}.toml"  # a shipped sweep, by name
+    if not path.is_file():
+        shipped = sorted(q.stem for q in SWEEP_DIR.glob("*.toml"))
+        raise ValueError(f"sweep spec {str(spec)!r} not found: give a TOML file or one of {shipped}")
+    try:
+        table = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return table, str(path), Path(base_dir) if base_dir else path.resolve().parent
+
+
+def _parse_seeds(seeds, where: str) -> tuple:
+    if seeds is None:
+        return (None,)
+    if not isinstance(seeds, list) or not seeds:
+        raise ValueError(f"{where}: seeds must be a non-empty list of integers, got {seeds!r}")
+    for k, s in enumerate(seeds):
+        check_seed(s, f"{where}: seeds[{k}]")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"{where}: seeds must be distinct, got {seeds!r}")
+    return tuple(seeds)
+
+
+def _parse_grid(grid_t, where: str) -> dict:
     if not isinstance(grid_t, dict):
         raise TypeError(f"{where}: [grid] must be a table, got {grid_t!r}")
     grid = {}
@@ -380,28 +399,24 @@ def load_sweep(spec, *, base_dir=None) -> SweepSpec:
         if len(set(map(repr, vals))) != len(vals):
             raise ValueError(f"{where}: grid.{k} has repeated values {vals!r}")
         grid[k] = tuple(vals)
-    samples = {}
-    mc = table.get("monte_carlo")
-    if mc is not None:
-        if not isinstance(mc, dict) or set(mc) - {"n", "seed", "parameters"}:
-            raise ValueError(f"{where}: [monte_carlo] takes n, seed and [monte_carlo.parameters], got {mc!r}")
-        n = mc.get("n")
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise ValueError(f"{where}: monte_carlo.n must be a positive integer, got {n!r}")
-        mc_seed = check_seed(mc.get("seed", 0), f"{where}: monte_carlo.seed")
-        params = mc.get("parameters", {})
-        if not isinstance(params, dict) or not params:
-            raise ValueError(f"{where}: [monte_carlo.parameters] must list at least one parameter")
-        rng = np.random.default_rng(mc_seed)
-        for k, dist in _flatten(params, leaf=lambda d: "distribution" in d).items():
-            samples[k] = _sample(k, dist, n, rng, where)
-    clash = (set(grid) & set(samples)) | ((set(grid) | set(samples)) & set(overrides))
-    if clash:
-        raise ValueError(f"{where}: key(s) {sorted(clash)} appear in more than one of grid, monte_carlo, overrides")
-    reserved = {"sample", "seed", "agent"} & set(grid)
-    if reserved:
-        raise ValueError(f"{where}: grid keys {sorted(reserved)} are reserved dimension names; use 'seeds'")
-    return SweepSpec(base, base_text, seeds, tuple(metrics), overrides, grid, samples, where)
+    return grid
+
+
+def _parse_monte_carlo(mc, where: str) -> dict:
+    if mc is None:
+        return {}
+    if not isinstance(mc, dict) or set(mc) - {"n", "seed", "parameters"}:
+        raise ValueError(f"{where}: [monte_carlo] takes n, seed and [monte_carlo.parameters], got {mc!r}")
+    n = mc.get("n")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"{where}: monte_carlo.n must be a positive integer, got {n!r}")
+    mc_seed = check_seed(mc.get("seed", 0), f"{where}: monte_carlo.seed")
+    params = mc.get("parameters", {})
+    if not isinstance(params, dict) or not params:
+        raise ValueError(f"{where}: [monte_carlo.parameters] must list at least one parameter")
+    rng = np.random.default_rng(mc_seed)
+    return {k: _sample(k, dist, n, rng, where)
+            for k, dist in _flatten(params, leaf=lambda d: "distribution" in d).items()}
 
 
 def _flatten(table, prefix="", leaf=None):
@@ -469,7 +484,7 @@ def case_metrics(summary: dict) -> dict:
     return out
 
 
-def run_case(base: str, overrides: dict, seed) -> dict:
+def run_case(base: str, overrides: dict, seed: int | None) -> dict:
     """Load the base scenario with the case's overrides, simulate it, return its summary.
 
     Parameters
@@ -554,7 +569,7 @@ class SweepOutcome:
     complete: bool
 
 
-def parts_dir(out) -> Path:
+def parts_dir(out: str | os.PathLike) -> Path:
     """Folder of the per-case records of the sweep writing ``out``.
 
     Parameters
@@ -585,9 +600,9 @@ def _stored(parts: Path, cases, retry_failed: bool):
     return done
 
 
-def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
+def run_sweep(spec: "str | os.PathLike | dict | SweepSpec", out: str | os.PathLike, *, scheduler: str | None = None, workers: int = 2,
               processes: bool = True, retry_failed: bool = True, max_cases: int | None = None,
-              progress: bool = True, runner=None) -> SweepOutcome:
+              progress: bool = True, runner: Callable | None = None) -> SweepOutcome:
     """Run a sweep on Dask, storing each case as it finishes, and write the gathered Dataset.
 
     Parameters
@@ -633,7 +648,7 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
         raise TypeError(f"runner must be callable, got {runner!r}")
     out = check_sweep_out(out)
     if runner is run_case:
-        _validate_keys(spec)
+        _validate_keys(spec, parallel=workers if scheduler is None else 1)
     if scheduler is not None:
         check_scheduler(scheduler)
     parts = parts_dir(out)
@@ -655,7 +670,7 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
     return SweepOutcome(ds, out, parts, len(cases), computed, len(stored), n_failed, complete)
 
 
-def check_sweep_out(out, *, what: str = "out") -> Path:
+def check_sweep_out(out: str | os.PathLike, *, what: str = "out") -> Path:
     """Check the output of a sweep before any work.
 
     Parameters
@@ -732,7 +747,7 @@ def check_scheduler(address: str, *, timeout: float = 3.0) -> None:
         ) from None
 
 
-def _validate_keys(spec: SweepSpec) -> None:
+def _validate_keys(spec: SweepSpec, parallel: int = 1) -> None:
     # Unknown keys and malformed base files are user errors: raise before any work. Values
     # that a scenario rejects are case failures, recorded (e.g. a negative sensing range).
     from platoon.config import load_scenario
@@ -746,7 +761,7 @@ def _validate_keys(spec: SweepSpec) -> None:
         config = load_scenario(spec.base, overrides=first)
     except (ValueError, TypeError) as exc:
         raise ValueError(f"{spec.source}: the first case does not load: {exc}") from None
-    check_memory(config)
+    check_memory(config, parallel=parallel)  # the local workers run cases side by side
 
 
 def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progress, runner, *,
@@ -807,7 +822,7 @@ def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progres
     return computed, failed_now
 
 
-def assemble(spec: SweepSpec, parts, *, version: str | None = None) -> "xarray.Dataset":  # noqa: F821
+def assemble(spec: SweepSpec, parts: str | os.PathLike, *, version: str | None = None) -> "xarray.Dataset":  # noqa: F821
     """Gather the stored records of a spec's cases into one Dataset.
 
     Parameters

@@ -49,7 +49,7 @@ VELOCITY = ("downstream", "upstream")
 GRID_NAMES = ("k_target", "k_attacker", "v", "r_d", "omega")
 
 
-def register(sub):
+def register(sub) -> None:
     p = sub.add_parser(
         "analyze",
         help="equilibrium, eigenvalues, stability maps and phase portraits of the guidance law",
@@ -255,8 +255,6 @@ def _validate_grid(args, params):
 def run_map(args) -> int:
     params = _validate_params(args)
     names, grids = _validate_grid(args, params)
-    from pathlib import Path
-
     import matplotlib
 
     matplotlib.use("Agg")

@@ -19,7 +19,8 @@ def register(sub):
         "($PLATOON_CACHE_DIR overrides the cache root).",
     )
     p.add_argument("--out", metavar="DIR", default=None,
-                   help="also copy the exported files into DIR")
+                   help="also copy the exported files into DIR (new, empty, or an earlier "
+                   "export, which is replaced)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--compile", dest="compile", action="store_const", const=True, default=None,
                        help="compile the C sources (error if there is no C compiler)")
@@ -38,7 +39,11 @@ def run(args) -> int:
 
     if args.out is not None:  # before any work, named as on the command line
         check_output_dir(args.out, owned=OUT_PATTERNS, command="platoon export")
-    result = export_functions(args.out, compile=args.compile, force=args.force)
+    try:
+        result = export_functions(args.out, compile=args.compile, force=args.force)
+    except OSError as exc:  # the cache cannot be written (read-only, full): one line, the fix
+        raise ValueError(f"cannot write the generated-code cache ({exc.strerror or exc}: "
+                         f"{exc.filename or ''}); set PLATOON_CACHE_DIR to a writable folder") from None
     info = {
         "folder": str(result.folder),
         "key": result.key,
