@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from analysis.checks import check_finite
 from analysis.relative import RelativeModel, check_parameter, classify_abscissa
 from analysis.strings import (_UNITS, _check_model, _columns, _even_square,
                                        _grid, _linear_pairs, _points, _polyval,
@@ -180,9 +179,11 @@ def margins(model: RelativeModel, *, v: float, r_d: float, omega: float = 0.0,
     v = check_parameter("v", v)
     r_d = check_parameter("r_d", r_d)
     omega = check_parameter("omega", omega)
-    delay_s = check_finite(delay_s, "delay_s", unit="s")
-    if delay_s < 0:
-        raise ValueError(f"delay_s must be >= 0 (s), got {delay_s}")
+    if isinstance(delay_s, bool) or not isinstance(delay_s, (int, float, np.integer, np.floating)):
+        raise TypeError(f"delay_s must be a real number (s), got {delay_s!r}")
+    delay_s = float(delay_s)
+    if not (math.isfinite(delay_s) and delay_s >= 0):
+        raise ValueError(f"delay_s must be a finite number >= 0 (s), got {delay_s}")
     eq = model.equilibrium(v=v, r_d=r_d, omega=omega)
     cols = {"v": np.array([v]), "r_d": np.array([r_d]), "omega": np.array([omega]),
             "k_target": np.array([model.k_target]), "k_attacker": np.array([model.k_attacker])}

@@ -98,26 +98,31 @@ def _pair_function(name):
 
 
 def _points(model, cols):
-    """Nominal equilibria and spectral abscissae on flat columns, through the map's fast path.
+    """Nominal equilibria and spectral abscissae on flat columns, through the map's fast path
+    (the tiles of :mod:`analysis.stability`, then one fallback call for the points they defer).
 
     Returns ``(sa (N,), state (N, 3))``, NaN where no nominal equilibrium exists.
     """
     from analysis import stability as st
 
     N = cols["v"].size
-    st._derivation(model.lateral, model.velocity)
-    tile = st._flat_tile
-    if model.lateral == "sine":
-        st._char_kernel(model.lateral, model.velocity)
-        tile = st._sine_tile
+    tile = st._tile_function(model)
     sa = np.empty(N)
     state = np.empty((N, 3))
+    deferred = []
     for s in range(0, N, st.CHUNK):
         sl = slice(s, min(N, s + st.CHUNK))
         P = {k: x[sl] for k, x in cols.items()}
-        a, _, xs, _ = st._tile(model, tile, P, (sl.stop - sl.start,), True)
+        a, _, xs, _, bad = st._tile(model, tile, P, (sl.stop - sl.start,), True)
         sa[sl] = a
         state[sl] = xs
+        if bad is not None and bad.size:
+            deferred.append(bad + s)
+    if deferred:
+        idx = np.concatenate(deferred)
+        a, _, xs, _, _ = tile(model, {k: x[idx] for k, x in cols.items()}, idx.shape, True, direct=True)
+        sa[idx] = a
+        state[idx] = xs
     return sa, state
 
 
