@@ -17,9 +17,11 @@ deviation) residuals of the robot-to-robot measurements. The fix noise is chosen
 from __future__ import annotations
 
 import io
+import lzma
 import os
 import re
 import tarfile
+import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,14 +57,116 @@ class MRCLAMData:
     name: str = ""
 
 
-def _read_table(text):
-    rows = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not rows:
-        return np.zeros((0, 0))
-    return np.loadtxt(io.StringIO("\n".join(rows)), ndmin=2)
+#: Columns each file must have (leading ones read, the rest ignored), named for messages.
+_COLUMNS = {
+    "Odometry": ("time (s)", "forward velocity (m/s)", "angular velocity (rad/s)"),
+    "Measurement": ("time (s)", "barcode", "range (m)", "bearing (rad)"),
+    "Groundtruth": ("time (s)", "x (m)", "y (m)", "orientation (rad)"),
+    "Barcodes": ("subject", "barcode"),
+    "Landmark_Groundtruth": ("subject", "x (m)", "y (m)"),
+}
 
 
-def load_mrclam(path) -> MRCLAMData:
+def _kind(filename: str) -> str:
+    stem = filename[:-4]
+    return stem.split("_", 1)[1] if stem.startswith("Robot") else stem
+
+
+def _read_table(text: str, where: str) -> np.ndarray:
+    """The numbers of one MR.CLAM ``.dat`` file, checked row by row on failure.
+
+    Parameters
+    ----------
+    text : str
+        The file's text (``#`` lines are comments).
+    where : str
+        The file's name for messages.
+
+    Returns
+    -------
+    numpy.ndarray, shape (k, c)
+        ``c`` the columns of the file's kind (:data:`_COLUMNS`), every value finite.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the line of the first row that is not ``c`` finite numbers, or
+        saying that the file holds no data row; times of odometry and ground truth must not
+        decrease, ranges must be >= 0.
+    """
+    names = _COLUMNS[_kind(os.path.basename(where))]
+    c = len(names)
+    lines = text.splitlines()
+    data = [(k + 1, ln) for k, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
+    if not data:
+        raise ValueError(f"MR.CLAM file {where} has no data rows (expected rows of {c} numbers: "
+                         f"{', '.join(names)})")
+    try:
+        a = np.loadtxt(io.StringIO("\n".join(ln for _, ln in data)), ndmin=2, usecols=range(c))
+    except ValueError:
+        a = None
+    if a is None or not np.isfinite(a).all():
+        for lineno, ln in data:
+            parts = ln.split()
+            try:
+                vals = [float(p) for p in parts[:c]]
+            except ValueError:
+                vals = None
+            if len(parts) < c or vals is None or not np.isfinite(vals).all():
+                raise ValueError(f"MR.CLAM file {where}, line {lineno}: expected {c} finite numbers "
+                                 f"({', '.join(names)}), got {ln.strip()[:80]!r}")
+        raise ValueError(f"MR.CLAM file {where} could not be read as rows of {c} numbers")  # pragma: no cover
+    kind = _kind(os.path.basename(where))
+    if kind in ("Odometry", "Groundtruth"):
+        back = np.flatnonzero(np.diff(a[:, 0]) < 0)
+        if back.size:
+            lineno = data[back[0] + 1][0]
+            raise ValueError(f"MR.CLAM file {where}, line {lineno}: time {a[back[0] + 1, 0]!r} s is "
+                             f"earlier than the row before ({a[back[0], 0]!r} s); times must not decrease")
+    if kind == "Measurement":
+        neg = np.flatnonzero(a[:, 2] < 0)
+        if neg.size:
+            raise ValueError(f"MR.CLAM file {where}, line {data[neg[0]][0]}: range {a[neg[0], 2]!r} m "
+                             f"is negative")
+    return a
+
+
+def _read_texts(path: str, wanted: list) -> dict:
+    """The text of each wanted file of a folder or a tar archive (read in memory)."""
+    texts = {}
+    if os.path.isdir(path):
+        for root, _, files in os.walk(path):
+            for f in files:
+                if f in wanted and f not in texts:
+                    full = os.path.join(root, f)
+                    try:
+                        with open(full, encoding="utf-8", errors="replace") as fh:
+                            texts[f] = fh.read()
+                    except OSError as exc:
+                        raise ValueError(f"MR.CLAM file {full} cannot be read: {exc.strerror or exc}") from None
+        return texts
+    try:
+        tar = tarfile.open(path, "r:*")
+    except (tarfile.TarError, EOFError, lzma.LZMAError, zlib.error, OSError):
+        raise ValueError(f"MR.CLAM path {path!r} is neither a folder nor a readable tar archive "
+                         f"(.tar, .tar.xz, .tar.gz, .tar.bz2)") from None
+    member = None
+    try:
+        with tar:
+            for m in tar:
+                member = m.name
+                base = os.path.basename(m.name)
+                if m.isfile() and base in wanted and base not in texts:
+                    texts[base] = tar.extractfile(m).read().decode("utf-8", errors="replace")
+    except (tarfile.TarError, EOFError, lzma.LZMAError, zlib.error, OSError) as exc:
+        at = f" at member {member!r}" if member else ""
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ValueError(f"MR.CLAM archive {path!r} is truncated or corrupted{at} "
+                         f"({type(exc).__name__}: {detail}); download it again") from None
+    return texts
+
+
+def load_mrclam(path: str | os.PathLike) -> MRCLAMData:
     """Read an MR.CLAM data set from its folder or its ``.tar.xz`` (read in memory).
 
     Parameters
@@ -76,42 +180,34 @@ def load_mrclam(path) -> MRCLAMData:
     -------
     MRCLAMData
         Subject barcodes of the measurements translated to subject numbers.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file (and the line in it) for a missing path, a file that is not an
+        archive, a truncated or corrupted archive, a missing file, an empty file, or a row that
+        is not finite numbers.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
     path = os.fspath(path)
     if not os.path.exists(path):
         raise ValueError(f"MR.CLAM path {path!r} does not exist (expected a folder or a .tar.xz)")
     wanted = [f"Robot{r}_{k}.dat" for r in range(1, N_ROBOTS + 1)
               for k in ("Odometry", "Measurement", "Groundtruth")]
     wanted += ["Barcodes.dat", "Landmark_Groundtruth.dat"]
-    texts = {}
-    if os.path.isdir(path):
-        for root, _, files in os.walk(path):
-            for f in files:
-                if f in wanted and f not in texts:
-                    with open(os.path.join(root, f), encoding="utf-8", errors="replace") as fh:
-                        texts[f] = fh.read()
-    else:
-        try:
-            tar = tarfile.open(path, "r:*")
-        except (tarfile.TarError, OSError) as exc:
-            raise ValueError(f"MR.CLAM path {path!r} is neither a folder nor a readable tar archive: {exc}") from None
-        with tar:
-            for m in tar.getmembers():
-                base = os.path.basename(m.name)
-                if m.isfile() and base in wanted and base not in texts:
-                    texts[base] = tar.extractfile(m).read().decode("utf-8", errors="replace")
+    texts = _read_texts(path, wanted)
     missing = [w for w in wanted if w not in texts]
     if missing:
-        raise ValueError(f"MR.CLAM data set {path!r} lacks {missing}")
-    barcodes = _read_table(texts["Barcodes.dat"]).astype(int)
-    to_subject = {int(bc): int(s) for s, bc in barcodes}
-    lm = _read_table(texts["Landmark_Groundtruth.dat"])
-    landmarks = {int(r[0]): np.array(r[1:3]) for r in lm}
+        raise ValueError(f"MR.CLAM data set {path!r} lacks {', '.join(missing)}")
+    tables = {f: _read_table(texts[f], f) for f in wanted}
+    to_subject = {int(bc): int(s) for s, bc in tables["Barcodes.dat"]}
+    landmarks = {int(r[0]): np.array(r[1:3]) for r in tables["Landmark_Groundtruth.dat"]}
     odo, meas, gt = [], [], []
     for r in range(1, N_ROBOTS + 1):
-        odo.append(_read_table(texts[f"Robot{r}_Odometry.dat"]))
-        gt.append(_read_table(texts[f"Robot{r}_Groundtruth.dat"]))
-        m = _read_table(texts[f"Robot{r}_Measurement.dat"])
+        odo.append(tables[f"Robot{r}_Odometry.dat"])
+        gt.append(tables[f"Robot{r}_Groundtruth.dat"])
+        m = tables[f"Robot{r}_Measurement.dat"]
         subj = np.array([to_subject.get(int(b), -1) for b in m[:, 1]])
         m = m[subj > 0].copy()
         m[:, 1] = subj[subj > 0]
