@@ -17,7 +17,7 @@ import sys
 __all__ = ["main", "UsageError", "COMMANDS"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS = ("reproduce", "analyze", "export", "simulate", "mrclam", "sweep")
+COMMANDS = ("reproduce", "analyze", "export", "simulate", "mrclam", "sweep", "consistency")
 
 
 class UsageError(ValueError):

@@ -20,6 +20,7 @@ __all__ = [
     "plot_gps_gap",
     "plot_rd_curve",
     "animate_platoon",
+    "plot_consistency",
 ]
 
 
@@ -359,3 +360,55 @@ def animate_platoon(result, out_path, *, platoons=None, fps=10, every=10, tail_s
     tmp.replace(out_path)
     plt.close(fig)
     return out_path
+
+
+def plot_consistency(ds, *, axes=None, agents=None, log=True):
+    """ANEES over time with its two-sided chi-square band, one panel per estimator kind.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        As returned by :func:`platoon.consistency.find_consistency` (``anees`` over
+        ``kind`` x ``update_time`` (s) x ``agent``, attributes ``band_lo``, ``band_hi``, ``runs``).
+    axes : sequence of matplotlib.axes.Axes, optional
+        One per kind (default: a new figure, kinds side by side, shared y axis).
+    agents : sequence of int, optional
+        Agent indices to draw (default all).
+    log : bool
+        Logarithmic ANEES axis (an overconfident filter reaches tens).
+
+    Returns
+    -------
+    numpy.ndarray of matplotlib.axes.Axes, shape (kinds,)
+    """
+    if not hasattr(ds, "data_vars") or "anees" not in ds:
+        raise TypeError(f"expected a consistency Dataset with 'anees', got {type(ds).__name__}")
+    kinds = [str(k) for k in ds.kind.values]
+    if axes is None:
+        import matplotlib.pyplot as plt
+
+        _, axes = plt.subplots(1, len(kinds), figsize=(4.2 * len(kinds), 3.6), sharey=True,
+                               squeeze=False)
+        axes = axes[0]
+    axes = np.atleast_1d(np.asarray(axes, dtype=object))
+    if axes.size != len(kinds):
+        raise ValueError(f"axes must hold one Axes per kind ({len(kinds)}), got {axes.size}")
+    idx = list(range(ds.sizes["agent"])) if agents is None else [int(a) for a in agents]
+    lo, hi = float(ds.attrs["band_lo"]), float(ds.attrs["band_hi"])
+    t = ds.update_time.values
+    import matplotlib as mpl
+
+    cmap = mpl.colormaps["viridis"]
+    for ax, k in zip(axes, kinds):
+        a = ds.anees.sel(kind=k).values
+        ax.axhspan(lo, hi, color="0.85", zorder=0, label=f"95 % band ({lo:.2f}-{hi:.2f})")
+        ax.axhline(float(ds.attrs["dof"]), color="0.4", lw=0.8, ls="--")
+        for j, i in enumerate(idx):
+            ax.plot(t, a[:, i], lw=0.9, color=cmap(j / max(1, len(idx) - 1)), label=f"agent {i}")
+        if log:
+            ax.set_yscale("log")
+        ax.set_title(f"{k} ({int(ds.attrs['runs'])} runs)")
+        ax.set_xlabel("time (s)")
+    axes[0].set_ylabel("x-y ANEES (2 dof)")
+    axes[0].legend(fontsize=7, ncol=2, loc="upper left")
+    return axes

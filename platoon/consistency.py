@@ -1,0 +1,388 @@
+"""Estimator consistency over seeded Monte Carlo runs: ANEES against its chi-square band.
+
+A filter is consistent when its covariance ``P`` is the error it makes. Over ``N`` independent
+runs of a scenario (seeds ``seed, seed + 1, ..., seed + N - 1``, the same seeds for every
+estimator kind, so the kinds are compared on the same truths and noises), at every update time
+``t`` and for every agent ``k``::
+
+    ANEES_k(t) = 1/N sum_r e_r^T P_xy,r^-1 e_r        (e: x-y error, 2 degrees of freedom)
+
+For a consistent filter ``N ANEES_k(t)`` is chi-square with ``2N`` degrees of freedom, so
+``ANEES_k(t)`` lies with probability 0.95 inside the two-sided band
+``[chi2.ppf(0.025, 2N) / N, chi2.ppf(0.975, 2N) / N]`` (:func:`platoon.metrics.chi2_mean_bounds`).
+:func:`find_consistency` reports, per kind and agent, the time mean of ``ANEES_k(t)``, the share
+of update times (after the first :data:`SETTLE_S` seconds, while the initial errors of the
+scenario decay) at which it lies in the band, and the x-y RMSE; and, per measurement kind, the
+NIS per degree of freedom (1 for a consistent filter), pooled over runs and estimators.
+
+The runs are independent simulations (:func:`platoon.simulate.simulate`); they run in this
+process, or on Dask (a ``LocalCluster`` or an existing scheduler), the engine of
+:mod:`platoon.sweep`. Nothing here plots: :func:`platoon.plotting.plot_consistency` draws the
+returned Dataset.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["KINDS", "SETTLE_S", "MEASUREMENT_KINDS", "consistency_band", "find_consistency",
+           "consistency_summary", "write_consistency", "run_case"]
+
+#: Estimator kinds (``estimator.kind``) a comparison may name.
+KINDS = ("ekf", "oc-ekf", "invariant")
+
+#: Measurement kinds whose NIS is reported when the results record them.
+MEASUREMENT_KINDS = ("gps", "alt", "radar", "radar2d", "landmark")
+
+#: Update times before this (s) are left out of ``fraction_in_band`` (initial transient).
+SETTLE_S = 10.0
+
+#: Degrees of freedom of the x-y NEES.
+DOF = 2
+
+
+def consistency_band(runs: int, dof: int = DOF, probability: float = 0.95) -> tuple[float, float]:
+    """Two-sided chi-square band of an average NEES over ``runs`` runs.
+
+    Parameters
+    ----------
+    runs : int
+        Number ``N`` of independent runs averaged (>= 1).
+    dof : int
+        Degrees of freedom of each NEES (2 for x-y).
+    probability : float
+        Coverage of the band, in (0, 1).
+
+    Returns
+    -------
+    (float, float)
+        ``chi2.ppf((1 - p) / 2, dof N) / N`` and ``chi2.ppf((1 + p) / 2, dof N) / N``
+        (dimensionless; the band of ANEES, whose mean is ``dof``).
+    """
+    from platoon.metrics import chi2_mean_bounds
+
+    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise ValueError(f"runs must be an integer >= 1, got {runs!r}")
+    if isinstance(dof, bool) or not isinstance(dof, (int, np.integer)) or dof < 1:
+        raise ValueError(f"dof must be an integer >= 1, got {dof!r}")
+    if not (isinstance(probability, (int, float)) and 0.0 < probability < 1.0):
+        raise ValueError(f"probability must be in (0, 1), got {probability!r}")
+    return chi2_mean_bounds(int(dof), int(runs), float(probability))
+
+
+def _kind_overrides(kind: str, overrides: dict) -> dict:
+    out = dict(overrides)
+    out["estimator.kind"] = kind
+    return out
+
+
+def run_case(scenario: str, overrides: dict, seed: int) -> dict:
+    """One run of a scenario, reduced to what the consistency statistics need.
+
+    Parameters
+    ----------
+    scenario : str
+        Shipped scenario name or TOML path.
+    overrides : dict
+        Dotted key -> value (the estimator kind among them).
+    seed : int
+        Seed of the run.
+
+    Returns
+    -------
+    dict
+        ``nees`` (n_upd, A) x-y NEES at the update times of the A active agents; ``err2`` (A,)
+        time mean of the squared x-y error (m^2) over all steps; ``nis`` measurement kind ->
+        (n_upd,) NIS summed over estimators and ``dof`` kind -> (n_upd,) degrees of freedom
+        summed the same way; ``update_time`` (n_upd,) s; ``platoon``, ``slot`` (A,).
+    """
+    from platoon.config import load_scenario
+    from platoon.simulate import simulate
+
+    config = load_scenario(scenario, overrides)
+    ds = simulate(config, seed=int(seed)).dataset
+    dt = float(ds.attrs["dt_s"])
+    t_upd = ds.update_time.values
+    idx = np.rint(t_upd / dt).astype(int)
+    active = ds.active.values.astype(bool)
+    bb, kk = np.nonzero(active)
+    nees = ds.nees_xy.values[idx][:, bb, kk]
+    e = ds.x_true.values[..., :2] - ds.x_est.values[..., :2]
+    err2 = (e**2).sum(-1)[:, bb, kk].mean(axis=0)
+    nis, dof = {}, {}
+    for m in MEASUREMENT_KINDS:
+        if f"nis_{m}" in ds and f"dof_{m}" in ds:
+            d = ds[f"dof_{m}"].values.astype(float)
+            v = np.where(d > 0, ds[f"nis_{m}"].values, 0.0)
+            nis[m] = np.nansum(v, axis=1)
+            dof[m] = d.sum(axis=1)
+    if not nis:  # results without per-kind NIS: all rows together
+        d = ds.nis_dof.values.astype(float)
+        nis["all"] = np.nansum(np.where(d > 0, ds.nis.values, 0.0), axis=1)
+        dof["all"] = d.sum(axis=1)
+    return {"nees": nees, "err2": err2, "nis": nis, "dof": dof, "update_time": t_upd,
+            "platoon": bb, "slot": kk}
+
+
+def _check_inputs(scenario, runs, seed, kinds, overrides):
+    from platoon.config import load_scenario
+
+    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 2:
+        raise ValueError(f"runs must be an integer >= 2 (an average over runs needs two), got {runs!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**63 - 1 - runs:
+        raise ValueError(f"seed must be an integer in 0..2^63-1-runs, got {seed!r}")
+    if kinds is None:
+        kinds = KINDS
+    if isinstance(kinds, str):
+        kinds = tuple(k.strip() for k in kinds.split(","))
+    kinds = tuple(kinds)
+    if not kinds:
+        raise ValueError(f"kinds must name at least one of {', '.join(KINDS)}")
+    bad = [k for k in kinds if k not in KINDS]
+    if bad:
+        raise ValueError(f"unknown estimator kind {bad[0]!r}; expected one of {', '.join(KINDS)}")
+    if len(set(kinds)) != len(kinds):
+        raise ValueError(f"kinds must not repeat, got {', '.join(kinds)}")
+    overrides = dict(overrides or {})
+    if "estimator.kind" in overrides:
+        raise ValueError("estimator.kind is set by kinds, not by an override")
+    # Every kind's scenario must load (a bad --set is one line before any run).
+    configs = {k: load_scenario(scenario, _kind_overrides(k, overrides)) for k in kinds}
+    base = load_scenario(scenario, overrides)
+    return int(runs), int(seed), kinds, overrides, configs, base
+
+
+def find_consistency(scenario: str, *, runs: int, seed: int = 0, kinds=None, overrides=None,
+                     workers: int | None = None, scheduler: str | None = None,
+                     processes: bool = True, progress: bool = False,
+                     probability: float = 0.95, settle_s: float = SETTLE_S) -> "xarray.Dataset":  # noqa: F821
+    """Seeded Monte Carlo consistency of one or more estimator kinds on a scenario.
+
+    Parameters
+    ----------
+    scenario : str
+        Shipped scenario name or TOML path (:func:`platoon.config.load_scenario`).
+    runs : int
+        Number ``N`` of runs per kind (>= 2).
+    seed : int
+        Seed of the first run; run ``r`` has seed ``seed + r`` for every kind.
+    kinds : sequence of str or str, optional
+        Estimator kinds (``estimator.kind``) among :data:`KINDS`; a comma-separated string is
+        accepted; default all.
+    overrides : dict, optional
+        Dotted scenario keys -> values applied to every run (not ``estimator.kind``).
+    workers : int, optional
+        Run on a Dask ``LocalCluster`` of this many workers (default: in this process).
+    scheduler : str, optional
+        Address of an existing Dask scheduler (excludes ``workers``).
+    processes : bool
+        Worker processes (True) or threads of this process (False) for the local cluster.
+    progress : bool
+        A tqdm progress bar on stderr.
+    probability : float
+        Coverage of the chi-square band, in (0, 1).
+    settle_s : float
+        Update times before this (s) are left out of ``fraction_in_band``.
+
+    Returns
+    -------
+    xarray.Dataset
+        Dimensions ``kind``, ``update_time`` (s), ``agent`` (active agents, numbered over the
+        platoons; coordinates ``platoon`` and ``slot``), ``measurement``. Variables ``anees``
+        (kind, update_time, agent), ``anees_mean``, ``fraction_in_band``, ``rmse_xy`` (m)
+        (kind, agent), ``nis_per_dof`` (kind, measurement, update_time), ``nis_mean_per_dof``
+        (kind, measurement). Attributes: ``scenario``, ``runs``, ``seed``, ``dof``, ``band_lo``,
+        ``band_hi``, ``probability``, ``settle_s``, ``default_kind``, ``overrides`` (JSON).
+    """
+    import xarray as xr
+
+    runs, seed, kinds, overrides, configs, base = _check_inputs(scenario, runs, seed, kinds, overrides)
+    if workers is not None and scheduler is not None:
+        raise ValueError("give workers or scheduler, not both")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
+                                or workers < 1):
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if not (isinstance(settle_s, (int, float)) and math.isfinite(settle_s) and settle_s >= 0):
+        raise ValueError(f"settle_s must be a number of seconds >= 0, got {settle_s!r}")
+    lo, hi = consistency_band(runs, DOF, probability)
+    tasks = [(k, r) for k in kinds for r in range(runs)]
+    args = {(k, r): (scenario, _kind_overrides(k, overrides), seed + r) for k, r in tasks}
+    results = _run_all(args, workers, scheduler, processes, progress)
+
+    first = results[tasks[0]]
+    t_upd = first["update_time"]
+    A = first["nees"].shape[1]
+    measurements = sorted({m for res in results.values() for m in res["nis"]},
+                          key=lambda m: (MEASUREMENT_KINDS + ("all",)).index(m))
+    K, T, M = len(kinds), t_upd.size, len(measurements)
+    anees = np.empty((K, T, A))
+    rmse = np.empty((K, A))
+    nis_t = np.full((K, M, T), np.nan)
+    nis_mean = np.full((K, M), np.nan)
+    for ki, k in enumerate(kinds):
+        rs = [results[(k, r)] for r in range(runs)]
+        anees[ki] = np.mean([res["nees"] for res in rs], axis=0)
+        rmse[ki] = np.sqrt(np.mean([res["err2"] for res in rs], axis=0))
+        for mi, m in enumerate(measurements):
+            s = sum(res["nis"].get(m, np.zeros(T)) for res in rs)
+            d = sum(res["dof"].get(m, np.zeros(T)) for res in rs)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                nis_t[ki, mi] = np.where(d > 0, s / np.where(d > 0, d, 1.0), np.nan)
+            if d.sum() > 0:
+                nis_mean[ki, mi] = s.sum() / d.sum()
+    late = t_upd >= settle_s
+    in_band = (anees >= lo) & (anees <= hi)
+    frac = in_band[:, late].mean(axis=1) if late.any() else np.full((K, A), np.nan)
+    default_kind = str(getattr(base.estimator, "kind", "ekf"))
+
+    def var(data, dims, units, long_name):
+        return (dims, data, {"units": units, "long_name": long_name})
+
+    return xr.Dataset(
+        {
+            "anees": var(anees, ("kind", "update_time", "agent"), "1",
+                         f"x-y NEES averaged over {runs} runs (ANEES, 2 dof)"),
+            "anees_mean": var(anees.mean(axis=1), ("kind", "agent"), "1", "time mean of the ANEES"),
+            "fraction_in_band": var(frac, ("kind", "agent"), "1",
+                                    f"share of update times after {settle_s:g} s with the ANEES in the band"),
+            "rmse_xy": var(rmse, ("kind", "agent"), "m", "x-y position RMSE over all runs and steps"),
+            "nis_per_dof": var(nis_t, ("kind", "measurement", "update_time"), "1",
+                               "NIS per degree of freedom, pooled over runs and estimators"),
+            "nis_mean_per_dof": var(nis_mean, ("kind", "measurement"), "1",
+                                    "NIS per degree of freedom over the whole run"),
+        },
+        coords={
+            "kind": list(kinds),
+            "update_time": ("update_time", t_upd, {"units": "s"}),
+            "agent": np.arange(A),
+            "platoon": ("agent", first["platoon"]),
+            "slot": ("agent", first["slot"]),
+            "measurement": measurements,
+        },
+        attrs={
+            "scenario": base.name, "runs": runs, "seed": seed, "dof": DOF, "band_lo": lo,
+            "band_hi": hi, "probability": float(probability), "settle_s": float(settle_s),
+            "default_kind": default_kind, "overrides": json.dumps(overrides, default=str),
+        },
+    )
+
+
+def _run_all(args: dict, workers, scheduler, processes, progress) -> dict:
+    """Run every case, in this process or on Dask; a progress bar when asked."""
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(args), desc="consistency", unit="run")
+    out = {}
+    try:
+        if workers is None and scheduler is None:
+            for key, a in args.items():
+                out[key] = run_case(*a)
+                if bar is not None:
+                    bar.update(1)
+            return out
+        from distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=processes,
+                                   dashboard_address=None, silence_logs=40)
+            client = Client(cluster)
+        else:
+            try:
+                client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ValueError(f"cannot reach the Dask scheduler {scheduler!r} "
+                                 f"({type(exc).__name__}); start one or use --workers") from None
+        try:
+            futures = {client.submit(run_case, *a, pure=False): key for key, a in args.items()}
+            for fut in as_completed(futures):
+                out[futures[fut]] = fut.result()
+                if bar is not None:
+                    bar.update(1)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        return out
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def consistency_summary(ds) -> dict:
+    """The JSON report of a consistency Dataset.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        As returned by :func:`find_consistency`.
+
+    Returns
+    -------
+    dict
+        ``{"scenario", "runs", "seed", "dof", "band": [lo, hi], "default_kind", "kinds":
+        {KIND: {"agents": [{"index", "anees", "fraction_in_band", "rmse_xy_m"}],
+        "nis_mean_per_dof": {MEASUREMENT: value}}}}``; ``anees`` is the time mean of the
+        run-averaged x-y NEES, ``rmse_xy_m`` in m.
+    """
+    def num(v):
+        v = float(v)
+        return v if math.isfinite(v) else None
+
+    kinds = {}
+    for k in ds.kind.values:
+        sel = ds.sel(kind=k)
+        kinds[str(k)] = {
+            "agents": [
+                {"index": int(a), "platoon": int(sel.platoon.values[i]), "slot": int(sel.slot.values[i]),
+                 "anees": num(sel.anees_mean.values[i]),
+                 "fraction_in_band": num(sel.fraction_in_band.values[i]),
+                 "rmse_xy_m": num(sel.rmse_xy.values[i])}
+                for i, a in enumerate(ds.agent.values)
+            ],
+            "nis_mean_per_dof": {str(m): num(sel.nis_mean_per_dof.sel(measurement=m))
+                                 for m in ds.measurement.values},
+        }
+    a = ds.attrs
+    return {"scenario": a["scenario"], "runs": int(a["runs"]), "seed": int(a["seed"]),
+            "dof": int(a["dof"]), "band": [float(a["band_lo"]), float(a["band_hi"])],
+            "default_kind": a["default_kind"], "overrides": json.loads(a.get("overrides", "{}")),
+            "kinds": kinds}
+
+
+def write_consistency(ds, out: str | Path) -> dict:
+    """Write ``consistency.nc`` and ``consistency.json`` into a folder (atomically).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        As returned by :func:`find_consistency`.
+    out : str or pathlib.Path
+        Output folder (created).
+
+    Returns
+    -------
+    dict
+        The summary written (:func:`consistency_summary`).
+    """
+    import os
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = consistency_summary(ds)
+    pid = os.getpid()
+    tmp_nc, tmp_js = out / f".consistency.nc.{pid}.tmp", out / f".consistency.json.{pid}.tmp"
+    try:
+        ds.to_netcdf(tmp_nc)
+        tmp_js.write_text(json.dumps(summary, indent=2))
+        tmp_nc.replace(out / "consistency.nc")
+        tmp_js.replace(out / "consistency.json")
+    finally:
+        for t in (tmp_nc, tmp_js):
+            t.unlink(missing_ok=True)
+    return summary
