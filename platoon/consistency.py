@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["KINDS", "SETTLE_S", "MEASUREMENT_KINDS", "consistency_band", "find_consistency",
-           "consistency_summary", "write_consistency", "run_case"]
+           "consistency_summary", "write_consistency", "run_case",
+           "assemble_consistency"]
 
 #: Estimator kinds (``estimator.kind``) a comparison may name.
 KINDS = ("ekf", "oc-ekf", "invariant")
@@ -197,8 +198,6 @@ def find_consistency(scenario: str, *, runs: int, seed: int = 0, kinds=None, ove
         (kind, measurement). Attributes: ``scenario``, ``runs``, ``seed``, ``dof``, ``band_lo``,
         ``band_hi``, ``probability``, ``settle_s``, ``default_kind``, ``overrides`` (JSON).
     """
-    import xarray as xr
-
     runs, seed, kinds, overrides, configs, base = _check_inputs(scenario, runs, seed, kinds, overrides)
     if workers is not None and scheduler is not None:
         raise ValueError("give workers or scheduler, not both")
@@ -207,36 +206,73 @@ def find_consistency(scenario: str, *, runs: int, seed: int = 0, kinds=None, ove
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     if not (isinstance(settle_s, (int, float)) and math.isfinite(settle_s) and settle_s >= 0):
         raise ValueError(f"settle_s must be a number of seconds >= 0, got {settle_s!r}")
-    lo, hi = consistency_band(runs, DOF, probability)
+    consistency_band(runs, DOF, probability)  # checks the probability before any run
     tasks = [(k, r) for k in kinds for r in range(runs)]
     args = {(k, r): (scenario, _kind_overrides(k, overrides), seed + r) for k, r in tasks}
     results = _run_all(args, workers, scheduler, processes, progress)
+    ds = assemble_consistency({k: [results[(k, r)] for r in range(runs)] for k in kinds},
+                              probability=probability, settle_s=settle_s)
+    ds.attrs.update(scenario=base.name, seed=seed,
+                    default_kind=str(getattr(base.estimator, "kind", "ekf")),
+                    overrides=json.dumps(overrides, default=str))
+    return ds
 
-    first = results[tasks[0]]
-    t_upd = first["update_time"]
+
+def assemble_consistency(records: dict, *, probability: float = 0.95,
+                         settle_s: float = SETTLE_S) -> "xarray.Dataset":  # noqa: F821
+    """Run-averaged statistics of the records of :func:`run_case`, per kind.
+
+    Parameters
+    ----------
+    records : dict of str to list of dict
+        Kind -> one record per run (as :func:`run_case` returns: ``nees (T, A)``, ``err2 (A,)``
+        m^2, ``nis``/``dof`` measurement -> ``(T,)``, ``update_time (T,)`` s, ``platoon``,
+        ``slot (A,)``), the same number of runs and update times for every kind.
+    probability : float
+        Coverage of the chi-square band, in (0, 1).
+    settle_s : float
+        Update times before this (s) are left out of ``fraction_in_band``.
+
+    Returns
+    -------
+    xarray.Dataset
+        As :func:`find_consistency` (attributes ``runs``, ``dof``, ``band_lo``, ``band_hi``,
+        ``probability``, ``settle_s``).
+    """
+    import xarray as xr
+
+    kinds = list(records)
+    if not kinds:
+        raise ValueError("records must hold at least one kind")
+    runs = len(records[kinds[0]])
+    if runs < 2 or any(len(v) != runs for v in records.values()):
+        raise ValueError(f"every kind needs the same number (>= 2) of runs, got "
+                         f"{ {k: len(v) for k, v in records.items()} }")
+    lo, hi = consistency_band(runs, DOF, probability)
+    first = records[kinds[0]][0]
+    t_upd = np.asarray(first["update_time"], float)
     A = first["nees"].shape[1]
-    measurements = sorted({m for res in results.values() for m in res["nis"]},
-                          key=lambda m: (MEASUREMENT_KINDS + ("all",)).index(m))
+    order = MEASUREMENT_KINDS + ("all",)
+    measurements = sorted({m for rs in records.values() for res in rs for m in res["nis"]},
+                          key=lambda m: order.index(m) if m in order else len(order))
     K, T, M = len(kinds), t_upd.size, len(measurements)
     anees = np.empty((K, T, A))
     rmse = np.empty((K, A))
     nis_t = np.full((K, M, T), np.nan)
     nis_mean = np.full((K, M), np.nan)
     for ki, k in enumerate(kinds):
-        rs = [results[(k, r)] for r in range(runs)]
+        rs = records[k]
         anees[ki] = np.mean([res["nees"] for res in rs], axis=0)
         rmse[ki] = np.sqrt(np.mean([res["err2"] for res in rs], axis=0))
         for mi, m in enumerate(measurements):
-            s = sum(res["nis"].get(m, np.zeros(T)) for res in rs)
-            d = sum(res["dof"].get(m, np.zeros(T)) for res in rs)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                nis_t[ki, mi] = np.where(d > 0, s / np.where(d > 0, d, 1.0), np.nan)
+            s = sum(np.asarray(res["nis"].get(m, np.zeros(T)), float) for res in rs)
+            d = sum(np.asarray(res["dof"].get(m, np.zeros(T)), float) for res in rs)
+            nis_t[ki, mi] = np.where(d > 0, s / np.where(d > 0, d, 1.0), np.nan)
             if d.sum() > 0:
                 nis_mean[ki, mi] = s.sum() / d.sum()
     late = t_upd >= settle_s
     in_band = (anees >= lo) & (anees <= hi)
     frac = in_band[:, late].mean(axis=1) if late.any() else np.full((K, A), np.nan)
-    default_kind = str(getattr(base.estimator, "kind", "ekf"))
 
     def var(data, dims, units, long_name):
         return (dims, data, {"units": units, "long_name": long_name})
@@ -255,17 +291,17 @@ def find_consistency(scenario: str, *, runs: int, seed: int = 0, kinds=None, ove
                                     "NIS per degree of freedom over the whole run"),
         },
         coords={
-            "kind": list(kinds),
+            "kind": kinds,
             "update_time": ("update_time", t_upd, {"units": "s"}),
             "agent": np.arange(A),
-            "platoon": ("agent", first["platoon"]),
-            "slot": ("agent", first["slot"]),
+            "platoon": ("agent", np.asarray(first["platoon"])),
+            "slot": ("agent", np.asarray(first["slot"])),
             "measurement": measurements,
         },
         attrs={
-            "scenario": base.name, "runs": runs, "seed": seed, "dof": DOF, "band_lo": lo,
-            "band_hi": hi, "probability": float(probability), "settle_s": float(settle_s),
-            "default_kind": default_kind, "overrides": json.dumps(overrides, default=str),
+            "scenario": "", "runs": runs, "seed": 0, "dof": DOF, "band_lo": lo, "band_hi": hi,
+            "probability": float(probability), "settle_s": float(settle_s), "default_kind": "ekf",
+            "overrides": "{}",
         },
     )
 

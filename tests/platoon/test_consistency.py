@@ -1,0 +1,188 @@
+"""Monte Carlo consistency: the band, the ANEES statistics, the JSON, Dask and the command."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.stats import binom, chi2
+
+from platoon.consistency import (
+    assemble_consistency,
+    consistency_band,
+    consistency_summary,
+    find_consistency,
+    write_consistency,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+#: A short, small case: 3 agents, 20 s (the statistics, not the physics, are under test here).
+SMALL = {"duration_s": 20.0, "platoons.agents": 3}
+
+
+@pytest.mark.parametrize("runs", [2, 10, 30, 100])
+def test_band_is_the_chi_square_quantiles(runs):
+    lo, hi = consistency_band(runs)
+    assert_allclose([lo, hi], chi2.ppf([0.025, 0.975], 2 * runs) / runs, rtol=1e-12, atol=0)
+    lo99, hi99 = consistency_band(runs, dof=3, probability=0.99)
+    assert_allclose([lo99, hi99], chi2.ppf([0.005, 0.995], 3 * runs) / runs, rtol=1e-12, atol=0)
+
+
+def test_band_coverage_monte_carlo(rng):
+    # The mean of N chi-square(2) samples falls inside the band 95 % of the time.
+    runs, trials = 30, 4000
+    lo, hi = consistency_band(runs)
+    means = rng.chisquare(2, size=(trials, runs)).mean(axis=1)
+    inside = np.mean((means >= lo) & (means <= hi))
+    k_lo, k_hi = binom.ppf([0.0005, 0.9995], trials, 0.95) / trials
+    assert k_lo <= inside <= k_hi
+
+
+@pytest.mark.parametrize("bad", [{"runs": 1}, {"runs": 2, "probability": 1.0},
+                                 {"runs": 2, "probability": 0.0}, {"runs": 2, "dof": 0}])
+def test_band_bad_input(bad):
+    with pytest.raises(ValueError):
+        consistency_band(**bad)
+
+
+def _linear_gaussian_records(rng, runs, T, P):
+    """Records of an exactly consistent filter: x-y errors drawn from N(0, P) of each agent."""
+    A = P.shape[0]
+    L = np.linalg.cholesky(P)
+    Pinv = np.linalg.inv(P)
+    records = []
+    for _ in range(runs):
+        e = np.einsum("aij,taj->tai", L, rng.standard_normal((T, A, 2)))
+        nees = np.einsum("tai,aij,taj->ta", e, Pinv, e)
+        records.append({"nees": nees, "err2": (e**2).sum(-1).mean(0),
+                        "nis": {"gps": nees[:, 0]}, "dof": {"gps": np.full(T, 2.0)},
+                        "update_time": np.arange(1, T + 1, dtype=float),
+                        "platoon": np.zeros(A, int), "slot": np.arange(A)})
+    return records
+
+
+def test_anees_of_an_exactly_consistent_filter(rng):
+    # Linear-Gaussian oracle: e ~ N(0, P), so NEES ~ chi2(2), ANEES ~ chi2(2N)/N, the mean
+    # squared error is trace(P) and the band holds the ANEES 95 % of the time.
+    runs, T = 20, 400
+    P = np.array([[[1.0, 0.3], [0.3, 0.5]], [[4.0, -1.0], [-1.0, 2.0]], [[0.01, 0.0], [0.0, 0.02]]])
+    ds = assemble_consistency({"ekf": _linear_gaussian_records(rng, runs, T, P)}, settle_s=0.0)
+    se = 2.0 / np.sqrt(runs * T)  # standard error of a mean of runs*T chi2(2) samples (sd 2)
+    assert_allclose(ds.anees_mean.values[0], 2.0, rtol=0, atol=5 * se)
+    n = T
+    k_lo, k_hi = binom.ppf([0.0005, 0.9995], n, 0.95) / n
+    frac = ds.fraction_in_band.values[0]
+    assert np.all((frac >= k_lo) & (frac <= k_hi)), frac
+    trace = np.trace(P, axis1=1, axis2=2)
+    assert_allclose(ds.rmse_xy.values[0] ** 2, trace, rtol=0.1, atol=1e-4)
+    assert_allclose(ds.nis_mean_per_dof.sel(kind="ekf", measurement="gps").item(), 1.0, rtol=0, atol=0.05)
+
+
+def test_anees_detects_overconfidence(rng):
+    # The same errors judged with half the covariance: ANEES doubles, the band rejects it.
+    runs, T = 20, 200
+    P = np.tile(np.eye(2), (2, 1, 1))
+    recs = _linear_gaussian_records(rng, runs, T, P)
+    for r in recs:
+        r["nees"] = 2.0 * r["nees"]
+    ds = assemble_consistency({"ekf": recs}, settle_s=0.0)
+    assert_allclose(ds.anees_mean.values[0], 4.0, rtol=0.05, atol=0)
+    assert np.all(ds.fraction_in_band.values[0] < 0.2)
+
+
+@pytest.fixture(scope="module")
+def small_ds():
+    return find_consistency("figure8", runs=3, seed=5, kinds=["ekf"], overrides=SMALL)
+
+
+def test_summary_schema(small_ds, tmp_path):
+    summary = write_consistency(small_ds, tmp_path / "out")
+    assert summary == json.loads((tmp_path / "out" / "consistency.json").read_text())
+    assert {"scenario", "runs", "seed", "dof", "band", "default_kind", "kinds"} <= set(summary)
+    assert summary["runs"] == 3 and summary["seed"] == 5 and summary["dof"] == 2
+    assert_allclose(summary["band"], chi2.ppf([0.025, 0.975], 6) / 3, rtol=1e-12, atol=0)
+    agents = summary["kinds"]["ekf"]["agents"]
+    assert [a["index"] for a in agents] == [0, 1, 2]
+    for a in agents:
+        assert {"index", "anees", "fraction_in_band", "rmse_xy_m"} <= set(a)
+        assert a["anees"] > 0 and 0 <= a["fraction_in_band"] <= 1 and a["rmse_xy_m"] > 0
+    assert isinstance(summary["kinds"]["ekf"]["nis_mean_per_dof"], dict)
+    import xarray as xr
+
+    back = xr.load_dataset(tmp_path / "out" / "consistency.nc")
+    assert_allclose(back.anees.values, small_ds.anees.values, rtol=0, atol=0)
+    assert not list((tmp_path / "out").glob("*.tmp"))
+
+
+def test_anees_is_the_run_average_of_simulated_nees(small_ds):
+    # Independent recomputation from the simulations themselves.
+    from platoon.config import load_scenario
+    from platoon.simulate import simulate
+
+    nees = []
+    for r in range(3):
+        ds = simulate(load_scenario("figure8", {**SMALL, "estimator.kind": "ekf"}), seed=5 + r).dataset
+        t = ds.update_time.values
+        nees.append(ds.nees_xy.sel(time=t, method="nearest").values[:, 0, :])
+    assert_allclose(small_ds.anees.values[0], np.mean(nees, axis=0), rtol=1e-12, atol=1e-12)
+
+
+def test_dask_local_cluster_gives_the_same_numbers(small_ds):
+    pytest.importorskip("distributed")
+    ds = find_consistency("figure8", runs=3, seed=5, kinds=["ekf"], overrides=SMALL, workers=1,
+                          processes=False)
+    assert_allclose(ds.anees.values, small_ds.anees.values, rtol=0, atol=0)
+    assert_allclose(ds.rmse_xy.values, small_ds.rmse_xy.values, rtol=0, atol=0)
+
+
+def test_plot_handles(small_ds):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from platoon.plotting import plot_consistency
+
+    axes = plot_consistency(small_ds)
+    assert len(axes) == 1 and axes[0].get_ylabel().startswith("x-y ANEES")
+    assert axes[0].get_xlabel() == "time (s)" and len(axes[0].lines) == 1 + 3
+    plt.close(axes[0].figure)
+
+
+def _cli(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "platoon", "consistency", *args],
+                          capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def test_cli_json(tmp_path):
+    out = tmp_path / "c"
+    p = _cli("figure8", "--runs", "2", "--seed", "3", "--kinds", "ekf", "--set", "duration_s=12",
+             "--set", "platoons.agents=2", "--out", str(out), "--json")
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout)
+    assert d["scenario"] == "figure8" and d["runs"] == 2 and list(d["kinds"]) == ["ekf"]
+    assert {f.name for f in out.iterdir()} == {"consistency.nc", "consistency.png", "consistency.json"}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--runs", "1"], "runs must be"),
+    (["--runs", "3", "--kinds", "ekf,kalman"], "unknown estimator kind 'kalman'"),
+    (["--runs", "3", "--set", "estimator.gate_probability=1.5"], "gate_probability"),
+    (["--runs", "3", "--set", "no.such_key=1"], "no.such_key"),
+])
+def test_cli_bad_input_one_line_nothing_written(tmp_path, args, message):
+    out = tmp_path / "never"
+    p = _cli("figure8", *args, "--out", str(out))
+    assert p.returncode == 2, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and message in p.stderr, p.stderr
+    assert not out.exists()
+
+
+def test_cli_out_is_a_file(tmp_path):
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    p = _cli("figure8", "--runs", "2", "--out", str(f))
+    assert p.returncode == 2 and "existing file" in p.stderr
+    assert f.read_text() == "x"
