@@ -35,7 +35,26 @@ from platoon.simulate import simulate
 
 __all__ = ["lateral_law_study", "convergence_metrics", "follower_path_rms", "gps_gap_study",
            "gps_gap_candidates", "separation_curve", "leader_stop_study",
-           "dynamic_separation_study"]
+           "dynamic_separation_study", "PAPER_FILTER", "estimator_label"]
+
+#: The paper's filter (SPEC 3): the standard EKF with Eq. 2's Euler prediction, as overrides.
+#: The claims run it beside the scenarios' default (the consistent estimator).
+PAPER_FILTER = {"estimator.kind": "ekf", "estimator.prediction": "euler"}
+
+
+def estimator_label(config) -> str:
+    """``"<kind>, <prediction> prediction"`` of a scenario's estimator, for tables.
+
+    Parameters
+    ----------
+    config : platoon.config.ScenarioConfig
+
+    Returns
+    -------
+    str
+    """
+    e = config.estimator
+    return f"{getattr(e, 'kind', 'ekf')}, {getattr(e, 'prediction', 'euler')} prediction"
 
 
 def _write_json(path, payload):
@@ -148,7 +167,7 @@ def convergence_metrics(result, *, tol_m=1.0, transient_s=30.0, steady_from_s=60
 
 
 def gps_gap_study(agents=(1, 3, 5, 7, 9), intervals=(1.0, 10.0, 30.0, 60.0, 120.0), *,
-                  duration_s=None, seed=7, out_dir=None, progress=False):
+                  duration_s=None, seed=7, out_dir=None, progress=False, overrides=None):
     """Fig. 7: largest position uncertainty for platoon sizes and GPS intervals.
 
     One simulation per GPS interval holds every platoon size as its own platoon (B batched
@@ -170,6 +189,8 @@ def gps_gap_study(agents=(1, 3, 5, 7, 9), intervals=(1.0, 10.0, 30.0, 60.0, 120.
         Folder for each finished case (``interval_<T>s.nc``) and the table ``gps_gap.json``.
     progress : bool
         Progress bar of each run.
+    overrides : dict, optional
+        Further dotted-key overrides of every run (e.g. :data:`PAPER_FILTER`).
 
     Returns
     -------
@@ -185,7 +206,7 @@ def gps_gap_study(agents=(1, 3, 5, 7, 9), intervals=(1.0, 10.0, 30.0, 60.0, 120.
     intervals = [float(t) for t in intervals]
     if not intervals or min(intervals) <= 0:
         raise ValueError(f"intervals must be GPS intervals > 0 (s), got {intervals}")
-    base = load_scenario("gps-gap")
+    base = load_scenario("gps-gap", overrides)
     duration = float(duration_s) if duration_s is not None else max(intervals) + 10.0
     spec = base.platoons[0]
     platoons = tuple(dataclasses.replace(spec, agents=a, name=f"{a} agents") for a in agents)
@@ -233,7 +254,8 @@ def _candidates(ds, agents):
     return out
 
 
-def gps_gap_candidates(path, agents=(1, 9), interval_s=120.0, duration_s=130.0, seed=7):
+def gps_gap_candidates(path, agents=(1, 9), interval_s=120.0, duration_s=130.0, seed=7,
+                       overrides=None):
     """The candidate readings of Fig. 7's "150 m in x" on any path (e.g. a straight line).
 
     Runs the ``gps-gap`` scenario with the given path and platoon sizes and returns, for each
@@ -253,6 +275,8 @@ def gps_gap_candidates(path, agents=(1, 9), interval_s=120.0, duration_s=130.0, 
         Simulated time (s).
     seed : int
         Seed of every run.
+    overrides : dict, optional
+        Further dotted-key overrides (e.g. :data:`PAPER_FILTER`).
 
     Returns
     -------
@@ -266,7 +290,7 @@ def gps_gap_candidates(path, agents=(1, 9), interval_s=120.0, duration_s=130.0, 
         raise ValueError(f"agents must be platoon sizes >= 1, got {agents}")
     if not isinstance(path, dict):
         raise TypeError(f"path must be a dict of PathSpec fields, got {type(path).__name__}")
-    base = load_scenario("gps-gap")
+    base = load_scenario("gps-gap", overrides)
     spec = dataclasses.replace(base.platoons[0], path=PathSpec(**path))
     platoons = tuple(dataclasses.replace(spec, agents=a, name=f"{a} agents") for a in agents)
     cfg = with_overrides(dataclasses.replace(base, platoons=platoons),
@@ -322,7 +346,7 @@ def leader_stop_study(*, accel_limits=(None, 3.0), duration_s=40.0, seed=12):
     return out
 
 
-def dynamic_separation_study(*, agents=9, duration_s=240.0, seed=13):
+def dynamic_separation_study(*, agents=9, duration_s=240.0, seed=13, overrides=None):
     """The ``dynamic-separation`` scenario with the dynamic r_d and with the fixed r_d,min.
 
     Parameters
@@ -333,6 +357,8 @@ def dynamic_separation_study(*, agents=9, duration_s=240.0, seed=13):
         Simulated time (s).
     seed : int
         Seed of every run.
+    overrides : dict, optional
+        Further dotted-key overrides (e.g. :data:`PAPER_FILTER`).
 
     Returns
     -------
@@ -341,7 +367,7 @@ def dynamic_separation_study(*, agents=9, duration_s=240.0, seed=13):
     """
     out = {}
     for mode in ("fixed", "dynamic"):
-        cfg = load_scenario("dynamic-separation", {"guidance.separation": mode,
+        cfg = load_scenario("dynamic-separation", {**(overrides or {}), "guidance.separation": mode,
                                                    "platoons.agents": agents,
                                                    "duration_s": duration_s})
         out[mode] = simulate(cfg, seed=seed)

@@ -26,6 +26,7 @@ from matplotlib.figure import Figure
 from platoon.fleet import RMSE_BOUND_M, run_fleet
 from platoon.plotting import plot_agent_errors, plot_fleet
 from platoon.reproduce import Claim
+from platoon.studies import PAPER_FILTER, estimator_label
 
 __all__ = ["section"]
 
@@ -53,6 +54,29 @@ def _verdict_seeds(spread, n_agents):
     if sum(below) >= 0.5 * n_agents * len(below):
         return "partly reproduced"
     return "not reproduced"
+
+
+def _rmse_over_seeds(name, run, seeds, overrides):
+    """Highlighted platoon's RMSE of ``run`` (its seed first) and of the further seeds.
+
+    Returns ``({seed: (max RMSE x, max RMSE y, agents below)}, rmse of run)``.
+    """
+    r = run.platoon_rmse()
+    spread = {seeds[0]: (max(r["x"]), max(r["y"]), _below(r["x"], r["y"]))}
+    for sd in seeds[1:]:
+        rs = run_fleet(name, seed=sd, overrides=overrides).platoon_rmse()
+        spread[sd] = (max(rs["x"]), max(rs["y"]), _below(rs["x"], rs["y"]))
+    return spread, r
+
+
+def _spread_text(spread, n_agents):
+    return "; ".join(f"seed {k}: x {v[0]:.2f}, y {v[1]:.2f} m, {v[2]}/{n_agents} below"
+                     for k, v in spread.items())
+
+
+def _spread_values(spread):
+    return {str(k): {"max_rmse_x_m": v[0], "max_rmse_y_m": v[1], "agents_below": v[2]}
+            for k, v in spread.items()}
 
 
 def _verdict(rx, ry, bound):
@@ -84,29 +108,32 @@ def section(out_dir, *, quick: bool) -> list:
     monitors = {}
     for name, where, fig_a, fig_b in (("layers", "Fig. 14-15", "fleet_layers.png", "fig15_layers_rmse.png"),
                                       ("zones", "Fig. 16-17", "fleet_zones.png", "fig17_zones_rmse.png")):
-        run = run_fleet(name, duration_s=QUICK_DURATION_S if quick else None)
+        duration = QUICK_DURATION_S if quick else None
+        run = run_fleet(name, duration_s=duration, overrides=PAPER_FILTER)
+        run_c = run_fleet(name, duration_s=duration)
+        label_c = estimator_label(run_c.result.config)
         s = run.summary
         (out_dir / f"fleet_{name}_summary.json").write_text(json.dumps(
-            {**s, "separation": run.separation, "conformance": run.conformance}, indent=1, default=float))
+            {**s, "separation": run.separation, "conformance": run.conformance,
+             "consistent": run_c.summary}, indent=1, default=float))
         fig = Figure(figsize=(12, 5.2))
         plot_fleet(run.result, highlight=run.highlight,
                    axes=fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.3, 1]}))
         fig.tight_layout()
         fig.savefig(out_dir / fig_a, dpi=110)
-        fig = Figure(figsize=(14, 4))
-        plot_agent_errors(run.result, run.highlight, axes=fig.subplots(1, 3))
+        fig = Figure(figsize=(14, 8))
+        rows = fig.subplots(2, 3)
+        plot_agent_errors(run.result, run.highlight, axes=rows[0])
+        plot_agent_errors(run_c.result, run_c.highlight, axes=rows[1])
+        rows[0, 0].set_title("paper's filter (ekf, euler): " + rows[0, 0].get_title(), fontsize=9)
+        rows[1, 0].set_title(f"{label_c}: " + rows[1, 0].get_title(), fontsize=9)
         fig.tight_layout()
         fig.savefig(out_dir / fig_b, dpi=110)
-        r = run.platoon_rmse()
-        n_agents = len(r["x"])
         seed0 = int(s["seed"])
         seeds = [seed0] if quick else [seed0 + k for k in range(SEEDS_FULL)]
-        spread = {seed0: (max(r["x"]), max(r["y"]), _below(r["x"], r["y"]))}
-        for sd in seeds[1:]:
-            rs = run_fleet(name, seed=sd).platoon_rmse()
-            spread[sd] = (max(rs["x"]), max(rs["y"]), _below(rs["x"], rs["y"]))
-        spread_txt = "; ".join(f"seed {k}: x {v[0]:.2f}, y {v[1]:.2f} m, {v[2]}/{n_agents} below"
-                               for k, v in spread.items())
+        spread, r = _rmse_over_seeds(name, run, seeds, PAPER_FILTER)
+        spread_c, r_c = _rmse_over_seeds(name, run_c, seeds, {})
+        n_agents = len(r["x"])
         all_x = max(a["rmse_x_m"] for a in s["agents"])
         all_y = max(a["rmse_y_m"] for a in s["agents"])
         pname = str(run.result.dataset.platoon_name.values[run.highlight])
@@ -117,12 +144,16 @@ def section(out_dir, *, quick: bool) -> list:
             paper="RMSE < 2 m in x and y for every agent",
             toolkit=f"{pname}, {n_agents} agents, {s['duration_s']:g} s: max RMSE x "
                     f"{max(r['x']):.2f} m, y {max(r['y']):.2f} m (agents below 2 m in both: "
-                    f"{sum(1 for a, b in zip(r['x'], r['y']) if a < RMSE_BOUND_M and b < RMSE_BOUND_M)}"
-                    f"/{n_agents}); whole fleet max x {all_x:.2f} m, y {all_y:.2f} m; wall time "
-                    f"{s['wall_time_s']:.1f} s ({s['duration_s'] / s['wall_time_s']:.0f}x real time); "
-                    f"radar topology {run.result.config.sensors.topology!r}; max RMSE over seeds: "
-                    f"{spread_txt}",
+                    f"{_below(r['x'], r['y'])}/{n_agents}); whole fleet max x {all_x:.2f} m, y "
+                    f"{all_y:.2f} m; wall time {s['wall_time_s']:.1f} s "
+                    f"({s['duration_s'] / s['wall_time_s']:.0f}x real time); radar topology "
+                    f"{run.result.config.sensors.topology!r}; max RMSE over seeds: "
+                    f"{_spread_text(spread, n_agents)}",
             verdict=_verdict_seeds(spread, n_agents),
+            consistent=f"{label_c}: max RMSE x {max(r_c['x']):.2f} m, y {max(r_c['y']):.2f} m "
+                       f"(below 2 m in both: {_below(r_c['x'], r_c['y'])}/{n_agents}); over seeds: "
+                       f"{_spread_text(spread_c, n_agents)}",
+            verdict_consistent=_verdict_seeds(spread_c, n_agents),
             quantity="root mean square over the whole run (from t = 0) of the estimation error of px "
                      "(x) and py (y), inertial frame, per agent of the highlighted platoon (m); "
                      "verdict over all seeds: reproduced if every agent is below 2 m in both for "
@@ -132,8 +163,9 @@ def section(out_dir, *, quick: bool) -> list:
                     "fleet_max_rmse_y_m": all_y, "duration_s": s["duration_s"],
                     "wall_time_s": s["wall_time_s"], "highlight": run.highlight, "quick": quick,
                     "topology": run.result.config.sensors.topology,
-                    "seeds": {str(k): {"max_rmse_x_m": v[0], "max_rmse_y_m": v[1],
-                                       "agents_below": v[2]} for k, v in spread.items()}},
+                    "seeds": _spread_values(spread),
+                    "consistent": {"estimator": label_c, "rmse_x_m": r_c["x"], "rmse_y_m": r_c["y"],
+                                   "seeds": _spread_values(spread_c)}},
         ))
         monitors[name] = (run.separation, run.conformance)
     losses = {k: v[0]["losses"] for k, v in monitors.items()}

@@ -23,9 +23,10 @@ from platoon.plotting import (plot_cross_track, plot_gps_gap, plot_rd_curve, plo
                               plot_trajectories)
 from platoon.reproduce import Claim
 from platoon.simulate import simulate
-from platoon.studies import (convergence_metrics, dynamic_separation_study,
-                             follower_path_rms, gps_gap_candidates, gps_gap_study,
-                             lateral_law_study, leader_stop_study, separation_curve)
+from platoon.studies import (PAPER_FILTER, convergence_metrics, dynamic_separation_study,
+                             estimator_label, follower_path_rms, gps_gap_candidates,
+                             gps_gap_study, lateral_law_study, leader_stop_study,
+                             separation_curve)
 
 __all__ = ["section"]
 
@@ -114,47 +115,73 @@ def _claim_fig6(out_dir, quick):
 # ---------------------------------------------------------------------------------------------
 
 
-def _claim_fig7(out_dir, quick):
-    agents = (1, 3, 9) if quick else (1, 2, 3, 4, 5, 6, 7, 8, 9)
-    intervals = (1.0, 30.0, 120.0) if quick else (1.0, 5.0, 10.0, 20.0, 30.0, 60.0, 90.0, 120.0)
-    table = gps_gap_study(agents, intervals, out_dir=out_dir / "gps-gap")
-    fig, axes = _figure(1, 2, figsize=(12, 4.5))
-    plot_gps_gap(table, ax=axes[0, 0], quantity="sigma")
-    axes[0, 0].set_title("largest sqrt(P), P = max(var px, var py)")
-    plot_gps_gap(table, ax=axes[0, 1], quantity="sigma_cross")
-    _save(fig, out_dir / "fig7_gps_gap.png")
-    a = list(table["agents"])
-    iv = list(table["interval_s"])
+def _fig7_falls(table):
+    """Whether P_max falls with the platoon size for every gap >= 30 s (strictly, and end to end)."""
     P = table["p_max_m2"]
-    sc = table["sigma_cross_max_m"]
-    long_gaps = [m for m, T in enumerate(iv) if T >= 30]
+    long_gaps = [m for m, T in enumerate(table["interval_s"]) if T >= 30]
     falls = all(np.all(np.diff(P[:, m]) < 0) for m in long_gaps)
     falls_end = all(P[0, m] > P[-1, m] for m in long_gaps)
-    claims = [Claim(
-        where="Fig. 7",
-        claim="P_max falls as agents are added (intermittent GPS)",
-        paper="falls with the number of agents, exponentially for intermittent GPS",
-        toolkit="sqrt(P_max) (m) by agents " + ", ".join(
-            f"GPS {iv[m]:g} s: " + "/".join(f"{np.sqrt(P[k, m]):.1f}" for k in range(len(a)))
-            for m in range(len(iv))) + f" for agents {a}. On the closed figure-8 the largest P "
-            f"of a {iv[-1]:g} s gap is reached {table['t_since_fix_at_max_s'][0][-1]:.0f} s (1 agent) "
-            f"after the last fix, then falls as the loop closes: every gap longer than that has "
-            "the same P_max (the runs are identical until the first fix)",
-        verdict="reproduced" if falls else ("partly reproduced" if falls_end else "not reproduced"),
-        quantity="P_max = largest px or py variance of the platoon over the run (m^2), shown as "
-                 "its square root (standard deviation, m)",
-        figure="fig7_gps_gap.png",
-        values={k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in table.items()},
-    )]
+    return "reproduced" if falls else ("partly reproduced" if falls_end else "not reproduced")
+
+
+def _fig7_trend_text(table):
+    a, iv, P = list(table["agents"]), list(table["interval_s"]), table["p_max_m2"]
+    return "sqrt(P_max) (m) by agents " + ", ".join(
+        f"GPS {iv[m]:g} s: " + "/".join(f"{np.sqrt(P[k, m]):.1f}" for k in range(len(a)))
+        for m in range(len(iv))) + f" for agents {a}"
+
+
+def _fig7_at_120(table):
+    a, iv, P = list(table["agents"]), list(table["interval_s"]), table["p_max_m2"]
     m120 = iv.index(120.0) if 120.0 in iv else len(iv) - 1
-    T120 = iv[m120]
     got = {n: float(np.sqrt(P[a.index(n), m120])) for n in (1, 9) if n in a}
     within = {n: 2 / 3 <= got[n] / PAPER_FIG7_M[n] <= 1.5 for n in got}
     verdict = "reproduced" if all(within.values()) else (
         "partly reproduced" if any(within.values()) else "not reproduced")
+    return m120, got, verdict
+
+
+def _claim_fig7(out_dir, quick):
+    agents = (1, 3, 9) if quick else (1, 2, 3, 4, 5, 6, 7, 8, 9)
+    intervals = (1.0, 30.0, 120.0) if quick else (1.0, 5.0, 10.0, 20.0, 30.0, 60.0, 90.0, 120.0)
+    table = gps_gap_study(agents, intervals, out_dir=out_dir / "gps-gap", overrides=PAPER_FILTER)
+    table_c = gps_gap_study(agents, intervals, out_dir=out_dir / "gps-gap-default")
+    label_c = estimator_label(load_scenario("gps-gap"))
+    fig, axes = _figure(2, 2, figsize=(12, 8.5))
+    for r, (t, lab) in enumerate(((table, "paper's filter (ekf, euler)"), (table_c, label_c))):
+        plot_gps_gap(t, ax=axes[r, 0], quantity="sigma")
+        axes[r, 0].set_title(f"{lab}: largest sqrt(P), P = max(var px, var py)", fontsize=9)
+        plot_gps_gap(t, ax=axes[r, 1], quantity="sigma_cross")
+        axes[r, 1].set_title(f"{lab}: largest sigma across the track", fontsize=9)
+    _save(fig, out_dir / "fig7_gps_gap.png")
+    a = list(table["agents"])
+    iv = list(table["interval_s"])
+    P = table["p_max_m2"]
+    claims = [Claim(
+        where="Fig. 7",
+        claim="P_max falls as agents are added (intermittent GPS)",
+        paper="falls with the number of agents, exponentially for intermittent GPS",
+        toolkit=_fig7_trend_text(table) + f". On the closed figure-8 the largest P "
+            f"of a {iv[-1]:g} s gap is reached {table['t_since_fix_at_max_s'][0][-1]:.0f} s (1 agent) "
+            f"after the last fix, then falls as the loop closes: every gap longer than that has "
+            "the same P_max (the runs are identical until the first fix)",
+        verdict=_fig7_falls(table),
+        consistent=f"{label_c}: " + _fig7_trend_text(table_c),
+        verdict_consistent=_fig7_falls(table_c),
+        quantity="P_max = largest px or py variance of the platoon over the run (m^2), shown as "
+                 "its square root (standard deviation, m)",
+        figure="fig7_gps_gap.png",
+        values={k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in table.items()}
+        | {"consistent": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                          for k, v in table_c.items() if k != "candidates"}},
+    )]
+    m120, got, verdict = _fig7_at_120(table)
+    _, got_c, verdict_c = _fig7_at_120(table_c)
+    T120 = iv[m120]
     cand = table["candidates"]
     straight = gps_gap_candidates(path={"type": "straight", "heading_deg": 0.0, "length_m": 8000.0},
-                                  agents=(1, 9), interval_s=T120, duration_s=table["duration_s"])
+                                  agents=(1, 9), interval_s=T120, duration_s=table["duration_s"],
+                                  overrides=PAPER_FILTER)
 
     def fmt(c, q, unit):
         return "/".join(f"{c[q][str(n)]:.1f}" for n in (1, 9) if str(n) in c[q]) + f" {unit}"
@@ -165,6 +192,7 @@ def _claim_fig7(out_dir, quick):
         f"var x {fmt(c, 'variance_px_m2', 'm^2')}, var y {fmt(c, 'variance_py_m2', 'm^2')}"
         for label, c in (("figure-8", cand[m120]), ("straight line along x", straight)))
     t_at = table["t_since_fix_at_max_s"]
+    c_c = table_c["candidates"][m120]
     claims.append(Claim(
         where="Sec. 3, Fig. 7",
         claim="one agent without GPS for 2 min reaches 150 m in x; nine agents 20 m",
@@ -177,6 +205,10 @@ def _claim_fig7(out_dir, quick):
                 "and shrinks as the loop closes; only an open path (straight line) lets it grow "
                 "to about 150 m for one agent",
         verdict=verdict,
+        consistent=f"{label_c}: figure-8, sqrt(P_max): 1 agent {got_c.get(1, float('nan')):.1f} m, "
+                   f"9 agents {got_c.get(9, float('nan')):.1f} m; sigma_cross "
+                   f"{fmt(c_c, 'sigma_cross_m', 'm')} (1/9 agents)",
+        verdict_consistent=verdict_c,
         quantity=f"sqrt(P_max) (m), P = max(var px, var py) of the platoon (Eq. 12's P, which the "
                  f"paper says Fig. 7 predicts), largest over a {table['duration_s']:g} s run with a "
                  f"GPS fix every {T120:g} s on the paper's figure-8; the paper gives metres, so a "
@@ -185,7 +217,9 @@ def _claim_fig7(out_dir, quick):
         figure="fig7_gps_gap.png",
         values={"sqrt_p_max_m": got, "paper_m": PAPER_FIG7_M,
                 "figure8_candidates": cand[m120], "straight_candidates": straight,
-                "t_since_fix_at_max_s": {n: float(t_at[a.index(n)][m120]) for n in got}},
+                "t_since_fix_at_max_s": {n: float(t_at[a.index(n)][m120]) for n in got},
+                "consistent": {"sqrt_p_max_m": got_c, "figure8_candidates": c_c,
+                               "estimator": label_c}},
     ))
     return claims
 
@@ -195,36 +229,52 @@ def _claim_fig7(out_dir, quick):
 # ---------------------------------------------------------------------------------------------
 
 
-def _claim_fig9(out_dir, quick):
-    cfg = load_scenario("separation", {"duration_s": 80.0} if quick else None)
-    res = simulate(cfg)
-    ds = res.dataset
+def _fig9_run(overrides, quick):
+    cfg = load_scenario("separation", {**overrides, **({"duration_s": 80.0} if quick else {})})
+    ds = simulate(cfg).dataset
     g = cfg.guidance
-    P, rd = separation_curve(cfg)
     Ps = ds.p_max.values[:-1, 0]
     rds = ds.r_d.values[:-1, 0]
     expect = dynamic_separation(Ps, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
-    consistent = bool(np.allclose(rds, expect, rtol=1e-9, atol=1e-9))
+    return cfg, Ps, rds, bool(np.allclose(rds, expect, rtol=1e-9, atol=1e-9))
+
+
+def _claim_fig9(out_dir, quick):
+    cfg, Ps, rds, consistent = _fig9_run(PAPER_FILTER, quick)
+    cfg_c, Ps_c, rds_c, consistent_c = _fig9_run({}, quick)
+    g = cfg.guidance
+    P, rd = separation_curve(cfg)
     fig, axes = _figure()
     plot_rd_curve(P, rd, ax=axes[0, 0], samples=(Ps, rds))
+    axes[0, 0].plot(Ps_c, rds_c, ".", ms=2, color="tab:green", label=estimator_label(cfg_c))
+    axes[0, 0].legend(fontsize=8)
     axes[0, 0].set_title("Eq. 12, and r_d(P) flown in the 'separation' scenario")
     _save(fig, out_dir / "fig9_separation_curve.png")
     mid = 0.5 * (g.p_min_m2 + g.p_max_m2)
+
+    def rd_at(p):
+        return float(dynamic_separation(p, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2))
+
     return Claim(
         where="Fig. 9, Eq. 12",
         claim="r_d as a function of the covariance: linear from (P_min, r_d,min) to "
               "(P_max, r_d,max), bounded",
         paper=f"curve (no numbers given); here r_d,min = {g.r_d_min_m:g} m, r_d,max = "
               f"{g.r_d_max_m:g} m < sensing range {cfg.sensors.sensing_range_m:g} m",
-        toolkit=f"r_d(P_min) = {float(dynamic_separation(g.p_min_m2, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)):.1f} m, "
-                f"r_d({mid:g} m^2) = {float(dynamic_separation(mid, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)):.1f} m, "
-                f"r_d(P_max) = {float(dynamic_separation(g.p_max_m2, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)):.1f} m; "
-                f"simulated r_d follows the curve: {consistent}; P reached {np.nanmax(Ps):.1f} m^2",
+        toolkit=f"r_d(P_min) = {rd_at(g.p_min_m2):.1f} m, r_d({mid:g} m^2) = {rd_at(mid):.1f} m, "
+                f"r_d(P_max) = {rd_at(g.p_max_m2):.1f} m; simulated r_d follows the curve: "
+                f"{consistent}; P reached {np.nanmax(Ps):.1f} m^2, r_d up to {np.nanmax(rds):.1f} m",
         verdict="reproduced" if consistent else "not reproduced",
+        consistent=f"{estimator_label(cfg_c)}: simulated r_d follows the curve: {consistent_c}; "
+                   f"P reached {np.nanmax(Ps_c):.1f} m^2, r_d up to {np.nanmax(rds_c):.1f} m",
+        verdict_consistent="reproduced" if consistent_c else "not reproduced",
         quantity="P = largest px or py variance of the platoon (m^2); r_d in m",
         figure="fig9_separation_curve.png",
         values={"P_reached_m2": float(np.nanmax(Ps)), "r_d_reached_m": float(np.nanmax(rds)),
-                "simulation_follows_eq12": consistent},
+                "simulation_follows_eq12": consistent,
+                "consistent": {"P_reached_m2": float(np.nanmax(Ps_c)),
+                               "r_d_reached_m": float(np.nanmax(rds_c)),
+                               "simulation_follows_eq12": consistent_c}},
     )
 
 
@@ -272,35 +322,52 @@ def _claim_fig12(out_dir, quick):
 # ---------------------------------------------------------------------------------------------
 
 
-def _claim_fig13(out_dir, quick):
-    runs = dynamic_separation_study(agents=5 if quick else 9, duration_s=125.0 if quick else 240.0)
-    cfg = runs["dynamic"].config
-    g = cfg.guidance
+def _fig13_separation(runs):
+    g = runs["dynamic"].config.guidance
     P = runs["dynamic"].dataset.p_max.values[:, 0]
     large = P >= 0.5 * (g.p_min_m2 + g.p_max_m2)
     mean_sep = {}
     for mode, res in runs.items():
         sep = res.dataset.separation.values[:, 0, 1:]
         mean_sep[mode] = float(np.nanmean(sep[large])) if large.any() else float("nan")
-    fig, axes = _figure(1, 2, figsize=(12, 4.5))
-    for ax, mode in zip(axes[0], ("fixed", "dynamic")):
-        plot_separation(runs[mode], ax=ax)
-        ax.set_title(f"{mode} r_d: mean separation while P is large {mean_sep[mode]:.1f} m")
-    _save(fig, out_dir / "fig13_dynamic_separation.png")
     more = bool(large.any() and mean_sep["dynamic"] > mean_sep["fixed"] + 1.0)
+    return large, mean_sep, "reproduced" if more else "not reproduced"
+
+
+def _claim_fig13(out_dir, quick):
+    kw = {"agents": 5 if quick else 9, "duration_s": 125.0 if quick else 240.0}
+    runs = dynamic_separation_study(**kw, overrides=PAPER_FILTER)
+    runs_c = dynamic_separation_study(**kw)
+    g = runs["dynamic"].config.guidance
+    large, mean_sep, verdict = _fig13_separation(runs)
+    large_c, mean_sep_c, verdict_c = _fig13_separation(runs_c)
+    label_c = estimator_label(runs_c["dynamic"].config)
+    fig, axes = _figure(2, 2, figsize=(12, 8.5))
+    for r, (rs, ms, lab) in enumerate(((runs, mean_sep, "paper's filter"), (runs_c, mean_sep_c, label_c))):
+        for ax, mode in zip(axes[r], ("fixed", "dynamic")):
+            plot_separation(rs[mode], ax=ax)
+            ax.set_title(f"{lab}, {mode} r_d: mean separation while P is large {ms[mode]:.1f} m",
+                         fontsize=9)
+    _save(fig, out_dir / "fig13_dynamic_separation.png")
+    thr = 0.5 * (g.p_min_m2 + g.p_max_m2)
     return Claim(
         where="Fig. 13",
         claim="with a larger covariance the dynamic r_d keeps more separation than the fixed one",
         paper="dynamic: more separation (qualitative)",
-        toolkit=f"mean follower separation while P >= {0.5 * (g.p_min_m2 + g.p_max_m2):g} m^2 "
+        toolkit=f"mean follower separation while P >= {thr:g} m^2 "
                 f"({100 * large.mean():.0f} % of the run): dynamic {mean_sep['dynamic']:.1f} m vs "
                 f"fixed {mean_sep['fixed']:.1f} m",
-        verdict="reproduced" if more else "not reproduced",
+        verdict=verdict,
+        consistent=f"{label_c}: while P >= {thr:g} m^2 ({100 * large_c.mean():.0f} % of the run): "
+                   f"dynamic {mean_sep_c['dynamic']:.1f} m vs fixed {mean_sep_c['fixed']:.1f} m",
+        verdict_consistent=verdict_c,
         quantity="time mean of the true distance of each follower to its predecessor (m), over "
                  "the steps where the dynamic run's P (largest px or py variance) is above the "
                  "middle of [P_min, P_max]",
         figure="fig13_dynamic_separation.png",
-        values={"mean_separation_m": mean_sep, "fraction_large": float(large.mean())},
+        values={"mean_separation_m": mean_sep, "fraction_large": float(large.mean()),
+                "consistent": {"mean_separation_m": mean_sep_c,
+                               "fraction_large": float(large_c.mean()), "estimator": label_c}},
     )
 
 

@@ -40,7 +40,7 @@ def test_band_coverage_monte_carlo(rng):
     assert k_lo <= inside <= k_hi
 
 
-@pytest.mark.parametrize("bad", [{"runs": 1}, {"runs": 2, "probability": 1.0},
+@pytest.mark.parametrize("bad", [{"runs": 0}, {"runs": 2, "probability": 1.0},
                                  {"runs": 2, "probability": 0.0}, {"runs": 2, "dof": 0}])
 def test_band_bad_input(bad):
     with pytest.raises(ValueError):
