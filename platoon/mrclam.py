@@ -16,6 +16,7 @@ deviation) residuals of the robot-to-robot measurements. The fix noise is chosen
 """
 from __future__ import annotations
 
+import dataclasses
 import io
 import lzma
 import os
@@ -28,7 +29,8 @@ import numpy as np
 
 from platoon.sensors import Measurements, SensorNoise, wrap_angle
 
-__all__ = ["MRCLAMData", "MRCLAMResult", "load_mrclam", "estimate_noise", "run_mrclam"]
+__all__ = ["MRCLAMData", "MRCLAMResult", "load_mrclam", "estimate_noise", "identify_noise",
+           "run_mrclam"]
 
 N_ROBOTS = 5
 
@@ -284,6 +286,20 @@ def estimate_noise(data: MRCLAMData, window_s=1.0):
     }
 
 
+#: Starting point of the identification (not from the ground truth): q_v (m^2/s), q_omega
+#: (rad^2/s), range (m), bearing (rad).
+IDENTIFY_START = {"q_v": 1e-3, "q_omega": 1e-3, "range_m": 0.1, "bearing_rad": 0.02}
+
+#: Bounds of the identified parameters (the same order), wide: the data decide.
+IDENTIFY_BOUNDS = {"q_v": (1e-8, 1.0), "q_omega": (1e-8, 1.0), "range_m": (1e-3, 2.0),
+                   "bearing_rad": (1e-4, 0.5)}
+
+#: Gate of the MR.CLAM runs by default (probability of the chi-square quantile).
+DEFAULT_GATE_PROBABILITY = 0.999
+
+_NOISE_KEYS = ("q_v", "q_omega", "range_m", "bearing_rad")
+
+
 @dataclass
 class MRCLAMResult:
     """Per-robot accuracy of dead reckoning and of the cooperative EKF.
@@ -291,13 +307,18 @@ class MRCLAMResult:
     Attributes
     ----------
     rmse_dead_reckoning_m, rmse_ekf_m : numpy.ndarray, shape (5,)
-        Root-mean-square x-y position error against the ground truth (m).
+        Root-mean-square x-y position error against the ground truth over the evaluation
+        window (m).
     nees_mean : numpy.ndarray, shape (5,)
-        Time-averaged x-y NEES of the EKF (2 dof; 2 for a consistent filter).
+        Time-averaged x-y NEES of the EKF over the evaluation window (2 for a consistent filter).
+    gated_rows : numpy.ndarray of int, shape (5,)
+        Measurements (fixes, robot-to-robot and landmark range-bearing) of each observing robot
+        that the chi-square gate left out, over the whole run.
     noise : dict
         Parameters used (``q_v`` m^2/s, ``q_omega`` rad^2/s, range m, bearing rad, fix noise).
     settings : dict
-        Fix robot, fix interval (s), duration (s), time step (s), landmarks, seed, counts.
+        Fix robot, fix interval (s), duration (s), time step (s), landmarks, seed, estimator
+        kind, prediction, gate, noise source, training and evaluation windows (s), counts.
     """
 
     rmse_dead_reckoning_m: np.ndarray
@@ -305,80 +326,91 @@ class MRCLAMResult:
     nees_mean: np.ndarray
     noise: dict
     settings: dict = field(default_factory=dict)
+    gated_rows: np.ndarray = field(default_factory=lambda: np.zeros(N_ROBOTS, int))
 
     def to_dict(self) -> dict:
         """JSON-ready dictionary (robots numbered 1-5 as in the data set)."""
         robots = [
             {"robot": r + 1, "rmse_dead_reckoning_m": float(self.rmse_dead_reckoning_m[r]),
-             "rmse_ekf_m": float(self.rmse_ekf_m[r]), "nees_mean": float(self.nees_mean[r])}
+             "rmse_ekf_m": float(self.rmse_ekf_m[r]), "nees_mean": float(self.nees_mean[r]),
+             "gated_rows": int(self.gated_rows[r])}
             for r in range(len(self.rmse_ekf_m))
         ]
-        return {"robots": robots, "noise": {k: float(v) for k, v in self.noise.items()},
-                "settings": self.settings}
+        noise = {k: (float(v) if isinstance(v, (int, float, np.floating)) else v)
+                 for k, v in self.noise.items()}
+        return {"robots": robots, "noise": noise, "settings": self.settings}
 
     def table(self) -> str:
         """Plain-text table, one line per robot."""
-        lines = [f"{'robot':>5} {'RMSE dead reckoning (m)':>24} {'RMSE EKF (m)':>13} {'mean NEES':>10}"]
+        lines = [f"{'robot':>5} {'RMSE dead reckoning (m)':>24} {'RMSE EKF (m)':>13} "
+                 f"{'mean NEES':>10} {'gated':>6}"]
         for r in range(len(self.rmse_ekf_m)):
             lines.append(f"{r + 1:>5} {self.rmse_dead_reckoning_m[r]:>24.3f} "
-                         f"{self.rmse_ekf_m[r]:>13.3f} {self.nees_mean[r]:>10.2f}")
+                         f"{self.rmse_ekf_m[r]:>13.3f} {self.nees_mean[r]:>10.2f} "
+                         f"{int(self.gated_rows[r]):>6d}")
         return "\n".join(lines)
 
 
-def run_mrclam(data: MRCLAMData, *, fix_robot=1, fix_interval_s=30.0, duration_s=None,
-               start_s=0.0, dt=0.02, landmarks=False, seed=0, noise=None,
-               fix_position_m=0.05, fix_heading_rad=float(np.deg2rad(2.0)), functions=None):
-    """Run dead reckoning and the cooperative EKF on an MR.CLAM data set.
+@dataclass
+class _Prepared:
+    """Inputs, truth and measurement rows of a run on the filter's time grid (internal)."""
 
-    Parameters
-    ----------
-    data : MRCLAMData
-    fix_robot : int
-        Robot (1-5) given absolute ``[x, y, psi]`` fixes; 0 for none.
-    fix_interval_s : float
-        Interval between fixes (s), > 0.
-    duration_s : float, optional
-        Length of the run (s) from the start; default to the end of the data.
-    start_s : float
-        Offset (s) of the start after the first instant all robots have odometry and ground truth.
-    dt : float
-        Time step (s) on which odometry is resampled (zero-order hold) and the filter runs.
-    landmarks : bool
-        Also use the range-bearing rows to the known landmarks.
-    seed : int
-        Seed of the fix noise.
-    noise : dict, optional
-        As returned by :func:`estimate_noise` (default: estimated from ``data``).
-    fix_position_m, fix_heading_rad : float
-        Standard deviations of the synthetic fixes (m, rad).
-    functions : platoon.loader.GeneratedFunctions, optional
+    dt: float
+    t: np.ndarray  # (steps + 1,) s
+    u: np.ndarray  # (steps, n, 2) odometry, zero-order hold
+    truth: np.ndarray  # (steps + 1, n, 4)
+    ri: np.ndarray  # robot-to-robot rows, sorted by step: observer, observed, [range, bearing]
+    rj: np.ndarray
+    ry: np.ndarray
+    rs: np.ndarray
+    li: np.ndarray  # landmark rows: observer, landmark position, [range, bearing], step
+    lpos: np.ndarray
+    ly: np.ndarray
+    ls: np.ndarray
+    fix_robot: int
+    fix_steps: np.ndarray  # (f,) steps with a fix
+    fix_y: np.ndarray  # (f, 3) the fixes (ground truth plus seeded noise)
 
-    Returns
-    -------
-    MRCLAMResult
-    """
-    from platoon.ekf import CentralizedEKF
+    @property
+    def steps(self) -> int:
+        return self.u.shape[0]
 
-    if not isinstance(data, MRCLAMData):
-        raise TypeError(f"data must be an MRCLAMData (see load_mrclam), got {type(data).__name__}")
+    def bounds(self):
+        """Per step k, the slices of its robot and landmark rows."""
+        br = np.searchsorted(self.rs, np.arange(self.steps + 2))
+        bl = np.searchsorted(self.ls, np.arange(self.steps + 2))
+        return br, bl
+
+    def without(self, drop_r, drop_l) -> "_Prepared":
+        """The same run without the robot rows ``drop_r`` and landmark rows ``drop_l`` (bool)."""
+        kr, kl = ~drop_r, ~drop_l
+        return dataclasses.replace(self, ri=self.ri[kr], rj=self.rj[kr], ry=self.ry[kr], rs=self.rs[kr],
+                                   li=self.li[kl], lpos=self.lpos[kl], ly=self.ly[kl], ls=self.ls[kl])
+
+
+def _check_run_options(fix_robot, fix_interval_s, dt, duration_s, start_s, train_fraction):
     if isinstance(fix_robot, bool) or not isinstance(fix_robot, (int, np.integer)) or not 0 <= fix_robot <= N_ROBOTS:
-        raise ValueError(f"fix_robot must be an integer in 0..{N_ROBOTS} (0: none), got {fix_robot!r}")
+        raise ValueError(f"fix_robot must be an integer in 0..{N_ROBOTS} (0: no robot gets fixes), "
+                         f"got {fix_robot!r}")
     for name, v in (("fix_interval_s", fix_interval_s), ("dt", dt)):
-        if not (np.isscalar(v) and np.isfinite(v) and v > 0):
+        if isinstance(v, bool) or not (np.isscalar(v) and np.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
-    if duration_s is not None and not (np.isscalar(duration_s) and duration_s > 0):
+    if duration_s is not None and not (np.isscalar(duration_s) and np.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"duration_s must be a positive number of seconds or None, got {duration_s!r}")
-    if not (np.isscalar(start_s) and start_s >= 0):
+    if not (np.isscalar(start_s) and np.isfinite(start_s) and start_s >= 0):
         raise ValueError(f"start_s must be >= 0 (s), got {start_s!r}")
-    if noise is None:
-        noise = estimate_noise(data)
-    rng = np.random.default_rng(seed)
+    if not (np.isscalar(train_fraction) and np.isfinite(train_fraction) and 0 <= train_fraction < 1):
+        raise ValueError(f"train_fraction must be in [0, 1), got {train_fraction!r}")
 
+
+def _prepare(data, *, fix_robot, fix_interval_s, duration_s, start_s, dt, landmarks, seed,
+             fix_position_m, fix_heading_rad) -> _Prepared:
+    rng = np.random.default_rng(seed)
     t0 = max(max(o[0, 0] for o in data.odometry), max(g[0, 0] for g in data.groundtruth)) + start_s
     t1 = min(min(o[-1, 0] for o in data.odometry), min(g[-1, 0] for g in data.groundtruth))
     if duration_s is not None:
         t1 = min(t1, t0 + duration_s)
-    steps = int(np.floor((t1 - t0) / dt))
+    steps = int(np.floor((t1 - t0) / dt + 1e-9))
     if steps < 1:
         raise ValueError(f"the run is empty: start_s={start_s} leaves {t1 - t0:.1f} s of data")
     t = t0 + dt * np.arange(steps + 1)
@@ -390,16 +422,14 @@ def run_mrclam(data: MRCLAMData, *, fix_robot=1, fix_interval_s=30.0, duration_s
         odo = data.odometry[r]
         k = np.clip(np.searchsorted(odo[:, 0], t[:-1], side="right") - 1, 0, None)
         u[:, r] = odo[k, 1:3]
-        g = _gt_at(data.groundtruth[r], t)
-        truth[:, r, [0, 1, 3]] = g
+        truth[:, r, [0, 1, 3]] = _gt_at(data.groundtruth[r], t)
     # Measurements binned to the step that ends at or after their time.
-    rows = {"b": [], "i": [], "j": [], "y": [], "step": []}
+    rows = {"i": [], "j": [], "y": [], "step": []}
     lrows = {"i": [], "pos": [], "y": [], "step": []}
     for r in range(n):
         m = data.measurements[r]
         m = m[(m[:, 0] > t0) & (m[:, 0] <= t[-1])]
-        step = np.ceil((m[:, 0] - t0) / dt - 1e-9).astype(int)  # 1..steps
-        step = np.clip(step, 1, steps)
+        step = np.clip(np.ceil((m[:, 0] - t0) / dt - 1e-9).astype(int), 1, steps)
         robot = (m[:, 1] <= n) & (m[:, 1] != r + 1)
         rows["i"].append(np.full(robot.sum(), r))
         rows["j"].append(m[robot, 1].astype(int) - 1)
@@ -412,60 +442,314 @@ def run_mrclam(data: MRCLAMData, *, fix_robot=1, fix_interval_s=30.0, duration_s
             lrows["y"].append(m[lm, 2:4])
             lrows["step"].append(step[lm])
     ri, rj = np.concatenate(rows["i"]), np.concatenate(rows["j"])
-    ry, rs = np.concatenate(rows["y"]), np.concatenate(rows["step"])
+    ry, rs = np.concatenate(rows["y"]).reshape(-1, 2), np.concatenate(rows["step"])
     if landmarks:
-        li, lpos = np.concatenate(lrows["i"]), np.concatenate(lrows["pos"])
-        ly, ls = np.concatenate(lrows["y"]), np.concatenate(lrows["step"])
+        li, lpos = np.concatenate(lrows["i"]), np.concatenate(lrows["pos"]).reshape(-1, 2)
+        ly, ls = np.concatenate(lrows["y"]).reshape(-1, 2), np.concatenate(lrows["step"])
     else:
         li, lpos, ly, ls = np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int)
+    o_r, o_l = np.argsort(rs, kind="stable"), np.argsort(ls, kind="stable")
     fix_every = max(1, int(round(fix_interval_s / dt)))
+    fix_steps = np.arange(fix_every, steps + 1, fix_every) if fix_robot > 0 else np.zeros(0, int)
+    std = np.array([fix_position_m, fix_position_m, fix_heading_rad])
+    fix_y = np.zeros((fix_steps.size, 3))
+    if fix_steps.size:
+        fix_y = truth[fix_steps, fix_robot - 1][:, [0, 1, 3]] + rng.standard_normal((fix_steps.size, 3)) * std
+        fix_y[:, 2] = wrap_angle(fix_y[:, 2])
+    return _Prepared(dt, t, u, truth, ri[o_r], rj[o_r], ry[o_r], rs[o_r], li[o_l], lpos[o_l],
+                     ly[o_l], ls[o_l], int(fix_robot), fix_steps, fix_y)
 
+
+def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functions=None,
+            fix_position_m=0.05, fix_heading_rad=float(np.deg2rad(2.0)), **ekf_options) -> dict:
+    """Run the EKF (and dead reckoning when ``record``) over steps 1..stop_step."""
+    from platoon.ekf import CentralizedEKF
+
+    n = N_ROBOTS
+    steps = prep.steps if stop_step is None else int(stop_step)
     sn = SensorNoise(gps_position_m=fix_position_m, gps_heading_rad=fix_heading_rad,
                      radar_range_m=noise["range_m"], radar_azimuth_rad=noise["bearing_rad"])
-    x0 = truth[0][None].copy()
+    x0 = prep.truth[0][None].copy()
     P0 = np.broadcast_to(np.diag([1e-4, 1e-4, 1.0, 1e-4]), (1, n, 4, 4))
     kw = dict(q_v=noise["q_v"], q_omega=noise["q_omega"], noise=sn, functions=functions)
-    ekf = CentralizedEKF(x0, P0, **kw)
-    dr = CentralizedEKF(x0, P0, **kw)
-    # Rows sorted by step once; each step takes its slice (no per-row Python work).
-    order_r, order_l = np.argsort(rs, kind="stable"), np.argsort(ls, kind="stable")
-    ri, rj, ry, rs = ri[order_r], rj[order_r], ry[order_r], rs[order_r]
-    li, lpos, ly, ls = li[order_l], lpos[order_l], ly[order_l], ls[order_l]
-    br = np.searchsorted(rs, np.arange(steps + 2))
-    bl = np.searchsorted(ls, np.arange(steps + 2))
-    err_ekf = np.zeros((steps, n))
-    err_dr = np.zeros((steps, n))
-    nees = np.zeros((steps, n))
-    n_fix = 0
+    ekf = CentralizedEKF(x0, P0, **kw, **ekf_options)
+    dr = CentralizedEKF(x0, P0, **kw) if record else None
+    br, bl = prep.bounds()
+    fix_at = np.full(prep.steps + 2, -1)
+    fix_at[prep.fix_steps] = np.arange(prep.fix_steps.size)
+    x_rec = np.zeros((steps, n, 2))
+    dr_rec = np.zeros((steps, n, 2))
+    P_rec = np.zeros((steps, n, 2, 2))
+    gated_r = np.zeros(prep.ri.size, bool)
+    gated_l = np.zeros(prep.li.size, bool)
+    gated_fix = 0
+    loglik = 0.0
     dropped = 0
+    zero = np.zeros(1, int)
     for k in range(1, steps + 1):
-        ekf.predict(u[k - 1][None], dt, 1)
-        dr.predict(u[k - 1][None], dt, 1)
+        ekf.predict(prep.u[k - 1][None], prep.dt, 1)
+        if record:
+            dr.predict(prep.u[k - 1][None], prep.dt, 1)
         sr, sl = slice(br[k], br[k + 1]), slice(bl[k], bl[k + 1])
-        fix = fix_robot > 0 and k % fix_every == 0
-        if fix or sr.start < sr.stop or sl.start < sl.stop:
+        f = fix_at[k]
+        if f >= 0 or sr.start < sr.stop or sl.start < sl.stop:
             kw_m = {}
-            if fix:
-                g = truth[k, fix_robot - 1, [0, 1, 3]] + rng.standard_normal(3) * np.sqrt(sn.gps_var)
-                g[2] = wrap_angle(g[2])
-                kw_m.update(gps_b=np.zeros(1, int), gps_agent=np.array([fix_robot - 1]), gps_y=g[None])
-                n_fix += 1
-            m_r = sr.stop - sr.start
-            m_l = sl.stop - sl.start
+            if f >= 0:
+                kw_m.update(gps_b=zero, gps_agent=np.array([prep.fix_robot - 1]), gps_y=prep.fix_y[f][None])
+            m_r, m_l = sr.stop - sr.start, sl.stop - sl.start
             meas = Measurements(
-                radar2d_b=np.zeros(m_r, int), radar2d_i=ri[sr], radar2d_j=rj[sr], radar2d_y=ry[sr],
-                landmark_b=np.zeros(m_l, int), landmark_i=li[sl], landmark_pos=lpos[sl],
-                landmark_y=ly[sl], **kw_m)
+                radar2d_b=np.zeros(m_r, int), radar2d_i=prep.ri[sr], radar2d_j=prep.rj[sr],
+                radar2d_y=prep.ry[sr], landmark_b=np.zeros(m_l, int), landmark_i=prep.li[sl],
+                landmark_pos=prep.lpos[sl], landmark_y=prep.ly[sl], **kw_m)
             info = ekf.update(meas)
             dropped += int(info.dropped.sum())
-        err_ekf[k - 1] = np.hypot(*(ekf.x[0, :, :2] - truth[k, :, :2]).T)
-        err_dr[k - 1] = np.hypot(*(dr.x[0, :, :2] - truth[k, :, :2]).T)
-        nees[k - 1] = ekf.nees_xy(truth[k][None])[0]
+            loglik += float(np.sum(getattr(info, "loglik", 0.0)))
+            g = getattr(info, "gated_rows", None) or {}
+            if "radar2d" in g and m_r:
+                gated_r[sr] = np.asarray(g["radar2d"], bool)
+            if "landmark" in g and m_l:
+                gated_l[sl] = np.asarray(g["landmark"], bool)
+            if "gps" in g and f >= 0:
+                gated_fix += int(np.sum(g["gps"]))
+        x_rec[k - 1] = ekf.x[0, :, :2]
+        P_rec[k - 1] = ekf.P[0].reshape(n, 4, n, 4)[np.arange(n), :2, np.arange(n), :2]
+        if record:
+            dr_rec[k - 1] = dr.x[0, :, :2]
+    gated = np.bincount(prep.ri[gated_r], minlength=n) + np.bincount(prep.li[gated_l], minlength=n)
+    if prep.fix_robot > 0:
+        gated[prep.fix_robot - 1] += gated_fix
+    return {"x": x_rec, "dr": dr_rec, "P": P_rec, "loglik": loglik, "gated": gated,
+            "gated_r": gated_r, "gated_l": gated_l, "dropped": dropped, "steps": steps}
+
+
+def _noise_from_theta(theta):
+    return dict(zip(_NOISE_KEYS, (float(np.exp(t)) for t in theta)))
+
+
+def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: int = 1,
+                   fix_interval_s: float = 30.0, duration_s: float | None = None,
+                   start_s: float = 0.0, dt: float = 0.02, landmarks: bool = False, seed: int = 0,
+                   kind: str | None = None, prediction: str = "exact",
+                   gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
+                   max_evaluations: int = 150, functions=None, _prepared=None) -> dict:
+    """Noise parameters that maximize the innovation likelihood on a training window.
+
+    The log-likelihood of the innovations, ``sum_k -1/2 (nu_k^T S_k^-1 nu_k + log det 2 pi S_k)``
+    over the updates of the first ``train_fraction`` of the run (``UpdateInfo.loglik``), is
+    maximized over ``log q_v, log q_omega, log sigma_range, log sigma_bearing`` by
+    Nelder-Mead (``scipy.optimize.minimize``), from :data:`IDENTIFY_START` (not from the
+    ground truth, which is used only to report errors). Outliers (e.g. a wrongly read
+    barcode) would inflate a Gaussian fit, and a likelihood over gated rows is degenerate (a
+    filter that gates everything is certain), so the fit is done twice: with every row, then
+    without the rows that the chi-square gate at ``gate_probability`` rejects at the first
+    fit's parameters (a fixed set of rows, so the second likelihood is an ordinary one).
+
+    Parameters
+    ----------
+    data : MRCLAMData
+    train_fraction : float
+        Share of the run (from its start) used for the fit, in (0, 1).
+    fix_robot, fix_interval_s, duration_s, start_s, dt, landmarks, seed
+        As :func:`run_mrclam`.
+    kind : str, optional
+        Estimator kind (``"ekf"``, ``"oc-ekf"``, ``"invariant"``); default the scenarios' default.
+    prediction : str
+        ``"exact"`` or ``"euler"``.
+    gate_probability : float or "off"
+        Gate used to find the outlier rows between the two fits; ``"off"``: one fit.
+    max_evaluations : int
+        Likelihood evaluations per fit (each a filter run over the training window).
+    functions : platoon.loader.GeneratedFunctions, optional
+
+    Returns
+    -------
+    dict
+        ``q_v`` (m^2/s), ``q_omega`` (rad^2/s), ``range_m`` (m), ``bearing_rad`` (rad), and
+        ``loglik`` (the maximum), ``evaluations``, ``train_s`` (s), ``outlier_rows``.
+    """
+    from scipy.optimize import minimize
+
+    if not isinstance(data, MRCLAMData):
+        raise TypeError(f"data must be an MRCLAMData (see load_mrclam), got {type(data).__name__}")
+    _check_run_options(fix_robot, fix_interval_s, dt, duration_s, start_s, train_fraction)
+    if train_fraction <= 0:
+        raise ValueError(f"train_fraction must be in (0, 1) to identify the noise, got {train_fraction!r}")
+    if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, (int, np.integer)) or max_evaluations < 5:
+        raise ValueError(f"max_evaluations must be an integer >= 5, got {max_evaluations!r}")
+    options = _estimator_options(kind, prediction, gate_probability)
+    prep = _prepared or _prepare(data, fix_robot=fix_robot, fix_interval_s=fix_interval_s,
+                                 duration_s=duration_s, start_s=start_s, dt=dt, landmarks=landmarks,
+                                 seed=seed, fix_position_m=0.05, fix_heading_rad=float(np.deg2rad(2.0)))
+    k_train = max(1, int(round(train_fraction * prep.steps)))
+    plain = {**options, "gate_probability": "off"}
+    lo = np.log([IDENTIFY_BOUNDS[k][0] for k in _NOISE_KEYS])
+    hi = np.log([IDENTIFY_BOUNDS[k][1] for k in _NOISE_KEYS])
+    evaluations = 0
+
+    def fit(p, theta0):
+        nonlocal evaluations
+
+        def cost(theta):
+            nonlocal evaluations
+            evaluations += 1
+            theta = np.clip(theta, lo, hi)
+            try:
+                out = _filter(p, _noise_from_theta(theta), stop_step=k_train, record=False,
+                              functions=functions, **plain)
+            except np.linalg.LinAlgError:
+                return 1e12
+            return -out["loglik"] if np.isfinite(out["loglik"]) else 1e12
+
+        res = minimize(cost, theta0, method="Nelder-Mead", bounds=list(zip(lo, hi)),
+                       options={"maxfev": int(max_evaluations), "xatol": 0.02, "fatol": 0.05,
+                                "initial_simplex": theta0 + np.vstack([np.zeros(4), np.eye(4)])})
+        return np.clip(res.x, lo, hi), -float(res.fun)
+
+    theta0 = np.log([IDENTIFY_START[k] for k in _NOISE_KEYS])
+    theta, ll = fit(prep, theta0)
+    outliers = 0
+    if options.get("gate_probability", "off") != "off":
+        out = _filter(prep, _noise_from_theta(theta), stop_step=k_train, record=False,
+                      functions=functions, **options)
+        outliers = int(out["gated_r"].sum() + out["gated_l"].sum())
+        if outliers:
+            theta, ll = fit(prep.without(out["gated_r"], out["gated_l"]), theta)
+    noise = _noise_from_theta(theta)
+    noise.update(loglik=ll, evaluations=evaluations, train_s=k_train * prep.dt, outlier_rows=outliers)
+    return noise
+
+
+def _estimator_options(kind, prediction, gate_probability) -> dict:
+    """Keyword arguments of :class:`platoon.ekf.CentralizedEKF` for the estimator settings."""
+    import inspect
+
+    from platoon.config import EstimatorConfig
+    from platoon.ekf import CentralizedEKF
+
+    defaults = EstimatorConfig()
+    kind = getattr(defaults, "kind", "ekf") if kind is None else kind
+    params = inspect.signature(CentralizedEKF.__init__).parameters
+    # The estimator settings are validated as the scenario keys are (one rule, one message).
+    cfg = EstimatorConfig(**{k: v for k, v in (("kind", kind), ("prediction", prediction),
+                                                ("gate_probability", gate_probability))
+                             if hasattr(defaults, k)})
+    out = {}
+    for k in ("kind", "prediction", "gate_probability"):
+        if k in params and hasattr(cfg, k):
+            out[k] = getattr(cfg, k)
+    return out
+
+
+def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 30.0,
+               duration_s: float | None = None, start_s: float = 0.0, dt: float = 0.02,
+               landmarks: bool = False, seed: int = 0, noise: dict | str | None = "identify",
+               train_fraction: float = 0.2, kind: str | None = None, prediction: str = "exact",
+               gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
+               fix_position_m: float = 0.05, fix_heading_rad: float = float(np.deg2rad(2.0)),
+               max_evaluations: int = 150, functions=None) -> MRCLAMResult:
+    """Run dead reckoning and the cooperative EKF on an MR.CLAM data set.
+
+    The run is split in a training window (the first ``train_fraction`` of it) and an
+    evaluation window (the rest): with ``noise="identify"`` the noise is fitted on the first
+    (:func:`identify_noise`) and the errors and NEES are reported on the second only.
+
+    Parameters
+    ----------
+    data : MRCLAMData
+    fix_robot : int
+        Robot (1-5) given absolute ``[x, y, psi]`` fixes; 0: no robot gets fixes (the filter
+        starts at the ground truth and then only has odometry and relative measurements, and
+        landmarks with ``landmarks``).
+    fix_interval_s : float
+        Interval between fixes (s), > 0.
+    duration_s : float, optional
+        Length of the run (s) from the start; default to the end of the data.
+    start_s : float
+        Offset (s) of the start after the first instant all robots have odometry and ground truth.
+    dt : float
+        Time step (s) on which odometry is resampled (zero-order hold) and the filter runs.
+    landmarks : bool
+        Also use the range-bearing rows to the known landmarks.
+    seed : int
+        Seed of the fix noise.
+    noise : dict or {"identify", "ground-truth"}, optional
+        Noise parameters (``q_v`` m^2/s, ``q_omega`` rad^2/s, ``range_m`` m, ``bearing_rad``
+        rad); ``"identify"`` (default): maximum innovation likelihood on the training window;
+        ``"ground-truth"`` or None: :func:`estimate_noise` against the ground truth.
+    train_fraction : float
+        Share of the run used for the identification, in [0, 1) (0: report on the whole run,
+        not allowed with ``"identify"``).
+    kind : str, optional
+        Estimator kind; default the scenarios' default (``EstimatorConfig.kind``).
+    prediction : str
+        ``"exact"`` or ``"euler"``.
+    gate_probability : float or "off"
+        Chi-square gate of each measurement.
+    fix_position_m, fix_heading_rad : float
+        Standard deviations of the synthetic fixes (m, rad).
+    max_evaluations : int
+        Likelihood evaluations per fit of the identification.
+    functions : platoon.loader.GeneratedFunctions, optional
+
+    Returns
+    -------
+    MRCLAMResult
+    """
+    if not isinstance(data, MRCLAMData):
+        raise TypeError(f"data must be an MRCLAMData (see load_mrclam), got {type(data).__name__}")
+    _check_run_options(fix_robot, fix_interval_s, dt, duration_s, start_s, train_fraction)
+    for name, v in (("fix_position_m", fix_position_m), ("fix_heading_rad", fix_heading_rad)):
+        if isinstance(v, bool) or not (np.isscalar(v) and np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be a positive standard deviation, got {v!r}")
+    options = _estimator_options(kind, prediction, gate_probability)
+    if isinstance(noise, str) and noise not in ("identify", "ground-truth"):
+        raise ValueError(f"noise must be a dict, 'identify' or 'ground-truth', got {noise!r}")
+    if isinstance(noise, dict):
+        missing = [k for k in _NOISE_KEYS if k not in noise]
+        if missing:
+            raise ValueError(f"noise lacks {', '.join(missing)} (expected {', '.join(_NOISE_KEYS)})")
+        for k in _NOISE_KEYS:
+            v = noise[k]
+            if isinstance(v, bool) or not (np.isscalar(v) and np.isfinite(v) and v > 0):
+                raise ValueError(f"noise[{k!r}] must be a positive number, got {v!r}")
+    elif noise is not None and not isinstance(noise, str):
+        raise TypeError(f"noise must be a dict, 'identify' or 'ground-truth', got {type(noise).__name__}")
+    if noise == "identify" and train_fraction <= 0:
+        raise ValueError("noise='identify' needs a training window: train_fraction in (0, 1)")
+    prep = _prepare(data, fix_robot=fix_robot, fix_interval_s=fix_interval_s, duration_s=duration_s,
+                    start_s=start_s, dt=dt, landmarks=landmarks, seed=seed,
+                    fix_position_m=fix_position_m, fix_heading_rad=fix_heading_rad)
+    source = noise if isinstance(noise, str) else ("ground-truth" if noise is None else "given")
+    extra = {}
+    if noise == "identify":
+        ident = identify_noise(data, train_fraction=train_fraction, gate_probability=gate_probability,
+                               kind=options.get("kind"), prediction=prediction,
+                               max_evaluations=max_evaluations, functions=functions, _prepared=prep)
+        noise = {k: ident[k] for k in _NOISE_KEYS}
+        extra = {k: ident[k] for k in ("loglik", "evaluations", "outlier_rows")}
+    elif noise is None or noise == "ground-truth":
+        noise = estimate_noise(data)
+    out = _filter(prep, noise, functions=functions, fix_position_m=fix_position_m,
+                  fix_heading_rad=fix_heading_rad, **options)
+    k0 = int(round(train_fraction * prep.steps))
+    if k0 >= prep.steps:
+        raise ValueError("the evaluation window is empty: lower train_fraction or lengthen the run")
+    truth = prep.truth[1:, :, :2]
+    e = out["x"] - truth
+    e_dr = out["dr"] - truth
+    nees = np.einsum("tni,tni->tn", e, np.linalg.solve(out["P"], e[..., None])[..., 0])
+    ev = slice(k0, prep.steps)
     settings = {"data_set": data.name, "fix_robot": int(fix_robot), "fix_interval_s": float(fix_interval_s),
-                "duration_s": float(steps * dt), "dt_s": float(dt), "start_s": float(start_s),
-                "landmarks": bool(landmarks), "seed": int(seed), "fixes": n_fix,
-                "robot_rows": int(ri.size), "landmark_rows": int(li.size), "dropped_rows": dropped}
+                "duration_s": float(prep.steps * dt), "dt_s": float(dt), "start_s": float(start_s),
+                "landmarks": bool(landmarks), "seed": int(seed), "fixes": int(prep.fix_steps.size),
+                "robot_rows": int(prep.ri.size), "landmark_rows": int(prep.li.size),
+                "dropped_rows": out["dropped"], "gated_rows": int(out["gated"].sum()),
+                "kind": options.get("kind", "ekf"), "prediction": options.get("prediction", "euler"),
+                "gate_probability": options.get("gate_probability", "off"), "noise_source": source,
+                "train_fraction": float(train_fraction), "train_s": float(k0 * dt),
+                "evaluation_s": [float(k0 * dt), float(prep.steps * dt)], **extra}
     used = dict(noise)
     used.update(fix_position_m=fix_position_m, fix_heading_rad=fix_heading_rad)
-    return MRCLAMResult(np.sqrt((err_dr**2).mean(0)), np.sqrt((err_ekf**2).mean(0)),
-                        nees.mean(0), used, settings)
+    return MRCLAMResult(np.sqrt((np.sum(e_dr[ev] ** 2, -1)).mean(0)),
+                        np.sqrt((np.sum(e[ev] ** 2, -1)).mean(0)), nees[ev].mean(0), used,
+                        settings, out["gated"])

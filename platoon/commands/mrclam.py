@@ -1,24 +1,40 @@
-"""``platoon mrclam PATH [--fix-robot 1] [--fix-interval 30] [--landmarks] [--json]``.
+"""``platoon mrclam PATH [--landmarks] [--fix-robot 1] [--train-fraction 0.2] [--json] ...``.
 
-Runs the toolkit's centralized EKF, unchanged, on an MR.CLAM data set (SPEC section 8) and
-prints, per robot, the RMSE of dead reckoning and of the cooperative EKF against the ground
-truth, and the mean x-y NEES.
+Runs the toolkit's centralized EKF, unchanged, on an MR.CLAM data set (SPEC section 8): the
+noise is identified by maximum innovation likelihood on the first ``--train-fraction`` of the
+run, and the RMSE of dead reckoning and of the cooperative EKF against the ground truth and the
+mean x-y NEES are reported, per robot, on the rest only.
 """
 from __future__ import annotations
 
+import argparse
 
-def register(sub):
+
+def _gate(text: str):
+    return text if text == "off" else float(text)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``mrclam`` parser.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subparsers of the ``platoon`` command.
+    """
     p = sub.add_parser(
         "mrclam",
         help="run the cooperative EKF on an MR.CLAM data set",
         description="Run the centralized EKF on an MR.CLAM data set (folder or .tar.xz): "
         "odometry as inputs, robot-to-robot range and bearing as the radar, one robot given "
-        "absolute fixes from its ground truth plus noise. Prints per-robot RMSE of dead "
-        "reckoning and of the EKF, and the mean NEES.",
+        "absolute fixes from its ground truth plus noise. The noise is identified from the "
+        "innovations of a training window (the start of the run); per-robot RMSE of dead "
+        "reckoning and of the EKF, and the mean NEES, are reported on the rest.",
     )
     p.add_argument("path", help="MR.CLAM data set folder or .tar.xz archive")
     p.add_argument("--fix-robot", type=int, default=1,
-                   help="robot (1-5) given absolute fixes, 0 for none (default: %(default)s)")
+                   help="robot (1-5) given absolute fixes; 0: no robot gets fixes "
+                   "(default: %(default)s)")
     p.add_argument("--fix-interval", type=float, default=30.0,
                    help="interval between fixes, s (default: %(default)s)")
     p.add_argument("--landmarks", action="store_true", help="also use the landmark measurements")
@@ -27,31 +43,68 @@ def register(sub):
     p.add_argument("--start", type=float, default=0.0, help="offset of the start, s (default: 0)")
     p.add_argument("--dt", type=float, default=0.02, help="filter time step, s (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fix noise (default: %(default)s)")
+    p.add_argument("--noise", choices=("identify", "ground-truth"), default="identify",
+                   help="identify: maximum innovation likelihood on the training window (default); "
+                   "ground-truth: robust estimates against the ground truth")
+    p.add_argument("--train-fraction", type=float, default=0.2,
+                   help="share of the run used to identify the noise, in (0, 1); the results are "
+                   "reported on the rest (default: %(default)s)")
+    p.add_argument("--kind", default=None,
+                   help="estimator kind: ekf, oc-ekf or invariant (default: the scenarios' default)")
+    p.add_argument("--prediction", default="exact", help="exact or euler (default: %(default)s)")
+    p.add_argument("--gate", type=_gate, default=None, metavar="P|off",
+                   help="chi-square gate probability per measurement, or off (default: 0.999)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Run the command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments of :func:`register`.
+
+    Returns
+    -------
+    int
+        Exit status (0).
+    """
     import json
 
-    from platoon.mrclam import load_mrclam, run_mrclam
+    from platoon.mrclam import DEFAULT_GATE_PROBABILITY, N_ROBOTS, load_mrclam, run_mrclam
 
-    if not 0 <= args.fix_robot <= 5:
-        raise ValueError(f"--fix-robot must be 0..5, got {args.fix_robot}")
+    if not 0 <= args.fix_robot <= N_ROBOTS:
+        raise ValueError(f"--fix-robot must be 0..{N_ROBOTS} (0: no robot gets fixes), got {args.fix_robot}")
+    if not 0 <= args.train_fraction < 1 or (args.noise == "identify" and args.train_fraction == 0):
+        raise ValueError(f"--train-fraction must be in (0, 1) (0 only with --noise ground-truth), "
+                         f"got {args.train_fraction}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
+    gate = DEFAULT_GATE_PROBABILITY if args.gate is None else args.gate
     data = load_mrclam(args.path)
     res = run_mrclam(data, fix_robot=args.fix_robot, fix_interval_s=args.fix_interval,
                      duration_s=args.duration, start_s=args.start, dt=args.dt,
-                     landmarks=args.landmarks, seed=args.seed)
+                     landmarks=args.landmarks, seed=args.seed, noise=args.noise,
+                     train_fraction=args.train_fraction, kind=args.kind,
+                     prediction=args.prediction, gate_probability=gate)
     if args.json:
         print(json.dumps(res.to_dict()))
         return 0
     s = res.settings
-    print(f"MR.CLAM {s['data_set']}: {s['duration_s']:.0f} s, robot {s['fix_robot']} fixed every "
-          f"{s['fix_interval_s']:g} s, landmarks {'on' if s['landmarks'] else 'off'}, "
-          f"{s['robot_rows']} robot-to-robot rows, {s['dropped_rows']} dropped")
+    fixes = (f"robot {s['fix_robot']} fixed every {s['fix_interval_s']:g} s ({s['fixes']} fixes)"
+             if s["fix_robot"] else "no robot fixed (the filter starts at the ground truth)")
+    print(f"MR.CLAM {s['data_set']}: {s['duration_s']:.0f} s, {fixes}, landmarks "
+          f"{'on' if s['landmarks'] else 'off'}, {s['robot_rows']} robot-to-robot rows, "
+          f"{s['gated_rows']} gated, {s['dropped_rows']} dropped; estimator {s['kind']}, "
+          f"{s['prediction']} prediction, gate {s['gate_probability']}")
     nz = res.noise
-    print(f"noise (estimated vs ground truth): q_v {nz['q_v']:.3g} m^2/s, q_omega "
-          f"{nz['q_omega']:.3g} rad^2/s, range {nz['range_m']:.3g} m, bearing "
-          f"{nz['bearing_rad']:.3g} rad")
+    how = {"identify": f"identified on the first {s['train_s']:.0f} s",
+           "ground-truth": "estimated against the ground truth"}.get(s["noise_source"], s["noise_source"])
+    print(f"noise ({how}): q_v {nz['q_v']:.3g} m^2/s, q_omega {nz['q_omega']:.3g} rad^2/s, "
+          f"range {nz['range_m']:.3g} m, bearing {nz['bearing_rad']:.3g} rad")
+    lo, hi = s["evaluation_s"]
+    print(f"errors from {lo:.0f} s to {hi:.0f} s:")
     print(res.table())
     return 0
