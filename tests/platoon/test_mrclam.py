@@ -55,6 +55,115 @@ def test_bad_input_named():
         load_mrclam("/nonexistent/mrclam")
 
 
+# ---- damaged input: one line naming the file (and the row), exit status 2 --------------------
+
+
+@pytest.fixture(scope="module")
+def extracted(tmp_path_factory):
+    """The real data set extracted once; damaged copies link every file but the one they break."""
+    import tarfile
+
+    if not ARCHIVE.exists():
+        pytest.skip(f"MR.CLAM archive {ARCHIVE} not present")
+    root = tmp_path_factory.mktemp("mrclam")
+    with tarfile.open(ARCHIVE) as tar:
+        tar.extractall(root, filter="data")
+    (folder,) = [p for p in root.iterdir() if p.is_dir()]
+    return folder
+
+
+def _damaged(extracted, tmp_path, name, edit):
+    out = tmp_path / "damaged"
+    out.mkdir()
+    for f in extracted.iterdir():
+        if f.name == name:
+            (out / name).write_text(edit(f.read_text()))
+        else:
+            (out / f.name).symlink_to(f)
+    return out
+
+
+def _cli_error(capsys, *argv):
+    from platoon.cli import main
+
+    status = main(["mrclam", *map(str, argv)])
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert err.count("\n") == 1 and err.startswith("platoon: error: "), err
+    return err
+
+
+def _data_rows(text):
+    lines = text.splitlines()
+    return lines, [k for k, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")]
+
+
+@needs_data
+def test_empty_measurement_file(extracted, tmp_path, capsys):
+    folder = _damaged(extracted, tmp_path, "Robot2_Measurement.dat",
+                      lambda t: "\n".join(ln for ln in t.splitlines() if ln.startswith("#")) + "\n")
+    err = _cli_error(capsys, folder)
+    assert "Robot2_Measurement.dat" in err and "no data rows" in err
+
+
+@needs_data
+@pytest.mark.parametrize("name, value", [("Robot1_Odometry.dat", "abc"), ("Robot3_Groundtruth.dat", "nan"),
+                                         ("Barcodes.dat", "x")])
+def test_text_or_nan_in_a_data_file(extracted, tmp_path, capsys, name, value):
+    def edit(text):
+        lines, rows = _data_rows(text)
+        k = rows[len(rows) // 2]
+        parts = lines[k].split()
+        parts[1] = value
+        lines[k] = " ".join(parts)
+        edit.line = k + 1
+        return "\n".join(lines) + "\n"
+
+    folder = _damaged(extracted, tmp_path, name, edit)
+    err = _cli_error(capsys, folder)
+    assert f"{name}, line {edit.line}:" in err and value in err
+
+
+@needs_data
+def test_short_row(extracted, tmp_path, capsys):
+    def edit(text):
+        lines, rows = _data_rows(text)
+        lines[rows[3]] = lines[rows[3]].split()[0]
+        edit.line = rows[3] + 1
+        return "\n".join(lines) + "\n"
+
+    folder = _damaged(extracted, tmp_path, "Robot5_Measurement.dat", edit)
+    err = _cli_error(capsys, folder)
+    assert f"Robot5_Measurement.dat, line {edit.line}: expected 4 finite numbers" in err
+
+
+@needs_data
+@pytest.mark.parametrize("how", ["truncated", "corrupted"])
+def test_truncated_or_corrupted_archive(tmp_path, capsys, how):
+    raw = ARCHIVE.read_bytes()
+    if how == "truncated":
+        raw = raw[: len(raw) // 3]  # EOFError inside lzma
+    else:
+        raw = raw[:200_000] + bytes(4096) + raw[200_000 + 4096:]  # LZMAError: corrupt input
+    bad = tmp_path / "MRCLAM_bad.tar.xz"
+    bad.write_bytes(raw)
+    err = _cli_error(capsys, bad)
+    assert "truncated or corrupted" in err and str(bad) in err
+
+
+def test_not_an_archive(tmp_path, capsys):
+    bad = tmp_path / "notes.txt"
+    bad.write_text("this is not a data set\n")
+    err = _cli_error(capsys, bad)
+    assert "neither a folder nor a readable tar archive" in err
+
+
+def test_missing_files_named(tmp_path, capsys):
+    (tmp_path / "Barcodes.dat").write_text("1 5\n")
+    err = _cli_error(capsys, tmp_path)
+    assert "lacks" in err and "Robot1_Odometry.dat" in err
+
+
 @needs_data
 def test_cli_json(data):
     out = subprocess.run(
