@@ -326,11 +326,11 @@ def _run_all(args: dict, workers, scheduler, processes, progress) -> dict:
         cluster = None
         if scheduler is None:
             cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=processes,
-                                   dashboard_address=None, silence_logs=40)
+                                   dashboard_address=":0", silence_logs=40)
             client = Client(cluster)
         else:
             try:
-                client = Client(scheduler, timeout="10s")
+                client = Client(scheduler, timeout="5s")
             except (OSError, TimeoutError, ValueError) as exc:
                 raise ValueError(f"cannot reach the Dask scheduler {scheduler!r} "
                                  f"({type(exc).__name__}); start one or use --workers") from None

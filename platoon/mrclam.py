@@ -415,13 +415,16 @@ def _prepare(data, *, fix_robot, fix_interval_s, duration_s, start_s, dt, landma
         raise ValueError(f"the run is empty: start_s={start_s} leaves {t1 - t0:.1f} s of data")
     t = t0 + dt * np.arange(steps + 1)
     n = N_ROBOTS
-    # Inputs on the grid: the last odometry sample at or before each step's start.
+    # Inputs on the grid: the mean over each step of the odometry held from sample to sample
+    # (zero-order hold), so that a coarse grid flies the distance and the turn the robot did.
     u = np.zeros((steps, n, 2))
     truth = np.zeros((steps + 1, n, 4))
     for r in range(n):
         odo = data.odometry[r]
-        k = np.clip(np.searchsorted(odo[:, 0], t[:-1], side="right") - 1, 0, None)
-        u[:, r] = odo[k, 1:3]
+        tt = np.concatenate([odo[:, 0], [max(odo[-1, 0], t[-1])]])
+        cum = np.vstack([np.zeros((1, 2)), np.cumsum(odo[:, 1:3] * np.diff(tt)[:, None], axis=0)])
+        at = np.column_stack([np.interp(t, tt, cum[:, c]) for c in range(2)])
+        u[:, r] = np.diff(at, axis=0) / dt
         truth[:, r, [0, 1, 3]] = _gt_at(data.groundtruth[r], t)
     # Measurements binned to the step that ends at or after their time.
     rows = {"i": [], "j": [], "y": [], "step": []}
@@ -511,9 +514,9 @@ def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functi
                 gated_l[sl] = np.asarray(g["landmark"], bool)
             if "gps" in g and f >= 0:
                 gated_fix += int(np.sum(g["gps"]))
-        x_rec[k - 1] = ekf.x[0, :, :2]
-        P_rec[k - 1] = ekf.P[0].reshape(n, 4, n, 4)[np.arange(n), :2, np.arange(n), :2]
         if record:
+            x_rec[k - 1] = ekf.x[0, :, :2]
+            P_rec[k - 1] = ekf.P[0].reshape(n, 4, n, 4)[np.arange(n), :2, np.arange(n), :2]
             dr_rec[k - 1] = dr.x[0, :, :2]
     gated = np.bincount(prep.ri[gated_r], minlength=n) + np.bincount(prep.li[gated_l], minlength=n)
     if prep.fix_robot > 0:
@@ -620,24 +623,16 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
 
 
 def _estimator_options(kind, prediction, gate_probability) -> dict:
-    """Keyword arguments of :class:`platoon.ekf.CentralizedEKF` for the estimator settings."""
-    import inspect
+    """Keyword arguments of :class:`platoon.ekf.CentralizedEKF` for the estimator settings.
 
+    Validated as the scenario keys ``estimator.kind``, ``estimator.prediction`` and
+    ``estimator.gate_probability`` are (one rule, one message); ``kind=None`` is their default.
+    """
     from platoon.config import EstimatorConfig
-    from platoon.ekf import CentralizedEKF
 
-    defaults = EstimatorConfig()
-    kind = getattr(defaults, "kind", "ekf") if kind is None else kind
-    params = inspect.signature(CentralizedEKF.__init__).parameters
-    # The estimator settings are validated as the scenario keys are (one rule, one message).
-    cfg = EstimatorConfig(**{k: v for k, v in (("kind", kind), ("prediction", prediction),
-                                                ("gate_probability", gate_probability))
-                             if hasattr(defaults, k)})
-    out = {}
-    for k in ("kind", "prediction", "gate_probability"):
-        if k in params and hasattr(cfg, k):
-            out[k] = getattr(cfg, k)
-    return out
+    kind = EstimatorConfig().kind if kind is None else kind
+    cfg = EstimatorConfig(kind=kind, prediction=prediction, gate_probability=gate_probability)
+    return {"kind": cfg.kind, "prediction": cfg.prediction, "gate_probability": cfg.gate_probability}
 
 
 def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 30.0,

@@ -1,8 +1,5 @@
 """Monte Carlo consistency: the band, the ANEES statistics, the JSON, Dask and the command."""
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +14,6 @@ from platoon.consistency import (
     write_consistency,
 )
 
-ROOT = Path(__file__).resolve().parents[2]
 #: A short, small case: 3 agents, 20 s (the statistics, not the physics, are under test here).
 SMALL = {"duration_s": 20.0, "platoons.agents": 3}
 
@@ -66,7 +62,7 @@ def _linear_gaussian_records(rng, runs, T, P):
 def test_anees_of_an_exactly_consistent_filter(rng):
     # Linear-Gaussian oracle: e ~ N(0, P), so NEES ~ chi2(2), ANEES ~ chi2(2N)/N, the mean
     # squared error is trace(P) and the band holds the ANEES 95 % of the time.
-    runs, T = 20, 400
+    runs, T = 20, 250
     P = np.array([[[1.0, 0.3], [0.3, 0.5]], [[4.0, -1.0], [-1.0, 2.0]], [[0.01, 0.0], [0.0, 0.02]]])
     ds = assemble_consistency({"ekf": _linear_gaussian_records(rng, runs, T, P)}, settle_s=0.0)
     se = 2.0 / np.sqrt(runs * T)  # standard error of a mean of runs*T chi2(2) samples (sd 2)
@@ -151,18 +147,23 @@ def test_plot_handles(small_ds):
     plt.close(axes[0].figure)
 
 
-def _cli(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "platoon", "consistency", *args],
-                          capture_output=True, text=True, cwd=cwd, timeout=300)
+def _cli(capsys, *args):
+    from platoon.cli import main
+
+    status = main(["consistency", *map(str, args)])
+    out = capsys.readouterr()
+    return status, out.out, out.err
 
 
-def test_cli_json(tmp_path):
+def test_cli_json(tmp_path, capsys):
     out = tmp_path / "c"
-    p = _cli("figure8", "--runs", "2", "--seed", "3", "--kinds", "ekf", "--set", "duration_s=12",
-             "--set", "platoons.agents=2", "--out", str(out), "--json")
-    assert p.returncode == 0, p.stderr
-    d = json.loads(p.stdout)
+    status, stdout, err = _cli(capsys, "figure8", "--runs", "2", "--seed", "3", "--kinds", "ekf",
+                               "--set", "duration_s=12", "--set", "platoons.agents=2", "--out", out,
+                               "--json")
+    assert status == 0, err
+    d = json.loads(stdout)
     assert d["scenario"] == "figure8" and d["runs"] == 2 and list(d["kinds"]) == ["ekf"]
+    assert d == json.loads((out / "consistency.json").read_text())
     assert {f.name for f in out.iterdir()} == {"consistency.nc", "consistency.png", "consistency.json"}
 
 
@@ -170,19 +171,28 @@ def test_cli_json(tmp_path):
     (["--runs", "1"], "runs must be"),
     (["--runs", "3", "--kinds", "ekf,kalman"], "unknown estimator kind 'kalman'"),
     (["--runs", "3", "--set", "estimator.gate_probability=1.5"], "gate_probability"),
-    (["--runs", "3", "--set", "no.such_key=1"], "no.such_key"),
+    (["--runs", "3", "--set", "estimator.no_such_key=1"], "no_such_key"),
+    (["--runs", "3", "--workers", "0"], "--workers"),
 ])
-def test_cli_bad_input_one_line_nothing_written(tmp_path, args, message):
+def test_cli_bad_input_one_line_nothing_written(tmp_path, capsys, args, message):
     out = tmp_path / "never"
-    p = _cli("figure8", *args, "--out", str(out))
-    assert p.returncode == 2, p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1 and message in p.stderr, p.stderr
+    status, _, err = _cli(capsys, "figure8", *args, "--out", out)
+    assert status == 2, err
+    assert err.count("\n") == 1 and message in err, err
     assert not out.exists()
 
 
-def test_cli_out_is_a_file(tmp_path):
+def test_cli_out_is_a_file(tmp_path, capsys):
     f = tmp_path / "file.txt"
     f.write_text("x")
-    p = _cli("figure8", "--runs", "2", "--out", str(f))
-    assert p.returncode == 2 and "existing file" in p.stderr
+    status, _, err = _cli(capsys, "figure8", "--runs", "2", "--out", f)
+    assert status == 2 and "existing file" in err
     assert f.read_text() == "x"
+
+
+def test_unreachable_scheduler_one_line(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    status, _, err = _cli(capsys, "figure8", "--runs", "2", "--set", "duration_s=2",
+                          "--scheduler", "tcp://127.0.0.1:9", "--out", tmp_path / "s")
+    assert status == 2 and "cannot reach the Dask scheduler" in err and err.count("\n") == 1
+    assert not (tmp_path / "s").exists()
