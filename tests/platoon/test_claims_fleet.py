@@ -32,6 +32,11 @@ def test_section_claims_and_figures(quick_section):
     below = (np.array(layers.values["rmse_x_m"]) < 2) & (np.array(layers.values["rmse_y_m"]) < 2)
     assert (layers.verdict == "reproduced") == bool(below.all())
     assert summary["wall_time_s"] > 0 and "separation" in summary
+    # The paper's filter beside the default estimator (Fig. 15 and 17).
+    for c in claims[:2]:
+        assert c.consistent and c.verdict_consistent in VERDICTS
+        assert len(c.values["consistent"]["rmse_x_m"]) == len(c.values["rmse_x_m"])
+    assert "consistent" in summary
 
 
 def test_verdict_rule():

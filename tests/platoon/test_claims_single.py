@@ -65,3 +65,14 @@ def test_fig12_and_fig9_verdicts(claims):
     assert all(v["collisions"] == 0 for k, v in fig12.values.items() if k.startswith("downstream"))
     fig9 = next(c for c in rows if c.where.startswith("Fig. 9"))
     assert fig9.values["simulation_follows_eq12"] is True
+
+
+def test_estimator_claims_side_by_side(claims):
+    # Fig. 7, 9 and 13 are measured with the paper's filter and with the default estimator.
+    _, rows = claims
+    for c in rows:
+        if c.where in ("Fig. 7", "Sec. 3, Fig. 7", "Fig. 9, Eq. 12", "Fig. 13"):
+            assert c.consistent and c.verdict_consistent in VERDICTS, c.where
+            assert "consistent" in c.values, c.where
+        else:
+            assert c.consistent == "" and c.verdict_consistent == ""

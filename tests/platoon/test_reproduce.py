@@ -38,6 +38,14 @@ def test_claims_written_and_failure_recorded(tmp_path, monkeypatch):
     assert "RuntimeError" in table["claims"][1]["values"]["traceback"]
     md = (tmp_path / "claims.md").read_text()
     assert "| Fig. 0 |" in md and "**not reproduced**" in md and "[fig.png](fig.png)" in md
+    assert "| consistent estimator | verdict (consistent) |" in md
+
+
+def test_claim_consistent_verdict_checked():
+    c = rp.Claim("w", "c", "p", "t", "reproduced", consistent="t2", verdict_consistent="not reproduced")
+    assert c.verdict_consistent == "not reproduced"
+    with pytest.raises(ValueError, match="verdict_consistent"):
+        rp.Claim("w", "c", "p", "t", "reproduced", verdict_consistent="maybe")
 
 
 def test_unknown_section_and_bad_verdict():
