@@ -531,7 +531,7 @@ def _noise_from_theta(theta):
 
 def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: int = 1,
                    fix_interval_s: float = 30.0, duration_s: float | None = None,
-                   start_s: float = 0.0, dt: float = 0.02, landmarks: bool = False, seed: int = 0,
+                   start_s: float = 0.0, dt: float = 0.1, landmarks: bool = False, seed: int = 0,
                    kind: str | None = None, prediction: str = "exact",
                    gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
                    max_evaluations: int = 150, functions=None, _prepared=None) -> dict:
@@ -539,8 +539,8 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
 
     The log-likelihood of the innovations, ``sum_k -1/2 (nu_k^T S_k^-1 nu_k + log det 2 pi S_k)``
     over the updates of the first ``train_fraction`` of the run (``UpdateInfo.loglik``), is
-    maximized over ``log q_v, log q_omega, log sigma_range, log sigma_bearing`` by
-    Nelder-Mead (``scipy.optimize.minimize``), from :data:`IDENTIFY_START` (not from the
+    maximized over ``log q_v, log q_omega, log sigma_range, log sigma_bearing`` by L-BFGS-B
+    (``scipy.optimize.minimize``), from :data:`IDENTIFY_START` (not from the
     ground truth, which is used only to report errors). Outliers (e.g. a wrongly read
     barcode) would inflate a Gaussian fit, and a likelihood over gated rows is degenerate (a
     filter that gates everything is certain), so the fit is done twice: with every row, then
@@ -603,9 +603,11 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
                 return 1e12
             return -out["loglik"] if np.isfinite(out["loglik"]) else 1e12
 
-        res = minimize(cost, theta0, method="Nelder-Mead", bounds=list(zip(lo, hi)),
-                       options={"maxfev": int(max_evaluations), "xatol": 0.02, "fatol": 0.05,
-                                "initial_simplex": theta0 + np.vstack([np.zeros(4), np.eye(4)])})
+        # Quasi-Newton on the log-parameters, forward-difference gradient: the likelihood is
+        # smooth (no gate inside a fit) but has a long ridge (turn-rate noise against bearing
+        # noise) along which a simplex method stalls.
+        res = minimize(cost, theta0, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                       options={"maxfun": int(max_evaluations), "eps": 1e-3, "ftol": 1e-6})
         return np.clip(res.x, lo, hi), -float(res.fun)
 
     theta0 = np.log([IDENTIFY_START[k] for k in _NOISE_KEYS])
@@ -636,7 +638,7 @@ def _estimator_options(kind, prediction, gate_probability) -> dict:
 
 
 def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 30.0,
-               duration_s: float | None = None, start_s: float = 0.0, dt: float = 0.02,
+               duration_s: float | None = None, start_s: float = 0.0, dt: float = 0.1,
                landmarks: bool = False, seed: int = 0, noise: dict | str | None = "identify",
                train_fraction: float = 0.2, kind: str | None = None, prediction: str = "exact",
                gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
@@ -662,7 +664,8 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     start_s : float
         Offset (s) of the start after the first instant all robots have odometry and ground truth.
     dt : float
-        Time step (s) on which odometry is resampled (zero-order hold) and the filter runs.
+        Time step (s) of the filter: the odometry (zero-order hold between its samples) is
+        averaged over each step and the measurements are used at the end of their step.
     landmarks : bool
         Also use the range-bearing rows to the known landmarks.
     seed : int
