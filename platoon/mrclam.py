@@ -288,16 +288,20 @@ def estimate_noise(data: MRCLAMData, window_s=1.0):
 
 #: Starting point of the identification (not from the ground truth): q_v (m^2/s), q_omega
 #: (rad^2/s), range (m), bearing (rad).
-IDENTIFY_START = {"q_v": 1e-3, "q_omega": 1e-3, "range_m": 0.1, "bearing_rad": 0.02}
+IDENTIFY_START = {"q_v": 1e-3, "q_omega": 1e-3, "range_m": 0.1, "bearing_rad": 0.02,
+                  "landmark_range_m": 0.1, "landmark_bearing_rad": 0.02}
 
 #: Bounds of the identified parameters (the same order), wide: the data decide.
 IDENTIFY_BOUNDS = {"q_v": (1e-8, 1.0), "q_omega": (1e-8, 1.0), "range_m": (1e-3, 2.0),
-                   "bearing_rad": (1e-4, 0.5)}
+                   "bearing_rad": (1e-4, 0.5), "landmark_range_m": (1e-3, 2.0),
+                   "landmark_bearing_rad": (1e-4, 0.5)}
 
 #: Gate of the MR.CLAM runs by default (probability of the chi-square quantile).
 DEFAULT_GATE_PROBABILITY = 0.999
 
 _NOISE_KEYS = ("q_v", "q_omega", "range_m", "bearing_rad")
+#: Noise of the landmark rows (their own: landmarks are farther and other targets than robots).
+_LANDMARK_KEYS = ("landmark_range_m", "landmark_bearing_rad")
 
 
 @dataclass
@@ -472,6 +476,8 @@ def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functi
     steps = prep.steps if stop_step is None else int(stop_step)
     sn = SensorNoise(gps_position_m=fix_position_m, gps_heading_rad=fix_heading_rad,
                      radar_range_m=noise["range_m"], radar_azimuth_rad=noise["bearing_rad"])
+    sn_l = dataclasses.replace(sn, radar_range_m=noise.get("landmark_range_m", noise["range_m"]),
+                               radar_azimuth_rad=noise.get("landmark_bearing_rad", noise["bearing_rad"]))
     x0 = prep.truth[0][None].copy()
     P0 = np.broadcast_to(np.diag([1e-4, 1e-4, 1.0, 1e-4]), (1, n, 4, 4))
     kw = dict(q_v=noise["q_v"], q_omega=noise["q_omega"], noise=sn, functions=functions)
@@ -500,20 +506,26 @@ def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functi
             if f >= 0:
                 kw_m.update(gps_b=zero, gps_agent=np.array([prep.fix_robot - 1]), gps_y=prep.fix_y[f][None])
             m_r, m_l = sr.stop - sr.start, sl.stop - sl.start
-            meas = Measurements(
-                radar2d_b=np.zeros(m_r, int), radar2d_i=prep.ri[sr], radar2d_j=prep.rj[sr],
-                radar2d_y=prep.ry[sr], landmark_b=np.zeros(m_l, int), landmark_i=prep.li[sl],
-                landmark_pos=prep.lpos[sl], landmark_y=prep.ly[sl], **kw_m)
-            info = ekf.update(meas)
-            dropped += int(info.dropped.sum())
-            loglik += float(np.sum(getattr(info, "loglik", 0.0)))
-            g = getattr(info, "gated_rows", None) or {}
-            if "radar2d" in g and m_r:
-                gated_r[sr] = np.asarray(g["radar2d"], bool)
-            if "landmark" in g and m_l:
-                gated_l[sl] = np.asarray(g["landmark"], bool)
-            if "gps" in g and f >= 0:
-                gated_fix += int(np.sum(g["gps"]))
+            if f >= 0 or m_r:
+                meas = Measurements(radar2d_b=np.zeros(m_r, int), radar2d_i=prep.ri[sr],
+                                    radar2d_j=prep.rj[sr], radar2d_y=prep.ry[sr], **kw_m)
+                info = ekf.update(meas)
+                dropped += int(info.dropped.sum())
+                loglik += float(np.sum(info.loglik))
+                if m_r:
+                    gated_r[sr] = info.gated_rows["radar2d"]
+                if f >= 0:
+                    gated_fix += int(np.sum(info.gated_rows["gps"]))
+            if m_l:
+                # The landmark rows have their own noise: a second update of the same step
+                # (independent noises: the same posterior as one joint update).
+                ekf.noise = sn_l
+                info = ekf.update(Measurements(landmark_b=np.zeros(m_l, int), landmark_i=prep.li[sl],
+                                               landmark_pos=prep.lpos[sl], landmark_y=prep.ly[sl]))
+                ekf.noise = sn
+                dropped += int(info.dropped.sum())
+                loglik += float(np.sum(info.loglik))
+                gated_l[sl] = info.gated_rows["landmark"]
         if record:
             x_rec[k - 1] = ekf.x[0, :, :2]
             P_rec[k - 1] = ekf.P[0].reshape(n, 4, n, 4)[np.arange(n), :2, np.arange(n), :2]
@@ -525,8 +537,8 @@ def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functi
             "gated_r": gated_r, "gated_l": gated_l, "dropped": dropped, "steps": steps}
 
 
-def _noise_from_theta(theta):
-    return dict(zip(_NOISE_KEYS, (float(np.exp(t)) for t in theta)))
+def _noise_from_theta(theta, keys=_NOISE_KEYS):
+    return dict(zip(keys, (float(np.exp(t)) for t in theta)))
 
 
 def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: int = 1,
@@ -567,8 +579,10 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
     Returns
     -------
     dict
-        ``q_v`` (m^2/s), ``q_omega`` (rad^2/s), ``range_m`` (m), ``bearing_rad`` (rad), and
-        ``loglik`` (the maximum), ``evaluations``, ``train_s`` (s), ``outlier_rows``.
+        ``q_v`` (m^2/s), ``q_omega`` (rad^2/s), ``range_m`` (m), ``bearing_rad`` (rad) of the
+        robot-to-robot rows, ``landmark_range_m`` (m), ``landmark_bearing_rad`` (rad) of the
+        landmark rows (with ``landmarks``), and ``loglik`` (the maximum), ``evaluations``,
+        ``train_s`` (s), ``outlier_rows``.
     """
     from scipy.optimize import minimize
 
@@ -584,12 +598,13 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
                                  duration_s=duration_s, start_s=start_s, dt=dt, landmarks=landmarks,
                                  seed=seed, fix_position_m=0.05, fix_heading_rad=float(np.deg2rad(2.0)))
     k_train = max(1, int(round(train_fraction * prep.steps)))
+    keys = _NOISE_KEYS + (_LANDMARK_KEYS if prep.li.size else ())
     plain = {**options, "gate_probability": "off"}
-    lo = np.log([IDENTIFY_BOUNDS[k][0] for k in _NOISE_KEYS])
-    hi = np.log([IDENTIFY_BOUNDS[k][1] for k in _NOISE_KEYS])
+    lo = np.log([IDENTIFY_BOUNDS[k][0] for k in keys])
+    hi = np.log([IDENTIFY_BOUNDS[k][1] for k in keys])
     evaluations = 0
 
-    def fit(p, theta0):
+    def fit(p, theta0, budget):
         nonlocal evaluations
 
         def cost(theta):
@@ -597,9 +612,9 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
             evaluations += 1
             theta = np.clip(theta, lo, hi)
             try:
-                out = _filter(p, _noise_from_theta(theta), stop_step=k_train, record=False,
+                out = _filter(p, _noise_from_theta(theta, keys), stop_step=k_train, record=False,
                               functions=functions, **plain)
-            except np.linalg.LinAlgError:
+            except (np.linalg.LinAlgError, ValueError):  # a covariance lost: not a candidate
                 return 1e12
             return -out["loglik"] if np.isfinite(out["loglik"]) else 1e12
 
@@ -607,19 +622,19 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
         # smooth (no gate inside a fit) but has a long ridge (turn-rate noise against bearing
         # noise) along which a simplex method stalls.
         res = minimize(cost, theta0, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                       options={"maxfun": int(max_evaluations), "eps": 1e-3, "ftol": 1e-6})
+                       options={"maxfun": int(budget), "eps": 1e-3, "ftol": 1e-6})
         return np.clip(res.x, lo, hi), -float(res.fun)
 
-    theta0 = np.log([IDENTIFY_START[k] for k in _NOISE_KEYS])
-    theta, ll = fit(prep, theta0)
+    theta0 = np.log([IDENTIFY_START[k] for k in keys])
+    theta, ll = fit(prep, theta0, max_evaluations)
     outliers = 0
     if options.get("gate_probability", "off") != "off":
-        out = _filter(prep, _noise_from_theta(theta), stop_step=k_train, record=False,
+        out = _filter(prep, _noise_from_theta(theta, keys), stop_step=k_train, record=False,
                       functions=functions, **options)
         outliers = int(out["gated_r"].sum() + out["gated_l"].sum())
         if outliers:
-            theta, ll = fit(prep.without(out["gated_r"], out["gated_l"]), theta)
-    noise = _noise_from_theta(theta)
+            theta, ll = fit(prep.without(out["gated_r"], out["gated_l"]), theta, max(10, max_evaluations // 2))
+    noise = _noise_from_theta(theta, keys)
     noise.update(loglik=ll, evaluations=evaluations, train_s=k_train * prep.dt, outlier_rows=outliers)
     return noise
 
@@ -672,7 +687,9 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
         Seed of the fix noise.
     noise : dict or {"identify", "ground-truth"}, optional
         Noise parameters (``q_v`` m^2/s, ``q_omega`` rad^2/s, ``range_m`` m, ``bearing_rad``
-        rad); ``"identify"`` (default): maximum innovation likelihood on the training window;
+        rad; with landmarks also ``landmark_range_m``, ``landmark_bearing_rad``, default the
+        robot-to-robot values); ``"identify"`` (default): maximum innovation likelihood on the
+        training window;
         ``"ground-truth"`` or None: :func:`estimate_noise` against the ground truth.
     train_fraction : float
         Share of the run used for the identification, in [0, 1) (0: report on the whole run,
@@ -723,7 +740,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
         ident = identify_noise(data, train_fraction=train_fraction, gate_probability=gate_probability,
                                kind=options.get("kind"), prediction=prediction,
                                max_evaluations=max_evaluations, functions=functions, _prepared=prep)
-        noise = {k: ident[k] for k in _NOISE_KEYS}
+        noise = {k: ident[k] for k in _NOISE_KEYS + _LANDMARK_KEYS if k in ident}
         extra = {k: ident[k] for k in ("loglik", "evaluations", "outlier_rows")}
     elif noise is None or noise == "ground-truth":
         noise = estimate_noise(data)
