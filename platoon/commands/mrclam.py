@@ -73,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
     """
     import json
 
-    from platoon.mrclam import DEFAULT_GATE_PROBABILITY, N_ROBOTS, load_mrclam, run_mrclam
+    from platoon.mrclam import (DEFAULT_GATE_PROBABILITY, N_ROBOTS, _estimator_options, load_mrclam,
+                                run_mrclam)
 
     if not 0 <= args.fix_robot <= N_ROBOTS:
         raise ValueError(f"--fix-robot must be 0..{N_ROBOTS} (0: no robot gets fixes), got {args.fix_robot}")
@@ -83,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
     gate = DEFAULT_GATE_PROBABILITY if args.gate is None else args.gate
+    _estimator_options(args.kind, args.prediction, gate)  # checked before the data are read
     data = load_mrclam(args.path)
     res = run_mrclam(data, fix_robot=args.fix_robot, fix_interval_s=args.fix_interval,
                      duration_s=args.duration, start_s=args.start, dt=args.dt,

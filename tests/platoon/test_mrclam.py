@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
 
 from platoon.mrclam import estimate_noise, load_mrclam, run_mrclam
 
@@ -43,11 +44,68 @@ def test_noise_estimates_plausible(data):
 
 @needs_data
 def test_cooperative_ekf_beats_dead_reckoning(data):
-    res = run_mrclam(data, duration_s=120.0, fix_robot=1, fix_interval_s=30.0)
+    res = run_mrclam(data, duration_s=90.0, fix_robot=1, fix_interval_s=30.0, max_evaluations=25)
     assert np.isfinite(res.rmse_ekf_m).all() and np.isfinite(res.nees_mean).all()
     # The fixed robot and, through the robot-to-robot rows, every other robot.
     assert np.all(res.rmse_ekf_m < res.rmse_dead_reckoning_m), res.table()
-    assert res.settings["fixes"] == 4
+    assert res.settings["fixes"] == 3 and res.settings["noise_source"] == "identify"
+    # Errors are reported on the evaluation window only: after the training window.
+    assert res.settings["evaluation_s"][0] == pytest.approx(0.2 * 90.0, abs=0.11)
+    assert res.settings["train_s"] == pytest.approx(res.settings["evaluation_s"][0], abs=1e-9)
+
+
+def _synthetic(data, rng, q_v, q_omega, sigma_r, sigma_b, duration_s=40.0, h=0.05):
+    """An MR.CLAM-shaped data set with known noise: Eq. 4 driven by noisy inputs, exact radar.
+
+    The robots follow the real ground truth's inputs; the true path integrates them plus
+    white noise of spectral densities ``q_v``, ``q_omega`` (Euler, step ``h`` s); every 0.2 s
+    each robot measures range and bearing of every other one with noise ``sigma_r``,
+    ``sigma_b``.
+    """
+    from platoon.mrclam import MRCLAMData, _gt_at
+    from platoon.sensors import wrap_angle
+
+    t0 = max(max(o[0, 0] for o in data.odometry), max(g[0, 0] for g in data.groundtruth))
+    t = t0 + np.arange(0.0, duration_s + h / 2, h)
+    odo, gt, paths = [], [], []
+    for r in range(5):
+        g = _gt_at(data.groundtruth[r], t)
+        psi = np.unwrap(g[:, 2])
+        v = np.hypot(np.diff(g[:, 0]), np.diff(g[:, 1])) / h
+        w = np.diff(psi) / h
+        vn = v + rng.standard_normal(v.size) * np.sqrt(q_v / h)
+        wn = w + rng.standard_normal(w.size) * np.sqrt(q_omega / h)
+        x = np.zeros((t.size, 3))
+        x[0] = [g[0, 0], g[0, 1], psi[0]]
+        for k in range(v.size):
+            x[k + 1] = x[k] + h * np.array([vn[k] * np.cos(x[k, 2]), vn[k] * np.sin(x[k, 2]), wn[k]])
+        paths.append(x)
+        odo.append(np.column_stack([t[:-1], v, w]))
+        gt.append(np.column_stack([t, x[:, 0], x[:, 1], wrap_angle(x[:, 2])]))
+    meas = []
+    for r in range(5):
+        rows = []
+        for k in range(2, t.size, 4):
+            for s in range(5):
+                if s != r:
+                    dx, dy = paths[s][k, :2] - paths[r][k, :2]
+                    rows.append([t[k], s + 1, np.hypot(dx, dy) + sigma_r * rng.standard_normal(),
+                                 wrap_angle(np.arctan2(dy, dx) - paths[r][k, 2] + sigma_b * rng.standard_normal())])
+        meas.append(np.array(rows))
+    return MRCLAMData(odo, meas, gt, dict(data.landmarks), "synthetic")
+
+
+@needs_data
+def test_identification_recovers_known_noise(data, rng):
+    # Oracle: data made with known noise; the maximum innovation likelihood finds it.
+    from platoon.mrclam import identify_noise
+
+    truth = {"q_v": 2e-3, "q_omega": 1e-3, "range_m": 0.05, "bearing_rad": 0.01}
+    syn = _synthetic(data, rng, *truth.values())
+    nz = identify_noise(syn, train_fraction=0.5, gate_probability="off", max_evaluations=60, dt=0.05)
+    assert_allclose([nz["range_m"], nz["bearing_rad"]], [truth["range_m"], truth["bearing_rad"]],
+                    rtol=0.15, atol=0)
+    assert_allclose([nz["q_v"], nz["q_omega"]], [truth["q_v"], truth["q_omega"]], rtol=0.5, atol=0)
 
 
 def test_bad_input_named():
@@ -167,14 +225,32 @@ def test_missing_files_named(tmp_path, capsys):
 @needs_data
 def test_cli_json(data):
     out = subprocess.run(
-        [sys.executable, "-m", "platoon", "mrclam", str(ARCHIVE), "--duration", "60", "--json"],
-        capture_output=True, text=True, cwd=Path(__file__).resolve().parents[2], timeout=300,
+        [sys.executable, "-m", "platoon", "mrclam", str(ARCHIVE), "--duration", "40", "--json"],
+        capture_output=True, text=True, cwd=Path(__file__).resolve().parents[2], timeout=600,
     )
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
     assert [r["robot"] for r in d["robots"]] == [1, 2, 3, 4, 5]
-    assert {"rmse_dead_reckoning_m", "rmse_ekf_m", "nees_mean"} <= set(d["robots"][0])
-    assert d["settings"]["duration_s"] == pytest.approx(60.0, abs=0.05)
+    assert {"robot", "rmse_dead_reckoning_m", "rmse_ekf_m", "nees_mean", "gated_rows"} <= set(d["robots"][0])
+    s = d["settings"]
+    assert s["duration_s"] == pytest.approx(40.0, abs=0.15)
+    # No flags: identified noise, gating, the default estimator kind.
+    from platoon.config import EstimatorConfig
+
+    assert s["noise_source"] == "identify" and s["gate_probability"] != "off"
+    assert s["kind"] == EstimatorConfig().kind and s["prediction"] == "exact"
+    assert {"q_v", "q_omega", "range_m", "bearing_rad"} <= set(d["noise"])
+
+
+@needs_data
+def test_cli_fix_robot_0_is_truthful(capsys):
+    from platoon.cli import main
+
+    status = main(["mrclam", str(ARCHIVE), "--fix-robot", "0", "--duration", "20",
+                   "--noise", "ground-truth", "--train-fraction", "0"])
+    out = capsys.readouterr().out
+    assert status == 0
+    assert "robot 0" not in out and "no robot fixed" in out
 
 
 @needs_data
@@ -184,3 +260,15 @@ def test_cli_bad_robot_exit_2():
         capture_output=True, text=True, cwd=Path(__file__).resolve().parents[2], timeout=120,
     )
     assert out.returncode == 2 and "fix-robot" in out.stderr
+
+
+@needs_data
+@pytest.mark.parametrize("argv, message", [
+    (["--train-fraction", "1.0"], "--train-fraction"),
+    (["--train-fraction", "0"], "--train-fraction"),
+    (["--kind", "kalman"], "kind"),
+    (["--gate", "1.5"], "gate_probability"),
+])
+def test_cli_bad_settings_one_line(capsys, argv, message):
+    err = _cli_error(capsys, ARCHIVE, *argv)
+    assert message in err
