@@ -1,5 +1,6 @@
 """MR.CLAM reader and runner on the shared data set (SPEC 8)."""
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,8 +12,10 @@ from numpy.testing import assert_allclose
 from platoon.mrclam import estimate_noise, load_mrclam, run_mrclam
 
 _RELATIVE = Path("shared/data/mrclam/MRCLAM_Dataset6.tar.xz")
-# The shared folder lies beside the repository (SPEC 8), in CI as on a developer's machine.
-_CANDIDATES = [Path(__file__).resolve().parents[3] / _RELATIVE, Path("/work") / _RELATIVE]
+# $PLATOON_MRCLAM names the archive; otherwise the shared folder beside the repository (SPEC 8),
+# or beside a folder holding it (a git worktree).
+_CANDIDATES = ([Path(os.environ["PLATOON_MRCLAM"])] if os.environ.get("PLATOON_MRCLAM") else []) + [
+    p / _RELATIVE for p in Path(__file__).resolve().parents[3:]]
 ARCHIVE = next((c for c in _CANDIDATES if c.exists()), _CANDIDATES[0])
 needs_data = pytest.mark.skipif(not ARCHIVE.exists(), reason=f"MR.CLAM archive {ARCHIVE} not present")
 
