@@ -297,7 +297,7 @@ IDENTIFY_BOUNDS = {"q_v": (1e-8, 1.0), "q_omega": (1e-8, 1.0), "range_m": (1e-3,
                    "landmark_bearing_rad": (1e-4, 0.5)}
 
 #: Gate of the MR.CLAM runs by default (probability of the chi-square quantile).
-DEFAULT_GATE_PROBABILITY = 0.999
+DEFAULT_GATE_PROBABILITY = 0.9999
 
 _NOISE_KEYS = ("q_v", "q_omega", "range_m", "bearing_rad")
 #: Noise of the landmark rows (their own: landmarks are farther and other targets than robots).
@@ -545,19 +545,18 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
                    fix_interval_s: float = 30.0, duration_s: float | None = None,
                    start_s: float = 0.0, dt: float = 0.1, landmarks: bool = False, seed: int = 0,
                    kind: str | None = None, prediction: str = "exact",
-                   gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
                    max_evaluations: int = 150, functions=None, _prepared=None) -> dict:
     """Noise parameters that maximize the innovation likelihood on a training window.
 
     The log-likelihood of the innovations, ``sum_k -1/2 (nu_k^T S_k^-1 nu_k + log det 2 pi S_k)``
     over the updates of the first ``train_fraction`` of the run (``UpdateInfo.loglik``), is
     maximized over ``log q_v, log q_omega, log sigma_range, log sigma_bearing`` by L-BFGS-B
-    (``scipy.optimize.minimize``), from :data:`IDENTIFY_START` (not from the
-    ground truth, which is used only to report errors). Outliers (e.g. a wrongly read
-    barcode) would inflate a Gaussian fit, and a likelihood over gated rows is degenerate (a
-    filter that gates everything is certain), so the fit is done twice: with every row, then
-    without the rows that the chi-square gate at ``gate_probability`` rejects at the first
-    fit's parameters (a fixed set of rows, so the second likelihood is an ordinary one).
+    (``scipy.optimize.minimize``), from :data:`IDENTIFY_START` (not from the ground truth,
+    which is used only to report errors). The fit uses every row, without a gate: a likelihood
+    over the rows a gate keeps is degenerate (a filter sure enough to gate everything would
+    win), and refitting without the rows a first fit gates makes the noise smaller and the
+    gate then rejects good rows (measured on dataset 6). With landmarks their rows get their
+    own range and bearing noise (six parameters).
 
     Parameters
     ----------
@@ -570,10 +569,8 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
         Estimator kind (``"ekf"``, ``"oc-ekf"``, ``"invariant"``); default the scenarios' default.
     prediction : str
         ``"exact"`` or ``"euler"``.
-    gate_probability : float or "off"
-        Gate used to find the outlier rows between the two fits; ``"off"``: one fit.
     max_evaluations : int
-        Likelihood evaluations per fit (each a filter run over the training window).
+        Likelihood evaluations of the fit (each a filter run over the training window).
     functions : platoon.loader.GeneratedFunctions, optional
 
     Returns
@@ -582,7 +579,7 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
         ``q_v`` (m^2/s), ``q_omega`` (rad^2/s), ``range_m`` (m), ``bearing_rad`` (rad) of the
         robot-to-robot rows, ``landmark_range_m`` (m), ``landmark_bearing_rad`` (rad) of the
         landmark rows (with ``landmarks``), and ``loglik`` (the maximum), ``evaluations``,
-        ``train_s`` (s), ``outlier_rows``.
+        ``train_s`` (s).
     """
     from scipy.optimize import minimize
 
@@ -593,7 +590,7 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
         raise ValueError(f"train_fraction must be in (0, 1) to identify the noise, got {train_fraction!r}")
     if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, (int, np.integer)) or max_evaluations < 5:
         raise ValueError(f"max_evaluations must be an integer >= 5, got {max_evaluations!r}")
-    options = _estimator_options(kind, prediction, gate_probability)
+    options = _estimator_options(kind, prediction, "off")
     prep = _prepared or _prepare(data, fix_robot=fix_robot, fix_interval_s=fix_interval_s,
                                  duration_s=duration_s, start_s=start_s, dt=dt, landmarks=landmarks,
                                  seed=seed, fix_position_m=0.05, fix_heading_rad=float(np.deg2rad(2.0)))
@@ -605,6 +602,7 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
     evaluations = 0
 
     def fit(p, theta0, budget):
+        """Maximum of the likelihood over the rows of ``p``, from ``theta0``."""
         nonlocal evaluations
 
         def cost(theta):
@@ -627,15 +625,8 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
 
     theta0 = np.log([IDENTIFY_START[k] for k in keys])
     theta, ll = fit(prep, theta0, max_evaluations)
-    outliers = 0
-    if options.get("gate_probability", "off") != "off":
-        out = _filter(prep, _noise_from_theta(theta, keys), stop_step=k_train, record=False,
-                      functions=functions, **options)
-        outliers = int(out["gated_r"].sum() + out["gated_l"].sum())
-        if outliers:
-            theta, ll = fit(prep.without(out["gated_r"], out["gated_l"]), theta, max(10, max_evaluations // 2))
     noise = _noise_from_theta(theta, keys)
-    noise.update(loglik=ll, evaluations=evaluations, train_s=k_train * prep.dt, outlier_rows=outliers)
+    noise.update(loglik=ll, evaluations=evaluations, train_s=k_train * prep.dt)
     return noise
 
 
@@ -737,11 +728,10 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     source = noise if isinstance(noise, str) else ("ground-truth" if noise is None else "given")
     extra = {}
     if noise == "identify":
-        ident = identify_noise(data, train_fraction=train_fraction, gate_probability=gate_probability,
-                               kind=options.get("kind"), prediction=prediction,
+        ident = identify_noise(data, train_fraction=train_fraction, kind=options.get("kind"), prediction=prediction,
                                max_evaluations=max_evaluations, functions=functions, _prepared=prep)
         noise = {k: ident[k] for k in _NOISE_KEYS + _LANDMARK_KEYS if k in ident}
-        extra = {k: ident[k] for k in ("loglik", "evaluations", "outlier_rows")}
+        extra = {k: ident[k] for k in ("loglik", "evaluations")}
     elif noise is None or noise == "ground-truth":
         noise = estimate_noise(data)
     out = _filter(prep, noise, functions=functions, fix_position_m=fix_position_m,

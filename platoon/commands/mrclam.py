@@ -53,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="estimator kind: ekf, oc-ekf or invariant (default: the scenarios' default)")
     p.add_argument("--prediction", default="exact", help="exact or euler (default: %(default)s)")
     p.add_argument("--gate", type=_gate, default=None, metavar="P|off",
-                   help="chi-square gate probability per measurement, or off (default: 0.999)")
+                   help="chi-square gate probability per measurement, or off (default: 0.9999)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 

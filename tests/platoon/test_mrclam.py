@@ -105,7 +105,7 @@ def test_identification_recovers_known_noise(data, rng):
 
     truth = {"q_v": 2e-3, "q_omega": 1e-3, "range_m": 0.05, "bearing_rad": 0.01}
     syn = _synthetic(data, rng, *truth.values())
-    nz = identify_noise(syn, train_fraction=0.5, gate_probability="off", max_evaluations=60, dt=0.05)
+    nz = identify_noise(syn, train_fraction=0.5, max_evaluations=60, dt=0.05)
     assert_allclose([nz["range_m"], nz["bearing_rad"]], [truth["range_m"], truth["bearing_rad"]],
                     rtol=0.15, atol=0)
     assert_allclose([nz["q_v"], nz["q_omega"]], [truth["q_v"], truth["q_omega"]], rtol=0.5, atol=0)
