@@ -613,5 +613,5 @@ def plot_consistency(ds, *, axes=None, agents=None, log=True):
         ax.set_title(f"{k} ({int(ds.attrs['runs'])} runs)")
         ax.set_xlabel("time (s)")
     axes[0].set_ylabel("x-y ANEES (2 dof)")
-    axes[0].legend(fontsize=7, ncol=2, loc="upper left")
+    axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     return axes

@@ -104,8 +104,10 @@ def run(args: argparse.Namespace) -> int:
     nz = res.noise
     how = {"identify": f"identified on the first {s['train_s']:.0f} s",
            "ground-truth": "estimated against the ground truth"}.get(s["noise_source"], s["noise_source"])
+    lm = (f"; landmarks: range {nz['landmark_range_m']:.3g} m, bearing {nz['landmark_bearing_rad']:.3g} rad"
+          if "landmark_range_m" in nz else "")
     print(f"noise ({how}): q_v {nz['q_v']:.3g} m^2/s, q_omega {nz['q_omega']:.3g} rad^2/s, "
-          f"range {nz['range_m']:.3g} m, bearing {nz['bearing_rad']:.3g} rad")
+          f"range {nz['range_m']:.3g} m, bearing {nz['bearing_rad']:.3g} rad{lm}")
     lo, hi = s["evaluation_s"]
     print(f"errors from {lo:.0f} s to {hi:.0f} s:")
     print(res.table())
