@@ -408,7 +408,7 @@ def _check_run_options(fix_robot, fix_interval_s, dt, duration_s, start_s, train
 
 
 def _prepare(data, *, fix_robot, fix_interval_s, duration_s, start_s, dt, landmarks, seed,
-             fix_position_m, fix_heading_rad) -> _Prepared:
+             fix_position_m, fix_heading_rad, landmark_interval_s=0.0) -> _Prepared:
     rng = np.random.default_rng(seed)
     t0 = max(max(o[0, 0] for o in data.odometry), max(g[0, 0] for g in data.groundtruth)) + start_s
     t1 = min(min(o[-1, 0] for o in data.odometry), min(g[-1, 0] for g in data.groundtruth))
@@ -444,6 +444,13 @@ def _prepare(data, *, fix_robot, fix_interval_s, duration_s, start_s, dt, landma
         rows["step"].append(step[robot])
         if landmarks:
             lm = (m[:, 1] > n) & np.isin(m[:, 1], list(data.landmarks))
+            if landmark_interval_s > 0 and lm.any():
+                # The first sighting of each landmark in each interval (see run_mrclam).
+                k = np.flatnonzero(lm)
+                _, first = np.unique(np.column_stack([m[k, 1], np.floor((m[k, 0] - t0) / landmark_interval_s)]),
+                                     axis=0, return_index=True)
+                lm = np.zeros_like(lm)
+                lm[k[first]] = True
             lrows["i"].append(np.full(lm.sum(), r))
             lrows["pos"].append(np.array([data.landmarks[int(s)] for s in m[lm, 1]]).reshape(-1, 2))
             lrows["y"].append(m[lm, 2:4])
@@ -649,7 +656,8 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
                train_fraction: float = 0.2, kind: str | None = None, prediction: str = "exact",
                gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
                fix_position_m: float = 0.05, fix_heading_rad: float = float(np.deg2rad(2.0)),
-               max_evaluations: int = 150, functions=None) -> MRCLAMResult:
+               max_evaluations: int = 150, landmark_interval_s: float = 0.0,
+               functions=None) -> MRCLAMResult:
     """Run dead reckoning and the cooperative EKF on an MR.CLAM data set.
 
     The run is split in a training window (the first ``train_fraction`` of it) and an
@@ -694,7 +702,11 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     fix_position_m, fix_heading_rad : float
         Standard deviations of the synthetic fixes (m, rad).
     max_evaluations : int
-        Likelihood evaluations per fit of the identification.
+        Likelihood evaluations of the identification.
+    landmark_interval_s : float
+        With ``landmarks``, use only the first sighting of each landmark by each robot in each
+        interval of this length (s); 0 (default): every sighting. Successive sightings of a
+        landmark share much of their error, which a white-noise filter counts as independent.
     functions : platoon.loader.GeneratedFunctions, optional
 
     Returns
@@ -722,9 +734,14 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
         raise TypeError(f"noise must be a dict, 'identify' or 'ground-truth', got {type(noise).__name__}")
     if noise == "identify" and train_fraction <= 0:
         raise ValueError("noise='identify' needs a training window: train_fraction in (0, 1)")
+    if isinstance(landmark_interval_s, bool) or not (np.isscalar(landmark_interval_s)
+                                                     and np.isfinite(landmark_interval_s)
+                                                     and landmark_interval_s >= 0):
+        raise ValueError(f"landmark_interval_s must be a number of seconds >= 0, got {landmark_interval_s!r}")
     prep = _prepare(data, fix_robot=fix_robot, fix_interval_s=fix_interval_s, duration_s=duration_s,
                     start_s=start_s, dt=dt, landmarks=landmarks, seed=seed,
-                    fix_position_m=fix_position_m, fix_heading_rad=fix_heading_rad)
+                    fix_position_m=fix_position_m, fix_heading_rad=fix_heading_rad,
+                    landmark_interval_s=float(landmark_interval_s))
     source = noise if isinstance(noise, str) else ("ground-truth" if noise is None else "given")
     extra = {}
     if noise == "identify":
@@ -746,7 +763,8 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     ev = slice(k0, prep.steps)
     settings = {"data_set": data.name, "fix_robot": int(fix_robot), "fix_interval_s": float(fix_interval_s),
                 "duration_s": float(prep.steps * dt), "dt_s": float(dt), "start_s": float(start_s),
-                "landmarks": bool(landmarks), "seed": int(seed), "fixes": int(prep.fix_steps.size),
+                "landmarks": bool(landmarks), "landmark_interval_s": float(landmark_interval_s),
+                "seed": int(seed), "fixes": int(prep.fix_steps.size),
                 "robot_rows": int(prep.ri.size), "landmark_rows": int(prep.li.size),
                 "dropped_rows": out["dropped"], "gated_rows": int(out["gated"].sum()),
                 "kind": options.get("kind", "ekf"), "prediction": options.get("prediction", "euler"),

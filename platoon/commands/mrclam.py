@@ -38,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fix-interval", type=float, default=30.0,
                    help="interval between fixes, s (default: %(default)s)")
     p.add_argument("--landmarks", action="store_true", help="also use the landmark measurements")
+    p.add_argument("--landmark-interval", type=float, default=0.0, metavar="S",
+                   help="with --landmarks, the first sighting of each landmark by each robot per "
+                   "S seconds only (default: every sighting)")
     p.add_argument("--duration", type=float, default=None,
                    help="length of the run from the start, s (default: the whole data set)")
     p.add_argument("--start", type=float, default=0.0, help="offset of the start, s (default: 0)")
@@ -90,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
                      duration_s=args.duration, start_s=args.start, dt=args.dt,
                      landmarks=args.landmarks, seed=args.seed, noise=args.noise,
                      train_fraction=args.train_fraction, kind=args.kind,
-                     prediction=args.prediction, gate_probability=gate)
+                     prediction=args.prediction, gate_probability=gate,
+                     landmark_interval_s=args.landmark_interval)
     if args.json:
         print(json.dumps(res.to_dict()))
         return 0
