@@ -198,7 +198,7 @@ def find_consistency(scenario: str, *, runs: int, seed: int = 0, kinds=None, ove
         (kind, measurement). Attributes: ``scenario``, ``runs``, ``seed``, ``dof``, ``band_lo``,
         ``band_hi``, ``probability``, ``settle_s``, ``default_kind``, ``overrides`` (JSON).
     """
-    runs, seed, kinds, overrides, configs, base = _check_inputs(scenario, runs, seed, kinds, overrides)
+    runs, seed, kinds, overrides, _, base = _check_inputs(scenario, runs, seed, kinds, overrides)
     if workers is not None and scheduler is not None:
         raise ValueError("give workers or scheduler, not both")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))

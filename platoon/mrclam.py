@@ -552,7 +552,7 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
                    fix_interval_s: float = 30.0, duration_s: float | None = None,
                    start_s: float = 0.0, dt: float = 0.1, landmarks: bool = False, seed: int = 0,
                    kind: str | None = None, prediction: str = "exact",
-                   max_evaluations: int = 150, functions=None, _prepared=None) -> dict:
+                   max_evaluations: int = 150, functions=None) -> dict:
     """Noise parameters that maximize the innovation likelihood on a training window.
 
     The log-likelihood of the innovations, ``sum_k -1/2 (nu_k^T S_k^-1 nu_k + log det 2 pi S_k)``
@@ -588,8 +588,6 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
         landmark rows (with ``landmarks``), and ``loglik`` (the maximum), ``evaluations``,
         ``train_s`` (s).
     """
-    from scipy.optimize import minimize
-
     if not isinstance(data, MRCLAMData):
         raise TypeError(f"data must be an MRCLAMData (see load_mrclam), got {type(data).__name__}")
     _check_run_options(fix_robot, fix_interval_s, dt, duration_s, start_s, train_fraction)
@@ -598,9 +596,16 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
     if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, (int, np.integer)) or max_evaluations < 5:
         raise ValueError(f"max_evaluations must be an integer >= 5, got {max_evaluations!r}")
     options = _estimator_options(kind, prediction, "off")
-    prep = _prepared or _prepare(data, fix_robot=fix_robot, fix_interval_s=fix_interval_s,
-                                 duration_s=duration_s, start_s=start_s, dt=dt, landmarks=landmarks,
-                                 seed=seed, fix_position_m=0.05, fix_heading_rad=float(np.deg2rad(2.0)))
+    prep = _prepare(data, fix_robot=fix_robot, fix_interval_s=fix_interval_s, duration_s=duration_s,
+                    start_s=start_s, dt=dt, landmarks=landmarks, seed=seed, fix_position_m=0.05,
+                    fix_heading_rad=float(np.deg2rad(2.0)))
+    return _identify(prep, train_fraction, options, max_evaluations, functions)
+
+
+def _identify(prep: _Prepared, train_fraction, options, max_evaluations, functions) -> dict:
+    """:func:`identify_noise` on a prepared run."""
+    from scipy.optimize import minimize
+
     k_train = max(1, int(round(train_fraction * prep.steps)))
     keys = _NOISE_KEYS + (_LANDMARK_KEYS if prep.li.size else ())
     plain = {**options, "gate_probability": "off"}
@@ -745,8 +750,11 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     source = noise if isinstance(noise, str) else ("ground-truth" if noise is None else "given")
     extra = {}
     if noise == "identify":
-        ident = identify_noise(data, train_fraction=train_fraction, kind=options.get("kind"), prediction=prediction,
-                               max_evaluations=max_evaluations, functions=functions, _prepared=prep)
+        if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, (int, np.integer)) \
+                or max_evaluations < 5:
+            raise ValueError(f"max_evaluations must be an integer >= 5, got {max_evaluations!r}")
+        ident = _identify(prep, train_fraction, {**options, "gate_probability": "off"},
+                          max_evaluations, functions)
         noise = {k: ident[k] for k in _NOISE_KEYS + _LANDMARK_KEYS if k in ident}
         extra = {k: ident[k] for k in ("loglik", "evaluations")}
     elif noise is None or noise == "ground-truth":

@@ -19,14 +19,27 @@ from matplotlib.figure import Figure
 
 from platoon.config import load_scenario
 from platoon.guidance import dynamic_separation
-from platoon.plotting import (plot_cross_track, plot_gps_gap, plot_rd_curve, plot_separation,
-                              plot_trajectories)
+from platoon.plotting import (
+    plot_cross_track,
+    plot_gps_gap,
+    plot_rd_curve,
+    plot_separation,
+    plot_trajectories,
+)
 from platoon.reproduce import Claim
 from platoon.simulate import simulate
-from platoon.studies import (PAPER_FILTER, convergence_metrics, dynamic_separation_study,
-                             estimator_label, follower_path_rms, gps_gap_candidates,
-                             gps_gap_study, lateral_law_study, leader_stop_study,
-                             separation_curve)
+from platoon.studies import (
+    PAPER_FILTER,
+    convergence_metrics,
+    dynamic_separation_study,
+    estimator_label,
+    follower_path_rms,
+    gps_gap_candidates,
+    gps_gap_study,
+    lateral_law_study,
+    leader_stop_study,
+    separation_curve,
+)
 
 __all__ = ["section"]
 
@@ -156,7 +169,6 @@ def _claim_fig7(out_dir, quick):
     _save(fig, out_dir / "fig7_gps_gap.png")
     a = list(table["agents"])
     iv = list(table["interval_s"])
-    P = table["p_max_m2"]
     claims = [Claim(
         where="Fig. 7",
         claim="P_max falls as agents are added (intermittent GPS)",

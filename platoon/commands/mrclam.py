@@ -76,8 +76,13 @@ def run(args: argparse.Namespace) -> int:
     """
     import json
 
-    from platoon.mrclam import (DEFAULT_GATE_PROBABILITY, N_ROBOTS, _estimator_options, load_mrclam,
-                                run_mrclam)
+    from platoon.mrclam import (
+        DEFAULT_GATE_PROBABILITY,
+        N_ROBOTS,
+        _estimator_options,
+        load_mrclam,
+        run_mrclam,
+    )
 
     if not 0 <= args.fix_robot <= N_ROBOTS:
         raise ValueError(f"--fix-robot must be 0..{N_ROBOTS} (0: no robot gets fixes), got {args.fix_robot}")

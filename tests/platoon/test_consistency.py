@@ -9,7 +9,6 @@ from scipy.stats import binom, chi2
 from platoon.consistency import (
     assemble_consistency,
     consistency_band,
-    consistency_summary,
     find_consistency,
     write_consistency,
 )
