@@ -661,7 +661,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
                train_fraction: float = 0.2, kind: str | None = None, prediction: str = "exact",
                gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
                fix_position_m: float = 0.05, fix_heading_rad: float = float(np.deg2rad(2.0)),
-               max_evaluations: int = 150, landmark_interval_s: float = 0.0,
+               max_evaluations: int = 150, landmark_interval_s: float = 10.0,
                functions=None) -> MRCLAMResult:
     """Run dead reckoning and the cooperative EKF on an MR.CLAM data set.
 
@@ -710,8 +710,10 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
         Likelihood evaluations of the identification.
     landmark_interval_s : float
         With ``landmarks``, use only the first sighting of each landmark by each robot in each
-        interval of this length (s); 0 (default): every sighting. Successive sightings of a
-        landmark share much of their error, which a white-noise filter counts as independent.
+        interval of this length (s); 0: every sighting. Successive sightings of a landmark share
+        much of their error, which a white-noise filter counts as independent (overconfident).
+        The default 10 s was chosen on dataset 6 alone (mean NEES 2.3-3.4; 8.6-22.6 with every
+        sighting, 4.6-11.3 with 1 s, 3.3-6.1 with 3 s, 2.3-4.3 with 5 s).
     functions : platoon.loader.GeneratedFunctions, optional
 
     Returns

@@ -38,9 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fix-interval", type=float, default=30.0,
                    help="interval between fixes, s (default: %(default)s)")
     p.add_argument("--landmarks", action="store_true", help="also use the landmark measurements")
-    p.add_argument("--landmark-interval", type=float, default=0.0, metavar="S",
+    p.add_argument("--landmark-interval", type=float, default=10.0, metavar="S",
                    help="with --landmarks, the first sighting of each landmark by each robot per "
-                   "S seconds only (default: every sighting)")
+                   "S seconds only; 0: every sighting (default: %(default)s)")
     p.add_argument("--duration", type=float, default=None,
                    help="length of the run from the start, s (default: the whole data set)")
     p.add_argument("--start", type=float, default=0.0, help="offset of the start, s (default: 0)")
