@@ -11,7 +11,12 @@ from scipy.linalg import expm
 
 from platoon.ekf import KINDS, PREDICTIONS, CentralizedEKF, DenseEKF
 from platoon.loader import load_functions
-from platoon.sensors import Measurements, SensorNoise, find_radar_pairs, simulate_measurements
+from platoon.sensors import (
+    Measurements,
+    SensorNoise,
+    find_radar_pairs,
+    simulate_measurements,
+)
 
 FNS = load_functions()
 Q = dict(q_v=0.25, q_omega=0.0065**2)
@@ -236,7 +241,7 @@ def test_single_measurement_nis_and_loglik_are_the_marginal_ones(rng, kind):
 
 def _nullspace(x, kind):
     """Global x, y translation and rotation about z, per agent, in the filter's coordinates."""
-    B, n, _ = x.shape
+    n = x.shape[1]
     N = np.zeros((4 * n, 3))
     for a in range(n):
         N[4 * a, 0] = N[4 * a + 1, 1] = 1.0
@@ -334,10 +339,10 @@ def test_radar_row_fifty_sigma_off_is_gated_and_changes_nothing(rng, kind):
     bad = 2
     rows = len(meas.radar_b)
     keep = np.arange(rows) != bad
-    off = Measurements(**{**meas.__dict__})
+    off = Measurements(**meas.__dict__)
     off.radar_y = meas.radar_y.copy()
     off.radar_y[bad, 0] += 50 * SensorNoise().radar_range_m
-    without = Measurements(**{**meas.__dict__})
+    without = Measurements(**meas.__dict__)
     for name in ("radar_b", "radar_i", "radar_j", "radar_y"):
         setattr(without, name, getattr(meas, name)[keep])
     kw = dict(**Q, functions=FNS, kind=kind, gate_probability=0.999)
@@ -397,3 +402,17 @@ def test_bad_settings_named(bad):
     name, value = bad
     with pytest.raises(ValueError, match=name):
         CentralizedEKF(np.zeros((1, 1, 4)), P0[None, None], **Q, functions=FNS, **{name: value})
+
+
+@pytest.mark.parametrize("cls", [CentralizedEKF, DenseEKF])
+def test_update_with_a_covariance_that_lost_definiteness_is_an_error(rng, cls):
+    from platoon.ekf import CovarianceError
+
+    x, active = _scene(rng, B=1, n=3)
+    active[:] = True
+    ekf = cls(x, np.broadcast_to(P0, (1, 3, 4, 4)), **Q, functions=FNS, kind="ekf")
+    bad = ekf._P.copy()
+    bad[0, 4, 4] = -50.0  # agent 1's px variance
+    ekf._P = bad
+    with pytest.raises(CovarianceError, match="not positive definite"):
+        ekf.update(_measure(rng, x, active, landmarks=0))
