@@ -1,12 +1,20 @@
-"""Metrics of a run: RMSE, covariance (variance and standard deviation, both named), NEES,
-NIS, separation, collisions and path-following error.
+"""Metrics of a run: RMSE, covariance, NEES, NIS, separation, collisions, path following.
+
+The covariance is given both as a variance and as a standard deviation, each named as such.
 
 All functions take plain arrays (time first) so they serve a single platoon, a batch and a
 fleet alike; :class:`platoon.results.SimulationResult` stores their outputs.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from platoon.paths import Path
 
 __all__ = [
     "rmse",
@@ -20,7 +28,7 @@ __all__ = [
 ]
 
 
-def rmse(error, axis=0):
+def rmse(error: ArrayLike, axis: int = 0) -> np.ndarray:
     """Root-mean-square of ``error`` along ``axis``, ignoring NaN.
 
     Parameters
@@ -34,6 +42,11 @@ def rmse(error, axis=0):
     -------
     numpy.ndarray
         Same unit as ``error``; NaN where every sample is NaN.
+
+    Examples
+    --------
+    >>> round(float(rmse([3.0, -4.0, np.nan])), 6)     # sqrt((9 + 16) / 2), NaN ignored
+    3.535534
     """
     e = np.asarray(error, dtype=float)
     with np.errstate(invalid="ignore"):
@@ -42,7 +55,8 @@ def rmse(error, axis=0):
         return np.where(cnt > 0, np.sqrt(ss / np.maximum(cnt, 1)), np.nan)
 
 
-def path_errors(paths, positions, active):
+def path_errors(paths: Sequence[Path], positions: ArrayLike,
+                active: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Path-following error of every agent with :meth:`platoon.paths.Path.project`.
 
     Parameters
@@ -87,7 +101,8 @@ def path_errors(paths, positions, active):
     return s, e, h
 
 
-def path_frame_variance(var_px, var_py, cov_pxpy, heading):
+def path_frame_variance(var_px: ArrayLike, var_py: ArrayLike, cov_pxpy: ArrayLike,
+                        heading: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Position variance along and across the track: the x-y covariance rotated into the path.
 
     With ``t = [cos h, sin h]`` and ``c = [-sin h, cos h]``: ``var_along = t^T P t``,
@@ -111,7 +126,7 @@ def path_frame_variance(var_px, var_py, cov_pxpy, heading):
     return along, cross
 
 
-def p_max(var_px, var_py, active):
+def p_max(var_px: ArrayLike, var_py: ArrayLike, active: ArrayLike) -> np.ndarray:
     """The uncertainty P of Eq. 12: the largest px or py variance of a platoon's agents.
 
     Parameters
@@ -131,7 +146,7 @@ def p_max(var_px, var_py, active):
     return np.where(np.isfinite(out), out, np.nan)
 
 
-def pairwise_separation(x, active):
+def pairwise_separation(x: ArrayLike, active: ArrayLike) -> np.ndarray:
     """Smallest 3-D distance between two agents of each platoon.
 
     Parameters
@@ -156,7 +171,7 @@ def pairwise_separation(x, active):
     return np.where(np.isfinite(m), m, np.nan)
 
 
-def collisions_from_separation(min_separation, distance):
+def collisions_from_separation(min_separation: ArrayLike, distance: float) -> int:
     """Number of collision intervals: maximal runs of steps with separation below ``distance``.
 
     Parameters
@@ -177,7 +192,7 @@ def collisions_from_separation(min_separation, distance):
     return int(starts)
 
 
-def chi2_mean_bounds(dof, count, probability=0.95):
+def chi2_mean_bounds(dof: int, count: int, probability: float = 0.95) -> tuple[float, float]:
     """Two-sided bounds of the mean of ``count`` chi-square samples of ``dof`` degrees.
 
     Parameters
@@ -201,7 +216,7 @@ def chi2_mean_bounds(dof, count, probability=0.95):
     return float(chi2.ppf(a, k) / count), float(chi2.ppf(1 - a, k) / count)
 
 
-def fraction_inside(samples, dof, probability=0.95):
+def fraction_inside(samples: ArrayLike, dof: int, probability: float = 0.95) -> float:
     """Fraction of chi-square samples (NEES or NIS) inside their two-sided interval.
 
     Parameters

@@ -2,7 +2,7 @@
 
 Every path is parametrized by arclength ``s`` (m) and offers, for arrays ``s`` of shape
 ``(k,)``: ``point(s) -> (k, 2)`` (m), ``heading(s) -> (k,)`` (rad, from +x,
-counter-clockwise), ``curvature(s) -> (k,)`` (1/m, positive turning left) and
+counter-clockwise, in (-pi, pi]), ``curvature(s) -> (k,)`` (1/m, positive turning left) and
 ``project(p (k, 2)) -> (s, e)``: the arclength of the nearest point of the path and the signed
 cross-track error ``e`` (m, positive to the left of the direction of travel). Closed paths
 wrap ``s`` modulo ``length``; open ones extend their end segments beyond ``[0, length]``.
@@ -12,6 +12,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+from analysis.angles import wrap_angle
 
 __all__ = ["Path", "Straight", "Circle", "Figure8", "Polyline"]
 
@@ -75,11 +78,12 @@ class Path:
     length: float
     closed: bool
 
-    def _wrap(self, s):
+    def _periodic_s(self, s):
+        # An arclength (m), reduced modulo the length on a closed path (not an angle).
         s = _as_s(s)
         return np.mod(s, self.length) if self.closed else s
 
-    def point(self, s) -> np.ndarray:
+    def point(self, s: ArrayLike) -> np.ndarray:
         """Points of the path.
 
         Parameters
@@ -94,7 +98,7 @@ class Path:
         """
         raise NotImplementedError
 
-    def heading(self, s) -> np.ndarray:
+    def heading(self, s: ArrayLike) -> np.ndarray:
         """Direction of travel.
 
         Parameters
@@ -105,11 +109,11 @@ class Path:
         Returns
         -------
         numpy.ndarray, shape (k,)
-            Heading (rad, from +x, counter-clockwise).
+            Heading (rad, from +x, counter-clockwise), in (-pi, pi].
         """
         raise NotImplementedError
 
-    def curvature(self, s) -> np.ndarray:
+    def curvature(self, s: ArrayLike) -> np.ndarray:
         """Signed curvature.
 
         Parameters
@@ -124,7 +128,7 @@ class Path:
         """
         raise NotImplementedError
 
-    def project(self, p):
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Nearest point of the path.
 
         Parameters
@@ -157,7 +161,8 @@ class Straight(Path):
 
     closed = False
 
-    def __init__(self, start=(0.0, 0.0), heading=0.0, length=10000.0):
+    def __init__(self, start: ArrayLike = (0.0, 0.0), heading: float = 0.0,
+                 length: float = 10000.0) -> None:
         start = np.asarray(start, dtype=float)
         if start.shape != (2,) or not np.all(np.isfinite(start)):
             raise ValueError(f"start must be two finite numbers [x, y] (m), got {start!r}")
@@ -168,17 +173,21 @@ class Straight(Path):
         self.direction = np.array([math.cos(heading), math.sin(heading)])
         self.length = float(length)
 
-    def point(self, s):
+    def point(self, s: ArrayLike) -> np.ndarray:
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (m); same parameters as :meth:`Path.point`."""
         s = _as_s(s)
         return self.start[None, :] + s[:, None] * self.direction[None, :]
 
-    def heading(self, s):
-        return np.full(_as_s(s).shape, self.angle)
+    def heading(self, s: ArrayLike) -> np.ndarray:
+        """Headings ``(k,)`` (rad, in (-pi, pi]); same parameters as :meth:`Path.heading`."""
+        return np.full(_as_s(s).shape, wrap_angle(self.angle))
 
-    def curvature(self, s):
+    def curvature(self, s: ArrayLike) -> np.ndarray:
+        """Curvatures ``(k,)`` (1/m); same parameters as :meth:`Path.curvature`."""
         return np.zeros(_as_s(s).shape)
 
-    def project(self, p):
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest path points ``(s, e)`` (m); same parameters as :meth:`Path.project`."""
         w = _as_points(p) - self.start
         s = w @ self.direction
         e = self.direction[0] * w[:, 1] - self.direction[1] * w[:, 0]
@@ -196,11 +205,22 @@ class Circle(Path):
         Radius (m), > 0.
     clockwise : bool
         Direction of travel.
+
+    Examples
+    --------
+    >>> c = Circle(center=(0.0, 0.0), radius=100.0)
+    >>> c.point([0.0, 0.5 * math.pi * 100.0]).round(6)      # a quarter turn anti-clockwise
+    array([[100.,   0.],
+           [  0., 100.]])
+    >>> s, e = c.project([[0.0, 110.0]])                    # 10 m outside: to the right
+    >>> round(float(s[0]), 3), round(float(e[0]), 3)
+    (157.08, -10.0)
     """
 
     closed = True
 
-    def __init__(self, center=(0.0, 0.0), radius=200.0, clockwise=False):
+    def __init__(self, center: ArrayLike = (0.0, 0.0), radius: float = 200.0,
+                 clockwise: bool = False) -> None:
         center = np.asarray(center, dtype=float)
         if center.shape != (2,) or not np.all(np.isfinite(center)):
             raise ValueError(f"center must be two finite numbers [x, y] (m), got {center!r}")
@@ -212,18 +232,22 @@ class Circle(Path):
         self.sign = -1.0 if clockwise else 1.0
         self.length = 2 * math.pi * self.radius
 
-    def point(self, s):
-        th = self.sign * self._wrap(s) / self.radius
+    def point(self, s: ArrayLike) -> np.ndarray:
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (m); same parameters as :meth:`Path.point`."""
+        th = self.sign * self._periodic_s(s) / self.radius
         return self.center[None, :] + self.radius * np.stack([np.cos(th), np.sin(th)], axis=1)
 
-    def heading(self, s):
-        th = self.sign * self._wrap(s) / self.radius
-        return np.angle(np.exp(1j * (th + self.sign * math.pi / 2)))
+    def heading(self, s: ArrayLike) -> np.ndarray:
+        """Headings ``(k,)`` (rad, in (-pi, pi]); same parameters as :meth:`Path.heading`."""
+        th = self.sign * self._periodic_s(s) / self.radius
+        return wrap_angle(th + self.sign * math.pi / 2)
 
-    def curvature(self, s):
+    def curvature(self, s: ArrayLike) -> np.ndarray:
+        """Curvatures ``(k,)`` (1/m); same parameters as :meth:`Path.curvature`."""
         return np.full(_as_s(s).shape, self.sign / self.radius)
 
-    def project(self, p):
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest path points ``(s, e)`` (m); same parameters as :meth:`Path.project`."""
         w = _as_points(p) - self.center
         th = np.arctan2(w[:, 1], w[:, 0])
         s = np.mod(self.sign * th * self.radius, self.length)
@@ -242,7 +266,7 @@ class Polyline(Path):
         Join the last vertex back to the first.
     """
 
-    def __init__(self, waypoints, closed=False):
+    def __init__(self, waypoints: ArrayLike, closed: bool = False) -> None:
         w = np.asarray(waypoints, dtype=float)
         if w.ndim != 2 or w.shape[1] != 2 or not np.all(np.isfinite(w)):
             raise ValueError(f"waypoints must have shape (m, 2) with finite values (m), got {w.shape}")
@@ -261,27 +285,31 @@ class Polyline(Path):
         self._L = np.hypot(seg[:, 0], seg[:, 1])
         self._dir = seg / self._L[:, None]
         self._s0 = np.concatenate([[0.0], np.cumsum(self._L)[:-1]])
-        self._angle = np.arctan2(seg[:, 1], seg[:, 0])
+        self._angle = wrap_angle(np.arctan2(seg[:, 1], seg[:, 0]))
         self.length = float(np.sum(self._L))
 
     def _segment(self, s):
-        s = self._wrap(s)
+        s = self._periodic_s(s)
         j = np.clip(np.searchsorted(self._s0, s, side="right") - 1, 0, len(self._L) - 1)
         return s, j
 
-    def point(self, s):
+    def point(self, s: ArrayLike) -> np.ndarray:
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (m); same parameters as :meth:`Path.point`."""
         s, j = self._segment(s)
         return self._a[j] + (s - self._s0[j])[:, None] * self._dir[j]
 
-    def heading(self, s):
+    def heading(self, s: ArrayLike) -> np.ndarray:
+        """Headings ``(k,)`` (rad, in (-pi, pi]); same parameters as :meth:`Path.heading`."""
         _, j = self._segment(s)
         return self._angle[j]
 
-    def curvature(self, s):
+    def curvature(self, s: ArrayLike) -> np.ndarray:
+        """Curvatures ``(k,)`` (1/m); same parameters as :meth:`Path.curvature`."""
         # Straight segments; the corners are turns of zero length (curvature not defined there).
         return np.zeros(_as_s(s).shape)
 
-    def project(self, p):
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest path points ``(s, e)`` (m); same parameters as :meth:`Path.project`."""
         s, e, _ = _project_segments(_as_points(p), self._a, self._b, self._s0)
         if self.closed:
             s = np.mod(s, self.length)
@@ -309,7 +337,8 @@ class Figure8(Path):
 
     closed = True
 
-    def __init__(self, width=1200.0, height=400.0, center=(0.0, 0.0), samples=20001):
+    def __init__(self, width: float = 1200.0, height: float = 400.0,
+                 center: ArrayLike = (0.0, 0.0), samples: int = 20001) -> None:
         for name, v in (("width", width), ("height", height)):
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ValueError(f"{name} must be a number > 0 (m), got {v!r}")
@@ -336,7 +365,7 @@ class Figure8(Path):
         return np.stack([self.center[0] + self._A * np.sin(t), self.center[1] + self._B * np.sin(2 * t)], axis=1)
 
     def _param(self, s):
-        s = self._wrap(s)
+        s = self._periodic_s(s)
         t = np.interp(s, self._s, self._t)
         # Two Newton steps on s(t) = s_i + trapezoid(speed) within the table interval: the
         # linear interpolation alone makes |dp/ds| deviate from 1 by ~1e-4.
@@ -347,20 +376,24 @@ class Figure8(Path):
             t = t - (si + 0.5 * (vi + v) * (t - ti) - s) / v
         return t
 
-    def point(self, s):
+    def point(self, s: ArrayLike) -> np.ndarray:
+        """Points ``(k, 2)`` (m) at arclengths ``s`` (m); same parameters as :meth:`Path.point`."""
         return self._xy(self._param(s))
 
-    def heading(self, s):
+    def heading(self, s: ArrayLike) -> np.ndarray:
+        """Headings ``(k,)`` (rad, in (-pi, pi]); same parameters as :meth:`Path.heading`."""
         t = self._param(s)
-        return np.arctan2(2 * self._B * np.cos(2 * t), self._A * np.cos(t))
+        return wrap_angle(np.arctan2(2 * self._B * np.cos(2 * t), self._A * np.cos(t)))
 
-    def curvature(self, s):
+    def curvature(self, s: ArrayLike) -> np.ndarray:
+        """Curvatures ``(k,)`` (1/m); same parameters as :meth:`Path.curvature`."""
         t = self._param(s)
         dx, dy = self._A * np.cos(t), 2 * self._B * np.cos(2 * t)
         ddx, ddy = -self._A * np.sin(t), -4 * self._B * np.sin(2 * t)
         return (dx * ddy - dy * ddx) / np.hypot(dx, dy) ** 3
 
-    def project(self, p):
+    def project(self, p: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest path points ``(s, e)`` (m); same parameters as :meth:`Path.project`."""
         from scipy.spatial import cKDTree
 
         p = _as_points(p)

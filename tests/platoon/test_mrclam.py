@@ -11,12 +11,12 @@ from numpy.testing import assert_allclose
 
 from platoon.mrclam import estimate_noise, load_mrclam, run_mrclam
 
-_RELATIVE = Path("shared/data/mrclam/MRCLAM_Dataset6.tar.xz")
-# $PLATOON_MRCLAM names the archive; otherwise the shared folder beside the repository (SPEC 8),
-# or beside a folder holding it (a git worktree).
-_CANDIDATES = ([Path(os.environ["PLATOON_MRCLAM"])] if os.environ.get("PLATOON_MRCLAM") else []) + [
-    p / _RELATIVE for p in Path(__file__).resolve().parents[3:]]
-ARCHIVE = next((c for c in _CANDIDATES if c.exists()), _CANDIDATES[0])
+# The shared data: $PLATOON_DATA_DIR if set, else the shared folder beside the repository
+# (../shared/data, SPEC 8), or beside a folder holding it (a git worktree).
+_BESIDE = [p / "shared" / "data" for p in Path(__file__).resolve().parents[3:]]
+DATA_DIR = Path(os.environ.get("PLATOON_DATA_DIR")
+                or next((d for d in _BESIDE if (d / "mrclam").is_dir()), _BESIDE[0]))
+ARCHIVE = DATA_DIR / "mrclam" / "MRCLAM_Dataset6.tar.xz"
 needs_data = pytest.mark.skipif(not ARCHIVE.exists(), reason=f"MR.CLAM archive {ARCHIVE} not present")
 
 
@@ -227,6 +227,7 @@ def test_missing_files_named(tmp_path, capsys):
     assert "lacks" in err and "Robot1_Odometry.dat" in err
 
 
+@pytest.mark.slow
 @needs_data
 def test_cli_json(data):
     out = subprocess.run(
