@@ -296,6 +296,10 @@ IDENTIFY_BOUNDS = {"q_v": (1e-8, 1.0), "q_omega": (1e-8, 1.0), "range_m": (1e-3,
                    "bearing_rad": (1e-4, 0.5), "landmark_range_m": (1e-3, 2.0),
                    "landmark_bearing_rad": (1e-4, 0.5)}
 
+#: Standard deviations of the synthetic fixes: position (m) and heading (rad).
+FIX_POSITION_M = 0.05
+FIX_HEADING_RAD = float(np.deg2rad(2.0))
+
 #: Gate of the MR.CLAM runs by default (probability of the chi-square quantile).
 DEFAULT_GATE_PROBABILITY = 0.9999
 
@@ -475,7 +479,7 @@ def _prepare(data, *, fix_robot, fix_interval_s, duration_s, start_s, dt, landma
 
 
 def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functions=None,
-            fix_position_m=0.05, fix_heading_rad=float(np.deg2rad(2.0)), **ekf_options) -> dict:
+            fix_position_m=0.05, fix_heading_rad=FIX_HEADING_RAD, **ekf_options) -> dict:
     """Run the EKF (and dead reckoning when ``record``) over steps 1..stop_step."""
     from platoon.ekf import CentralizedEKF
 
@@ -598,7 +602,7 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
     options = _estimator_options(kind, prediction, "off")
     prep = _prepare(data, fix_robot=fix_robot, fix_interval_s=fix_interval_s, duration_s=duration_s,
                     start_s=start_s, dt=dt, landmarks=landmarks, seed=seed, fix_position_m=0.05,
-                    fix_heading_rad=float(np.deg2rad(2.0)))
+                    fix_heading_rad=FIX_HEADING_RAD)
     return _identify(prep, train_fraction, options, max_evaluations, functions)
 
 
@@ -655,12 +659,28 @@ def _estimator_options(kind, prediction, gate_probability) -> dict:
     return {"kind": cfg.kind, "prediction": cfg.prediction, "gate_probability": cfg.gate_probability}
 
 
+def _check_noise(noise) -> None:
+    """``noise`` of :func:`run_mrclam`: a dict of positive numbers, "identify" or "ground-truth"."""
+    if isinstance(noise, str) and noise not in ("identify", "ground-truth"):
+        raise ValueError(f"noise must be a dict, 'identify' or 'ground-truth', got {noise!r}")
+    if isinstance(noise, dict):
+        missing = [k for k in _NOISE_KEYS if k not in noise]
+        if missing:
+            raise ValueError(f"noise lacks {', '.join(missing)} (expected {', '.join(_NOISE_KEYS)})")
+        for k in _NOISE_KEYS:
+            v = noise[k]
+            if isinstance(v, bool) or not (np.isscalar(v) and np.isfinite(v) and v > 0):
+                raise ValueError(f"noise[{k!r}] must be a positive number, got {v!r}")
+    elif noise is not None and not isinstance(noise, str):
+        raise TypeError(f"noise must be a dict, 'identify' or 'ground-truth', got {type(noise).__name__}")
+
+
 def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 30.0,
                duration_s: float | None = None, start_s: float = 0.0, dt: float = 0.1,
                landmarks: bool = False, seed: int = 0, noise: dict | str | None = "identify",
                train_fraction: float = 0.2, kind: str | None = None, prediction: str = "exact",
                gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
-               fix_position_m: float = 0.05, fix_heading_rad: float = float(np.deg2rad(2.0)),
+               fix_position_m: float = 0.05, fix_heading_rad: float = FIX_HEADING_RAD,
                max_evaluations: int = 150, landmark_interval_s: float = 10.0,
                functions=None) -> MRCLAMResult:
     """Run dead reckoning and the cooperative EKF on an MR.CLAM data set.
@@ -727,18 +747,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
         if isinstance(v, bool) or not (np.isscalar(v) and np.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be a positive standard deviation, got {v!r}")
     options = _estimator_options(kind, prediction, gate_probability)
-    if isinstance(noise, str) and noise not in ("identify", "ground-truth"):
-        raise ValueError(f"noise must be a dict, 'identify' or 'ground-truth', got {noise!r}")
-    if isinstance(noise, dict):
-        missing = [k for k in _NOISE_KEYS if k not in noise]
-        if missing:
-            raise ValueError(f"noise lacks {', '.join(missing)} (expected {', '.join(_NOISE_KEYS)})")
-        for k in _NOISE_KEYS:
-            v = noise[k]
-            if isinstance(v, bool) or not (np.isscalar(v) and np.isfinite(v) and v > 0):
-                raise ValueError(f"noise[{k!r}] must be a positive number, got {v!r}")
-    elif noise is not None and not isinstance(noise, str):
-        raise TypeError(f"noise must be a dict, 'identify' or 'ground-truth', got {type(noise).__name__}")
+    _check_noise(noise)
     if noise == "identify" and train_fraction <= 0:
         raise ValueError("noise='identify' needs a training window: train_fraction in (0, 1)")
     if isinstance(landmark_interval_s, bool) or not (np.isscalar(landmark_interval_s)

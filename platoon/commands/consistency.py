@@ -105,9 +105,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _plot(ds, out) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from platoon.plotting import plot_consistency
