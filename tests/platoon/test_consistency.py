@@ -154,6 +154,7 @@ def _cli(capsys, *args):
     return status, out.out, out.err
 
 
+@pytest.mark.slow
 def test_cli_json(tmp_path, capsys):
     out = tmp_path / "c"
     status, stdout, err = _cli(capsys, "figure8", "--runs", "2", "--seed", "3", "--kinds", "ekf",
@@ -189,6 +190,7 @@ def test_cli_out_is_a_file(tmp_path, capsys):
     assert f.read_text() == "x"
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_one_line(tmp_path, capsys):
     pytest.importorskip("distributed")
     status, _, err = _cli(capsys, "figure8", "--runs", "2", "--set", "duration_s=2",

@@ -100,6 +100,7 @@ def _synthetic(data, rng, q_v, q_omega, sigma_r, sigma_b, duration_s=40.0, h=0.0
     return MRCLAMData(odo, meas, gt, dict(data.landmarks), "synthetic")
 
 
+@pytest.mark.slow
 @needs_data
 def test_identification_recovers_known_noise(data, rng):
     # Oracle: data made with known noise; the maximum innovation likelihood finds it.
