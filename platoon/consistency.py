@@ -24,9 +24,14 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 __all__ = ["KINDS", "SETTLE_S", "MEASUREMENT_KINDS", "consistency_band", "find_consistency",
            "consistency_summary", "write_consistency", "run_case",
@@ -156,10 +161,11 @@ def _check_inputs(scenario, runs, seed, kinds, overrides):
     return int(runs), int(seed), kinds, overrides, configs, base
 
 
-def find_consistency(scenario: str, *, runs: int, seed: int = 0, kinds=None, overrides=None,
+def find_consistency(scenario: str, *, runs: int, seed: int = 0,
+                     kinds: Sequence[str] | str | None = None, overrides: dict | None = None,
                      workers: int | None = None, scheduler: str | None = None,
                      processes: bool = True, progress: bool = False,
-                     probability: float = 0.95, settle_s: float = SETTLE_S) -> "xarray.Dataset":  # noqa: F821
+                     probability: float = 0.95, settle_s: float = SETTLE_S) -> xr.Dataset:
     """Seeded Monte Carlo consistency of one or more estimator kinds on a scenario.
 
     Parameters
@@ -219,7 +225,7 @@ def find_consistency(scenario: str, *, runs: int, seed: int = 0, kinds=None, ove
 
 
 def assemble_consistency(records: dict, *, probability: float = 0.95,
-                         settle_s: float = SETTLE_S) -> "xarray.Dataset":  # noqa: F821
+                         settle_s: float = SETTLE_S) -> xr.Dataset:
     """Run-averaged statistics of the records of :func:`run_case`, per kind.
 
     Parameters
@@ -350,7 +356,7 @@ def _run_all(args: dict, workers, scheduler, processes, progress) -> dict:
             bar.close()
 
 
-def consistency_summary(ds) -> dict:
+def consistency_summary(ds: xr.Dataset) -> dict:
     """The JSON report of a consistency Dataset.
 
     Parameters
@@ -391,7 +397,7 @@ def consistency_summary(ds) -> dict:
             "kinds": kinds}
 
 
-def write_consistency(ds, out: str | Path) -> dict:
+def write_consistency(ds: xr.Dataset, out: str | Path) -> dict:
     """Write ``consistency.nc`` and ``consistency.json`` into a folder (atomically).
 
     Parameters

@@ -24,10 +24,14 @@ import re
 import tarfile
 import zlib
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from platoon.sensors import Measurements, SensorNoise, wrap_angle
+
+if TYPE_CHECKING:
+    from platoon.loader import GeneratedFunctions
 
 __all__ = ["MRCLAMData", "MRCLAMResult", "load_mrclam", "estimate_noise", "identify_noise",
            "run_mrclam"]
@@ -52,10 +56,10 @@ class MRCLAMData:
     name : str
     """
 
-    odometry: list
-    measurements: list
-    groundtruth: list
-    landmarks: dict
+    odometry: list[np.ndarray]
+    measurements: list[np.ndarray]
+    groundtruth: list[np.ndarray]
+    landmarks: dict[int, np.ndarray]
     name: str = ""
 
 
@@ -225,7 +229,7 @@ def _gt_at(gt, t):
                             wrap_angle(np.interp(t, gt[:, 0], psi))])
 
 
-def estimate_noise(data: MRCLAMData, window_s=1.0):
+def estimate_noise(data: MRCLAMData, window_s: float = 1.0) -> dict:
     """Noise parameters of the data set, estimated against its ground truth.
 
     Parameters
@@ -556,7 +560,7 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
                    fix_interval_s: float = 30.0, duration_s: float | None = None,
                    start_s: float = 0.0, dt: float = 0.1, landmarks: bool = False, seed: int = 0,
                    kind: str | None = None, prediction: str = "exact",
-                   max_evaluations: int = 150, functions=None) -> dict:
+                   max_evaluations: int = 150, functions: GeneratedFunctions | None = None) -> dict:
     """Noise parameters that maximize the innovation likelihood on a training window.
 
     The log-likelihood of the innovations, ``sum_k -1/2 (nu_k^T S_k^-1 nu_k + log det 2 pi S_k)``
@@ -682,7 +686,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
                gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
                fix_position_m: float = 0.05, fix_heading_rad: float = FIX_HEADING_RAD,
                max_evaluations: int = 150, landmark_interval_s: float = 10.0,
-               functions=None) -> MRCLAMResult:
+               functions: GeneratedFunctions | None = None) -> MRCLAMResult:
     """Run dead reckoning and the cooperative EKF on an MR.CLAM data set.
 
     The run is split in a training window (the first ``train_fraction`` of it) and an

@@ -596,7 +596,8 @@ def animate_platoon(result: SimulationResult, out_path: str | PathLike, *,
     return out_path
 
 
-def plot_consistency(ds, *, axes=None, agents=None, log=True):
+def plot_consistency(ds: xr.Dataset, *, axes: Sequence[Axes] | None = None,
+                     agents: Sequence[int] | None = None, log: bool = True) -> np.ndarray:
     """ANEES over time with its two-sided chi-square band, one panel per estimator kind.
 
     Parameters
