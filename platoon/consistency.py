@@ -276,6 +276,10 @@ def assemble_consistency(records: dict, *, probability: float = 0.95,
             nis_t[ki, mi] = np.where(d > 0, s / np.where(d > 0, d, 1.0), np.nan)
             if d.sum() > 0:
                 nis_mean[ki, mi] = s.sum() / d.sum()
+    # Measurement kinds no run used (e.g. landmarks in a flight scenario) are left out.
+    used = np.isfinite(nis_mean).any(axis=0)
+    measurements = [m for m, u in zip(measurements, used) if u]
+    nis_t, nis_mean = nis_t[:, used], nis_mean[:, used]
     late = t_upd >= settle_s
     in_band = (anees >= lo) & (anees <= hi)
     frac = in_band[:, late].mean(axis=1) if late.any() else np.full((K, A), np.nan)

@@ -103,7 +103,9 @@ def test_summary_schema(small_ds, tmp_path):
     for a in agents:
         assert {"index", "anees", "fraction_in_band", "rmse_xy_m"} <= set(a)
         assert a["anees"] > 0 and 0 <= a["fraction_in_band"] <= 1 and a["rmse_xy_m"] > 0
-    assert isinstance(summary["kinds"]["ekf"]["nis_mean_per_dof"], dict)
+    # The figure-8 uses GPS, altimeters and 3-D radar; kinds without rows are left out.
+    nis = summary["kinds"]["ekf"]["nis_mean_per_dof"]
+    assert set(nis) == {"gps", "alt", "radar"} and all(0.5 < v < 2.0 for v in nis.values()), nis
     import xarray as xr
 
     back = xr.load_dataset(tmp_path / "out" / "consistency.nc")
