@@ -23,9 +23,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from analysis.relative import RelativeModel, check_parameter, classify_abscissa
-from analysis.strings import (_UNITS, _check_model, _columns, _even_square,
-                                       _grid, _linear_pairs, _points, _polyval,
-                                       _transfer_coefficients)
+from analysis.strings import (
+    _UNITS,
+    _check_model,
+    _columns,
+    _even_square,
+    _grid,
+    _linear_pairs,
+    _points,
+    _polyval,
+    _transfer_coefficients,
+)
 
 __all__ = ["Margins", "margins", "delay_margin_points", "delay_margin_map", "PADE_ORDER"]
 

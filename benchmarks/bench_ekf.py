@@ -47,7 +47,11 @@ import harness  # noqa: E402
 from platoon.ekf import CentralizedEKF, DenseEKF  # noqa: E402
 from platoon.loader import load_functions  # noqa: E402
 from platoon.sensors import (  # noqa: E402
-    Measurements, SensorNoise, find_radar_pairs, simulate_measurements, wrap_angle,
+    Measurements,
+    SensorNoise,
+    find_radar_pairs,
+    simulate_measurements,
+    wrap_angle,
 )
 
 Q_V, Q_OMEGA = 0.25, 0.0065**2

@@ -74,7 +74,7 @@ class Result:
 
     @property
     def passed(self):
-        """bool or None: whether the median figure meets the target (None: no target)."""
+        """Bool or None: whether the median figure meets the target (None: no target)."""
         if self.target is None:
             return None
         return self.value >= self.target if self.sense == ">=" else self.value <= self.target
@@ -324,7 +324,7 @@ def environment():
 
 
 def loadavg():
-    """list of float or None: the 1, 5 and 15 minute load averages (None where unavailable)."""
+    """List of float or None: the 1, 5 and 15 minute load averages (None where unavailable)."""
     try:
         return list(os.getloadavg())
     except OSError:  # pragma: no cover - not on Windows

@@ -62,7 +62,7 @@ def _parser():
 
 
 def script_argv(name, args):
-    """list of str: the arguments ``run_all`` gives script ``name``."""
+    """List of str: the arguments ``run_all`` gives script ``name``."""
     argv = list(SCRIPTS[name])
     if args.quick or args.tiny:
         argv.append("--quick")

@@ -410,7 +410,7 @@ class _Base:
         return u
 
     def _motion_terms(self, x, u):
-        """f (B,n,4), A (B,n,4,4), G (B,n,4,2) at x, from the generated functions (Eq. 2)."""
+        """F (B,n,4), A (B,n,4,4), G (B,n,4,2) at x, from the generated functions (Eq. 2)."""
         B, n = self.B, self.n
         X = x.reshape(B * n, 4)
         U = u.reshape(B * n, 2)

@@ -116,6 +116,7 @@ def test_run_all_json(capsys):
 
 def test_bench_ekf_uses_the_consistency_keywords_when_the_filter_takes_them(monkeypatch):
     import bench_ekf
+
     from platoon.ekf import CentralizedEKF, DenseEKF
 
     seen = []

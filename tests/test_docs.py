@@ -8,7 +8,6 @@ import argparse
 import importlib
 import importlib.util
 import pathlib
-import re
 import subprocess
 import sys
 

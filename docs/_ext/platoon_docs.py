@@ -312,7 +312,7 @@ def _option_rows(parser):
 
 
 def cli_rst(parser: argparse.ArgumentParser | None = None, level: int = 0) -> list[str]:
-    """reStructuredText lines of the reference of ``parser`` and all its subcommands.
+    """ReStructuredText lines of the reference of ``parser`` and all its subcommands.
 
     Parameters
     ----------

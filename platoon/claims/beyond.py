@@ -55,10 +55,23 @@ def section(out_dir: Path, *, quick: bool) -> list:
     import numpy as np
     from scipy import stats
 
-    from analysis import (RelativeModel, delay_margin_map, margins, probability_of_instability, robustness_map,
-                          string_stability, string_stability_condition, string_stability_map)
-    from analysis.plotting import (plot_delay_margin_map, plot_robustness_map, plot_string_amplification,
-                                   plot_string_bode, plot_string_stability_map)
+    from analysis import (
+        RelativeModel,
+        delay_margin_map,
+        margins,
+        probability_of_instability,
+        robustness_map,
+        string_stability,
+        string_stability_condition,
+        string_stability_map,
+    )
+    from analysis.plotting import (
+        plot_delay_margin_map,
+        plot_robustness_map,
+        plot_string_amplification,
+        plot_string_bode,
+        plot_string_stability_map,
+    )
     from platoon.chain_response import measure_string_amplification
 
     claims = []

@@ -255,7 +255,6 @@ def _validate_grid(args, params):
 def run_map(args) -> int:
     params = _validate_params(args)
     names, grids = _validate_grid(args, params)
-    from pathlib import Path
 
     import matplotlib.pyplot as plt
     import numpy as np
@@ -484,7 +483,11 @@ def _string_outputs(args, params, model, ss, out):
     import matplotlib
 
     matplotlib.use("Agg")
-    from analysis.plotting import plot_string_amplification, plot_string_bode, plot_string_stability_map
+    from analysis.plotting import (
+        plot_string_amplification,
+        plot_string_bode,
+        plot_string_stability_map,
+    )
     from analysis.relative import RelativeModel
     from analysis.strings import string_stability, string_stability_map
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from analysis.paper import check_paper_equations, paper_A, paper_eigenvalues, _symbols
+from analysis.paper import _symbols, check_paper_equations, paper_A, paper_eigenvalues
 from analysis.relative import RelativeModel
 
 

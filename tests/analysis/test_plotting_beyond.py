@@ -6,9 +6,20 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from analysis import RelativeModel, delay_margin_map, robustness_map, string_stability, string_stability_map  # noqa: E402
-from analysis.plotting import (plot_delay_margin_map, plot_robustness_map, plot_string_amplification,  # noqa: E402
-                               plot_string_bode, plot_string_stability_map)
+from analysis import (  # noqa: E402
+    RelativeModel,
+    delay_margin_map,
+    robustness_map,
+    string_stability,
+    string_stability_map,
+)
+from analysis.plotting import (  # noqa: E402
+    plot_delay_margin_map,
+    plot_robustness_map,
+    plot_string_amplification,
+    plot_string_bode,
+    plot_string_stability_map,
+)
 
 GRID = {"k_target": np.linspace(0.5, 6.0, 8), "k_attacker": np.linspace(0.5, 8.0, 9)}
 

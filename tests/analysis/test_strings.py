@@ -5,7 +5,12 @@ import pytest
 import sympy as sp
 from numpy.testing import assert_allclose
 
-from analysis import RelativeModel, string_stability, string_stability_condition, string_stability_map
+from analysis import (
+    RelativeModel,
+    string_stability,
+    string_stability_condition,
+    string_stability_map,
+)
 from analysis.strings import STRING_TOL, hinf_points
 
 

@@ -4,8 +4,18 @@ import dataclasses
 import pytest
 
 from platoon.config import (
-    ConfigError, EventSpec, GuidanceConfig, PathSpec, PlatoonSpec, ScenarioConfig, SensorConfig,
-    load_scenario, parse_overrides, scenario_from_dict, shipped_scenarios, with_overrides,
+    ConfigError,
+    EventSpec,
+    GuidanceConfig,
+    PathSpec,
+    PlatoonSpec,
+    ScenarioConfig,
+    SensorConfig,
+    load_scenario,
+    parse_overrides,
+    scenario_from_dict,
+    shipped_scenarios,
+    with_overrides,
 )
 
 SHIPPED = ("figure8", "gps-gap", "separation", "leader-stop", "dynamic-separation", "lateral-laws")

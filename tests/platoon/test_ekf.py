@@ -6,7 +6,11 @@ from numpy.testing import assert_allclose
 from platoon.ekf import CentralizedEKF, DenseEKF
 from platoon.loader import load_functions
 from platoon.sensors import (
-    Measurements, SensorNoise, find_radar_pairs, simulate_measurements, wrap_angle,
+    Measurements,
+    SensorNoise,
+    find_radar_pairs,
+    simulate_measurements,
+    wrap_angle,
 )
 
 FNS = load_functions()

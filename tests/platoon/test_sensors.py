@@ -7,7 +7,12 @@ from numpy.testing import assert_allclose
 
 from platoon.loader import load_functions
 from platoon.sensors import (
-    Measurements, SensorNoise, find_radar_pairs, gps_due, simulate_measurements, wrap_angle,
+    Measurements,
+    SensorNoise,
+    find_radar_pairs,
+    gps_due,
+    simulate_measurements,
+    wrap_angle,
 )
 
 FNS = load_functions()
