@@ -1,0 +1,105 @@
+"""The staged simulation loop gives the numbers of the monolithic loop it replaced.
+
+The reference sums below were recorded from ``simulate()`` at commit da1c0c0 (before it was
+split into stages), same scenarios, same seeds: ``(sum, sum of squares)`` of each recorded
+variable over every time, platoon and agent (NaN skipped). The math of the stages is the math
+of that loop, so they agree to rounding (rtol 1e-12).
+"""
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from platoon.config import load_scenario
+from platoon.monitors import monitors_for
+from platoon.simulate import simulate
+
+CASES = {
+    "layers": ("layers", {"airspace.platoons": 3, "duration_s": 4.0}),
+    "figure8-euler": ("figure8", {"duration_s": 4.0, "estimator.kind": "ekf",
+                                  "estimator.prediction": "euler"}),
+    "dynamic": ("dynamic-separation", {"duration_s": 4.0}),
+    "leader-stop": ("leader-stop", {"duration_s": 4.0, "estimator.kind": "oc-ekf"}),
+    "fleet-scope": ("layers", {"airspace.platoons": 3, "duration_s": 3.0, "estimator.scope": "fleet"}),
+}
+
+REFERENCE = {
+    "layers": {
+        "x_true": (-10663978.934948321, 84673190642.08461),
+        "x_est": (-10663773.372856617, 84669661982.80621),
+        "variance_px": (580.4182369955095, 449.6563098619696),
+        "covariance_pxpy": (-4.22191710479737, 4.417464770731229),
+        "nees_xy": (1919.894517105551, 6227.33741929791),
+        "v_cmd": (32229.71830075373, 962036.7199306863),
+        "omega_cmd": (1.2358422192956764, 2.8250578638951556),
+        "r_d": (6150.0, 307500.0),
+        "nis": (1244.9235864504565, 134422.2703290031),
+        "separation": (49078.62015570646, 2448536.9057651157),
+    },
+    "figure8-euler": {
+        "x_true": (-31003.250372384227, 17334786.235729314),
+        "x_est": (-30855.4773361668, 17361763.201151777),
+        "variance_px": (190.7555377364079, 140.67689383090845),
+        "covariance_pxpy": (9.27054642582599, 0.5754803446679734),
+        "nees_xy": (920.2163815886865, 4782.098481080428),
+        "v_cmd": (10890.142582574907, 329736.2153426723),
+        "omega_cmd": (-26.30559361572206, 35.17257441825336),
+        "r_d": (2050.0, 102500.0),
+        "nis": (261.2980597864427, 17429.838102820304),
+        "separation": (16316.746976755541, 812464.4860468158),
+    },
+    "dynamic": {
+        "x_true": (6480.613695655788, 7699769.277704626),
+        "x_est": (6706.870991372089, 7729570.121608922),
+        "variance_px": (209.48086319075986, 158.78441440937314),
+        "covariance_pxpy": (-2.712660629696977, 6.070476508361199),
+        "nees_xy": (834.9756337558813, 3770.9921222813455),
+        "v_cmd": (10847.15147820305, 326930.77509416256),
+        "omega_cmd": (2.962381669638249, 9.224524105581086),
+        "r_d": (1230.6427138146635, 36938.591705242885),
+        "nis": (260.88970192958993, 17675.408210465983),
+        "separation": (9871.185835954082, 297274.08877691),
+    },
+    "leader-stop": {
+        "x_true": (53226.79020572308, 8574325.623761343),
+        "x_est": (53389.7786277945, 8592241.127680598),
+        "variance_px": (115.56141640144817, 86.32748393017141),
+        "covariance_pxpy": (0.006177570265566907, 0.002836271051858944),
+        "nees_xy": (465.2698591930406, 1453.2911493595789),
+        "v_cmd": (5982.038206271804, 178969.46574113908),
+        "omega_cmd": (0.09809850470136089, 1.182480490774963),
+        "r_d": (2050.0, 102500.0),
+        "nis": (149.28581526957518, 5796.015315083262),
+        "separation": (8216.87310999471, 411814.59099916636),
+    },
+    "fleet-scope": {
+        "x_true": (-8077202.61335261, 64238735363.72981),
+        "x_est": (-8077030.59670376, 64236141329.46341),
+        "variance_px": (478.47571169836596, 398.23358825879245),
+        "covariance_pxpy": (-1.9794446200817584, 2.182120777215328),
+        "nees_xy": (1351.9173246381927, 4115.531483241298),
+        "v_cmd": (24211.012856926907, 723840.5128486378),
+        "omega_cmd": (0.9552265732217293, 2.589871089692387),
+        "r_d": (4650.0, 232500.0),
+        "nis": (942.0199735806673, 297721.58744043857),
+        "separation": (37109.6310326574, 1851410.6547021563),
+    },
+}
+
+
+def _sums(result):
+    ds = result.dataset
+    out = {}
+    for v in REFERENCE["layers"]:
+        a = np.asarray(ds[v].values, float)
+        out[v] = (float(np.nansum(a)), float(np.nansum(a * a)))
+    return out
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_staged_loop_reproduces_the_monolithic_loop(case):
+    name, overrides = CASES[case]
+    cfg = load_scenario(name, overrides=overrides)
+    monitors = monitors_for(cfg) if cfg.airspace is not None else ()
+    got = _sums(simulate(cfg, monitors=monitors))
+    for var, (s, s2) in REFERENCE[case].items():
+        assert_allclose(got[var], (s, s2), rtol=1e-12, atol=1e-12, err_msg=f"{case} {var}")
