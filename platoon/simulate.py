@@ -32,7 +32,7 @@ import numpy as np
 from platoon.config import ScenarioConfig
 from platoon.guidance import Guidance, dynamic_separation
 
-__all__ = ["simulate", "initial_states"]
+__all__ = ["simulate", "initial_states", "Simulation"]
 
 #: Radar pairs closer than this (m) are not measured (range and bearing are undefined).
 RADAR_MIN_RANGE_M = 1e-3
@@ -266,6 +266,308 @@ def _check_monitors(monitors):
     return monitors
 
 
+class _MemoryRecorder:
+    """Every step of the run in preallocated arrays (time first), completed after the loop.
+
+    Per step only what the loop produces (states, commands, the covariance entries, r_d, the
+    target); NEES, separations and collisions are computed from them by
+    :func:`_finish_records`.
+    """
+
+    def __init__(self, T, B, n, Be, ne, n_upd):
+        from platoon.ekf import MEASUREMENT_KINDS
+
+        self.kinds = MEASUREMENT_KINDS
+        self.B, self.n, self.Be, self.ne = B, n, Be, ne
+        rec = {
+            "x_true": np.empty((T + 1, B, n, 4)),
+            "x_est": np.empty((T + 1, B, n, 4)),
+            "v_cmd": np.full((T + 1, B, n), np.nan),
+            "omega_cmd": np.full((T + 1, B, n), np.nan),
+            "r_d": np.full((T + 1, B), np.nan),
+            "x_target": np.empty((T + 1, B, 4)),
+            "nis": np.full((n_upd, Be), np.nan),
+            "nis_dof": np.zeros((n_upd, Be), np.int64),
+            "gps": np.zeros((n_upd,), bool),
+            "loglik": np.full((n_upd, Be), np.nan),
+        }
+        for kind in MEASUREMENT_KINDS:
+            rec[f"nis_{kind}"] = np.full((n_upd, Be), np.nan)
+            rec[f"dof_{kind}"] = np.zeros((n_upd, Be), np.int64)
+            rec[f"gated_{kind}"] = np.zeros((n_upd, Be), np.int64)
+        self.rec = rec
+        # var px, var py and cov px-py of every slot, in state coordinates (every kind).
+        self.cov = np.empty((T + 1, Be, 3 * ne))
+
+    def state(self, k, x, ekf, x_target, r_d):
+        """Step ``k``'s true and estimated states, covariance entries, target and r_d."""
+        rec = self.rec
+        rec["x_true"][k] = x
+        rec["x_est"][k] = ekf.x.reshape(self.B, self.n, 4)
+        self.cov[k] = ekf.xy_covariance().transpose(0, 2, 1).reshape(self.Be, 3 * self.ne)
+        rec["r_d"][k] = r_d
+        rec["x_target"][k] = x_target
+
+    def r_d(self, k, r_d):
+        self.rec["r_d"][k] = r_d
+
+    def commands(self, k, cmd):
+        self.rec["v_cmd"][k] = cmd.v
+        self.rec["omega_cmd"][k] = cmd.omega
+
+    def update(self, j, info, gps):
+        """Update ``j``'s NIS, degrees of freedom, log-likelihood and gating counts."""
+        rec = self.rec
+        rec["nis"][j] = np.where(info.dof > 0, info.nis, np.nan)
+        rec["nis_dof"][j] = info.dof
+        rec["gps"][j] = bool(gps)
+        rec["loglik"][j] = np.where(info.dof > 0, info.loglik, np.nan)
+        for kind in self.kinds:
+            d = info.dof_by_kind[kind]
+            rec[f"nis_{kind}"][j] = np.where(d > 0, info.nis_by_kind[kind], np.nan)
+            rec[f"dof_{kind}"][j] = d
+            rec[f"gated_{kind}"][j] = info.gated[kind]
+
+    def finish(self, active, leader_target, collision_distance, dt):
+        """The completed records and the collisions (:func:`_finish_records`)."""
+        collisions = _finish_records(self.rec, self.cov, active, leader_target, collision_distance, dt)
+        return self.rec, collisions
+
+
+class Simulation:
+    """One run as a fleet of arrays and the stages of a step (BlueSky's ``Traffic.update()``).
+
+    The state is a structure of arrays over ``B`` platoons of ``n`` agent slots: true states
+    ``x (B, n, 4)``, the estimator (:class:`platoon.ekf.CentralizedEKF`), the virtual targets'
+    arclengths ``s_target (B,)``, the desired separations ``r_d (B,)``. :meth:`step` advances
+    by ``dt_s`` through named stages, each a function over whole arrays:
+
+    1. :meth:`separation` - Eq. 12's ``r_d`` from the covariance (dynamic separation);
+    2. :meth:`guidance` - Algorithm 1 (Eq. 10-13) on the estimates;
+    3. :meth:`truth` - Eq. 4 with the noises ``zeta_v``, ``zeta_omega``;
+    4. :meth:`predict` - the estimator's prediction (Eq. 2 or the exact arc);
+    5. :meth:`measurements` - GPS, altimeters and radar pairs in range (Eq. 5-7), when due;
+    6. :meth:`correct` - the estimator's update (Eq. 3);
+    7. :meth:`monitor` - the monitors' ``step``;
+    8. :meth:`record` - the recorder.
+
+    Parameters
+    ----------
+    config : ScenarioConfig
+    seed : int
+        Seed (>= 0) of the one generator that draws, in a fixed order, the initial estimation
+        errors, the process noise of every step and the measurement noise.
+    monitors : tuple
+        Checked objects with ``step`` and ``report``.
+    functions : GeneratedFunctions
+    """
+
+    def __init__(self, config, *, seed, monitors, functions):
+        from platoon.ekf import CentralizedEKF
+
+        self.config = config
+        self.fns = fns = functions
+        self.monitors = monitors
+        g, sc, ec = config.guidance, config.sensors, config.estimator
+        self.B, self.n, self.T, self.dt = B, n, T, dt = (config.n_platoons, config.max_agents,
+                                                         config.n_steps, config.dt_s)
+        self.rng = rng = np.random.default_rng(int(seed))
+        self.groups = groups = _path_groups(config)
+        paths = [None] * B
+        for path, bs in groups:
+            for b in bs:
+                paths[b] = path
+        self.paths = paths
+        self.guidance_law = Guidance.from_config(fns, g, config.limits)
+        self.noise = sc.noise()
+
+        # ---- initial state -------------------------------------------------------------------
+        self.x, self.active, s_leader = initial_states(config, paths)
+        x, active = self.x, self.active
+        self.v_d = np.array([p.v_d_mps for p in config.platoons])
+        self.leader_target = np.array([p.leader == "target" for p in config.platoons])
+        self.omega_const = np.array([0.0 if p.omega_d_dps == "path" else math.radians(p.omega_d_dps)
+                                     for p in config.platoons])
+        self.omega_from_path = np.array([p.omega_d_dps == "path" for p in config.platoons])
+        self.r_d = _initial_r_d(config)
+        self.s_target = s_leader + self.r_d
+        self.s_flown = s_leader.copy()
+        self.target = _PathBatch(groups, B)
+
+        fleet = ec.scope == "fleet"
+        self.Be, self.ne = Be, ne = (1, B * n) if fleet else (B, n)
+        self.active_e = active.reshape(Be, ne)
+        self.slot_platoon = np.repeat(np.arange(B), n).reshape(Be, ne) if fleet else None
+        self.topology = "all" if fleet else sc.topology
+        sig = ec.initial_sigma_m
+        sig_h = math.radians(ec.initial_sigma_heading_deg)
+        std0 = np.array([sig, sig, sig, sig_h])
+        x_hat0 = x + rng.standard_normal(x.shape) * std0 * active[..., None]
+        P0 = np.broadcast_to(np.diag(std0**2), (Be, ne, 4, 4)).copy()
+        self.ekf = CentralizedEKF(x_hat0.reshape(Be, ne, 4), P0, q_v=ec.q_v_m2ps,
+                                  q_omega=ec.q_omega_rad2ps, noise=self.noise, active=self.active_e,
+                                  functions=fns, kind=ec.kind, prediction=ec.prediction,
+                                  gate_probability=ec.gate_probability)
+        self.upd_every = int(round(ec.update_interval_s / dt))
+        self.substeps = max(1, math.ceil(ec.substeps * dt / ec.update_interval_s - 1e-9))
+        self.n_upd = T // self.upd_every
+        self.q_std = (np.sqrt(np.array([ec.q_v_m2ps, ec.q_omega_rad2ps]) / dt) if ec.process_noise
+                      else np.zeros(2))
+        self.events = _Events(config.events, B, n)
+        leader_mask = np.zeros((B, n), bool)
+        leader_mask[:, 0] = True
+        self.leader_mask = leader_mask & active
+        self.midpoint = config.truth_integrator == "midpoint"
+        self.feedback_truth = ec.feedback == "truth"
+        self.dynamic = g.separation == "dynamic"
+        self.active3 = active[..., None]
+        self.eps = 1e-9 * dt
+
+        # Truth integration on fixed buffers (one plan per motion call).
+        self.X_buf = np.empty((B * n, 4))
+        self.U_buf = np.empty((B * n, 2))
+        self.motion1 = fns.motion.plan([self.X_buf, self.U_buf])
+        (self.K1,) = self.motion1.outputs
+        if self.midpoint:
+            self.X_mid = np.empty((B * n, 4))
+            self.motion2 = fns.motion.plan([self.X_mid, self.U_buf])
+            (self.K2,) = self.motion2.outputs
+        self.inactive_u = ~np.broadcast_to(active[..., None], (B, n, 2)).reshape(B * n, 2)
+
+        self.recorder = _MemoryRecorder(T, B, n, Be, ne, self.n_upd)
+        self.k = 0  # steps done
+        self.upd = 0  # updates done
+        self.x_target = self.target_states(self.s_target)
+        self.v_now = np.where(active, self.v_d[:, None], 0.0)
+        self.recorder.state(0, x, self.ekf, self.x_target, self.r_d)
+
+    # ---- the step ----------------------------------------------------------------------------
+
+    def step(self) -> None:
+        """Advance the run by one step ``dt_s``: the stages in order."""
+        t = self.k * self.dt
+        if self.dynamic:
+            self.separation()
+        cmd = self.guidance(t)
+        u = self.truth(cmd)
+        self.predict(u)
+        if self.update_due():
+            self.correct(self.measurements())
+        self.monitor()
+        self.k += 1
+        self.record()
+
+    # ---- stages ------------------------------------------------------------------------------
+
+    def target_states(self, s):
+        """The virtual targets at arclengths ``s (B,)`` (m), at the leaders' altitude: (B, 4)."""
+        xt = self.target.point_heading(s)
+        xt[:, 2] = self.x[:, 0, 2]
+        return xt
+
+    def _dynamic_r_d(self):
+        g = self.config.guidance
+        var = self.ekf.position_variance().reshape(self.B, self.n, 2)
+        P_plat = np.where(self.active3, var, 0.0).max(axis=(1, 2))
+        return dynamic_separation(P_plat, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
+
+    def separation(self) -> None:
+        """Eq. 12: each platoon's ``r_d`` from its largest px or py variance (recorded now)."""
+        self.r_d = self._dynamic_r_d()
+        self.recorder.r_d(self.k, self.r_d)
+
+    def guidance(self, t):
+        """Algorithm 1 on the estimates (or the truth): the commands of every agent."""
+        x = self.x
+        x_ctrl = x if self.feedback_truth else self.ekf.x.reshape(self.B, self.n, 4)
+        x_ctrl = np.where(self.active3, x_ctrl, x)
+        kappa = self.target.curvature(self.s_flown)
+        omega_leader = np.where(self.omega_from_path, self.v_d * kappa, self.omega_const)
+        cmd = self.guidance_law.commands(
+            x_ctrl, self.active, r_d=self.r_d, v_d=self.v_d, leader_target=self.leader_target,
+            x_target=self.x_target, omega_leader=omega_leader,
+            override=self.events.apply(t, self.eps), v_now=self.v_now, dt=self.dt,
+        )
+        self.recorder.commands(self.k, cmd)
+        return cmd
+
+    def truth(self, cmd):
+        """Eq. 4 over one step (midpoint or Euler) with the commands plus ``zeta``; returns u."""
+        B, n, dt = self.B, self.n, self.dt
+        u = np.stack([cmd.v, cmd.omega], axis=-1)
+        zeta = self.rng.standard_normal((B, n, 2)) * self.q_std
+        X_buf, U_buf = self.X_buf, self.U_buf
+        np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2), out=U_buf)
+        U_buf[self.inactive_u] = 0.0
+        np.copyto(X_buf, self.x.reshape(B * n, 4))
+        self.motion1()
+        if self.midpoint:
+            np.multiply(self.K1, 0.5 * dt, out=self.X_mid)
+            self.X_mid += X_buf
+            self.motion2()
+            x = X_buf + dt * self.K2
+        else:
+            x = X_buf + dt * self.K1
+        x = x.reshape(B, n, 4)
+        x[..., 3] = np.pi - np.mod(np.pi - x[..., 3], 2 * np.pi)
+        self.x = x
+        self.v_now = cmd.v
+        self.s_target = self.s_target + cmd.v_target * dt
+        self.s_flown = self.s_flown + cmd.v[:, 0] * dt
+        self.x_target = self.target_states(self.s_target)
+        return u
+
+    def predict(self, u) -> None:
+        """The estimator's prediction over the step with the commanded inputs ``u (B, n, 2)``."""
+        self.ekf.predict(u.reshape(self.Be, self.ne, 2), self.dt, self.substeps)
+
+    def update_due(self) -> bool:
+        """Whether the step being finished ends an update interval."""
+        return (self.k + 1) % self.upd_every == 0 and self.upd < self.n_upd
+
+    def measurements(self):
+        """GPS (leaders, when due), altimeters and radar pairs in range at the end of the step."""
+        from platoon.sensors import find_radar_pairs, gps_due, simulate_measurements
+
+        sc, ec = self.config.sensors, self.config.estimator
+        t1 = (self.k + 1) * self.dt
+        self._gps_now = due = gps_due(t1, sc.gps_interval_s, ec.update_interval_s)
+        xe_true = self.x.reshape(self.Be, self.ne, 4)
+        pb, pi, pj = find_radar_pairs(xe_true, self.active_e, sc.sensing_range_m, self.topology,
+                                      platoon_of_slot=self.slot_platoon)
+        if pb.size:
+            keep = np.linalg.norm(xe_true[pb, pi, :3] - xe_true[pb, pj, :3], axis=-1) > RADAR_MIN_RANGE_M
+            pb, pi, pj = pb[keep], pi[keep], pj[keep]
+        return simulate_measurements(
+            xe_true, self.active_e, self.noise, self.rng,
+            gps_mask=(self.leader_mask & due).reshape(self.Be, self.ne),
+            altimeter=True, radar_pairs=(pb, pi, pj), functions=self.fns,
+        )
+
+    def correct(self, meas) -> None:
+        """The estimator's update with ``meas`` (Eq. 3), recorded."""
+        info = self.ekf.update(meas)
+        self.recorder.update(self.upd, info, self._gps_now)
+        self.upd += 1
+
+    def monitor(self) -> None:
+        """Each monitor's ``step`` at the end of the step, on the true states."""
+        t1 = (self.k + 1) * self.dt
+        for m in self.monitors:
+            m.step(t1, self.x, self.active)
+
+    def record(self) -> None:
+        """The recorder's copy of the state after ``k`` steps."""
+        self.recorder.state(self.k, self.x, self.ekf, self.x_target, self.r_d)
+
+    def finish(self):
+        """Complete the records: the final r_d, NEES, separations and collisions."""
+        if self.dynamic:
+            self.recorder.r_d(self.T, self._dynamic_r_d())
+        return self.recorder.finish(self.active, self.leader_target,
+                                    self.config.collision_distance_m, self.dt)
+
+
 def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), functions=None):
     """Run a scenario.
 
@@ -294,197 +596,28 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     monitors = _check_monitors(monitors)
-    from platoon.ekf import MEASUREMENT_KINDS, CentralizedEKF
     from platoon.loader import load_functions
     from platoon.results import SimulationResult
-    from platoon.sensors import find_radar_pairs, gps_due, simulate_measurements
 
     wall0 = time.perf_counter()
     fns = load_functions() if functions is None else functions
-    g, sc, ec = config.guidance, config.sensors, config.estimator
-    B, n, T, dt = config.n_platoons, config.max_agents, config.n_steps, config.dt_s
-    rng = np.random.default_rng(int(seed))
-    groups = _path_groups(config)
-    paths = [None] * B
-    for path, bs in groups:
-        for b in bs:
-            paths[b] = path
-    guidance = Guidance.from_config(fns, g, config.limits)
-    noise = sc.noise()
-
-    # ---- initial state -----------------------------------------------------------------------
-    x, active, s_leader = initial_states(config, paths)
-    v_d = np.array([p.v_d_mps for p in config.platoons])
-    leader_target = np.array([p.leader == "target" for p in config.platoons])
-    omega_const = np.array([0.0 if p.omega_d_dps == "path" else math.radians(p.omega_d_dps)
-                            for p in config.platoons])
-    omega_from_path = np.array([p.omega_d_dps == "path" for p in config.platoons])
-    r_d = _initial_r_d(config)
-    s_target = s_leader + r_d
-    s_flown = s_leader.copy()
-
-    target = _PathBatch(groups, B)
-
-    def target_states(s):
-        xt = target.point_heading(s)
-        xt[:, 2] = x[:, 0, 2]
-        return xt
-
-    fleet = ec.scope == "fleet"
-    Be, ne = (1, B * n) if fleet else (B, n)
-    active_e = active.reshape(Be, ne)
-    slot_platoon = np.repeat(np.arange(B), n).reshape(Be, ne) if fleet else None
-    topology = "all" if fleet else sc.topology
-    sig = ec.initial_sigma_m
-    sig_h = math.radians(ec.initial_sigma_heading_deg)
-    std0 = np.array([sig, sig, sig, sig_h])
-    x_hat0 = x + rng.standard_normal(x.shape) * std0 * active[..., None]
-    P0 = np.broadcast_to(np.diag(std0**2), (Be, ne, 4, 4)).copy()
-    ekf = CentralizedEKF(x_hat0.reshape(Be, ne, 4), P0, q_v=ec.q_v_m2ps, q_omega=ec.q_omega_rad2ps,
-                         noise=noise, active=active_e, functions=fns, kind=ec.kind,
-                         prediction=ec.prediction, gate_probability=ec.gate_probability)
-    upd_every = int(round(ec.update_interval_s / dt))
-    substeps = max(1, math.ceil(ec.substeps * dt / ec.update_interval_s - 1e-9))
-    n_upd = T // upd_every
-    q_std = np.sqrt(np.array([ec.q_v_m2ps, ec.q_omega_rad2ps]) / dt) if ec.process_noise else np.zeros(2)
-    events = _Events(config.events, B, n)
-    leader_mask = np.zeros((B, n), bool)
-    leader_mask[:, 0] = True
-    leader_mask &= active
-    midpoint = config.truth_integrator == "midpoint"
-
-    # ---- preallocated records (time first) ---------------------------------------------------
-    # Per step only what the loop produces (states, commands, the covariance entries, r_d,
-    # the target); NEES, separations and collisions are computed from them after the loop.
-    rec = {
-        "x_true": np.empty((T + 1, B, n, 4)),
-        "x_est": np.empty((T + 1, B, n, 4)),
-        "v_cmd": np.full((T + 1, B, n), np.nan),
-        "omega_cmd": np.full((T + 1, B, n), np.nan),
-        "r_d": np.full((T + 1, B), np.nan),
-        "x_target": np.empty((T + 1, B, 4)),
-        "nis": np.full((n_upd, Be), np.nan),
-        "nis_dof": np.zeros((n_upd, Be), np.int64),
-        "gps": np.zeros((n_upd,), bool),
-        "loglik": np.full((n_upd, Be), np.nan),
-    }
-    for kind in MEASUREMENT_KINDS:
-        rec[f"nis_{kind}"] = np.full((n_upd, Be), np.nan)
-        rec[f"dof_{kind}"] = np.zeros((n_upd, Be), np.int64)
-        rec[f"gated_{kind}"] = np.zeros((n_upd, Be), np.int64)
-    # var px, var py and cov px-py of every slot, in state coordinates (every kind).
-    cov_rec = np.empty((T + 1, Be, 3 * ne))
-    x_true_rec, x_est_rec, x_target_rec, r_d_rec = rec["x_true"], rec["x_est"], rec["x_target"], rec["r_d"]
-
-    def record(k, x_t, x_target, r_d_now):
-        x_true_rec[k] = x_t
-        x_est_rec[k] = ekf.x.reshape(B, n, 4)
-        cov_rec[k] = ekf.xy_covariance().transpose(0, 2, 1).reshape(Be, 3 * ne)
-        r_d_rec[k] = r_d_now
-        x_target_rec[k] = x_target
-
-    # Truth integration on fixed buffers (one plan per motion call).
-    X_buf = np.empty((B * n, 4))
-    U_buf = np.empty((B * n, 2))
-    motion1 = fns.motion.plan([X_buf, U_buf])
-    (K1,) = motion1.outputs
-    if midpoint:
-        X_mid = np.empty((B * n, 4))
-        motion2 = fns.motion.plan([X_mid, U_buf])
-        (K2,) = motion2.outputs
-    inactive_u = ~np.broadcast_to(active[..., None], (B, n, 2)).reshape(B * n, 2)
-    half_dt = 0.5 * dt
-
-    x_target = target_states(s_target)
-    record(0, x, x_target, r_d)
-    v_now = np.where(active, v_d[:, None], 0.0)
+    sim = Simulation(config, seed=seed, monitors=monitors, functions=fns)
+    T = sim.T
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=T, desc=config.name, unit="step", file=sys.stderr, leave=False)
-    eps = 1e-9 * dt
-    upd = 0
-    feedback_truth = ec.feedback == "truth"
-    dynamic = g.separation == "dynamic"
-    active3 = active[..., None]
-    v_cmd_rec, omega_cmd_rec = rec["v_cmd"], rec["omega_cmd"]
     for k in range(T):
-        t = k * dt
-        x_ctrl = x if feedback_truth else ekf.x.reshape(B, n, 4)
-        x_ctrl = np.where(active3, x_ctrl, x)
-        if dynamic:
-            var = ekf.position_variance().reshape(B, n, 2)
-            P_plat = np.where(active3, var, 0.0).max(axis=(1, 2))
-            r_d = dynamic_separation(P_plat, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
-            r_d_rec[k] = r_d
-        kappa = target.curvature(s_flown)
-        omega_leader = np.where(omega_from_path, v_d * kappa, omega_const)
-        cmd = guidance.commands(
-            x_ctrl, active, r_d=r_d, v_d=v_d, leader_target=leader_target, x_target=x_target,
-            omega_leader=omega_leader, override=events.apply(t, eps), v_now=v_now, dt=dt,
-        )
-        v_cmd_rec[k] = cmd.v
-        omega_cmd_rec[k] = cmd.omega
-        u = np.stack([cmd.v, cmd.omega], axis=-1)
-        zeta = rng.standard_normal((B, n, 2)) * q_std
-        np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2), out=U_buf)
-        U_buf[inactive_u] = 0.0
-        np.copyto(X_buf, x.reshape(B * n, 4))
-        motion1()
-        if midpoint:
-            np.multiply(K1, half_dt, out=X_mid)
-            X_mid += X_buf
-            motion2()
-            x = X_buf + dt * K2
-        else:
-            x = X_buf + dt * K1
-        x = x.reshape(B, n, 4)
-        x[..., 3] = np.pi - np.mod(np.pi - x[..., 3], 2 * np.pi)
-        v_now = cmd.v
-        s_target = s_target + cmd.v_target * dt
-        s_flown = s_flown + cmd.v[:, 0] * dt
-        x_target = target_states(s_target)
-        ekf.predict(u.reshape(Be, ne, 2), dt, substeps)
-        if (k + 1) % upd_every == 0 and upd < n_upd:
-            t1 = (k + 1) * dt
-            due = gps_due(t1, sc.gps_interval_s, ec.update_interval_s)
-            xe_true = x.reshape(Be, ne, 4)
-            pb, pi, pj = find_radar_pairs(xe_true, active_e, sc.sensing_range_m, topology,
-                                          platoon_of_slot=slot_platoon)
-            if pb.size:
-                keep = np.linalg.norm(xe_true[pb, pi, :3] - xe_true[pb, pj, :3], axis=-1) > RADAR_MIN_RANGE_M
-                pb, pi, pj = pb[keep], pi[keep], pj[keep]
-            meas = simulate_measurements(
-                xe_true, active_e, noise, rng, gps_mask=(leader_mask & due).reshape(Be, ne),
-                altimeter=True, radar_pairs=(pb, pi, pj), functions=fns,
-            )
-            info = ekf.update(meas)
-            rec["nis"][upd] = np.where(info.dof > 0, info.nis, np.nan)
-            rec["nis_dof"][upd] = info.dof
-            rec["gps"][upd] = bool(due)
-            rec["loglik"][upd] = np.where(info.dof > 0, info.loglik, np.nan)
-            for kind in MEASUREMENT_KINDS:
-                d = info.dof_by_kind[kind]
-                rec[f"nis_{kind}"][upd] = np.where(d > 0, info.nis_by_kind[kind], np.nan)
-                rec[f"dof_{kind}"][upd] = d
-                rec[f"gated_{kind}"][upd] = info.gated[kind]
-            upd += 1
-        for m in monitors:
-            m.step((k + 1) * dt, x, active)
-        record(k + 1, x, x_target, r_d)
+        sim.step()
         if bar is not None and (k % 50 == 49 or k == T - 1):
             bar.update(k + 1 - bar.n)
     if bar is not None:
         bar.close()
-    if dynamic:
-        var = ekf.position_variance().reshape(B, n, 2)
-        P_plat = np.where(active3, var, 0.0).max(axis=(1, 2))
-        rec["r_d"][T] = dynamic_separation(P_plat, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
-    collisions = _finish_records(rec, cov_rec, active, leader_target, config.collision_distance_m, dt)
+    rec, collisions = sim.finish()
     wall = time.perf_counter() - wall0
     return SimulationResult.from_records(
-        config, rec, seed=int(seed), paths=paths, active=active, collisions=collisions,
+        config, rec, seed=int(seed), paths=sim.paths, active=sim.active, collisions=collisions,
         wall_time_s=wall, monitors=[{"monitor": type(m).__name__, "report": m.report()} for m in monitors],
         functions_key=str(getattr(fns, "key", "")),
     )
