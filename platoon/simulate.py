@@ -363,7 +363,7 @@ class Simulation:
     """
 
     def __init__(self, config, *, seed, monitors, functions):
-        from platoon.ekf import CentralizedEKF
+        from platoon.deferred import DeferredEKF
 
         self.config = config
         self.fns = fns = functions
@@ -404,10 +404,10 @@ class Simulation:
         std0 = np.array([sig, sig, sig, sig_h])
         x_hat0 = x + rng.standard_normal(x.shape) * std0 * active[..., None]
         P0 = np.broadcast_to(np.diag(std0**2), (Be, ne, 4, 4)).copy()
-        self.ekf = CentralizedEKF(x_hat0.reshape(Be, ne, 4), P0, q_v=ec.q_v_m2ps,
-                                  q_omega=ec.q_omega_rad2ps, noise=self.noise, active=self.active_e,
-                                  functions=fns, kind=ec.kind, prediction=ec.prediction,
-                                  gate_probability=ec.gate_probability)
+        self.ekf = DeferredEKF(x_hat0.reshape(Be, ne, 4), P0, q_v=ec.q_v_m2ps,
+                               q_omega=ec.q_omega_rad2ps, noise=self.noise, active=self.active_e,
+                               functions=fns, kind=ec.kind, prediction=ec.prediction,
+                               gate_probability=ec.gate_probability)
         self.upd_every = int(round(ec.update_interval_s / dt))
         self.substeps = max(1, math.ceil(ec.substeps * dt / ec.update_interval_s - 1e-9))
         self.n_upd = T // self.upd_every

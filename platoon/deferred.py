@@ -1,0 +1,92 @@
+"""The centralized EKF with its covariance prediction composed between reads (fleet speed).
+
+With the exact prediction of :mod:`platoon.ekf` every substep maps the covariance by
+``P <- Phi P Phi^T + Q_d`` with a block-diagonal ``Phi`` (one 4x4 block per agent) and a
+block-diagonal ``Q_d``. A sequence of substeps composes exactly:
+
+    Phi_acc <- Phi Phi_acc,      Q_acc <- Phi Q_acc Phi^T + Q_d,
+    P_k = Phi_acc P_0 Phi_acc^T + Q_acc,
+
+so the estimates are propagated every simulation step (the controller flies on them) while the
+full ``(B, 4n, 4n)`` covariance is transformed once, when it is next read (an update, a record,
+Eq. 12's dynamic separation), from 4x4 products per agent accumulated in between. The invariant
+kind has the identity transition: ``Q_acc`` is a sum. The result is the same discrete model
+(equal in exact arithmetic, equal to rounding in floating point); read every step it is the
+per-step prediction bit for bit. Eq. 2's Euler prediction is not a product of transitions: with
+``prediction = "euler"`` every predict is applied at once, as in the base class.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from platoon.ekf import CentralizedEKF, _block_transform
+
+__all__ = ["DeferredEKF"]
+
+
+class DeferredEKF(CentralizedEKF):
+    """:class:`platoon.ekf.CentralizedEKF` whose covariance is propagated when read.
+
+    Same parameters, attributes and results as :class:`platoon.ekf.CentralizedEKF`; see the
+    module docstring for the composition of the substeps' transitions.
+    """
+
+    @property
+    def _P(self):
+        if self._pending is not None:
+            self._flush()
+        return self._P_now
+
+    @_P.setter
+    def _P(self, value):
+        self._P_now = value
+        self._pending = None
+
+    @property
+    def pending_substeps(self) -> int:
+        """Number of substeps predicted since the covariance was last propagated."""
+        return 0 if self._pending is None else self._pending[2]
+
+    def _flush(self):
+        Phi, Q, _ = self._pending
+        self._pending = None
+        P = self._P_now
+        P = P.copy() if Phi is None else _block_transform(P, Phi)
+        P.reshape(self.B, -1)[:, self._diag_idx] += Q.reshape(self.B, -1)
+        Pn = np.add(P, P.transpose(0, 2, 1))
+        Pn *= 0.5
+        self._P_now = Pn
+
+    def predict(self, u, dt: float, substeps: int = 10) -> None:
+        """Propagate the estimates now and compose the covariance's transition (module doc).
+
+        Parameters
+        ----------
+        u : array_like, shape (B, n, 2)
+            Inputs ``[v, omega]`` (m/s, rad/s), held over the step.
+        dt : float
+            Step length (s), >= 0.
+        substeps : int
+            Number ``N`` of substeps (>= 1).
+        """
+        if self.prediction != "exact":
+            super().predict(u, dt, substeps)
+            return
+        u = self._check_u(u, dt, substeps)
+        if dt == 0:
+            return
+        h = dt / substeps
+        for _ in range(substeps):
+            x_next, Phi, Qd, _ = self._substep_terms(self.x, u, h)
+            if self._pending is None:
+                self._pending = (Phi, Qd, 1)
+            else:
+                Phi_acc, Q_acc, count = self._pending
+                if Phi is None:
+                    Q_acc = Q_acc + Qd
+                else:
+                    Q_acc = Phi @ Q_acc @ Phi.transpose(0, 1, 3, 2) + Qd
+                    Phi_acc = Phi @ Phi_acc
+                self._pending = (Phi_acc, Q_acc, count + 1)
+            self.x = x_next
+            self._p_prior = None
