@@ -234,7 +234,7 @@ class SimulationResult:
             "agents": agents,
         }
 
-    def to_netcdf(self, path) -> Path:
+    def to_netcdf(self, path: str | os.PathLike) -> Path:
         """Write the dataset as netCDF, atomically (a temporary file renamed into place).
 
         Parameters
@@ -246,10 +246,11 @@ class SimulationResult:
         -------
         pathlib.Path
         """
+        from analysis.files import atomic_path
+
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        self.dataset.to_netcdf(tmp, engine="netcdf4")
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:  # nothing half-written, no temporary left on failure
+            self.dataset.to_netcdf(tmp, engine="netcdf4")
         return path
 
     def plot(self, *, ax=None, **kwargs):
@@ -306,7 +307,7 @@ def _json_default(o):
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
-def load_result(path) -> SimulationResult:
+def load_result(path: str | os.PathLike) -> SimulationResult:
     """Read a result written by :meth:`SimulationResult.to_netcdf`.
 
     Parameters

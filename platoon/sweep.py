@@ -39,7 +39,10 @@ failure may come from a lost worker), unless ``retry_failed=False`` (``--keep-fa
 At the end the parts of the spec's cases are gathered into one :class:`xarray.Dataset` (a
 dimension per swept key, plus ``sample`` and ``seed``; the summary metrics as variables; an
 ``error`` string variable, empty for a case that succeeded, with NaN metrics otherwise),
-written atomically to netCDF.
+written atomically to netCDF. Before any work :func:`run_sweep` checks the spec, the first case
+(its keys and its memory, :func:`platoon.memory.check_memory`), ``out`` (:func:`check_sweep_out`)
+and that the scheduler answers (:func:`check_scheduler`, a 3 s connection timeout); seeds (and
+``monte_carlo.seed``) are integers from 0 to 2**64 - 1.
 """
 from __future__ import annotations
 
@@ -51,11 +54,14 @@ import os
 import time
 import tomllib
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from analysis.checks import check_seed
+from analysis.files import atomic_path, check_output_dir, write_json_atomic
 
 #: Folder of the shipped sweep specifications (``platoon sweep NAME`` finds them by name).
 SWEEP_DIR = Path(__file__).resolve().parent / "sweeps"
@@ -73,6 +79,8 @@ __all__ = [
     "run_sweep",
     "assemble",
     "parts_dir",
+    "check_sweep_out",
+    "check_scheduler",
 ]
 
 #: Scalar metrics collected per case, name -> (how it comes from ``summary()``, unit).
@@ -226,8 +234,9 @@ VERSIONED_SOURCES = (
 
 
 def code_version() -> str:
-    """Digest of the toolkit version and of the sources a case's numbers depend on
-    (:data:`VERSIONED_SOURCES`): editing one of them makes stored cases stale.
+    """Digest of the toolkit version and of the sources a case's numbers depend on.
+
+    The sources are :data:`VERSIONED_SOURCES`: editing one of them makes stored cases stale.
 
     Returns
     -------
@@ -308,7 +317,8 @@ def _sample(name, dist: dict, n: int, rng, where):
     return tuple(int(v) for v in rng.integers(a, b + 1, n))
 
 
-def load_sweep(spec, *, base_dir=None) -> SweepSpec:
+def load_sweep(spec: str | os.PathLike | dict, *,
+               base_dir: str | os.PathLike | None = None) -> SweepSpec:
     """Read and validate a sweep spec.
 
     Parameters
@@ -323,42 +333,14 @@ def load_sweep(spec, *, base_dir=None) -> SweepSpec:
     -------
     SweepSpec
     """
-    if isinstance(spec, dict):
-        table, where = spec, "<sweep spec>"
-        spec_dir = Path(base_dir or ".")
-    elif isinstance(spec, (str, Path)):
-        path = Path(spec)
-        if not path.is_file() and (SWEEP_DIR / f"{spec}.toml").is_file():
-            path = SWEEP_DIR / f"{spec}.toml"  # a shipped sweep, by name
-        if not path.is_file():
-            shipped = sorted(q.stem for q in SWEEP_DIR.glob("*.toml"))
-            raise ValueError(
-                f"sweep spec {str(spec)!r} not found: give a TOML file or one of {shipped}"
-            )
-        try:
-            table = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{path}: not valid TOML: {exc}") from None
-        where = str(path)
-        spec_dir = Path(base_dir) if base_dir else path.resolve().parent
-    else:
-        raise TypeError(f"spec must be a path or a dict, got {type(spec).__name__}")
+    table, where, spec_dir = _read_spec(spec, base_dir)
     unknown = sorted(set(table) - _SPEC_KEYS)
     if unknown:
         raise ValueError(f"{where}: unknown key(s) {unknown}; accepted: {sorted(_SPEC_KEYS)}")
     if "base" not in table:
         raise ValueError(f"{where}: missing 'base' (the scenario to sweep over)")
     base, base_text = _resolve_base(table["base"], spec_dir)
-    seeds = table.get("seeds")
-    if seeds is None:
-        seeds = (None,)
-    else:
-        if (not isinstance(seeds, list) or not seeds
-                or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)):
-            raise ValueError(f"{where}: seeds must be a non-empty list of integers >= 0, got {seeds!r}")
-        if len(set(seeds)) != len(seeds):
-            raise ValueError(f"{where}: seeds must be distinct, got {seeds!r}")
-        seeds = tuple(seeds)
+    seeds = _parse_seeds(table.get("seeds"), where)
     metrics = table.get("metrics", list(METRICS))
     if not isinstance(metrics, list) or not metrics or any(m not in METRICS for m in metrics):
         raise ValueError(f"{where}: metrics must be a non-empty list of {list(METRICS)}, got {metrics!r}")
@@ -366,7 +348,49 @@ def load_sweep(spec, *, base_dir=None) -> SweepSpec:
     if not isinstance(overrides, dict):
         raise TypeError(f"{where}: [overrides] must be a table, got {overrides!r}")
     overrides = _flatten(overrides)
-    grid_t = table.get("grid", {})
+    grid = _parse_grid(table.get("grid", {}), where)
+    samples = _parse_monte_carlo(table.get("monte_carlo"), where)
+    clash = (set(grid) & set(samples)) | ((set(grid) | set(samples)) & set(overrides))
+    if clash:
+        raise ValueError(f"{where}: key(s) {sorted(clash)} appear in more than one of grid, monte_carlo, overrides")
+    reserved = {"sample", "seed", "agent"} & set(grid)
+    if reserved:
+        raise ValueError(f"{where}: grid keys {sorted(reserved)} are reserved dimension names; use 'seeds'")
+    return SweepSpec(base, base_text, seeds, tuple(metrics), overrides, grid, samples, where)
+
+
+def _read_spec(spec, base_dir) -> tuple:
+    """``(table, where, spec_dir)`` of a spec given as a dict, a TOML path or a shipped name."""
+    if isinstance(spec, dict):
+        return spec, "<sweep spec>", Path(base_dir or ".")
+    if not isinstance(spec, (str, Path)):
+        raise TypeError(f"spec must be a path or a dict, got {type(spec).__name__}")
+    path = Path(spec)
+    if not path.is_file() and (SWEEP_DIR / f"{spec}.toml").is_file():
+        path = SWEEP_DIR / f"{spec}.toml"  # a shipped sweep, by name
+    if not path.is_file():
+        shipped = sorted(q.stem for q in SWEEP_DIR.glob("*.toml"))
+        raise ValueError(f"sweep spec {str(spec)!r} not found: give a TOML file or one of {shipped}")
+    try:
+        table = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return table, str(path), Path(base_dir) if base_dir else path.resolve().parent
+
+
+def _parse_seeds(seeds, where: str) -> tuple:
+    if seeds is None:
+        return (None,)
+    if not isinstance(seeds, list) or not seeds:
+        raise ValueError(f"{where}: seeds must be a non-empty list of integers, got {seeds!r}")
+    for k, s in enumerate(seeds):
+        check_seed(s, f"{where}: seeds[{k}]")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"{where}: seeds must be distinct, got {seeds!r}")
+    return tuple(seeds)
+
+
+def _parse_grid(grid_t, where: str) -> dict:
     if not isinstance(grid_t, dict):
         raise TypeError(f"{where}: [grid] must be a table, got {grid_t!r}")
     grid = {}
@@ -376,30 +400,24 @@ def load_sweep(spec, *, base_dir=None) -> SweepSpec:
         if len(set(map(repr, vals))) != len(vals):
             raise ValueError(f"{where}: grid.{k} has repeated values {vals!r}")
         grid[k] = tuple(vals)
-    samples = {}
-    mc = table.get("monte_carlo")
-    if mc is not None:
-        if not isinstance(mc, dict) or set(mc) - {"n", "seed", "parameters"}:
-            raise ValueError(f"{where}: [monte_carlo] takes n, seed and [monte_carlo.parameters], got {mc!r}")
-        n = mc.get("n")
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise ValueError(f"{where}: monte_carlo.n must be a positive integer, got {n!r}")
-        mc_seed = mc.get("seed", 0)
-        if isinstance(mc_seed, bool) or not isinstance(mc_seed, int) or mc_seed < 0:
-            raise ValueError(f"{where}: monte_carlo.seed must be an integer >= 0, got {mc_seed!r}")
-        params = mc.get("parameters", {})
-        if not isinstance(params, dict) or not params:
-            raise ValueError(f"{where}: [monte_carlo.parameters] must list at least one parameter")
-        rng = np.random.default_rng(mc_seed)
-        for k, dist in _flatten(params, leaf=lambda d: "distribution" in d).items():
-            samples[k] = _sample(k, dist, n, rng, where)
-    clash = (set(grid) & set(samples)) | ((set(grid) | set(samples)) & set(overrides))
-    if clash:
-        raise ValueError(f"{where}: key(s) {sorted(clash)} appear in more than one of grid, monte_carlo, overrides")
-    reserved = {"sample", "seed", "agent"} & set(grid)
-    if reserved:
-        raise ValueError(f"{where}: grid keys {sorted(reserved)} are reserved dimension names; use 'seeds'")
-    return SweepSpec(base, base_text, seeds, tuple(metrics), overrides, grid, samples, where)
+    return grid
+
+
+def _parse_monte_carlo(mc, where: str) -> dict:
+    if mc is None:
+        return {}
+    if not isinstance(mc, dict) or set(mc) - {"n", "seed", "parameters"}:
+        raise ValueError(f"{where}: [monte_carlo] takes n, seed and [monte_carlo.parameters], got {mc!r}")
+    n = mc.get("n")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"{where}: monte_carlo.n must be a positive integer, got {n!r}")
+    mc_seed = check_seed(mc.get("seed", 0), f"{where}: monte_carlo.seed")
+    params = mc.get("parameters", {})
+    if not isinstance(params, dict) or not params:
+        raise ValueError(f"{where}: [monte_carlo.parameters] must list at least one parameter")
+    rng = np.random.default_rng(mc_seed)
+    return {k: _sample(k, dist, n, rng, where)
+            for k, dist in _flatten(params, leaf=lambda d: "distribution" in d).items()}
 
 
 def _flatten(table, prefix="", leaf=None):
@@ -467,7 +485,7 @@ def case_metrics(summary: dict) -> dict:
     return out
 
 
-def run_case(base: str, overrides: dict, seed) -> dict:
+def run_case(base: str, overrides: dict, seed: int | None) -> dict:
     """Load the base scenario with the case's overrides, simulate it, return its summary.
 
     Parameters
@@ -485,9 +503,11 @@ def run_case(base: str, overrides: dict, seed) -> dict:
         ``SimulationResult.summary()``.
     """
     from platoon.config import load_scenario
+    from platoon.memory import check_memory
     from platoon.simulate import simulate
 
     config = load_scenario(base, overrides=dict(overrides))
+    check_memory(config)  # a case too large for the worker is a failed case, not a killed worker
     return simulate(config, seed=seed).summary()
 
 
@@ -504,12 +524,6 @@ def _execute(runner, case: Case, base: str) -> dict:
                       traceback=traceback.format_exc())
     record["elapsed_s"] = time.perf_counter() - t0
     return record
-
-
-def _write_json(path: Path, payload) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(payload, indent=1, default=_json_default))
-    os.replace(tmp, path)
 
 
 def _json_default(o):
@@ -556,7 +570,7 @@ class SweepOutcome:
     complete: bool
 
 
-def parts_dir(out) -> Path:
+def parts_dir(out: str | os.PathLike) -> Path:
     """Folder of the per-case records of the sweep writing ``out``.
 
     Parameters
@@ -587,9 +601,9 @@ def _stored(parts: Path, cases, retry_failed: bool):
     return done
 
 
-def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
+def run_sweep(spec: "str | os.PathLike | dict | SweepSpec", out: str | os.PathLike, *, scheduler: str | None = None, workers: int = 2,
               processes: bool = True, retry_failed: bool = True, max_cases: int | None = None,
-              progress: bool = True, runner=None) -> SweepOutcome:
+              progress: bool = True, runner: Callable | None = None) -> SweepOutcome:
     """Run a sweep on Dask, storing each case as it finishes, and write the gathered Dataset.
 
     Parameters
@@ -633,14 +647,13 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
     runner = run_case if runner is None else runner
     if not callable(runner):
         raise TypeError(f"runner must be callable, got {runner!r}")
-    out = Path(out)
-    if out.suffix != ".nc":
-        raise ValueError(f"out must be a netCDF path ending in .nc, got {str(out)!r}")
+    out = check_sweep_out(out)
     if runner is run_case:
-        _validate_keys(spec)
-    out.parent.mkdir(parents=True, exist_ok=True)
+        _validate_keys(spec, parallel=workers if scheduler is None else 1)
+    if scheduler is not None:
+        check_scheduler(scheduler)
     parts = parts_dir(out)
-    parts.mkdir(exist_ok=True)
+    parts.mkdir(parents=True, exist_ok=True)
     version = code_version()
     cases = spec.cases(version)
     stored = _stored(parts, cases, retry_failed)
@@ -658,7 +671,84 @@ def run_sweep(spec, out, *, scheduler: str | None = None, workers: int = 2,
     return SweepOutcome(ds, out, parts, len(cases), computed, len(stored), n_failed, complete)
 
 
-def _validate_keys(spec: SweepSpec) -> None:
+def check_sweep_out(out: str | os.PathLike, *, what: str = "out") -> Path:
+    """Check the output of a sweep before any work.
+
+    Parameters
+    ----------
+    out : str or pathlib.Path
+        The netCDF file to write (``.nc``). It must not be a folder and its folder must be
+        writable (:func:`analysis.files.check_output_dir`); if it exists it must be the result
+        of a sweep (its ``<out>.parts/`` folder beside it: the sweep resumes and rewrites it),
+        never another file.
+    what : str
+        How the path is named in messages (``"--out"`` on the command line).
+
+    Returns
+    -------
+    pathlib.Path
+        The absolute path.
+
+    Raises
+    ------
+    analysis.files.OutputPathError
+        A ``ValueError`` saying what is wrong.
+    """
+    from analysis.files import OutputPathError
+
+    if not isinstance(out, (str, os.PathLike)) or not str(out).endswith(".nc"):
+        raise OutputPathError(f"{what} must be a netCDF path ending in .nc, got {str(out)!r}")
+    path = check_output_dir(out, kind="file", what=what)
+    parts = parts_dir(path)
+    if parts.exists() and not parts.is_dir():
+        raise OutputPathError(f"{what} {out}: {parts} (the sweep's records) is a file, not a folder")
+    if path.exists() and not parts.is_dir():
+        raise OutputPathError(f"{what} {out} exists and is not the result of a sweep (no "
+                              f"{parts.name}/ beside it); remove it or choose another path")
+    return path
+
+
+def check_scheduler(address: str, *, timeout: float = 3.0) -> None:
+    """Check that a Dask scheduler answers at ``address``, quickly, before any work.
+
+    Parameters
+    ----------
+    address : str
+        ``tcp://host:port`` (or ``host:port``; port 8786 if omitted). Other protocols are not
+        probed here (the client's own connection timeout applies).
+    timeout : float
+        Seconds to wait for the connection.
+
+    Raises
+    ------
+    ValueError
+        One line naming the address, what happened and what to do.
+    """
+    import socket
+
+    if not isinstance(address, str) or not address.strip():
+        raise ValueError(f"--scheduler must be an address such as tcp://127.0.0.1:8786, got {address!r}")
+    rest = address.strip()
+    if "://" in rest:
+        proto, rest = rest.split("://", 1)
+        if proto != "tcp":
+            return
+    host, _, port = rest.rpartition(":") if ":" in rest else (rest, "", "8786")
+    host = host.strip("[]") or "127.0.0.1"
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--scheduler {address}: expected tcp://HOST:PORT, the port is {port!r}")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        reason = "no answer" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+        raise ValueError(
+            f"--scheduler {address}: no Dask scheduler reachable ({reason} within {timeout:g} s); "
+            "start one (`dask scheduler`) or leave out --scheduler for a local cluster"
+        ) from None
+
+
+def _validate_keys(spec: SweepSpec, parallel: int = 1) -> None:
     # Unknown keys and malformed base files are user errors: raise before any work. Values
     # that a scenario rejects are case failures, recorded (e.g. a negative sensing range).
     from platoon.config import load_scenario
@@ -666,10 +756,13 @@ def _validate_keys(spec: SweepSpec) -> None:
     first = {**spec.overrides}
     first.update({k: v[0] for k, v in spec.grid.items()})
     first.update({k: v[0] for k, v in spec.samples.items()})
+    from platoon.memory import check_memory
+
     try:
-        load_scenario(spec.base, overrides=first)
+        config = load_scenario(spec.base, overrides=first)
     except (ValueError, TypeError) as exc:
         raise ValueError(f"{spec.source}: the first case does not load: {exc}") from None
+    check_memory(config, parallel=parallel)  # the local workers run cases side by side
 
 
 def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progress, runner, *,
@@ -682,7 +775,11 @@ def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progres
                                dashboard_address=None, silence_logs=40)
         client = Client(cluster)
     else:
-        client = Client(scheduler, timeout="20s")
+        try:
+            client = Client(scheduler, timeout="10s")
+        except Exception as exc:  # noqa: BLE001 - any failure to connect is one line
+            raise ValueError(f"--scheduler {scheduler}: cannot connect a Dask client "
+                             f"({type(exc).__name__}: {str(exc)[:200]})") from None
     bar = None
     n_failed_before = sum(1 for r in stored.values() if r.get("status") == "error")
     done = len(stored)
@@ -708,7 +805,7 @@ def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progres
                           "metrics": None, "error": f"{type(exc).__name__}: {exc}",
                           "traceback": traceback.format_exc()}
             record["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
-            _write_json(parts / f"{case.key}.json", record)
+            write_json_atomic(parts / f"{case.key}.json", record, default=_json_default)
             computed += 1
             done += 1
             if record["status"] != "ok":
@@ -726,7 +823,7 @@ def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progres
     return computed, failed_now
 
 
-def assemble(spec: SweepSpec, parts, *, version: str | None = None) -> "xarray.Dataset":  # noqa: F821
+def assemble(spec: SweepSpec, parts: str | os.PathLike, *, version: str | None = None) -> "xarray.Dataset":  # noqa: F821
     """Gather the stored records of a spec's cases into one Dataset.
 
     Parameters
@@ -820,6 +917,5 @@ def assemble(spec: SweepSpec, parts, *, version: str | None = None) -> "xarray.D
 
 
 def _write_netcdf(ds, out: Path) -> None:
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    ds.to_netcdf(tmp)
-    os.replace(tmp, out)
+    with atomic_path(out) as tmp:
+        ds.to_netcdf(tmp)

@@ -10,7 +10,9 @@ def register(sub):
         "a folder, with a claims table (claims.md, claims.json) putting each claim of the paper "
         "beside the toolkit's value and a verdict.",
     )
-    p.add_argument("--out", default="results/reproduce", help="output folder (default: %(default)s)")
+    p.add_argument("--out", default="results/reproduce",
+                   help="output folder: new, empty, or an earlier `platoon reproduce` run, which is "
+                   "replaced (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="smaller grids and Monte Carlo counts")
     p.add_argument("--section", action="append", dest="sections", metavar="NAME",
                    help="run only this section (repeatable)")
@@ -18,8 +20,13 @@ def register(sub):
 
 
 def run(args) -> int:
-    from platoon.reproduce import reproduce
+    from analysis.files import check_output_dir
+    from platoon.reproduce import OWNED, SECTIONS, reproduce
 
+    unknown = [n for n in args.sections or () if n not in SECTIONS]
+    if unknown:
+        raise ValueError(f"--section must be among {', '.join(SECTIONS)}, got {', '.join(unknown)}")
+    check_output_dir(args.out, owned=OWNED, command="platoon reproduce")
     claims = reproduce(args.out, sections=args.sections, quick=args.quick)
     bad = [c for c in claims if c.verdict == "error"]
     print(f"wrote {args.out}/claims.md ({len(claims)} claims, {len(bad)} errors)")
