@@ -39,6 +39,7 @@ __all__ = [
     "SensorConfig",
     "EstimatorConfig",
     "LimitsConfig",
+    "RecordingConfig",
     "EventSpec",
     "ScenarioConfig",
     "AirspaceSpec",
@@ -568,6 +569,45 @@ class LimitsConfig:
         _number(self, "turn_rate_dps", low=0, optional=True, unit="deg/s")
 
 
+#: Fleets above this many agents record every ``AUTO_INTERVAL_S`` by default (else every step).
+AUTO_RECORDING_AGENTS = 1000
+#: Default recording and monitor interval of large fleets (s).
+AUTO_INTERVAL_S = 1.0
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    """What a run keeps and how often (fleet scale).
+
+    Attributes
+    ----------
+    interval_s : float or str
+        Time between two recorded samples (s), a multiple of ``dt_s``; ``"auto"`` (default):
+        every step up to :data:`AUTO_RECORDING_AGENTS` agents, :data:`AUTO_INTERVAL_S` above.
+    monitor_interval_s : float or str
+        Time between two checks of the separation and conformance monitors (s), a multiple of
+        ``dt_s``; ``"auto"``: as ``interval_s``'s rule.
+    chunk_s : float or str
+        Simulated time per chunk file when the results stream to disk (s), a multiple of
+        ``interval_s``; ``"auto"``: about 10^6 agent-samples per chunk.
+    stream : bool or str
+        Write the results in chunks while the run goes (``platoon simulate``); ``"auto"``
+        (default): above :data:`AUTO_RECORDING_AGENTS` agents.
+    """
+
+    interval_s: Any = "auto"
+    monitor_interval_s: Any = "auto"
+    chunk_s: Any = "auto"
+    stream: Any = "auto"
+
+    def __post_init__(self):
+        for name in ("interval_s", "monitor_interval_s", "chunk_s"):
+            if getattr(self, name) != "auto":
+                _number(self, name, low=0, unit="s", word='a positive time (s) or "auto"')
+        if self.stream != "auto" and not isinstance(self.stream, bool):
+            raise ConfigError("stream", self.stream, 'true, false or "auto"')
+
+
 @dataclass(frozen=True)
 class EventSpec:
     """A scheduled change of one agent's speed.
@@ -632,6 +672,7 @@ class ScenarioConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
     events: tuple = ()
     name: str = "scenario"
     description: str = ""
@@ -654,7 +695,8 @@ class ScenarioConfig:
             raise ConfigError("platoons", self.platoons, "one or more PlatoonSpec ([[platoons]] tables)")
         object.__setattr__(self, "platoons", tuple(self.platoons))
         for name, cls in (("guidance", GuidanceConfig), ("sensors", SensorConfig),
-                          ("estimator", EstimatorConfig), ("limits", LimitsConfig)):
+                          ("estimator", EstimatorConfig), ("limits", LimitsConfig),
+                          ("recording", RecordingConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(name, getattr(self, name), f"a {cls.__name__} ([{name}] table)")
         if not isinstance(self.events, (list, tuple)) or not all(isinstance(e, EventSpec) for e in self.events):
@@ -703,6 +745,16 @@ class ScenarioConfig:
                     f'a positive multiple of estimator.update_interval_s = {e.update_interval_s:g} '
                     '(s) or "never"',
                 )
+        rc = self.recording
+        for key, value, base, base_name in (
+                ("recording.interval_s", rc.interval_s, self.dt_s, "dt_s"),
+                ("recording.monitor_interval_s", rc.monitor_interval_s, self.dt_s, "dt_s"),
+                ("recording.chunk_s", rc.chunk_s, self.recording_every * self.dt_s, "recording.interval_s")):
+            if value == "auto":
+                continue
+            ratio = value / base
+            if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+                raise ConfigError(key, value, f'a positive multiple of {base_name} = {base:g} (s), or "auto"')
         for k, ev in enumerate(self.events):
             if ev.t_s >= self.duration_s:
                 raise ConfigError(f"events[{k}].t_s", ev.t_s,
@@ -727,6 +779,40 @@ class ScenarioConfig:
     def n_platoons(self) -> int:
         """B, the number of platoons."""
         return len(self.platoons)
+
+    @property
+    def n_agents(self) -> int:
+        """Number of agents of the fleet (all platoons)."""
+        return sum(p.agents for p in self.platoons)
+
+    def _every(self, value) -> int:
+        if value == "auto":
+            value = AUTO_INTERVAL_S if self.n_agents > AUTO_RECORDING_AGENTS else self.dt_s
+        return max(1, int(round(value / self.dt_s)))
+
+    @property
+    def recording_every(self) -> int:
+        """Steps between two recorded samples (``recording.interval_s / dt_s``)."""
+        return self._every(self.recording.interval_s)
+
+    @property
+    def monitor_every(self) -> int:
+        """Steps between two monitor checks (``recording.monitor_interval_s / dt_s``)."""
+        return self._every(self.recording.monitor_interval_s)
+
+    @property
+    def chunk_records(self) -> int:
+        """Recorded samples per chunk file when streamed (``recording.chunk_s``)."""
+        c = self.recording.chunk_s
+        if c == "auto":
+            return int(min(1000, max(1, 10**6 // max(1, self.n_agents))))
+        return max(1, int(round(c / (self.recording_every * self.dt_s))))
+
+    @property
+    def streamed(self) -> bool:
+        """Whether ``platoon simulate`` streams the results to disk in chunks."""
+        s = self.recording.stream
+        return self.n_agents > AUTO_RECORDING_AGENTS if s == "auto" else bool(s)
 
     @property
     def max_agents(self) -> int:
@@ -1244,7 +1330,8 @@ def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()
                               _where(where, key, overridden))
     kw = {}
     for name, cls in (("guidance", GuidanceConfig), ("sensors", SensorConfig),
-                      ("estimator", EstimatorConfig), ("limits", LimitsConfig)):
+                      ("estimator", EstimatorConfig), ("limits", LimitsConfig),
+                      ("recording", RecordingConfig)):
         if name in d:
             kw[name] = _table(cls, d[name], where, name + ".", overridden)
     airspace = d.get("airspace")
