@@ -6,9 +6,11 @@ A run's memory is dominated by two terms (:func:`estimate_memory`):
   in doubles, and the prediction and update keep about as many work arrays of the same size
   (``A P`` blocks, ``S``, the information matrix): ``ESTIMATOR_COPIES * B_e * N**2 * 8`` bytes,
   with ``B_e, n_e = B, n`` per platoon and ``1, B n`` for ``estimator.scope = "fleet"``;
-* the recording: every step keeps the true and estimated states, commands and covariance
-  entries of every agent slot, and the result derives as many again (variances, NEES,
-  separations, path errors): ``DOUBLES_PER_AGENT_STEP * (T + 1) * B * n * 8`` bytes,
+* the recording: every recorded sample (every ``recording.interval_s``) keeps the true and
+  estimated states, commands and covariance entries of every agent slot, and the result
+  derives as many again (variances, NEES, separations, path errors):
+  ``DOUBLES_PER_AGENT_STEP * samples * B * n * 8`` bytes, with ``samples`` those of the whole
+  run, or of one chunk when the run streams to disk (``recording.stream``),
 
 plus ``PAIR_BYTES * B * n**2`` for the agent pairs (collisions, radar pairs in range) and a
 fixed ``BASELINE_BYTES`` for the interpreter and libraries. :func:`check_memory` compares the
@@ -94,12 +96,19 @@ def estimate_memory(config: ScenarioConfig) -> MemoryEstimate:
     N = 4 * slots
     return MemoryEstimate(
         estimator=ESTIMATOR_COPIES * filters * N * N * 8,
-        recording=DOUBLES_PER_AGENT_STEP * (T + 1) * B * n * 8,
+        recording=DOUBLES_PER_AGENT_STEP * _recorded_samples(config) * B * n * 8,
         pairs=PAIR_BYTES * B * n * n,
         baseline=BASELINE_BYTES,
         filters=filters,
         states=N,
     )
+
+
+def _recorded_samples(config) -> int:
+    """Samples held in memory at once: the whole run, or one chunk when it streams to disk."""
+    T, every = config.n_steps, config.recording_every
+    samples = T // every + 1 + (T % every != 0)
+    return min(samples, config.chunk_records) if config.streamed else samples
 
 
 def _read_int(path: Path) -> int | None:

@@ -23,9 +23,11 @@ bit-identical results.
 """
 from __future__ import annotations
 
+import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -176,7 +178,7 @@ class _PathBatch:
         return kappa
 
 
-def _check_positive_definite(cov, active, dt):
+def _check_positive_definite(cov, active, times):
     """Refuse a run whose x-y covariance stopped being positive definite (never written)."""
     vx, vy, cxy = cov[:, 0], cov[:, 1], cov[:, 2]
     bad = active & ~((vx > 0) & (vy > 0) & (vx * vy - cxy * cxy > 0))
@@ -185,26 +187,28 @@ def _check_positive_definite(cov, active, dt):
         from platoon.ekf import CovarianceError
 
         raise CovarianceError(
-            f"the estimator's x-y covariance lost positive definiteness at t = {t * dt:g} s "
+            f"the estimator's x-y covariance lost positive definiteness at t = {times[t]:g} s "
             f"(estimator {b}, slot {i}: var px {vx[t, b, i]:.3g} m^2, var py {vy[t, b, i]:.3g} m^2, "
             f"cov {cxy[t, b, i]:.3g} m^2); nothing was written. Eq. 2's Euler step does this with a "
             'large heading variance: use estimator.prediction = "exact" or more substeps')
 
 
-def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt, chunk=1024):
+def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt, chunk=1024, times=None):
     """Complete the records after the loop (vectorized over time); returns the collisions.
 
     Masks the inactive slots (NaN), splits the covariance entries into ``variance_px``,
     ``variance_py``, ``covariance_pxpy`` and derives ``nees_xy`` (the quantity of
     :meth:`platoon.ekf.CentralizedEKF.nees_xy`, ``e^T P_xy^-1 e``), ``separation`` (3-D
     distance to the predecessor), ``min_separation`` and the first time of each collision (a
-    pair closer than ``collision_distance`` m).
+    pair closer than ``collision_distance`` m); ``times`` (s) are the records' times (default
+    ``k dt``).
     """
     T1, B, n, _ = rec["x_true"].shape
+    times = np.arange(T1) * dt if times is None else np.asarray(times, float)
     x_true, x_est = rec["x_true"], rec["x_est"]
     cov = cov_rec.reshape(T1, 3, B, n) if cov_rec.shape[1] == 1 else cov_rec.reshape(T1, B, 3, n).transpose(0, 2, 1, 3)
     inactive = ~active
-    _check_positive_definite(cov, active, dt)
+    _check_positive_definite(cov, active, times)
     var_px = np.where(active, cov[:, 0], np.nan)
     var_py = np.where(active, cov[:, 1], np.nan)
     cov_xy = np.where(active, cov[:, 2], np.nan)
@@ -243,13 +247,13 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
     rec["x_target"][:, ~leader_target] = np.nan
     rec.update(variance_px=var_px, variance_py=var_py, covariance_pxpy=cov_xy, nees_xy=nees,
                separation=sep, min_separation=min_sep)
-    rec["v_cmd"][:-1, inactive] = np.nan
-    rec["omega_cmd"][:-1, inactive] = np.nan
+    rec["v_cmd"][:, inactive] = np.nan  # the last record holds no command (NaN) anyway
+    rec["omega_cmd"][:, inactive] = np.nan
     collided = np.zeros((B, n, n), bool)
     t_first = np.full((B, n, n), np.nan)
     bb, pp = np.nonzero(first >= 0)
     collided[bb, iu[0][pp], iu[1][pp]] = True
-    t_first[bb, iu[0][pp], iu[1][pp]] = first[bb, pp] * dt
+    t_first[bb, iu[0][pp], iu[1][pp]] = times[first[bb, pp]]
     return [
         {"platoon": int(b), "agents": [int(i), int(j)], "t_s": float(t_first[b, i, j])}
         for b, i, j in zip(*np.nonzero(collided))
@@ -334,6 +338,117 @@ class _MemoryRecorder:
         return self.rec, collisions
 
 
+class _ChunkRecorder:
+    """Every ``every``-th step (and the last), in chunks of ``chunk`` samples.
+
+    A finished chunk is completed (:func:`_finish_records`), turned into a dataset
+    (:func:`platoon.results.build_dataset`), folded into the summary
+    (:class:`platoon.results.SummaryAccumulator`) and either written to ``folder`` as
+    ``chunk-NNNNNN.nc`` (netCDF, unlimited ``time``, written whole and renamed into place: a
+    killed run keeps every finished chunk readable) or kept in memory. Memory holds one chunk.
+    Collisions and ``min_separation`` are checked at the recorded samples.
+    """
+
+    def __init__(self, sim, *, every, chunk, folder, attrs):
+        from platoon.ekf import MEASUREMENT_KINDS
+        from platoon.results import SummaryAccumulator
+
+        self.sim = sim
+        self.kinds = MEASUREMENT_KINDS
+        self.every, self.chunk, self.folder, self.attrs = every, chunk, folder, attrs
+        T = sim.T
+        self.steps = list(range(0, T + 1, every))
+        if self.steps[-1] != T:
+            self.steps.append(T)
+        self.is_sample = np.zeros(T + 1, bool)
+        self.is_sample[self.steps] = True
+        self.acc = SummaryAccumulator(sim.active)
+        self.collisions: dict = {}
+        self.parts = []  # in-memory chunks (folder None)
+        self.n_chunks = 0
+        self.next_sample = 0
+        self._open()
+
+    def _open(self):
+        sim = self.sim
+        steps = self.steps[self.next_sample:self.next_sample + self.chunk]
+        self.next_sample += len(steps)
+        self.local = {k: j for j, k in enumerate(steps)}
+        self.buf = _MemoryRecorder(len(steps) - 1, sim.B, sim.n, sim.Be, sim.ne, 0)
+        self.upd_rows = []
+
+    def state(self, k, x, ekf, x_target, r_d):
+        if not self.is_sample[k]:
+            return
+        if k not in self.local:
+            self._flush()
+            self._open()
+        self.buf.state(self.local[k], x, ekf, x_target, r_d)
+
+    def r_d(self, k, r_d):
+        if k in self.local:
+            self.buf.r_d(self.local[k], r_d)
+
+    def commands(self, k, cmd):
+        if k in self.local:
+            self.buf.commands(self.local[k], cmd)
+
+    def update(self, j, info, gps):
+        row = {"j": j, "nis": np.where(info.dof > 0, info.nis, np.nan), "nis_dof": np.asarray(info.dof),
+               "gps": bool(gps), "loglik": np.where(info.dof > 0, info.loglik, np.nan)}
+        for kind in self.kinds:
+            d = info.dof_by_kind[kind]
+            row[f"nis_{kind}"] = np.where(d > 0, info.nis_by_kind[kind], np.nan)
+            row[f"dof_{kind}"] = np.asarray(d)
+            row[f"gated_{kind}"] = np.asarray(info.gated[kind])
+        self.upd_rows.append(row)
+
+    def _flush(self):
+        from platoon.results import build_dataset
+
+        sim = self.sim
+        rec, rows = self.buf.rec, self.upd_rows
+        for name in list(rec):
+            if rec[name].shape[:1] == (0,) or name == "gps":  # the per-update records
+                if rows:
+                    rec[name] = np.stack([np.asarray(r[name]) for r in rows])
+                else:
+                    rec[name] = np.zeros((0,) + rec[name].shape[1:], rec[name].dtype)
+        steps = np.array(sorted(self.local, key=self.local.get))
+        times = steps * sim.dt
+        collisions = _finish_records(rec, self.buf.cov, sim.active, sim.leader_target,
+                                     sim.config.collision_distance_m, sim.dt, times=times)
+        for c in collisions:
+            key = (c["platoon"], *c["agents"])
+            if key not in self.collisions:
+                self.collisions[key] = c
+        upd_times = (np.array([r["j"] for r in rows], float) + 1) * sim.upd_every * sim.dt
+        attrs = dict(self.attrs, chunk=self.n_chunks,
+                     collisions=json.dumps(sorted(self.collisions.values(), key=_collision_order)))
+        ds = build_dataset(sim.config, rec, time_s=times, update_time_s=upd_times, paths=sim.paths,
+                           active=sim.active, attrs=attrs)
+        self.acc.add(ds)
+        if self.folder is None:
+            self.parts.append(ds)
+        else:
+            from analysis.files import atomic_path
+
+            with atomic_path(self.folder / f"chunk-{self.n_chunks:06d}.nc") as tmp:
+                ds.to_netcdf(tmp, engine="netcdf4", unlimited_dims=["time"])
+        self.n_chunks += 1
+        self.buf = None
+
+    def finish(self, active, leader_target, collision_distance, dt):
+        """Write the last chunk; returns ``(None, collisions)``."""
+        if self.buf is not None:
+            self._flush()
+        return None, sorted(self.collisions.values(), key=_collision_order)
+
+
+def _collision_order(c):
+    return (c["t_s"], c["platoon"], c["agents"])
+
+
 class Simulation:
     """One run as a fleet of arrays and the stages of a step (BlueSky's ``Traffic.update()``).
 
@@ -362,7 +477,7 @@ class Simulation:
     functions : GeneratedFunctions
     """
 
-    def __init__(self, config, *, seed, monitors, functions):
+    def __init__(self, config, *, seed, monitors, functions, stream_to=None, chunked=None):
         from platoon.deferred import DeferredEKF
 
         self.config = config
@@ -434,7 +549,19 @@ class Simulation:
             (self.K2,) = self.motion2.outputs
         self.inactive_u = ~np.broadcast_to(active[..., None], (B, n, 2)).reshape(B * n, 2)
 
-        self.recorder = _MemoryRecorder(T, B, n, Be, ne, self.n_upd)
+        every = config.recording_every
+        if chunked is None:
+            chunked = stream_to is not None or every > 1
+        if chunked:
+            from platoon.results import run_attrs
+
+            attrs = run_attrs(config, seed=seed, functions_key=str(getattr(fns, "key", "")))
+            self.recorder = _ChunkRecorder(self, every=every, chunk=config.chunk_records,
+                                           folder=None if stream_to is None else Path(stream_to),
+                                           attrs=attrs)
+        else:
+            self.recorder = _MemoryRecorder(T, B, n, Be, ne, self.n_upd)
+        self.monitor_every = config.monitor_every
         self.k = 0  # steps done
         self.upd = 0  # updates done
         self.x_target = self.target_states(self.s_target)
@@ -551,7 +678,10 @@ class Simulation:
         self.upd += 1
 
     def monitor(self) -> None:
-        """Each monitor's ``step`` at the end of the step, on the true states."""
+        """Each monitor's ``step`` at the end of the step, on the true states, every
+        ``recording.monitor_interval_s``."""
+        if (self.k + 1) % self.monitor_every:
+            return
         t1 = (self.k + 1) * self.dt
         for m in self.monitors:
             m.step(t1, self.x, self.active)
@@ -568,7 +698,8 @@ class Simulation:
                                     self.config.collision_distance_m, self.dt)
 
 
-def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), functions=None):
+def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), functions=None,
+             stream_to=None):
     """Run a scenario.
 
     Parameters
@@ -580,14 +711,19 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     progress : bool
         Show a tqdm progress bar on stderr.
     monitors : sequence
-        Objects with ``step(t (s), x_true (B, n, 4), active (B, n))``, called after every
-        step, and ``report() -> dict``, stored in the result.
+        Objects with ``step(t (s), x_true (B, n, 4), active (B, n))``, called every
+        ``recording.monitor_interval_s``, and ``report() -> dict``, stored in the result.
     functions : GeneratedFunctions, optional
         Default :func:`platoon.loader.load_functions`.
+    stream_to : str or pathlib.Path, optional
+        An existing folder: the records stream into it as ``chunk-NNNNNN.nc`` files while the
+        run goes (memory holds one chunk, ``recording.chunk_s``), and a
+        :class:`platoon.results.StreamedResult` is returned.
 
     Returns
     -------
-    platoon.results.SimulationResult
+    platoon.results.SimulationResult or platoon.results.StreamedResult
+        Records every ``recording.interval_s``.
     """
     if not isinstance(config, ScenarioConfig):
         raise TypeError(f"config must be a ScenarioConfig, got {type(config).__name__}")
@@ -596,12 +732,14 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     monitors = _check_monitors(monitors)
+    if stream_to is not None and not Path(stream_to).is_dir():
+        raise ValueError(f"stream_to must be an existing folder, got {str(stream_to)!r}")
     from platoon.loader import load_functions
-    from platoon.results import SimulationResult
+    from platoon.results import SimulationResult, StreamedResult
 
     wall0 = time.perf_counter()
     fns = load_functions() if functions is None else functions
-    sim = Simulation(config, seed=seed, monitors=monitors, functions=fns)
+    sim = Simulation(config, seed=seed, monitors=monitors, functions=fns, stream_to=stream_to)
     T = sim.T
     bar = None
     if progress:
@@ -616,8 +754,36 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
         bar.close()
     rec, collisions = sim.finish()
     wall = time.perf_counter() - wall0
-    return SimulationResult.from_records(
-        config, rec, seed=int(seed), paths=sim.paths, active=sim.active, collisions=collisions,
-        wall_time_s=wall, monitors=[{"monitor": type(m).__name__, "report": m.report()} for m in monitors],
-        functions_key=str(getattr(fns, "key", "")),
-    )
+    reports = [{"monitor": type(m).__name__, "report": m.report()} for m in monitors]
+    if rec is not None:
+        return SimulationResult.from_records(
+            config, rec, seed=int(seed), paths=sim.paths, active=sim.active, collisions=collisions,
+            wall_time_s=wall, monitors=reports, functions_key=str(getattr(fns, "key", "")),
+        )
+    rc = sim.recorder
+    if stream_to is None:
+        import xarray as xr
+
+        ds = xr.concat(rc.parts, dim="time", data_vars="minimal", coords="minimal", compat="override",
+                       join="override", combine_attrs="override")
+        upd = xr.concat([p[[k for k in p.data_vars if "update_time" in p[k].dims]] for p in rc.parts],
+                        dim="update_time", data_vars="minimal", coords="minimal", compat="override",
+                        join="override", combine_attrs="override")
+        for k in upd.data_vars:
+            ds[k] = upd[k]
+        ds.attrs.update(rc.attrs, wall_time_s=float(wall), collisions=json.dumps(collisions),
+                        monitors=json.dumps(reports, default=_json_default))
+        ds.attrs.pop("chunk", None)
+        return SimulationResult(ds)
+    summary = rc.acc.summary(rc.attrs, collisions=collisions, wall_time_s=wall, monitors=reports)
+    summary["recording"] = {"interval_s": rc.every * config.dt_s, "chunks": rc.n_chunks,
+                            "samples": len(rc.steps), "folder": str(stream_to)}
+    return StreamedResult(stream_to, summary)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")

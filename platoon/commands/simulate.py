@@ -9,6 +9,13 @@ the summary on stdout. A progress bar goes to stderr when it is a terminal (neve
 (:func:`platoon.memory.check_memory`) and ``--out`` (a folder: missing, empty, or holding an
 earlier ``platoon simulate`` run, whose files are removed first; anything else is refused) are
 checked; every file is written atomically.
+
+A scenario with an ``[airspace]`` table runs with its separation and conformance monitors
+(:func:`platoon.monitors.monitors_for`, every ``recording.monitor_interval_s``), their reports in
+``summary.json``. A large fleet (``recording.stream``, by default above 1,000 agents) streams
+its records while it runs into ``result.chunks/chunk-NNNNNN.nc`` (one chunk in memory; a killed
+run keeps every finished chunk, read with :func:`platoon.results.open_chunks`) instead of
+``result.nc``, without plots; its ``summary.json`` aggregates the fleet.
 """
 from __future__ import annotations
 
@@ -38,7 +45,8 @@ def register(sub):
 
 
 #: What a run writes into its ``--out`` folder (a rerun into the same folder replaces them).
-OWNED = ("result.nc", "summary.json", "scenario.toml", "*.png", "*.gif", "*.json", "*.nc")
+OWNED = ("result.nc", "result.chunks", "summary.json", "scenario.toml", "*.png", "*.gif", "*.json",
+         "*.nc")
 
 
 def run(args) -> int:
@@ -57,20 +65,32 @@ def run(args) -> int:
     out = Path(args.out) if args.out else Path("results") / "simulate" / config.name
     out = check_output_dir(out, owned=OWNED, command="platoon simulate")
 
+    from platoon.monitors import monitors_for
     from platoon.simulate import simulate
 
     progress = (not args.quiet) and sys.stderr.isatty()
-    result = simulate(config, seed=args.seed, progress=progress)
-    result.to_netcdf(out / "result.nc")
+    monitors = monitors_for(config) if config.airspace is not None else ()
     write_text_atomic(out / "scenario.toml", config.to_toml())
-    summary = result.summary()
-    if not args.no_plots:
-        summary["figures"] = _plots(result, out, gif=args.gif)
+    if config.streamed:
+        chunks = out / "result.chunks"
+        chunks.mkdir()
+        result = simulate(config, seed=args.seed, progress=progress, monitors=monitors, stream_to=chunks)
+        summary = result.summary()
+    else:
+        result = simulate(config, seed=args.seed, progress=progress, monitors=monitors)
+        result.to_netcdf(out / "result.nc")
+        summary = result.summary()
+        if monitors:
+            summary["monitors"] = result.monitors
+        if not args.no_plots:
+            summary["figures"] = _plots(result, out, gif=args.gif)
     write_json_atomic(out / "summary.json", summary, indent=2, default=float)
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
     else:
-        print(f"wrote {out}/ (result.nc, summary.json); collisions: {summary['collisions']}, "
+        written = "result.chunks/" if config.streamed else "result.nc"
+        print(f"wrote {out}/ ({written}, summary.json); {summary['n_agents']} agents, "
+              f"real-time factor {summary['real_time_factor']:.2f}; collisions: {summary['collisions']}, "
               f"min separation {_fmt_m(summary['min_separation_m'])}, "
               f"wall time {summary['wall_time_s']:.1f} s")
     return 0
