@@ -47,7 +47,9 @@ def test_ten_thousand_agents_refused_before_any_work(tmp_path, capsys, monkeypat
     out = tmp_path / "big"
     assert main(["simulate", "figure8", "--set", "platoons.agents=10000", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("platoon: error: figure8.toml: this run needs about 87.5 GB")
+    # 10,000 agents stream their records (recording.stream = "auto"): one chunk in memory.
+    need = estimate_memory(load_scenario("figure8", {"platoons.agents": 10000})).total
+    assert err.startswith(f"platoon: error: figure8.toml: this run needs about {need / 1e9:.1f} GB")
     assert "40000 states" in err and "fewer agents per filter" in err and "\n" not in err
     assert not out.exists()
     # and on this machine, whatever it has (no monkeypatch): refused, never killed
