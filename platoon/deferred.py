@@ -9,8 +9,9 @@ block-diagonal ``Q_d``. A sequence of substeps composes exactly:
 
 so the estimates are propagated every simulation step (the controller flies on them) while the
 full ``(B, 4n, 4n)`` covariance is transformed once, when it is next read (an update, a record,
-Eq. 12's dynamic separation), from 4x4 products per agent accumulated in between. The invariant
-kind has the identity transition: ``Q_acc`` is a sum. The result is the same discrete model
+Eq. 12's dynamic separation), from 4x4 products per agent accumulated in between. The
+invariant kind has the identity transition: ``Q_acc`` is a sum of the symmetrized ``Q_d``.
+The result is the same discrete model
 (equal in exact arithmetic, equal to rounding in floating point); read every step it is the
 per-step prediction bit for bit. Eq. 2's Euler prediction is not a product of transitions: with
 ``prediction = "euler"`` every predict is applied at once, as in the base class.
@@ -53,6 +54,11 @@ class DeferredEKF(CentralizedEKF):
         P = self._P_now
         P = P.copy() if Phi is None else _block_transform(P, Phi)
         P.reshape(self.B, -1)[:, self._diag_idx] += Q.reshape(self.B, -1)
+        if Phi is None:
+            # Identity transition (invariant), symmetric Q_d: P stays exactly symmetric, as in
+            # the base class.
+            self._P_now = P
+            return
         Pn = np.add(P, P.transpose(0, 2, 1))
         Pn *= 0.5
         self._P_now = Pn
@@ -78,6 +84,8 @@ class DeferredEKF(CentralizedEKF):
         h = dt / substeps
         for _ in range(substeps):
             x_next, Phi, Qd, _ = self._substep_terms(self.x, u, h)
+            if Phi is None:
+                Qd = 0.5 * (Qd + Qd.transpose(0, 1, 3, 2))
             if self._pending is None:
                 self._pending = (Phi, Qd, 1)
             else:
