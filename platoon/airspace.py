@@ -43,6 +43,7 @@ __all__ = [
     "Ring",
     "Radial",
     "ZonesAirspace",
+    "MetroAirspace",
     "Assignment",
     "ZoneArrays",
     "conformance",
@@ -685,3 +686,226 @@ def _check_agents(agents):
     if not out:
         raise ValueError("agents must list at least one platoon size, got []")
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Metro: Layers and Zones tiled over a metropolitan area
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MetroAirspace:
+    """A metropolitan area tiled with Zones structures, the rest flown in metro-wide Layers.
+
+    The square area (side ``area_m``, centred on ``center``) is cut into ``tiles x tiles``
+    square tiles. Each tile listed in ``zones`` holds a :class:`ZonesAirspace` centred on it
+    (its rings and radials stay at least ``margin_m`` inside the tile). Everywhere else the
+    Layers concept holds metro-wide: layer ``k`` (one heading range, one altitude) is a lattice
+    of parallel lanes ``lane_spacing_m`` apart at the range's centre heading, and along each
+    lane platoons start ``trail_spacing_m`` apart. A platoon's straight path of
+    ``path_length_m`` lies wholly inside the area and at least ``margin_m`` from every zones
+    tile, so that layer traffic never meets zone traffic, platoons of one layer fly parallel
+    (lateral distance ``lane_spacing_m``) or in trail at equal speed, and layers are
+    ``vertical_separation`` apart: the nominal traffic keeps Lowry's separation (SPEC
+    section 7) for flights no longer than ``path_length_m``.
+
+    Attributes
+    ----------
+    layers : LayersAirspace
+        The layers (altitudes, heading ranges, tolerance); its lane and path fields are unused.
+    zones : tuple of ZonesAirspace
+        One per zones tile, centred on it.
+    zone_tiles : tuple of int
+        Flat indices (row-major from the south-west corner) of the zones tiles.
+    area_m : float
+        Side of the square area (m).
+    tiles : int
+        Tiles per side.
+    lane_spacing_m, trail_spacing_m, path_length_m, margin_m : float
+        Lattice and path (m), see above.
+    center : tuple of float
+        Centre of the area ``(x, y)`` (m).
+    zone_platoons : int
+        How many platoons :meth:`assign` puts in the zones tiles.
+    """
+
+    layers: LayersAirspace
+    zones: tuple
+    zone_tiles: tuple
+    area_m: float
+    tiles: int
+    lane_spacing_m: float
+    trail_spacing_m: float
+    path_length_m: float
+    margin_m: float
+    center: tuple = (0.0, 0.0)
+    zone_platoons: int = 0
+
+    def tile_centers(self) -> np.ndarray:
+        """Centres of all tiles, row-major from the south-west corner (m), shape (tiles^2, 2)."""
+        w = self.area_m / self.tiles
+        c = (np.arange(self.tiles) + 0.5) * w - 0.5 * self.area_m
+        gx, gy = np.meshgrid(c, c)  # row = y
+        return np.stack([gx.ravel(), gy.ravel()], axis=1) + np.asarray(self.center, float)
+
+    def layer_slots(self, k: int) -> np.ndarray:
+        """Start points of every admissible path of layer ``k`` (m), shape (s, 2).
+
+        Lanes cross the area at the layer's heading ``lane_spacing_m`` apart; along each lane,
+        starts every ``trail_spacing_m``; a start is kept if its whole path lies inside the
+        area and outside every zones tile widened by ``margin_m`` (exact clipping of each lane
+        by the squares).
+        """
+        psi = self.layers.layers[k].heading_rad
+        d = np.array([math.cos(psi), math.sin(psi)])
+        nrm = np.array([-d[1], d[0]])
+        c = np.asarray(self.center, float)
+        half = 0.5 * self.area_m * math.sqrt(2.0)
+        offsets = np.arange(-half, half + 1e-9, self.lane_spacing_m)
+        along = np.arange(-half, half - self.path_length_m + 1e-9, self.trail_spacing_m)
+        if along.size == 0 or offsets.size == 0:
+            return np.zeros((0, 2))
+        q = c + offsets[:, None] * nrm  # a point of each lane (along = 0)
+        lo, hi = _clip_lines(q, d, c, 0.5 * self.area_m)
+        L = self.path_length_m
+        a = along[None, :]
+        ok = (a >= lo[:, None] - 1e-9) & (a + L <= hi[:, None] + 1e-9)
+        w = self.area_m / self.tiles
+        for zc in (self.tile_centers()[list(self.zone_tiles)] if self.zone_tiles else ()):
+            zlo, zhi = _clip_lines(q, d, zc, 0.5 * w + self.margin_m)
+            hit = (zlo <= zhi)[:, None] & (a < zhi[:, None]) & (a + L > zlo[:, None])
+            ok &= ~hit
+        li, ai = np.nonzero(ok)
+        return q[li] + along[ai][:, None] * d
+
+    def capacity(self) -> tuple:
+        """Platoons the layers can hold (per layer) and the zones (per tile), ``(layers, zones)``."""
+        return tuple(len(self.layer_slots(k)) for k in range(len(self.layers.layers)))
+
+    def assign(self, agents, *, v_d: float = 30.0) -> list:
+        """Assign platoons: the first :attr:`zone_platoons` to the zones tiles in turn, the
+        others to the layers in turn, each on a layer slot spread over the area.
+
+        Parameters
+        ----------
+        agents : sequence of int
+            Number of agents of each platoon, shape (P,).
+        v_d : float
+            Desired speed (m/s), recorded in each assignment.
+
+        Returns
+        -------
+        list of Assignment
+            ``zone`` indexes the layer, or (zones tiles) ``len(layers) + `` the tile's position
+            in ``zone_tiles`` times 1000 plus the zone of its structure.
+
+        Raises
+        ------
+        ValueError
+            If a layer has fewer slots than platoons to hold.
+        """
+        from dataclasses import replace
+
+        agents = _check_agents(agents)
+        P = len(agents)
+        nz = min(int(self.zone_platoons), P) if self.zones else 0
+        out = [None] * P
+        per_tile = [list(range(t, nz, len(self.zones))) for t in range(len(self.zones))] if nz else []
+        for t, members in enumerate(per_tile):
+            if not members:
+                continue
+            local = self.zones[t].assign([agents[j] for j in members], v_d=v_d)
+            for j, a in zip(members, local):
+                out[j] = replace(a, platoon=j, zone=len(self.layers.layers) + 1000 * t + a.zone,
+                                 zone_name=f"tile {self.zone_tiles[t]} {a.zone_name}")
+        n_layers = len(self.layers.layers)
+        rest = np.arange(nz, P)
+        for k in range(n_layers):
+            members = rest[k::n_layers]
+            if members.size == 0:
+                continue
+            slots = self.layer_slots(k)
+            if len(slots) < members.size:
+                raise ValueError(f"layer {self.layers.layers[k].name} holds {len(slots)} platoons, "
+                                 f"{members.size} asked")
+            # Spread over the area: a fixed permutation of the slots (golden-ratio sequence).
+            pick = np.argsort((np.arange(len(slots)) * 0.6180339887498949) % 1.0, kind="stable")[:members.size]
+            layer = self.layers.layers[k]
+            psi = layer.heading_rad
+            for j, (x0, y0) in zip(members.tolist(), slots[np.sort(pick)].tolist()):
+                out[j] = Assignment(
+                    platoon=j, agents=agents[j], kind="layer", zone=k, zone_name=layer.name,
+                    altitude_m=layer.altitude_m, v_d=float(v_d),
+                    path=("straight", {"start": (x0, y0), "heading": float(psi),
+                                       "length": self.path_length_m}),
+                )
+        return out
+
+    def zone_arrays(self, assignments) -> "ZoneArrays":
+        """Per-platoon conformance parameters (see :class:`ZoneArrays`).
+
+        Parameters
+        ----------
+        assignments : sequence of Assignment
+            From :meth:`assign`, shape (P,).
+
+        Returns
+        -------
+        ZoneArrays
+        """
+        from dataclasses import fields, replace
+
+        n_layers = len(self.layers.layers)
+        groups = {}  # structure index (-1: layers) -> (platoon indices, assignments)
+        for j, a in enumerate(assignments):
+            if a.kind == "layer":
+                key, a_local = -1, a
+            else:
+                key, z = divmod(a.zone - n_layers, 1000)
+                a_local = replace(a, zone=z)
+            idx, local = groups.setdefault(key, ([], []))
+            idx.append(j)
+            local.append(a_local)
+        za = ZoneArrays.empty(len(assignments))
+        names = [""] * len(assignments)
+        for key, (idx, local) in groups.items():
+            part = (self.layers if key < 0 else self.zones[key]).zone_arrays(local)
+            for f in fields(ZoneArrays):
+                if f.name != "names":
+                    getattr(za, f.name)[idx] = getattr(part, f.name)
+            for j, name in zip(idx, part.names):
+                names[j] = name
+        za.names = names
+        return za
+
+
+def _clip_lines(q, d, center, half):
+    """Interval ``[lo, hi]`` of ``t`` where ``q + t d`` lies in the axis-aligned square of
+    centre ``center`` and half side ``half`` (m); ``lo > hi`` where a line misses it.
+
+    Parameters
+    ----------
+    q : numpy.ndarray, shape (L, 2)
+        A point of each line (m).
+    d : numpy.ndarray, shape (2,)
+        Unit direction shared by the lines.
+    center : array_like, shape (2,)
+    half : float
+
+    Returns
+    -------
+    lo, hi : numpy.ndarray, shape (L,)
+        Arclengths (m).
+    """
+    lo = np.full(len(q), -np.inf)
+    hi = np.full(len(q), np.inf)
+    for i in range(2):
+        rel = q[:, i] - center[i]
+        if abs(d[i]) < 1e-12:
+            out = np.abs(rel) > half
+            lo[out], hi[out] = np.inf, -np.inf
+        else:
+            t1, t2 = (-half - rel) / d[i], (half - rel) / d[i]
+            lo = np.maximum(lo, np.minimum(t1, t2))
+            hi = np.minimum(hi, np.maximum(t1, t2))
+    return lo, hi

@@ -29,7 +29,7 @@ from typing import Any
 
 from platoon import ekf as _ekf
 from platoon.airspace import (ALTITUDE_MAX_M, ALTITUDE_MIN_M, LAYER_NAMES, Layer, LayersAirspace,
-                              Radial, Ring, ZonesAirspace)
+                              MetroAirspace, Radial, Ring, ZonesAirspace)
 
 __all__ = [
     "ConfigError",
@@ -892,7 +892,7 @@ def _dump_toml(d: dict) -> str:
 # [airspace]: parsed once into a frozen spec; the geometry itself is platoon.airspace's
 # ---------------------------------------------------------------------------------------------
 
-AIRSPACE_TYPES = ("layers", "zones")
+AIRSPACE_TYPES = ("layers", "zones", "metro")
 #: Keys of :class:`PlatoonSpec` that the airspace sets for each platoon.
 _AIRSPACE_SETS = ("agents", "path", "altitude_m", "v_d_mps", "name", "start_s_m")
 
@@ -1215,6 +1215,129 @@ class ZonesSpec(AirspaceSpec):
                              ring_platoons=self.ring_platoons)
 
 
+@dataclass(frozen=True)
+class MetroSpec(AirspaceSpec):
+    """``[airspace]`` with ``type = "metro"``: Zones tiles and metro-wide Layers over a city.
+
+    See :class:`platoon.airspace.MetroAirspace` for the layout and why its nominal traffic
+    keeps Lowry's separation (for flights no longer than ``path_length_m``).
+
+    Attributes
+    ----------
+    type : str
+        ``"metro"``.
+    area_m : float
+        Side of the square metropolitan area (m); Lowry's 100 km by default.
+    tiles : int
+        Tiles per side.
+    zones_tiles : tuple of int
+        Flat indices (row-major from the south-west corner, ``0 .. tiles^2 - 1``) of the tiles
+        flown with a Zones structure; may be empty (Layers only).
+    zones_platoons : int
+        Platoons per zones tile (at most a fifth of all platoons fly the zones).
+    bearings_deg, range_width_deg, base_altitude_m, spacing_m, altitude_tolerance_m :
+        The layers, as in :class:`LayersSpec` (deg, deg, m, m, m).
+    lane_spacing_m : float
+        Lateral distance between two lanes of a layer (m), above Lowry's 50 m.
+    trail_spacing_m : float
+        Distance between the starts of two platoons of one lane (m): a 10-agent platoon 50 m
+        apart is 450 m long, so 750 m leaves Lowry's 300 m in trail.
+    path_length_m : float
+        Length of each layer path (m); 18 km is 10 minutes at 30 m/s.
+    margin_m : float
+        Least distance between layer paths and zones tiles, and between a zones structure and
+        its tile's edge (m).
+    ring_radii_m, ring_width_m, radial_width_m, radial_inner_m, radial_altitude_m :
+        Each zones tile's structure, as in :class:`ZonesSpec`; its radials reach
+        ``tile / 2 - margin_m``.
+    center_m : tuple of float
+        Centre of the area [x, y] (m).
+    """
+
+    type: str = "metro"
+    area_m: float = 100000.0
+    tiles: int = 4
+    zones_tiles: tuple = (5, 10)
+    zones_platoons: int = 24
+    bearings_deg: tuple = tuple(45.0 * k for k in range(8))
+    range_width_deg: float = 45.0
+    base_altitude_m: float = 150.0
+    spacing_m: float = 150.0
+    altitude_tolerance_m: float = 50.0
+    lane_spacing_m: float = 150.0
+    trail_spacing_m: float = 750.0
+    path_length_m: float = 18000.0
+    margin_m: float = 1000.0
+    ring_radii_m: tuple = (1500.0, 3000.0, 4500.0)
+    ring_width_m: float = 300.0
+    radial_width_m: float = 300.0
+    radial_inner_m: float = 500.0
+    radial_altitude_m: float = 450.0
+    center_m: tuple = (0.0, 0.0)
+
+    def __post_init__(self):
+        _choice(self, "type", ("metro",))
+        for key in ("area_m", "lane_spacing_m", "trail_spacing_m", "path_length_m", "margin_m"):
+            _number(self, key, low=0, unit="m")
+        _integer(self, "tiles", low=1, high=100)
+        _integer(self, "zones_platoons", low=0)
+        if not isinstance(self.zones_tiles, (list, tuple)) or not all(
+                isinstance(t, int) and not isinstance(t, bool) and 0 <= t < self.tiles**2
+                for t in self.zones_tiles) or len(set(self.zones_tiles)) != len(self.zones_tiles):
+            raise ConfigError("zones_tiles", self.zones_tiles,
+                              f"a list of distinct tile indices 0..{self.tiles**2 - 1}")
+        object.__setattr__(self, "zones_tiles", tuple(self.zones_tiles))
+        if self.path_length_m > self.area_m:
+            raise ConfigError("path_length_m", self.path_length_m,
+                              f"a length up to area_m = {self.area_m:g} m")
+        _point(self, "center_m")
+        structure = self._structure()
+        need = [len(range(k, self.platoons - self._zone_platoons(), len(self.bearings_deg)))
+                for k in range(len(self.bearings_deg))]
+        for k, cap in enumerate(structure.capacity()):
+            if need[k] > cap:
+                raise ConfigError("platoons", self.platoons,
+                                  f"at most about {cap * len(self.bearings_deg) + self._zone_platoons()} "
+                                  f"platoons in this metro layout (layer {k} holds {cap}); raise "
+                                  "area_m or lower lane_spacing_m / trail_spacing_m")
+        object.__setattr__(self, "_metro", structure)
+        super().__post_init__()
+
+    def _zone_platoons(self) -> int:
+        return min(self.zones_platoons * len(self.zones_tiles), self.platoons // 5)
+
+    def _structure(self):
+        metro = getattr(self, "_metro", None)
+        if metro is not None:
+            return metro
+        layers = LayersSpec(platoons=1, agents=(1,), bearings_deg=self.bearings_deg,
+                            range_width_deg=self.range_width_deg, base_altitude_m=self.base_altitude_m,
+                            spacing_m=self.spacing_m, altitude_tolerance_m=self.altitude_tolerance_m,
+                            lane_spacing_m=self.lane_spacing_m, path_length_m=self.path_length_m,
+                            center_m=self.center_m).structure
+        w = self.area_m / self.tiles
+        outer = 0.5 * w - self.margin_m
+        zones = []
+        c = [(k + 0.5) * w - 0.5 * self.area_m for k in range(self.tiles)]
+        for t in self.zones_tiles:
+            row, col = divmod(t, self.tiles)
+            center = (float(self.center_m[0] + c[col]), float(self.center_m[1] + c[row]))
+            try:
+                spec = ZonesSpec(platoons=1, agents=(1,), ring_radii_m=self.ring_radii_m,
+                                 ring_width_m=self.ring_width_m, radial_width_m=self.radial_width_m,
+                                 radial_inner_m=self.radial_inner_m, radial_outer_m=outer,
+                                 radial_altitude_m=self.radial_altitude_m, center_m=center)
+            except ConfigError as exc:
+                raise ConfigError(exc.key, exc.given, exc.accepted + " (in each zones tile of "
+                                  f"{w:g} m, margin {self.margin_m:g} m)") from None
+            zones.append(spec.structure)
+        return MetroAirspace(layers=layers, zones=tuple(zones), zone_tiles=self.zones_tiles,
+                             area_m=self.area_m, tiles=self.tiles, lane_spacing_m=self.lane_spacing_m,
+                             trail_spacing_m=self.trail_spacing_m, path_length_m=self.path_length_m,
+                             margin_m=self.margin_m, center=self.center_m,
+                             zone_platoons=self._zone_platoons())
+
+
 def _assignment_path(assignment):
     """The :class:`PathSpec` and start arclength (m, or None) of an airspace assignment."""
     kind, par = assignment.path
@@ -1262,7 +1385,7 @@ def parse_airspace(table: dict, *, where: str = "<dict>", overridden=frozenset()
     if not isinstance(table, dict):
         raise ConfigError("airspace", table, "a table", where)
     kind = table.get("type")
-    classes = {"layers": LayersSpec, "zones": ZonesSpec}
+    classes = {"layers": LayersSpec, "zones": ZonesSpec, "metro": MetroSpec}
     if kind not in classes:
         raise ConfigError("airspace.type", kind, " or ".join(repr(t) for t in AIRSPACE_TYPES),
                           _where(where, "airspace.type", overridden))
