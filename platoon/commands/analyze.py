@@ -238,7 +238,7 @@ def run_map(args) -> int:
 
     from analysis.files import atomic_path, check_output_dir
     from analysis.plotting import plot_stability_map
-    from analysis.stability_map import stability_map
+    from analysis.stability import stability_map
 
     grid = {}
     for axis in ("x", "y"):
