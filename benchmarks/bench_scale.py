@@ -1,0 +1,164 @@
+"""City scale: the ``metro`` scenario at 10^3, 10^4 and 10^5 agents against real time.
+
+For each size (platoons of 8-10 agents, per-platoon EKFs, leader GPS every 30 s, separation
+and conformance monitors on, records every 1 s streamed to a temporary folder above 1,000
+agents, as ``platoon simulate metro`` runs it) one child process runs ``--duration`` simulated
+seconds and prints: wall time per simulated second, real-time factor (RTF, simulated s per wall
+s; target >= 1 at 10^5 agents), microseconds per agent-step, peak resident memory (target
+<= 4 GiB at 10^5), the setup time (scenario, initial states, filters; not in the RTF), and the
+share of each stage of :meth:`platoon.simulate.Simulation.step` (truth, guidance, predict,
+measurements, correct, monitor, record, ...; the recorder's chunk writes count in ``record``).
+
+Measured in the same child, right after: the movement-only reference, the same agents'
+kinematics alone in plain NumPy (Eq. 4 with constant commands, what a traffic simulator
+without estimation does, one vectorized update per step), so that ``toolkit / movement`` is the
+cost of guidance, sensing, estimation and monitoring as a ratio.
+
+    python benchmarks/bench_scale.py [--sizes 1000 10000 100000] [--duration 20] [--quick]
+        [--json] [--huge]
+
+``--huge`` (10^6 agents sharded on Dask) is refused: sharding is not implemented yet.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import harness  # noqa: E402
+
+RTF_TARGET = 1.0
+RSS_TARGET_GIB = 4.0
+STAGES = ("separation", "guidance", "truth", "predict", "measurements", "correct", "monitor", "record")
+
+
+def add_args(ap):
+    ap.add_argument("--sizes", type=int, nargs="+", default=None,
+                    help="agent counts (default 1000 10000 100000; 1000 10000 with --quick)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="simulated time per size (s; 20, 5 with --quick)")
+    ap.add_argument("--huge", action="store_true", help="also 10^6 agents on Dask (not implemented)")
+    ap.add_argument("--one", type=int, default=None, help=argparse_suppress())
+
+
+def argparse_suppress():
+    import argparse
+
+    return argparse.SUPPRESS
+
+
+def _child(agents, duration):
+    """Run one size in this process; returns a dict of measurements (printed as JSON)."""
+    import resource
+
+    import numpy as np
+
+    from platoon.config import load_scenario
+    from platoon.loader import load_functions
+    from platoon.monitors import monitors_for
+    from platoon.simulate import Simulation
+
+    fns = load_functions()
+    platoons = max(1, math.ceil(agents / 9))
+    t0 = time.perf_counter()
+    cfg = load_scenario("metro", {"airspace.platoons": platoons, "duration_s": duration})
+    folder = tempfile.mkdtemp(prefix="bench-scale-") if cfg.streamed else None
+    sim = Simulation(cfg, seed=cfg.seed, monitors=monitors_for(cfg), functions=fns, stream_to=folder)
+    setup = time.perf_counter() - t0
+    spent = dict.fromkeys(STAGES, 0.0)
+    for name in STAGES:
+        fn = getattr(sim, name)
+
+        def timed(*a, _fn=fn, _name=name, **k):
+            t = time.perf_counter()
+            try:
+                return _fn(*a, **k)
+            finally:
+                spent[_name] += time.perf_counter() - t
+        setattr(sim, name, timed)
+    t1 = time.perf_counter()
+    for _ in range(sim.T):
+        sim.step()
+    t_fin = time.perf_counter()
+    sim.finish()
+    finish = time.perf_counter() - t_fin
+    spent["record"] += finish
+    wall = time.perf_counter() - t1
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+    # Movement only: Eq. 4 for the same agents, constant commands, one update per step.
+    n, T, dt = cfg.n_agents, sim.T, cfg.dt_s
+    x = np.asarray(sim.x[sim.active]).copy()
+    v = np.full(n, 30.0)
+    om = np.full(n, 0.01)
+    t2 = time.perf_counter()
+    for _ in range(T):
+        psi = x[:, 3]
+        x[:, 0] += dt * v * np.cos(psi)
+        x[:, 1] += dt * v * np.sin(psi)
+        x[:, 3] = psi + dt * om
+    movement = time.perf_counter() - t2
+    return {"agents": n, "platoons": cfg.n_platoons, "duration_s": duration, "steps": T,
+            "setup_s": setup, "wall_s": wall, "stages_s": spent, "peak_rss_bytes": peak,
+            "movement_s": movement, "streamed": cfg.streamed}
+
+
+def run(args, log=print):
+    if args.huge:
+        raise ValueError("--huge needs the Dask sharding of issue 11 (platoon simulate --workers), "
+                         "which is not implemented yet")
+    sizes = args.sizes or ([1000, 10000] if args.quick else [1000, 10000, 100000])
+    duration = harness.pick(args.duration, 20.0, 5.0, args)
+    if duration <= 0 or any(s < 1 for s in sizes):
+        raise ValueError(f"--duration must be > 0 and --sizes >= 1, got {duration} and {sizes}")
+    results = []
+    for agents in sizes:
+        proc = subprocess.run([sys.executable, __file__, "--one", str(agents), "--duration", str(duration)],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{agents} agents: child failed: {proc.stderr.strip()[-400:]}")
+        m = json.loads(proc.stdout.strip().splitlines()[-1])
+        wall, steps, n = m["wall_s"], m["steps"], m["agents"]
+        rtf = duration / wall
+        rss = m["peak_rss_bytes"] / 2**30
+        shares = ", ".join(f"{k} {100 * v / wall:.0f}%" for k, v in
+                           sorted(m["stages_s"].items(), key=lambda kv: -kv[1]) if v > 0)
+        note = (f"{n} agents ({m['platoons']} platoons), {duration:g} s simulated, "
+                f"{'streamed' if m['streamed'] else 'in memory'}: wall {wall / duration:.3f} s per "
+                f"simulated s, {1e6 * wall / (n * steps):.2f} us per agent-step, peak RSS "
+                f"{rss:.2f} GiB, setup {m['setup_s']:.1f} s (not timed); stages: {shares}; "
+                f"movement-only numpy {1e6 * m['movement_s'] / (n * steps):.3f} us per agent-step, "
+                f"toolkit / movement {wall / m['movement_s']:.0f}x")
+        big = n >= 100000
+        r = harness.Result(name=f"metro {n} agents: real-time factor", target=RTF_TARGET if big else None,
+                           sense=">=", value=rtf, spread=(rtf, rtf), unit="sim s/s",
+                           medians={"simulate": wall}, spreads={"simulate": (wall, wall)}, repeats=1,
+                           note=note)
+        log(r.line())
+        results.append(r)
+        if big:
+            results.append(harness.Result(
+                name=f"metro {n} agents: peak resident memory", target=RSS_TARGET_GIB, sense="<=",
+                value=rss, spread=(rss, rss), unit="GiB", repeats=1))
+    return results, True
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if "--one" in argv:
+        i = argv.index("--one")
+        agents = int(argv[i + 1])
+        duration = float(argv[argv.index("--duration") + 1])
+        print(json.dumps(_child(agents, duration)))
+        return 0
+    return harness.main_for(__doc__.splitlines()[0], add_args, run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
