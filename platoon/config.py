@@ -661,6 +661,12 @@ class ScenarioConfig:
         A separation below this counts as a collision (m).
     truth_integrator : str
         ``"midpoint"`` (default) or ``"euler"`` (the EKF's own discretization), for the truth.
+    random_streams : str
+        ``"run"`` (default): one generator draws all the run's noise in a fixed order;
+        ``"platoon"``: every draw is keyed by (seed, platoon, step or update, agent or pair,
+        component), so a platoon's noise does not depend on which other platoons run beside
+        it: a run sharded over workers (``platoon simulate --workers``) gives the numbers of
+        the unsharded run.
     airspace : AirspaceSpec or None
         The parsed ``[airspace]`` table the platoons were built from, if any.
     source : str
@@ -681,6 +687,7 @@ class ScenarioConfig:
     seed: int = 0
     collision_distance_m: float = 1.0
     truth_integrator: str = "midpoint"
+    random_streams: str = "run"
     airspace: AirspaceSpec | None = None
     source: str = field(default="ScenarioConfig", compare=False)
 
@@ -709,6 +716,7 @@ class ScenarioConfig:
         _integer(self, "seed", low=0, high=SEED_MAX)
         _number(self, "collision_distance_m", low=0, low_open=False, unit="m")
         _choice(self, "truth_integrator", ("midpoint", "euler"))
+        _choice(self, "random_streams", ("run", "platoon"))
         if self.airspace is not None:
             if not isinstance(self.airspace, AirspaceSpec):
                 raise ConfigError("airspace", self.airspace,
@@ -745,6 +753,10 @@ class ScenarioConfig:
                     f'a positive multiple of estimator.update_interval_s = {e.update_interval_s:g} '
                     '(s) or "never"',
                 )
+        if self.random_streams == "platoon" and e.scope != "platoon":
+            raise ConfigError("random_streams", self.random_streams,
+                              '"run" with estimator.scope = "fleet" (one filter draws for all '
+                              'platoons), or estimator.scope = "platoon"')
         rc = self.recording
         for key, value, base, base_name in (
                 ("recording.interval_s", rc.interval_s, self.dt_s, "dt_s"),
@@ -1490,7 +1502,7 @@ def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()
         raise ConfigError("events", events, "a list of [[events]] tables", where)
     kw["events"] = tuple(_table(EventSpec, e, where, f"events[{k}].", overridden) for k, e in enumerate(events))
     for key in ("name", "description", "duration_s", "dt_s", "seed", "collision_distance_m",
-                "truth_integrator"):
+                "truth_integrator", "random_streams"):
         if key in d:
             kw[key] = d[key]
     kw["airspace"] = airspace

@@ -34,10 +34,87 @@ import numpy as np
 from platoon.config import ScenarioConfig
 from platoon.guidance import Guidance, dynamic_separation
 
-__all__ = ["simulate", "initial_states", "Simulation"]
+__all__ = ["simulate", "initial_states", "Simulation", "KeyedNormals"]
 
 #: Radar pairs closer than this (m) are not measured (range and bearing are undefined).
 RADAR_MIN_RANGE_M = 1e-3
+
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+#: Stream tags of :class:`KeyedNormals` (initial errors, process noise, GPS, altimeter, radar).
+_INIT, _PROCESS, _GPS, _ALT, _RADAR = 1, 2, 3, 4, 5
+
+
+def _mix(h):
+    """SplitMix64's finalizer on uint64 arrays (wrapping arithmetic)."""
+    h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return h ^ (h >> np.uint64(31))
+
+
+class KeyedNormals:
+    """Standard normal draws that are functions of their keys (counter-based randomness).
+
+    ``normal(k1, k2, ...)`` hashes ``(seed, k1, k2, ...)`` with SplitMix64 into two uniforms
+    and returns their Box-Muller normal, broadcast over the keys' shapes. A platoon's draws are
+    keyed by its global index, so they are the same whichever other platoons share the run
+    (``random_streams = "platoon"``; sharding).
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the run (>= 0).
+    """
+
+    def __init__(self, seed: int):
+        with np.errstate(over="ignore"):
+            self.base = _mix(np.uint64(int(seed) % 2**64) + _GOLDEN)
+
+    def normal(self, *keys) -> np.ndarray:
+        """Standard normals, one per element of the broadcast keys (non-negative integers).
+
+        Parameters
+        ----------
+        *keys : array_like of int
+            Keys, broadcast together.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape of the broadcast keys.
+        """
+        arrays = np.broadcast_arrays(*[np.asarray(k, dtype=np.uint64) for k in keys])
+        with np.errstate(over="ignore"):
+            h = np.full(arrays[0].shape, self.base, dtype=np.uint64)
+            for a in arrays:
+                h = _mix(h ^ (a * _GOLDEN + np.uint64(0x632BE59BD9B4E019)))
+            u1 = ((_mix(h ^ np.uint64(1)) >> np.uint64(11)).astype(float) + 0.5) * 2.0**-53
+            u2 = (_mix(h ^ np.uint64(2)) >> np.uint64(11)).astype(float) * 2.0**-53
+        return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+
+
+def _keyed_measurements(meas, keyed, upd, pid, noise):
+    """``meas`` (drawn without noise) plus noise keyed by (update, platoon, agent or pair)."""
+    from dataclasses import replace
+
+    kw = {}
+    if meas.gps_y.size:
+        kw["gps_y"] = meas.gps_y + keyed.normal(_GPS, upd, pid[meas.gps_b][:, None], meas.gps_agent[:, None],
+                                                np.arange(3)) * np.sqrt(noise.gps_var)
+    if meas.alt_y.size:
+        kw["alt_y"] = meas.alt_y + keyed.normal(_ALT, upd, pid[meas.alt_b], meas.alt_agent) * noise.altimeter_pa
+    if meas.radar_y.size:
+        pair = meas.radar_i.astype(np.int64) * 4096 + meas.radar_j
+        kw["radar_y"] = meas.radar_y + keyed.normal(_RADAR, upd, pid[meas.radar_b][:, None], pair[:, None],
+                                                    np.arange(3)) * np.sqrt(noise.radar_var)
+    return replace(meas, **kw) if kw else meas
+
+
+def _noiseless(noise):
+    """Sensor noise so small that adding it leaves every measurement unchanged."""
+    from dataclasses import fields, replace
+
+    return replace(noise, **{f.name: 1e-200 for f in fields(noise) if f.name not in ("rho_air", "g")})
 
 
 def _path_groups(config):
@@ -477,7 +554,8 @@ class Simulation:
     functions : GeneratedFunctions
     """
 
-    def __init__(self, config, *, seed, monitors, functions, stream_to=None, chunked=None):
+    def __init__(self, config, *, seed, monitors, functions, stream_to=None, chunked=None,
+                 platoon_ids=None):
         from platoon.deferred import DeferredEKF
 
         self.config = config
@@ -487,6 +565,9 @@ class Simulation:
         self.B, self.n, self.T, self.dt = B, n, T, dt = (config.n_platoons, config.max_agents,
                                                          config.n_steps, config.dt_s)
         self.rng = rng = np.random.default_rng(int(seed))
+        # Global index of each platoon (a shard runs a subset), the key of its noise streams.
+        self.pid = np.arange(B) if platoon_ids is None else np.asarray(platoon_ids, np.int64)
+        self.keyed = KeyedNormals(seed) if config.random_streams == "platoon" else None
         self.groups = groups = _path_groups(config)
         paths = [None] * B
         for path, bs in groups:
@@ -517,7 +598,11 @@ class Simulation:
         sig = ec.initial_sigma_m
         sig_h = math.radians(ec.initial_sigma_heading_deg)
         std0 = np.array([sig, sig, sig, sig_h])
-        x_hat0 = x + rng.standard_normal(x.shape) * std0 * active[..., None]
+        if self.keyed is None:
+            e0 = rng.standard_normal(x.shape)
+        else:
+            e0 = self.keyed.normal(_INIT, self.pid[:, None, None], np.arange(n)[None, :, None], np.arange(4))
+        x_hat0 = x + e0 * std0 * active[..., None]
         P0 = np.broadcast_to(np.diag(std0**2), (Be, ne, 4, 4)).copy()
         self.ekf = DeferredEKF(x_hat0.reshape(Be, ne, 4), P0, q_v=ec.q_v_m2ps,
                                q_omega=ec.q_omega_rad2ps, noise=self.noise, active=self.active_e,
@@ -622,7 +707,11 @@ class Simulation:
         """Eq. 4 over one step (midpoint or Euler) with the commands plus ``zeta``; returns u."""
         B, n, dt = self.B, self.n, self.dt
         u = np.stack([cmd.v, cmd.omega], axis=-1)
-        zeta = self.rng.standard_normal((B, n, 2)) * self.q_std
+        if self.keyed is None:
+            zeta = self.rng.standard_normal((B, n, 2)) * self.q_std
+        else:
+            zeta = self.keyed.normal(_PROCESS, self.k, self.pid[:, None, None], np.arange(n)[None, :, None],
+                                     np.arange(2)) * self.q_std
         X_buf, U_buf = self.X_buf, self.U_buf
         np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2), out=U_buf)
         U_buf[self.inactive_u] = 0.0
@@ -665,11 +754,14 @@ class Simulation:
         if pb.size:
             keep = np.linalg.norm(xe_true[pb, pi, :3] - xe_true[pb, pj, :3], axis=-1) > RADAR_MIN_RANGE_M
             pb, pi, pj = pb[keep], pi[keep], pj[keep]
-        return simulate_measurements(
-            xe_true, self.active_e, self.noise, self.rng,
+        keyed = self.keyed is not None
+        meas = simulate_measurements(
+            xe_true, self.active_e, _noiseless(self.noise) if keyed else self.noise,
+            np.random.default_rng(0) if keyed else self.rng,
             gps_mask=(self.leader_mask & due).reshape(self.Be, self.ne),
             altimeter=True, radar_pairs=(pb, pi, pj), functions=self.fns,
         )
+        return _keyed_measurements(meas, self.keyed, self.upd, self.pid, self.noise) if keyed else meas
 
     def correct(self, meas) -> None:
         """The estimator's update with ``meas`` (Eq. 3), recorded."""
