@@ -41,6 +41,11 @@ def register(sub):
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--gif", action="store_true", help="also write an animation platoon.gif")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="shard the platoons by region over N local Dask worker processes "
+                   "(needs random_streams = \"platoon\" and estimator.scope = \"platoon\")")
+    p.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="shard over the workers of a running Dask scheduler (tcp://host:8786)")
     p.set_defaults(func=run)
 
 
@@ -55,12 +60,20 @@ def run(args) -> int:
 
     from analysis.checks import check_seed
     from analysis.files import check_output_dir, write_json_atomic, write_text_atomic
+    from platoon.cli import UsageError
     from platoon.config import load_scenario, parse_overrides
     from platoon.memory import check_memory
 
     if args.seed is not None:
         check_seed(args.seed, "--seed")
+    if args.workers is not None and (args.workers < 1):
+        raise UsageError(f"--workers must be an integer >= 1, got {args.workers}")
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError("give --workers (a local cluster) or --scheduler (an existing one), not both")
     config = load_scenario(args.scenario, parse_overrides(args.overrides))
+    sharded = args.workers is not None or args.scheduler is not None
+    if sharded:
+        return _run_sharded(args, config)
     check_memory(config)
     out = Path(args.out) if args.out else Path("results") / "simulate" / config.name
     out = check_output_dir(out, owned=OWNED, command="platoon simulate")
@@ -92,6 +105,46 @@ def run(args) -> int:
         print(f"wrote {out}/ ({written}, summary.json); {summary['n_agents']} agents, "
               f"real-time factor {summary['real_time_factor']:.2f}; collisions: {summary['collisions']}, "
               f"min separation {_fmt_m(summary['min_separation_m'])}, "
+              f"wall time {summary['wall_time_s']:.1f} s")
+    return 0
+
+
+def _run_sharded(args, config) -> int:
+    """``--workers`` / ``--scheduler``: the run sharded by region (:mod:`platoon.shard`)."""
+    import json
+    from pathlib import Path
+
+    from analysis.files import check_output_dir, write_json_atomic, write_text_atomic
+    from platoon.shard import check_sharding, connect, simulate_sharded
+
+    client = connect(scheduler=args.scheduler) if args.scheduler else None
+    try:
+        workers = args.workers
+        if workers is None:
+            workers = max(1, len(client.scheduler_info()["workers"]))
+        check_sharding(config, workers)
+        out = Path(args.out) if args.out else Path("results") / "simulate" / config.name
+        out = check_output_dir(out, owned=OWNED, command="platoon simulate")
+        if client is None:
+            client = connect(workers=workers)
+        write_text_atomic(out / "scenario.toml", config.to_toml())
+        chunks = out / "result.chunks"
+        chunks.mkdir()
+        summary = simulate_sharded(config, client, workers=workers, seed=args.seed,
+                                   stream_to=chunks if config.streamed else None)
+    finally:
+        if client is not None:
+            cluster = getattr(client, "cluster", None)
+            client.close()
+            if cluster is not None and args.scheduler is None:
+                cluster.close()
+    write_json_atomic(out / "summary.json", summary, indent=2, default=float)
+    if args.json:
+        print(json.dumps(summary, indent=2, default=float))
+    else:
+        print(f"wrote {out}/ (summary.json, result.chunks/shard-*/); {summary['n_agents']} agents on "
+              f"{summary['sharding']['shards']} shards, real-time factor "
+              f"{summary['real_time_factor']:.2f}; collisions: {summary['collisions']}, "
               f"wall time {summary['wall_time_s']:.1f} s")
     return 0
 

@@ -1,0 +1,90 @@
+"""Sharded runs on Dask: same numbers as unsharded, border exchange, refusals."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from platoon.config import load_scenario
+from platoon.monitors import monitors_for
+from platoon.shard import check_sharding, shard_platoons, simulate_sharded
+from platoon.simulate import simulate
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def client():
+    distributed = pytest.importorskip("distributed")
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+    c = distributed.Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+def test_sharded_summary_equals_unsharded(client):
+    cfg = load_scenario("metro", {"airspace.platoons": 40, "duration_s": 3.0})
+    ref = simulate(cfg, monitors=monitors_for(cfg))
+    a = ref.summary()
+    b = simulate_sharded(cfg, client, workers=2)
+    assert b["sharding"]["shards"] == 2 and sum(b["sharding"]["agents"]) == cfg.n_agents
+    for key in set(a) - {"wall_time_s", "real_time_factor", "nis_mean"}:
+        assert a[key] == b[key], key
+    assert_allclose(b["nis_mean"], a["nis_mean"], rtol=1e-12, atol=0)  # a sum over platoons
+    reports = {m["monitor"]: m["report"] for m in ref.monitors}
+    merged = {m["monitor"]: m["report"] for m in b["monitors"]}
+    assert merged == reports
+
+
+def test_cross_shard_losses_found_by_the_border_exchange(client):
+    # Layers with lanes 30 m apart: the two platoons of each layer are in loss of separation,
+    # and where the west-east split falls between them, only the border exchange sees it.
+    cfg = load_scenario("layers", {"airspace.platoons": 16, "duration_s": 2.0,
+                                   "airspace.lane_spacing_m": 30.0, "random_streams": "platoon"})
+    ref = simulate(cfg, monitors=monitors_for(cfg))
+    sep_ref = [m for m in ref.monitors if m["monitor"] == "SeparationMonitor"][0]["report"]
+    b = simulate_sharded(cfg, client, workers=2)
+    sep = [m for m in b["monitors"] if m["monitor"] == "SeparationMonitor"][0]["report"]
+    assert sep == sep_ref
+    assert sep["losses"] > 0
+    assert b["sharding"]["border_agents_exchanged"] > 0
+
+
+def test_shards_are_regions_of_equal_size():
+    cfg = load_scenario("metro", {"airspace.platoons": 300})
+    parts = shard_platoons(cfg, 3)
+    assert sorted(np.concatenate(parts).tolist()) == list(range(300))
+    agents = [sum(cfg.platoons[i].agents for i in p) for p in parts]
+    assert max(agents) - min(agents) <= 20  # split at platoon boundaries (8-10 agents each)
+
+
+def test_refusals():
+    fleet = load_scenario("layers", {"estimator.scope": "fleet"})
+    with pytest.raises(ValueError, match='scope = "fleet".*cannot be sharded'):
+        check_sharding(fleet, 2)
+    with pytest.raises(ValueError, match="random_streams"):
+        check_sharding(load_scenario("layers"), 2)
+    with pytest.raises(ValueError, match=">= 1"):
+        check_sharding(load_scenario("metro"), 0)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--workers", "0"], "--workers must be an integer >= 1"),
+    (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),
+    (["--workers", "2", "--set", "random_streams=run"], "random_streams"),
+])
+def test_cli_bad_sharding_input_is_one_line_exit_2(tmp_path, argv, message):
+    import os
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "platoon", "simulate", "metro", "--out", str(out), *argv],
+                          capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("platoon:")]
+    assert len(lines) == 1 and message in lines[0]
+    assert not out.exists()
