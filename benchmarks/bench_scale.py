@@ -17,7 +17,9 @@ cost of guidance, sensing, estimation and monitoring as a ratio.
     python benchmarks/bench_scale.py [--sizes 1000 10000 100000] [--duration 20] [--quick]
         [--json] [--huge]
 
-``--huge`` (10^6 agents sharded on Dask) is refused: sharding is not implemented yet.
+``--huge`` adds 10^6 agents (``airspace.platoons = 111112``) sharded over ``--workers``
+(default 2) local Dask workers (:mod:`platoon.shard`): wall time, RTF and the peak resident
+memory of each worker (target <= 8 GiB each).
 """
 from __future__ import annotations
 
@@ -43,7 +45,8 @@ def add_args(ap):
                     help="agent counts (default 1000 10000 100000; 1000 10000 with --quick)")
     ap.add_argument("--duration", type=float, default=None,
                     help="simulated time per size (s; 20, 5 with --quick)")
-    ap.add_argument("--huge", action="store_true", help="also 10^6 agents on Dask (not implemented)")
+    ap.add_argument("--huge", action="store_true", help="also 10^6 agents sharded on Dask")
+    ap.add_argument("--workers", type=int, default=2, help="Dask workers of --huge (default 2)")
     ap.add_argument("--one", type=int, default=None, help=argparse_suppress())
 
 
@@ -109,10 +112,35 @@ def _child(agents, duration):
             "movement_s": movement, "streamed": cfg.streamed}
 
 
+def _child_huge(workers, duration):
+    """10^6 agents sharded over ``workers`` local Dask workers; wall time and peak RSS each."""
+    from distributed import Client, LocalCluster
+
+    from platoon.config import load_scenario
+    from platoon.shard import simulate_sharded
+
+    cfg = load_scenario("metro", {"airspace.platoons": 111112, "duration_s": duration})
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           memory_limit=0)
+    client = Client(cluster)
+    try:
+        t = time.perf_counter()
+        summary = simulate_sharded(cfg, client, workers=workers)
+        wall = time.perf_counter() - t
+
+        def peak():
+            import resource
+
+            return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        peaks = list(client.run(peak).values())
+    finally:
+        client.close()
+        cluster.close()
+    return {"agents": summary["n_agents"], "wall_s": wall, "worker_peak_rss_bytes": peaks,
+            "duration_s": duration}
+
+
 def run(args, log=print):
-    if args.huge:
-        raise ValueError("--huge needs the Dask sharding of issue 11 (platoon simulate --workers), "
-                         "which is not implemented yet")
     sizes = args.sizes or ([1000, 10000] if args.quick else [1000, 10000, 100000])
     duration = harness.pick(args.duration, 20.0, 5.0, args)
     if duration <= 0 or any(s < 1 for s in sizes):
@@ -146,11 +174,34 @@ def run(args, log=print):
             results.append(harness.Result(
                 name=f"metro {n} agents: peak resident memory", target=RSS_TARGET_GIB, sense="<=",
                 value=rss, spread=(rss, rss), unit="GiB", repeats=1))
+    if args.huge:
+        proc = subprocess.run([sys.executable, __file__, "--one-huge", str(args.workers), "--duration",
+                               str(duration)], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"--huge: child failed: {proc.stderr.strip()[-400:]}")
+        m = json.loads(proc.stdout.strip().splitlines()[-1])
+        rtf = duration / m["wall_s"]
+        peak = max(m["worker_peak_rss_bytes"]) / 2**30
+        results.append(harness.Result(
+            name=f"metro {m['agents']} agents on {args.workers} Dask workers: real-time factor",
+            target=None, sense=">=", value=rtf, spread=(rtf, rtf), unit="sim s/s",
+            medians={"sharded": m["wall_s"]}, spreads={"sharded": (m["wall_s"], m["wall_s"])}, repeats=1,
+            note=f"wall {m['wall_s']:.1f} s for {duration:g} s simulated"))
+        results.append(harness.Result(
+            name=f"metro {m['agents']} agents: peak resident memory per worker", target=8.0, sense="<=",
+            value=peak, spread=(peak, peak), unit="GiB", repeats=1))
+        for r in results[-2:]:
+            log(r.line())
     return results, True
 
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
+    if "--one-huge" in argv:
+        workers = int(argv[argv.index("--one-huge") + 1])
+        duration = float(argv[argv.index("--duration") + 1])
+        print(json.dumps(_child_huge(workers, duration)))
+        return 0
     if "--one" in argv:
         i = argv.index("--one")
         agents = int(argv[i + 1])

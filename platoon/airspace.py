@@ -755,6 +755,15 @@ class MetroAirspace:
         starts every ``trail_spacing_m``; a start is kept if its whole path lies inside the
         area and outside every zones tile widened by ``margin_m`` (exact clipping of each lane
         by the squares).
+
+        Parameters
+        ----------
+        k : int
+            Layer index.
+
+        Returns
+        -------
+        numpy.ndarray, shape (s, 2)
         """
         psi = self.layers.layers[k].heading_rad
         d = np.array([math.cos(psi), math.sin(psi)])

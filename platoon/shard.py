@@ -152,7 +152,18 @@ class ShardActor:
         self.lateral_m = monitors[0].lateral_m
 
     def advance(self, steps: int):
-        """Run ``steps`` steps; returns the bounding box ``[xmin, xmax, ymin, ymax]`` (m)."""
+        """Run ``steps`` steps.
+
+        Parameters
+        ----------
+        steps : int
+            Simulation steps.
+
+        Returns
+        -------
+        list of float
+            Bounding box ``[xmin, xmax, ymin, ymax]`` of the shard's agents (m).
+        """
         for _ in range(int(steps)):
             self.sim.step()
         p = self.sim.x[self.sim.active]
@@ -160,6 +171,11 @@ class ShardActor:
 
     def border(self, boxes):
         """Agents inside any of ``boxes`` widened by the lateral minimum.
+
+        Parameters
+        ----------
+        boxes : list of sequence of float
+            Other shards' boxes ``[xmin, xmax, ymin, ymax]`` (m).
 
         Returns
         -------

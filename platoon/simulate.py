@@ -672,7 +672,17 @@ class Simulation:
     # ---- stages ------------------------------------------------------------------------------
 
     def target_states(self, s):
-        """The virtual targets at arclengths ``s (B,)`` (m), at the leaders' altitude: (B, 4)."""
+        """The virtual targets at the leaders' altitude.
+
+        Parameters
+        ----------
+        s : numpy.ndarray, shape (B,)
+            Arclengths of the targets on their paths (m).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, 4)
+        """
         xt = self.target.point_heading(s)
         xt[:, 2] = self.x[:, 0, 2]
         return xt
@@ -689,7 +699,17 @@ class Simulation:
         self.recorder.r_d(self.k, self.r_d)
 
     def guidance(self, t):
-        """Algorithm 1 on the estimates (or the truth): the commands of every agent."""
+        """Algorithm 1 on the estimates (or the truth): the commands of every agent.
+
+        Parameters
+        ----------
+        t : float
+            Time at the start of the step (s).
+
+        Returns
+        -------
+        platoon.guidance.GuidanceCommands
+        """
         x = self.x
         x_ctrl = x if self.feedback_truth else self.ekf.x.reshape(self.B, self.n, 4)
         x_ctrl = np.where(self.active3, x_ctrl, x)
@@ -704,7 +724,18 @@ class Simulation:
         return cmd
 
     def truth(self, cmd):
-        """Eq. 4 over one step (midpoint or Euler) with the commands plus ``zeta``; returns u."""
+        """Eq. 4 over one step (midpoint or Euler) with the commands plus ``zeta``.
+
+        Parameters
+        ----------
+        cmd : platoon.guidance.GuidanceCommands
+            The step's commands.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, n, 2)
+            The commanded inputs ``[v, omega]`` (m/s, rad/s), without the noise.
+        """
         B, n, dt = self.B, self.n, self.dt
         u = np.stack([cmd.v, cmd.omega], axis=-1)
         if self.keyed is None:
@@ -734,7 +765,13 @@ class Simulation:
         return u
 
     def predict(self, u) -> None:
-        """The estimator's prediction over the step with the commanded inputs ``u (B, n, 2)``."""
+        """The estimator's prediction over the step.
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (B, n, 2)
+            Commanded inputs ``[v, omega]`` (m/s, rad/s).
+        """
         self.ekf.predict(u.reshape(self.Be, self.ne, 2), self.dt, self.substeps)
 
     def update_due(self) -> bool:
@@ -764,7 +801,13 @@ class Simulation:
         return _keyed_measurements(meas, self.keyed, self.upd, self.pid, self.noise) if keyed else meas
 
     def correct(self, meas) -> None:
-        """The estimator's update with ``meas`` (Eq. 3), recorded."""
+        """The estimator's update (Eq. 3), recorded.
+
+        Parameters
+        ----------
+        meas : platoon.sensors.Measurements
+            The step's measurements.
+        """
         info = self.ekf.update(meas)
         self.recorder.update(self.upd, info, self._gps_now)
         self.upd += 1
