@@ -23,13 +23,24 @@ import dataclasses
 import json
 import math
 import tomllib
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from platoon import ekf as _ekf
-from platoon.airspace import (ALTITUDE_MAX_M, ALTITUDE_MIN_M, LAYER_NAMES, Layer, LayersAirspace,
-                              MetroAirspace, Radial, Ring, ZonesAirspace)
+from platoon.airspace import (
+    ALTITUDE_MAX_M,
+    ALTITUDE_MIN_M,
+    LAYER_NAMES,
+    Layer,
+    LayersAirspace,
+    MetroAirspace,
+    Radial,
+    Ring,
+    ZoneArrays,
+    ZonesAirspace,
+)
 
 __all__ = [
     "ConfigError",
@@ -1016,7 +1027,7 @@ class AirspaceSpec:
         raise NotImplementedError
 
     @property
-    def structure(self):
+    def structure(self) -> LayersAirspace | ZonesAirspace:
         """The geometry: a :class:`platoon.airspace.LayersAirspace` or ``ZonesAirspace``."""
         return self._built[0]
 
@@ -1030,7 +1041,7 @@ class AirspaceSpec:
         """The platoons, a tuple of :class:`PlatoonSpec` (P,): ``"P{j} <zone>"`` on its path."""
         return self._built[2]
 
-    def zone_arrays(self):
+    def zone_arrays(self) -> ZoneArrays:
         """Per-platoon conformance parameters (:class:`platoon.airspace.ZoneArrays`)."""
         return self.structure.zone_arrays(self.assignments)
 
@@ -1373,7 +1384,8 @@ def _assignment_path(assignment):
                     clockwise=par["clockwise"]), start_s
 
 
-def parse_airspace(table: dict, *, where: str = "<dict>", overridden=frozenset()) -> AirspaceSpec:
+def parse_airspace(table: dict, *, where: str = "<dict>",
+                   overridden: Collection[str] = frozenset()) -> AirspaceSpec:
     """Validate an ``[airspace]`` table into a :class:`LayersSpec` or :class:`ZonesSpec`.
 
     Parameters
@@ -1442,6 +1454,29 @@ def _where(where, key, overridden):
     return f"{where} (--set {key})" if key in overridden else where
 
 
+def _platoons(platoons_raw, where, overridden):
+    """The :class:`PlatoonSpec` of the ``[[platoons]]`` tables (one default platoon if none)."""
+    if platoons_raw is None:
+        platoons_raw = [{}]
+    if not isinstance(platoons_raw, list) or not platoons_raw:
+        raise ConfigError("platoons", platoons_raw, "one or more [[platoons]] tables", where)
+    platoons = []
+    for k, p in enumerate(platoons_raw):
+        prefix = f"platoons[{k}]."
+        if not isinstance(p, dict):
+            raise ConfigError(prefix[:-1], p, "a table", where)
+        p = dict(p)
+        path = _table(PathSpec, p.pop("path", {}), where, prefix + "path.", overridden)
+        allowed_path = _PATH_KEYS[path.type] + ("type",)
+        for key in (p_raw := (platoons_raw[k].get("path") or {})):
+            if key not in allowed_path:
+                raise ConfigError(prefix + "path." + key, p_raw[key],
+                                  f"for a {path.type} path one of the keys " + ", ".join(allowed_path),
+                                  where)
+        platoons.append(_table(PlatoonSpec, p, where, prefix, overridden, extra={"path": path}))
+    return platoons
+
+
 def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()) -> ScenarioConfig:
     """Validate a scenario given as a dict of TOML tables.
 
@@ -1487,23 +1522,7 @@ def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()
         airspace = parse_airspace(airspace, where=where, overridden=overridden)
         platoons = list(airspace.platoon_specs)
     else:
-        if platoons_raw is None:
-            platoons_raw = [{}]
-        if not isinstance(platoons_raw, list) or not platoons_raw:
-            raise ConfigError("platoons", platoons_raw, "one or more [[platoons]] tables", where)
-        for k, p in enumerate(platoons_raw):
-            prefix = f"platoons[{k}]."
-            if not isinstance(p, dict):
-                raise ConfigError(prefix[:-1], p, "a table", where)
-            p = dict(p)
-            path = _table(PathSpec, p.pop("path", {}), where, prefix + "path.", overridden)
-            allowed_path = _PATH_KEYS[path.type] + ("type",)
-            for key in (p_raw := (platoons_raw[k].get("path") or {})):
-                if key not in allowed_path:
-                    raise ConfigError(prefix + "path." + key, p_raw[key],
-                                      f"for a {path.type} path one of the keys " + ", ".join(allowed_path),
-                                      where)
-            platoons.append(_table(PlatoonSpec, p, where, prefix, overridden, extra={"path": path}))
+        platoons = _platoons(platoons_raw, where, overridden)
     kw["platoons"] = tuple(platoons)
     events = d.get("events", [])
     if not isinstance(events, list):

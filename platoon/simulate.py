@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.angles import wrap_angle
 from platoon.config import ScenarioConfig
 from platoon.guidance import Guidance, dynamic_separation
 
@@ -186,7 +187,7 @@ def initial_states(config: ScenarioConfig, paths=None):
         normal = np.stack([-np.sin(hd), np.cos(hd)], axis=1)
         x[b, :m, :2] = pts + cross[:, None] * normal
         x[b, :m, 2] = spec.altitude_m
-        x[b, :m, 3] = np.angle(np.exp(1j * (hd + np.radians(dpsi))))
+        x[b, :m, 3] = wrap_angle(hd + np.radians(dpsi))
     return x, active, s_leader
 
 
@@ -756,7 +757,7 @@ class Simulation:
         else:
             x = X_buf + dt * self.K1
         x = x.reshape(B, n, 4)
-        x[..., 3] = np.pi - np.mod(np.pi - x[..., 3], 2 * np.pi)
+        x[..., 3] = wrap_angle(x[..., 3])
         self.x = x
         self.v_now = cmd.v
         self.s_target = self.s_target + cmd.v_target * dt

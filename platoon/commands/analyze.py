@@ -230,9 +230,8 @@ def _validate_grid(args, params):
 def run_map(args) -> int:
     params = _validate_params(args)
     names, grids = _validate_grid(args, params)
-    import matplotlib
+    from pathlib import Path
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
@@ -286,9 +285,6 @@ def run_portrait(args) -> int:
     _finite("--t-final", args.t_final, "s", positive=True)
     from pathlib import Path
 
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from analysis.files import atomic_path, check_output_dir

@@ -150,9 +150,6 @@ def _run_sharded(args, config) -> int:
 
 
 def _plots(result, out, gif=False):
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from platoon import plotting
