@@ -798,8 +798,10 @@ class MetroAirspace:
         return tuple(len(self.layer_slots(k)) for k in range(len(self.layers.layers)))
 
     def assign(self, agents, *, v_d: float = 30.0) -> list:
-        """Assign platoons: the first :attr:`zone_platoons` to the zones tiles in turn, the
-        others to the layers in turn, each on a layer slot spread over the area.
+        """Assign platoons to the zones tiles and the layers.
+
+        The first :attr:`zone_platoons` go to the zones tiles in turn, the others to the layers
+        in turn, each on a layer slot spread over the area.
 
         Parameters
         ----------
@@ -895,8 +897,10 @@ class MetroAirspace:
 
 
 def _clip_lines(q, d, center, half):
-    """Interval ``[lo, hi]`` of ``t`` where ``q + t d`` lies in the axis-aligned square of
-    centre ``center`` and half side ``half`` (m); ``lo > hi`` where a line misses it.
+    """Interval ``[lo, hi]`` of ``t`` where ``q + t d`` lies in an axis-aligned square.
+
+    The square has centre ``center`` and half side ``half`` (m); ``lo > hi`` where a line
+    misses it.
 
     Parameters
     ----------

@@ -90,7 +90,7 @@ def estimate_memory(config: ScenarioConfig) -> MemoryEstimate:
     -------
     MemoryEstimate
     """
-    B, n, T = config.n_platoons, config.max_agents, config.n_steps
+    B, n = config.n_platoons, config.max_agents
     fleet = config.estimator.scope == "fleet"
     filters, slots = (1, B * n) if fleet else (B, n)
     N = 4 * slots

@@ -15,7 +15,6 @@ run's (apart from wall times, and sums over agents to rounding). ``estimator.sco
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -106,8 +105,10 @@ def shard_platoons(config, shards: int) -> list:
 
 
 def _resolved(config):
-    """The config with its recording and monitor intervals fixed from the whole fleet's size
-    (a shard must not pick another ``"auto"`` interval from its own, smaller size)."""
+    """The config with its recording and monitor intervals fixed from the whole fleet's size.
+
+    A shard must not pick another ``"auto"`` interval from its own, smaller size.
+    """
     dt = config.dt_s
     rec = dataclasses.replace(config.recording, interval_s=config.recording_every * dt,
                               monitor_interval_s=config.monitor_every * dt,

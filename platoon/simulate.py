@@ -814,8 +814,10 @@ class Simulation:
         self.upd += 1
 
     def monitor(self) -> None:
-        """Each monitor's ``step`` at the end of the step, on the true states, every
-        ``recording.monitor_interval_s``."""
+        """Each monitor's ``step`` at the end of the step, on the true states.
+
+        Every ``recording.monitor_interval_s`` only.
+        """
         if (self.k + 1) % self.monitor_every:
             return
         t1 = (self.k + 1) * self.dt

@@ -230,8 +230,6 @@ def _validate_grid(args, params):
 def run_map(args) -> int:
     params = _validate_params(args)
     names, grids = _validate_grid(args, params)
-    from pathlib import Path
-
     import matplotlib.pyplot as plt
     import numpy as np
 

@@ -30,7 +30,7 @@ def _pair(rng, kind, prediction):
 def test_composed_transitions_equal_per_step_prediction(rng, kind, prediction):
     ref, fast, active = _pair(rng, kind, prediction)
     u = np.stack([np.full((3, 4), 30.0), rng.normal(0.0, 0.05, (3, 4))], axis=-1)
-    for update in range(3):
+    for _ in range(3):
         for _ in range(10):  # ten 0.1 s steps of 3 substeps between two updates
             ref.predict(u, 0.1, 3)
             fast.predict(u, 0.1, 3)
