@@ -1,12 +1,15 @@
 """The simulation loop: outcomes, feedback switch, collisions, determinism, scopes, monitors."""
-import dataclasses
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
 from platoon.config import (
-    EstimatorConfig, PathSpec, PlatoonSpec, ScenarioConfig, load_scenario, with_overrides,
+    EstimatorConfig,
+    PathSpec,
+    PlatoonSpec,
+    ScenarioConfig,
+    load_scenario,
 )
 from platoon.guidance import Guidance, dynamic_separation
 from platoon.loader import load_functions
