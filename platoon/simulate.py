@@ -527,6 +527,70 @@ def _collision_order(c):
     return (c["t_s"], c["platoon"], c["agents"])
 
 
+class _EstimatorBlocks:
+    """Many independent estimators as blocks of :class:`platoon.deferred.DeferredEKF`.
+
+    The estimators of a large fleet (one per platoon) are independent: updating them in blocks
+    of :data:`ESTIMATOR_BLOCK` keeps each update's work arrays (the rows' dense ``C``, the
+    information matrices) in cache-sized pieces instead of one fleet-sized temporary (1.6x at
+    11,112 platoons). Same interface as the one filter it replaces (``x``, ``predict``,
+    ``update``, ``xy_covariance``, ``position_variance``), same per-estimator math.
+    """
+
+    def __init__(self, x0, P0, active, block, **kw):
+        from platoon.deferred import DeferredEKF
+
+        B = x0.shape[0]
+        self.edges = list(range(0, B, block)) + [B]
+        self.blocks = [DeferredEKF(x0[a:b], P0[a:b], active=active[a:b], **kw)
+                       for a, b in zip(self.edges[:-1], self.edges[1:])]
+
+    @property
+    def x(self):
+        return np.concatenate([e.x for e in self.blocks])
+
+    def xy_covariance(self):
+        return np.concatenate([e.xy_covariance() for e in self.blocks])
+
+    def position_variance(self):
+        return np.concatenate([e.position_variance() for e in self.blocks])
+
+    def predict(self, u, dt, substeps):
+        for e, a, b in zip(self.blocks, self.edges[:-1], self.edges[1:]):
+            e.predict(u[a:b], dt, substeps)
+
+    def update(self, meas):
+        from dataclasses import fields, replace
+        from types import SimpleNamespace
+
+        names = [f.name for f in fields(meas)]
+        kinds = [n[:-2] for n in names if n.endswith("_b")]
+        infos = []
+        for e, a, b in zip(self.blocks, self.edges[:-1], self.edges[1:]):
+            kw = {}
+            for kind in kinds:
+                rows = getattr(meas, kind + "_b")
+                sel = (rows >= a) & (rows < b)
+                for n in names:
+                    if n.startswith(kind + "_"):
+                        v = getattr(meas, n)[sel]
+                        kw[n] = v - a if n == kind + "_b" else v
+            infos.append(e.update(replace(meas, **kw)))
+        cat = np.concatenate
+        return SimpleNamespace(
+            nis=cat([i.nis for i in infos]), dof=cat([i.dof for i in infos]),
+            loglik=cat([i.loglik for i in infos]),
+            nis_by_kind={k: cat([i.nis_by_kind[k] for i in infos]) for k in infos[0].nis_by_kind},
+            dof_by_kind={k: cat([i.dof_by_kind[k] for i in infos]) for k in infos[0].dof_by_kind},
+            gated={k: cat([np.atleast_1d(i.gated[k]) for i in infos]) for k in infos[0].gated},
+        )
+
+
+#: Estimators per block of :class:`_EstimatorBlocks` (fleets of more than twice as many are
+#: split).
+ESTIMATOR_BLOCK = 1024
+
+
 class Simulation:
     """One run as a fleet of arrays and the stages of a step (BlueSky's ``Traffic.update()``).
 
@@ -605,10 +669,12 @@ class Simulation:
             e0 = self.keyed.normal(_INIT, self.pid[:, None, None], np.arange(n)[None, :, None], np.arange(4))
         x_hat0 = x + e0 * std0 * active[..., None]
         P0 = np.broadcast_to(np.diag(std0**2), (Be, ne, 4, 4)).copy()
-        self.ekf = DeferredEKF(x_hat0.reshape(Be, ne, 4), P0, q_v=ec.q_v_m2ps,
-                               q_omega=ec.q_omega_rad2ps, noise=self.noise, active=self.active_e,
-                               functions=fns, kind=ec.kind, prediction=ec.prediction,
-                               gate_probability=ec.gate_probability)
+        kw = dict(q_v=ec.q_v_m2ps, q_omega=ec.q_omega_rad2ps, noise=self.noise, functions=fns,
+                  kind=ec.kind, prediction=ec.prediction, gate_probability=ec.gate_probability)
+        if Be > 2 * ESTIMATOR_BLOCK:
+            self.ekf = _EstimatorBlocks(x_hat0.reshape(Be, ne, 4), P0, self.active_e, ESTIMATOR_BLOCK, **kw)
+        else:
+            self.ekf = DeferredEKF(x_hat0.reshape(Be, ne, 4), P0, active=self.active_e, **kw)
         self.upd_every = int(round(ec.update_interval_s / dt))
         self.substeps = max(1, math.ceil(ec.substeps * dt / ec.update_interval_s - 1e-9))
         self.n_upd = T // self.upd_every

@@ -105,3 +105,14 @@ def test_staged_loop_reproduces_the_monolithic_loop(case):
     got = _sums(simulate(cfg, monitors=monitors))
     for var, (s, s2) in REFERENCE[case].items():
         assert_allclose(got[var], (s, s2), rtol=1e-12, atol=1e-12, err_msg=f"{case} {var}")
+
+
+def test_estimators_in_blocks_give_the_numbers_of_one_batch(monkeypatch):
+    import platoon.simulate as S
+
+    cfg = load_scenario("metro", overrides={"airspace.platoons": 30, "duration_s": 3.0})
+    one = simulate(cfg).dataset
+    monkeypatch.setattr(S, "ESTIMATOR_BLOCK", 4)  # 30 platoons in 8 blocks
+    blocks = simulate(cfg).dataset
+    for name in ("x_true", "x_est", "variance_px", "nees_xy", "nis", "nis_dof", "gated_radar", "loglik"):
+        assert_allclose(blocks[name].values, one[name].values, rtol=1e-12, atol=1e-12, err_msg=name)
