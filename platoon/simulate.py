@@ -19,7 +19,20 @@ Time stepping (documented choice)
 
 One ``numpy.random.Generator`` seeded from ``seed`` draws, in a fixed order, the initial
 estimation errors, the process noise of every step and the measurement noise, so one seed gives
-bit-identical results.
+bit-identical results. With ``random_streams = "platoon"`` every draw is instead a function of
+(seed, platoon, step or update, agent or pair, component) (:class:`KeyedNormals`): a platoon's
+numbers do not depend on the other platoons of the run (sharding, :mod:`platoon.shard`).
+
+Stages and scale
+----------------
+:class:`Simulation` holds the fleet as arrays and :meth:`Simulation.step` names the stages of a
+step (separation, guidance, truth, predict, measurements, correct, monitor, record), each over
+whole arrays. The estimator is a :class:`platoon.deferred.DeferredEKF` (the exact prediction's
+covariance propagated once per read), in blocks of :data:`ESTIMATOR_BLOCK` filters for large
+fleets. The monitors run every ``recording.monitor_interval_s``; the recorder keeps every
+``recording.interval_s`` and, with ``stream_to`` (or an interval above ``dt_s``), completes and
+writes the records chunk by chunk (one chunk in memory). Collisions and ``min_separation`` are
+found at the recorded samples.
 """
 from __future__ import annotations
 
