@@ -76,6 +76,8 @@ def test_refusals():
     (["--workers", "0"], "--workers must be an integer >= 1"),
     (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),
     (["--workers", "2", "--set", "random_streams=run"], "random_streams"),
+    (["--set", "airspace.platoons=0"], "airspace.platoons"),
+    (["--set", "recording.interval_s=0.05"], "recording.interval_s"),
 ])
 def test_cli_bad_sharding_input_is_one_line_exit_2(tmp_path, argv, message):
     import os
