@@ -545,8 +545,9 @@ class _EstimatorBlocks:
 
     The estimators of a large fleet (one per platoon) are independent: updating them in blocks
     of :data:`ESTIMATOR_BLOCK` keeps each update's work arrays (the rows' dense ``C``, the
-    information matrices) in cache-sized pieces instead of one fleet-sized temporary (1.6x at
-    11,112 platoons). Same interface as the one filter it replaces (``x``, ``predict``,
+    information matrices) in cache-sized pieces instead of one fleet-sized temporary (one update
+    of 11,112 platoons: 23 s in one batch, 4.7 s in blocks of 1024, 4.1 s in blocks of 256, on
+    the loaded 2-core machine). Same interface as the one filter it replaces (``x``, ``predict``,
     ``update``, ``xy_covariance``, ``position_variance``), same per-estimator math.
     """
 
@@ -601,7 +602,7 @@ class _EstimatorBlocks:
 
 #: Estimators per block of :class:`_EstimatorBlocks` (fleets of more than twice as many are
 #: split).
-ESTIMATOR_BLOCK = 1024
+ESTIMATOR_BLOCK = 256
 
 
 class Simulation:
