@@ -128,10 +128,10 @@ def _run_sharded(args, config) -> int:
         if client is None:
             client = connect(workers=workers)
         write_text_atomic(out / "scenario.toml", config.to_toml())
-        chunks = out / "result.chunks"
-        chunks.mkdir()
-        summary = simulate_sharded(config, client, workers=workers, seed=args.seed,
-                                   stream_to=chunks if config.streamed else None)
+        chunks = out / "result.chunks" if config.streamed else None
+        if chunks is not None:
+            chunks.mkdir()
+        summary = simulate_sharded(config, client, workers=workers, seed=args.seed, stream_to=chunks)
     finally:
         if client is not None:
             cluster = getattr(client, "cluster", None)
@@ -142,7 +142,8 @@ def _run_sharded(args, config) -> int:
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
     else:
-        print(f"wrote {out}/ (summary.json, result.chunks/shard-*/); {summary['n_agents']} agents on "
+        written = "summary.json, result.chunks/shard-*/" if config.streamed else "summary.json"
+        print(f"wrote {out}/ ({written}); {summary['n_agents']} agents on "
               f"{summary['sharding']['shards']} shards, real-time factor "
               f"{summary['real_time_factor']:.2f}; collisions: {summary['collisions']}, "
               f"wall time {summary['wall_time_s']:.1f} s")
