@@ -90,3 +90,22 @@ def test_cli_bad_sharding_input_is_one_line_exit_2(tmp_path, argv, message):
     lines = [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("platoon:")]
     assert len(lines) == 1 and message in lines[0]
     assert not out.exists()
+
+
+def test_streamed_shards_equal_unsharded_to_rounding(client, tmp_path):
+    # 1,080 agents: records every 1 s, streamed per shard. The filters' batched linear algebra
+    # sums in an order that depends on the batch, so agreement is to rounding, not bitwise.
+    cfg = load_scenario("metro", {"airspace.platoons": 120, "duration_s": 2.0})
+    assert cfg.streamed and cfg.recording_every == 10
+    (tmp_path / "one").mkdir()
+    a = simulate(cfg, monitors=monitors_for(cfg), stream_to=tmp_path / "one").summary()
+    b = simulate_sharded(cfg, client, workers=2, stream_to=tmp_path / "sharded")
+    assert sorted(p.name for p in (tmp_path / "sharded").iterdir()) == ["shard-00", "shard-01"]
+    for key in ("n_agents", "collisions", "nis_dof_mean", "gated_rows"):
+        assert a[key] == b[key], key
+    assert_allclose([b["min_separation_m"], b["nis_mean"]], [a["min_separation_m"], a["nis_mean"]],
+                    rtol=1e-6, atol=0)
+    ra = [[r["rmse_x_m"], r["rmse_y_m"], r["nees_xy_mean"]] for r in a["agents"]]
+    rb = [[r["rmse_x_m"], r["rmse_y_m"], r["nees_xy_mean"]] for r in b["agents"]]
+    assert [(r["platoon"], r["index"]) for r in a["agents"]] == [(r["platoon"], r["index"]) for r in b["agents"]]
+    assert_allclose(rb, ra, rtol=1e-6, atol=1e-9)
