@@ -9,7 +9,9 @@ shard for its agents inside another shard's box widened by the lateral minimum: 
 border agents cross the network, and the client checks their cross-shard pairs (a k-d tree) for
 loss of separation. The noise is keyed by platoon (``random_streams = "platoon"``, required), so
 every platoon draws the numbers it draws unsharded and the merged summary equals the unsharded
-run's (apart from wall times, and sums over agents to rounding). ``estimator.scope = "fleet"``
+run's apart from wall times: exactly in the small every-step case tested, to rounding in
+general (about 1e-9 relative after a few seconds: the filters' batched linear algebra sums in
+an order that depends on the batch, and the estimate feeds back into the flight). ``estimator.scope = "fleet"``
 (one filter over all platoons) cannot be sharded and is refused.
 """
 from __future__ import annotations
