@@ -23,12 +23,12 @@ def _no_work(*args, **kwargs):
 def no_work(monkeypatch):
     import analysis.export
     import analysis.portrait
-    import analysis.stability_map
+    import analysis.stability
     import platoon.reproduce
     import platoon.simulate
     import platoon.sweep
 
-    for module, name in ((analysis.stability_map, "stability_map"),
+    for module, name in ((analysis.stability, "stability_map"),
                          (analysis.portrait, "find_phase_portrait"),
                          (platoon.simulate, "simulate"), (analysis.export, "_generate"),
                          (platoon.sweep, "_run_cases"), (platoon.reproduce, "_load")):
