@@ -35,6 +35,7 @@ from platoon.airspace import (
     LAYER_NAMES,
     Layer,
     LayersAirspace,
+    MetroAirspace,
     Radial,
     Ring,
     ZoneArrays,
@@ -49,6 +50,7 @@ __all__ = [
     "SensorConfig",
     "EstimatorConfig",
     "LimitsConfig",
+    "RecordingConfig",
     "EventSpec",
     "ScenarioConfig",
     "AirspaceSpec",
@@ -596,6 +598,45 @@ class LimitsConfig:
         _number(self, "turn_rate_dps", low=0, optional=True, unit="deg/s")
 
 
+#: Fleets above this many agents record every ``AUTO_INTERVAL_S`` by default (else every step).
+AUTO_RECORDING_AGENTS = 1000
+#: Default recording and monitor interval of large fleets (s).
+AUTO_INTERVAL_S = 1.0
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    """What a run keeps and how often (fleet scale).
+
+    Attributes
+    ----------
+    interval_s : float or str
+        Time between two recorded samples (s), a multiple of ``dt_s``; ``"auto"`` (default):
+        every step up to :data:`AUTO_RECORDING_AGENTS` agents, :data:`AUTO_INTERVAL_S` above.
+    monitor_interval_s : float or str
+        Time between two checks of the separation and conformance monitors (s), a multiple of
+        ``dt_s``; ``"auto"``: as ``interval_s``'s rule.
+    chunk_s : float or str
+        Simulated time per chunk file when the results stream to disk (s), a multiple of
+        ``interval_s``; ``"auto"``: about 10^6 agent-samples per chunk.
+    stream : bool or str
+        Write the results in chunks while the run goes (``platoon simulate``); ``"auto"``
+        (default): above :data:`AUTO_RECORDING_AGENTS` agents.
+    """
+
+    interval_s: Any = "auto"
+    monitor_interval_s: Any = "auto"
+    chunk_s: Any = "auto"
+    stream: Any = "auto"
+
+    def __post_init__(self):
+        for name in ("interval_s", "monitor_interval_s", "chunk_s"):
+            if getattr(self, name) != "auto":
+                _number(self, name, low=0, unit="s", word='a positive time (s) or "auto"')
+        if self.stream != "auto" and not isinstance(self.stream, bool):
+            raise ConfigError("stream", self.stream, 'true, false or "auto"')
+
+
 @dataclass(frozen=True)
 class EventSpec:
     """A scheduled change of one agent's speed.
@@ -649,6 +690,12 @@ class ScenarioConfig:
         A separation below this counts as a collision (m).
     truth_integrator : str
         ``"midpoint"`` (default) or ``"euler"`` (the EKF's own discretization), for the truth.
+    random_streams : str
+        ``"run"`` (default): one generator draws all the run's noise in a fixed order;
+        ``"platoon"``: every draw is keyed by (seed, platoon, step or update, agent or pair,
+        component), so a platoon's noise does not depend on which other platoons run beside
+        it: a run sharded over workers (``platoon simulate --workers``) gives the numbers of
+        the unsharded run.
     airspace : AirspaceSpec or None
         The parsed ``[airspace]`` table the platoons were built from, if any.
     source : str
@@ -660,6 +707,7 @@ class ScenarioConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
     events: tuple = ()
     name: str = "scenario"
     description: str = ""
@@ -668,6 +716,7 @@ class ScenarioConfig:
     seed: int = 0
     collision_distance_m: float = 1.0
     truth_integrator: str = "midpoint"
+    random_streams: str = "run"
     airspace: AirspaceSpec | None = None
     source: str = field(default="ScenarioConfig", compare=False)
 
@@ -682,7 +731,8 @@ class ScenarioConfig:
             raise ConfigError("platoons", self.platoons, "one or more PlatoonSpec ([[platoons]] tables)")
         object.__setattr__(self, "platoons", tuple(self.platoons))
         for name, cls in (("guidance", GuidanceConfig), ("sensors", SensorConfig),
-                          ("estimator", EstimatorConfig), ("limits", LimitsConfig)):
+                          ("estimator", EstimatorConfig), ("limits", LimitsConfig),
+                          ("recording", RecordingConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(name, getattr(self, name), f"a {cls.__name__} ([{name}] table)")
         if not isinstance(self.events, (list, tuple)) or not all(isinstance(e, EventSpec) for e in self.events):
@@ -695,6 +745,7 @@ class ScenarioConfig:
         _integer(self, "seed", low=0, high=SEED_MAX)
         _number(self, "collision_distance_m", low=0, low_open=False, unit="m")
         _choice(self, "truth_integrator", ("midpoint", "euler"))
+        _choice(self, "random_streams", ("run", "platoon"))
         if self.airspace is not None:
             if not isinstance(self.airspace, AirspaceSpec):
                 raise ConfigError("airspace", self.airspace,
@@ -731,6 +782,20 @@ class ScenarioConfig:
                     f'a positive multiple of estimator.update_interval_s = {e.update_interval_s:g} '
                     '(s) or "never"',
                 )
+        if self.random_streams == "platoon" and e.scope != "platoon":
+            raise ConfigError("random_streams", self.random_streams,
+                              '"run" with estimator.scope = "fleet" (one filter draws for all '
+                              'platoons), or estimator.scope = "platoon"')
+        rc = self.recording
+        for key, value, base, base_name in (
+                ("recording.interval_s", rc.interval_s, self.dt_s, "dt_s"),
+                ("recording.monitor_interval_s", rc.monitor_interval_s, self.dt_s, "dt_s"),
+                ("recording.chunk_s", rc.chunk_s, self.recording_every * self.dt_s, "recording.interval_s")):
+            if value == "auto":
+                continue
+            ratio = value / base
+            if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+                raise ConfigError(key, value, f'a positive multiple of {base_name} = {base:g} (s), or "auto"')
         for k, ev in enumerate(self.events):
             if ev.t_s >= self.duration_s:
                 raise ConfigError(f"events[{k}].t_s", ev.t_s,
@@ -755,6 +820,40 @@ class ScenarioConfig:
     def n_platoons(self) -> int:
         """B, the number of platoons."""
         return len(self.platoons)
+
+    @property
+    def n_agents(self) -> int:
+        """Number of agents of the fleet (all platoons)."""
+        return sum(p.agents for p in self.platoons)
+
+    def _every(self, value) -> int:
+        if value == "auto":
+            value = AUTO_INTERVAL_S if self.n_agents > AUTO_RECORDING_AGENTS else self.dt_s
+        return max(1, int(round(value / self.dt_s)))
+
+    @property
+    def recording_every(self) -> int:
+        """Steps between two recorded samples (``recording.interval_s / dt_s``)."""
+        return self._every(self.recording.interval_s)
+
+    @property
+    def monitor_every(self) -> int:
+        """Steps between two monitor checks (``recording.monitor_interval_s / dt_s``)."""
+        return self._every(self.recording.monitor_interval_s)
+
+    @property
+    def chunk_records(self) -> int:
+        """Recorded samples per chunk file when streamed (``recording.chunk_s``)."""
+        c = self.recording.chunk_s
+        if c == "auto":
+            return int(min(1000, max(1, 10**6 // max(1, self.n_agents))))
+        return max(1, int(round(c / (self.recording_every * self.dt_s))))
+
+    @property
+    def streamed(self) -> bool:
+        """Whether ``platoon simulate`` streams the results to disk in chunks."""
+        s = self.recording.stream
+        return self.n_agents > AUTO_RECORDING_AGENTS if s == "auto" else bool(s)
 
     @property
     def max_agents(self) -> int:
@@ -834,7 +933,7 @@ def _dump_toml(d: dict) -> str:
 # [airspace]: parsed once into a frozen spec; the geometry itself is platoon.airspace's
 # ---------------------------------------------------------------------------------------------
 
-AIRSPACE_TYPES = ("layers", "zones")
+AIRSPACE_TYPES = ("layers", "zones", "metro")
 #: Keys of :class:`PlatoonSpec` that the airspace sets for each platoon.
 _AIRSPACE_SETS = ("agents", "path", "altitude_m", "v_d_mps", "name", "start_s_m")
 
@@ -1157,6 +1256,129 @@ class ZonesSpec(AirspaceSpec):
                              ring_platoons=self.ring_platoons)
 
 
+@dataclass(frozen=True)
+class MetroSpec(AirspaceSpec):
+    """``[airspace]`` with ``type = "metro"``: Zones tiles and metro-wide Layers over a city.
+
+    See :class:`platoon.airspace.MetroAirspace` for the layout and why its nominal traffic
+    keeps Lowry's separation (for flights no longer than ``path_length_m``).
+
+    Attributes
+    ----------
+    type : str
+        ``"metro"``.
+    area_m : float
+        Side of the square metropolitan area (m); Lowry's 100 km by default.
+    tiles : int
+        Tiles per side.
+    zones_tiles : tuple of int
+        Flat indices (row-major from the south-west corner, ``0 .. tiles^2 - 1``) of the tiles
+        flown with a Zones structure; may be empty (Layers only).
+    zones_platoons : int
+        Platoons per zones tile (at most a fifth of all platoons fly the zones).
+    bearings_deg, range_width_deg, base_altitude_m, spacing_m, altitude_tolerance_m :
+        The layers, as in :class:`LayersSpec` (deg, deg, m, m, m).
+    lane_spacing_m : float
+        Lateral distance between two lanes of a layer (m), above Lowry's 50 m.
+    trail_spacing_m : float
+        Distance between the starts of two platoons of one lane (m): a 10-agent platoon 50 m
+        apart is 450 m long, so 750 m leaves Lowry's 300 m in trail.
+    path_length_m : float
+        Length of each layer path (m); 18 km is 10 minutes at 30 m/s.
+    margin_m : float
+        Least distance between layer paths and zones tiles, and between a zones structure and
+        its tile's edge (m).
+    ring_radii_m, ring_width_m, radial_width_m, radial_inner_m, radial_altitude_m :
+        Each zones tile's structure, as in :class:`ZonesSpec`; its radials reach
+        ``tile / 2 - margin_m``.
+    center_m : tuple of float
+        Centre of the area [x, y] (m).
+    """
+
+    type: str = "metro"
+    area_m: float = 100000.0
+    tiles: int = 4
+    zones_tiles: tuple = (5, 10)
+    zones_platoons: int = 24
+    bearings_deg: tuple = tuple(45.0 * k for k in range(8))
+    range_width_deg: float = 45.0
+    base_altitude_m: float = 150.0
+    spacing_m: float = 150.0
+    altitude_tolerance_m: float = 50.0
+    lane_spacing_m: float = 150.0
+    trail_spacing_m: float = 750.0
+    path_length_m: float = 18000.0
+    margin_m: float = 1000.0
+    ring_radii_m: tuple = (1500.0, 3000.0, 4500.0)
+    ring_width_m: float = 300.0
+    radial_width_m: float = 300.0
+    radial_inner_m: float = 500.0
+    radial_altitude_m: float = 450.0
+    center_m: tuple = (0.0, 0.0)
+
+    def __post_init__(self):
+        _choice(self, "type", ("metro",))
+        for key in ("area_m", "lane_spacing_m", "trail_spacing_m", "path_length_m", "margin_m"):
+            _number(self, key, low=0, unit="m")
+        _integer(self, "tiles", low=1, high=100)
+        _integer(self, "zones_platoons", low=0)
+        if not isinstance(self.zones_tiles, (list, tuple)) or not all(
+                isinstance(t, int) and not isinstance(t, bool) and 0 <= t < self.tiles**2
+                for t in self.zones_tiles) or len(set(self.zones_tiles)) != len(self.zones_tiles):
+            raise ConfigError("zones_tiles", self.zones_tiles,
+                              f"a list of distinct tile indices 0..{self.tiles**2 - 1}")
+        object.__setattr__(self, "zones_tiles", tuple(self.zones_tiles))
+        if self.path_length_m > self.area_m:
+            raise ConfigError("path_length_m", self.path_length_m,
+                              f"a length up to area_m = {self.area_m:g} m")
+        _point(self, "center_m")
+        structure = self._structure()
+        need = [len(range(k, self.platoons - self._zone_platoons(), len(self.bearings_deg)))
+                for k in range(len(self.bearings_deg))]
+        for k, cap in enumerate(structure.capacity()):
+            if need[k] > cap:
+                raise ConfigError("platoons", self.platoons,
+                                  f"at most about {cap * len(self.bearings_deg) + self._zone_platoons()} "
+                                  f"platoons in this metro layout (layer {k} holds {cap}); raise "
+                                  "area_m or lower lane_spacing_m / trail_spacing_m")
+        object.__setattr__(self, "_metro", structure)
+        super().__post_init__()
+
+    def _zone_platoons(self) -> int:
+        return min(self.zones_platoons * len(self.zones_tiles), self.platoons // 5)
+
+    def _structure(self):
+        metro = getattr(self, "_metro", None)
+        if metro is not None:
+            return metro
+        layers = LayersSpec(platoons=1, agents=(1,), bearings_deg=self.bearings_deg,
+                            range_width_deg=self.range_width_deg, base_altitude_m=self.base_altitude_m,
+                            spacing_m=self.spacing_m, altitude_tolerance_m=self.altitude_tolerance_m,
+                            lane_spacing_m=self.lane_spacing_m, path_length_m=self.path_length_m,
+                            center_m=self.center_m).structure
+        w = self.area_m / self.tiles
+        outer = 0.5 * w - self.margin_m
+        zones = []
+        c = [(k + 0.5) * w - 0.5 * self.area_m for k in range(self.tiles)]
+        for t in self.zones_tiles:
+            row, col = divmod(t, self.tiles)
+            center = (float(self.center_m[0] + c[col]), float(self.center_m[1] + c[row]))
+            try:
+                spec = ZonesSpec(platoons=1, agents=(1,), ring_radii_m=self.ring_radii_m,
+                                 ring_width_m=self.ring_width_m, radial_width_m=self.radial_width_m,
+                                 radial_inner_m=self.radial_inner_m, radial_outer_m=outer,
+                                 radial_altitude_m=self.radial_altitude_m, center_m=center)
+            except ConfigError as exc:
+                raise ConfigError(exc.key, exc.given, exc.accepted + " (in each zones tile of "
+                                  f"{w:g} m, margin {self.margin_m:g} m)") from None
+            zones.append(spec.structure)
+        return MetroAirspace(layers=layers, zones=tuple(zones), zone_tiles=self.zones_tiles,
+                             area_m=self.area_m, tiles=self.tiles, lane_spacing_m=self.lane_spacing_m,
+                             trail_spacing_m=self.trail_spacing_m, path_length_m=self.path_length_m,
+                             margin_m=self.margin_m, center=self.center_m,
+                             zone_platoons=self._zone_platoons())
+
+
 def _assignment_path(assignment):
     """The :class:`PathSpec` and start arclength (m, or None) of an airspace assignment."""
     kind, par = assignment.path
@@ -1205,7 +1427,7 @@ def parse_airspace(table: dict, *, where: str = "<dict>",
     if not isinstance(table, dict):
         raise ConfigError("airspace", table, "a table", where)
     kind = table.get("type")
-    classes = {"layers": LayersSpec, "zones": ZonesSpec}
+    classes = {"layers": LayersSpec, "zones": ZonesSpec, "metro": MetroSpec}
     if kind not in classes:
         raise ConfigError("airspace.type", kind, " or ".join(repr(t) for t in AIRSPACE_TYPES),
                           _where(where, "airspace.type", overridden))
@@ -1296,7 +1518,8 @@ def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()
                               _where(where, key, overridden))
     kw = {}
     for name, cls in (("guidance", GuidanceConfig), ("sensors", SensorConfig),
-                      ("estimator", EstimatorConfig), ("limits", LimitsConfig)):
+                      ("estimator", EstimatorConfig), ("limits", LimitsConfig),
+                      ("recording", RecordingConfig)):
         if name in d:
             kw[name] = _table(cls, d[name], where, name + ".", overridden)
     airspace = d.get("airspace")
@@ -1316,7 +1539,7 @@ def scenario_from_dict(d: dict, *, where: str = "<dict>", overridden=frozenset()
         raise ConfigError("events", events, "a list of [[events]] tables", where)
     kw["events"] = tuple(_table(EventSpec, e, where, f"events[{k}].", overridden) for k, e in enumerate(events))
     for key in ("name", "description", "duration_s", "dt_s", "seed", "collision_distance_m",
-                "truth_integrator"):
+                "truth_integrator", "random_streams"):
         if key in d:
             kw[key] = d[key]
     kw["airspace"] = airspace

@@ -19,13 +19,28 @@ Time stepping (documented choice)
 
 One ``numpy.random.Generator`` seeded from ``seed`` draws, in a fixed order, the initial
 estimation errors, the process noise of every step and the measurement noise, so one seed gives
-bit-identical results.
+bit-identical results. With ``random_streams = "platoon"`` every draw is instead a function of
+(seed, platoon, step or update, agent or pair, component) (:class:`KeyedNormals`): a platoon's
+numbers do not depend on the other platoons of the run (sharding, :mod:`platoon.shard`).
+
+Stages and scale
+----------------
+:class:`Simulation` holds the fleet as arrays and :meth:`Simulation.step` names the stages of a
+step (separation, guidance, truth, predict, measurements, correct, monitor, record), each over
+whole arrays. The estimator is a :class:`platoon.deferred.DeferredEKF` (the exact prediction's
+covariance propagated once per read), in blocks of :data:`ESTIMATOR_BLOCK` filters for large
+fleets. The monitors run every ``recording.monitor_interval_s``; the recorder keeps every
+``recording.interval_s`` and, with ``stream_to`` (or an interval above ``dt_s``), completes and
+writes the records chunk by chunk (one chunk in memory). Collisions and ``min_separation`` are
+found at the recorded samples.
 """
 from __future__ import annotations
 
+import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -33,10 +48,87 @@ from analysis.angles import wrap_angle
 from platoon.config import ScenarioConfig
 from platoon.guidance import Guidance, dynamic_separation
 
-__all__ = ["simulate", "initial_states"]
+__all__ = ["simulate", "initial_states", "Simulation", "KeyedNormals"]
 
 #: Radar pairs closer than this (m) are not measured (range and bearing are undefined).
 RADAR_MIN_RANGE_M = 1e-3
+
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+#: Stream tags of :class:`KeyedNormals` (initial errors, process noise, GPS, altimeter, radar).
+_INIT, _PROCESS, _GPS, _ALT, _RADAR = 1, 2, 3, 4, 5
+
+
+def _mix(h):
+    """SplitMix64's finalizer on uint64 arrays (wrapping arithmetic)."""
+    h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return h ^ (h >> np.uint64(31))
+
+
+class KeyedNormals:
+    """Standard normal draws that are functions of their keys (counter-based randomness).
+
+    ``normal(k1, k2, ...)`` hashes ``(seed, k1, k2, ...)`` with SplitMix64 into two uniforms
+    and returns their Box-Muller normal, broadcast over the keys' shapes. A platoon's draws are
+    keyed by its global index, so they are the same whichever other platoons share the run
+    (``random_streams = "platoon"``; sharding).
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the run (>= 0).
+    """
+
+    def __init__(self, seed: int):
+        with np.errstate(over="ignore"):
+            self.base = _mix(np.uint64(int(seed) % 2**64) + _GOLDEN)
+
+    def normal(self, *keys) -> np.ndarray:
+        """Standard normals, one per element of the broadcast keys (non-negative integers).
+
+        Parameters
+        ----------
+        *keys : array_like of int
+            Keys, broadcast together.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape of the broadcast keys.
+        """
+        arrays = np.broadcast_arrays(*[np.asarray(k, dtype=np.uint64) for k in keys])
+        with np.errstate(over="ignore"):
+            h = np.full(arrays[0].shape, self.base, dtype=np.uint64)
+            for a in arrays:
+                h = _mix(h ^ (a * _GOLDEN + np.uint64(0x632BE59BD9B4E019)))
+            u1 = ((_mix(h ^ np.uint64(1)) >> np.uint64(11)).astype(float) + 0.5) * 2.0**-53
+            u2 = (_mix(h ^ np.uint64(2)) >> np.uint64(11)).astype(float) * 2.0**-53
+        return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+
+
+def _keyed_measurements(meas, keyed, upd, pid, noise):
+    """``meas`` (drawn without noise) plus noise keyed by (update, platoon, agent or pair)."""
+    from dataclasses import replace
+
+    kw = {}
+    if meas.gps_y.size:
+        kw["gps_y"] = meas.gps_y + keyed.normal(_GPS, upd, pid[meas.gps_b][:, None], meas.gps_agent[:, None],
+                                                np.arange(3)) * np.sqrt(noise.gps_var)
+    if meas.alt_y.size:
+        kw["alt_y"] = meas.alt_y + keyed.normal(_ALT, upd, pid[meas.alt_b], meas.alt_agent) * noise.altimeter_pa
+    if meas.radar_y.size:
+        pair = meas.radar_i.astype(np.int64) * 4096 + meas.radar_j
+        kw["radar_y"] = meas.radar_y + keyed.normal(_RADAR, upd, pid[meas.radar_b][:, None], pair[:, None],
+                                                    np.arange(3)) * np.sqrt(noise.radar_var)
+    return replace(meas, **kw) if kw else meas
+
+
+def _noiseless(noise):
+    """Sensor noise so small that adding it leaves every measurement unchanged."""
+    from dataclasses import fields, replace
+
+    return replace(noise, **{f.name: 1e-200 for f in fields(noise) if f.name not in ("rho_air", "g")})
 
 
 def _path_groups(config):
@@ -177,7 +269,7 @@ class _PathBatch:
         return kappa
 
 
-def _check_positive_definite(cov, active, dt):
+def _check_positive_definite(cov, active, times):
     """Refuse a run whose x-y covariance stopped being positive definite (never written)."""
     vx, vy, cxy = cov[:, 0], cov[:, 1], cov[:, 2]
     bad = active & ~((vx > 0) & (vy > 0) & (vx * vy - cxy * cxy > 0))
@@ -186,26 +278,28 @@ def _check_positive_definite(cov, active, dt):
         from platoon.ekf import CovarianceError
 
         raise CovarianceError(
-            f"the estimator's x-y covariance lost positive definiteness at t = {t * dt:g} s "
+            f"the estimator's x-y covariance lost positive definiteness at t = {times[t]:g} s "
             f"(estimator {b}, slot {i}: var px {vx[t, b, i]:.3g} m^2, var py {vy[t, b, i]:.3g} m^2, "
             f"cov {cxy[t, b, i]:.3g} m^2); nothing was written. Eq. 2's Euler step does this with a "
             'large heading variance: use estimator.prediction = "exact" or more substeps')
 
 
-def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt, chunk=1024):
+def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt, chunk=1024, times=None):
     """Complete the records after the loop (vectorized over time); returns the collisions.
 
     Masks the inactive slots (NaN), splits the covariance entries into ``variance_px``,
     ``variance_py``, ``covariance_pxpy`` and derives ``nees_xy`` (the quantity of
     :meth:`platoon.ekf.CentralizedEKF.nees_xy`, ``e^T P_xy^-1 e``), ``separation`` (3-D
     distance to the predecessor), ``min_separation`` and the first time of each collision (a
-    pair closer than ``collision_distance`` m).
+    pair closer than ``collision_distance`` m); ``times`` (s) are the records' times (default
+    ``k dt``).
     """
     T1, B, n, _ = rec["x_true"].shape
+    times = np.arange(T1) * dt if times is None else np.asarray(times, float)
     x_true, x_est = rec["x_true"], rec["x_est"]
     cov = cov_rec.reshape(T1, 3, B, n) if cov_rec.shape[1] == 1 else cov_rec.reshape(T1, B, 3, n).transpose(0, 2, 1, 3)
     inactive = ~active
-    _check_positive_definite(cov, active, dt)
+    _check_positive_definite(cov, active, times)
     var_px = np.where(active, cov[:, 0], np.nan)
     var_py = np.where(active, cov[:, 1], np.nan)
     cov_xy = np.where(active, cov[:, 2], np.nan)
@@ -244,13 +338,13 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
     rec["x_target"][:, ~leader_target] = np.nan
     rec.update(variance_px=var_px, variance_py=var_py, covariance_pxpy=cov_xy, nees_xy=nees,
                separation=sep, min_separation=min_sep)
-    rec["v_cmd"][:-1, inactive] = np.nan
-    rec["omega_cmd"][:-1, inactive] = np.nan
+    rec["v_cmd"][:, inactive] = np.nan  # the last record holds no command (NaN) anyway
+    rec["omega_cmd"][:, inactive] = np.nan
     collided = np.zeros((B, n, n), bool)
     t_first = np.full((B, n, n), np.nan)
     bb, pp = np.nonzero(first >= 0)
     collided[bb, iu[0][pp], iu[1][pp]] = True
-    t_first[bb, iu[0][pp], iu[1][pp]] = first[bb, pp] * dt
+    t_first[bb, iu[0][pp], iu[1][pp]] = times[first[bb, pp]]
     return [
         {"platoon": int(b), "agents": [int(i), int(j)], "t_s": float(t_first[b, i, j])}
         for b, i, j in zip(*np.nonzero(collided))
@@ -267,7 +361,571 @@ def _check_monitors(monitors):
     return monitors
 
 
-def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), functions=None):
+class _MemoryRecorder:
+    """Every step of the run in preallocated arrays (time first), completed after the loop.
+
+    Per step only what the loop produces (states, commands, the covariance entries, r_d, the
+    target); NEES, separations and collisions are computed from them by
+    :func:`_finish_records`.
+    """
+
+    def __init__(self, T, B, n, Be, ne, n_upd):
+        from platoon.ekf import MEASUREMENT_KINDS
+
+        self.kinds = MEASUREMENT_KINDS
+        self.B, self.n, self.Be, self.ne = B, n, Be, ne
+        rec = {
+            "x_true": np.empty((T + 1, B, n, 4)),
+            "x_est": np.empty((T + 1, B, n, 4)),
+            "v_cmd": np.full((T + 1, B, n), np.nan),
+            "omega_cmd": np.full((T + 1, B, n), np.nan),
+            "r_d": np.full((T + 1, B), np.nan),
+            "x_target": np.empty((T + 1, B, 4)),
+            "nis": np.full((n_upd, Be), np.nan),
+            "nis_dof": np.zeros((n_upd, Be), np.int64),
+            "gps": np.zeros((n_upd,), bool),
+            "loglik": np.full((n_upd, Be), np.nan),
+        }
+        for kind in MEASUREMENT_KINDS:
+            rec[f"nis_{kind}"] = np.full((n_upd, Be), np.nan)
+            rec[f"dof_{kind}"] = np.zeros((n_upd, Be), np.int64)
+            rec[f"gated_{kind}"] = np.zeros((n_upd, Be), np.int64)
+        self.rec = rec
+        # var px, var py and cov px-py of every slot, in state coordinates (every kind).
+        self.cov = np.empty((T + 1, Be, 3 * ne))
+
+    def state(self, k, x, ekf, x_target, r_d):
+        """Step ``k``'s true and estimated states, covariance entries, target and r_d."""
+        rec = self.rec
+        rec["x_true"][k] = x
+        rec["x_est"][k] = ekf.x.reshape(self.B, self.n, 4)
+        self.cov[k] = ekf.xy_covariance().transpose(0, 2, 1).reshape(self.Be, 3 * self.ne)
+        rec["r_d"][k] = r_d
+        rec["x_target"][k] = x_target
+
+    def r_d(self, k, r_d):
+        self.rec["r_d"][k] = r_d
+
+    def commands(self, k, cmd):
+        self.rec["v_cmd"][k] = cmd.v
+        self.rec["omega_cmd"][k] = cmd.omega
+
+    def update(self, j, info, gps):
+        """Update ``j``'s NIS, degrees of freedom, log-likelihood and gating counts."""
+        rec = self.rec
+        rec["nis"][j] = np.where(info.dof > 0, info.nis, np.nan)
+        rec["nis_dof"][j] = info.dof
+        rec["gps"][j] = bool(gps)
+        rec["loglik"][j] = np.where(info.dof > 0, info.loglik, np.nan)
+        for kind in self.kinds:
+            d = info.dof_by_kind[kind]
+            rec[f"nis_{kind}"][j] = np.where(d > 0, info.nis_by_kind[kind], np.nan)
+            rec[f"dof_{kind}"][j] = d
+            rec[f"gated_{kind}"][j] = info.gated[kind]
+
+    def finish(self, active, leader_target, collision_distance, dt):
+        """The completed records and the collisions (:func:`_finish_records`)."""
+        collisions = _finish_records(self.rec, self.cov, active, leader_target, collision_distance, dt)
+        return self.rec, collisions
+
+
+class _ChunkRecorder:
+    """Every ``every``-th step (and the last), in chunks of ``chunk`` samples.
+
+    A finished chunk is completed (:func:`_finish_records`), turned into a dataset
+    (:func:`platoon.results.build_dataset`), folded into the summary
+    (:class:`platoon.results.SummaryAccumulator`) and either written to ``folder`` as
+    ``chunk-NNNNNN.nc`` (netCDF, unlimited ``time``, written whole and renamed into place: a
+    killed run keeps every finished chunk readable) or kept in memory. Memory holds one chunk.
+    Collisions and ``min_separation`` are checked at the recorded samples.
+    """
+
+    def __init__(self, sim, *, every, chunk, folder, attrs):
+        from platoon.ekf import MEASUREMENT_KINDS
+        from platoon.results import SummaryAccumulator
+
+        self.sim = sim
+        self.kinds = MEASUREMENT_KINDS
+        self.every, self.chunk, self.folder, self.attrs = every, chunk, folder, attrs
+        T = sim.T
+        self.steps = list(range(0, T + 1, every))
+        if self.steps[-1] != T:
+            self.steps.append(T)
+        self.is_sample = np.zeros(T + 1, bool)
+        self.is_sample[self.steps] = True
+        self.acc = SummaryAccumulator(sim.active)
+        self.collisions: dict = {}
+        self.parts = []  # in-memory chunks (folder None)
+        self.n_chunks = 0
+        self.next_sample = 0
+        self._open()
+
+    def _open(self):
+        sim = self.sim
+        steps = self.steps[self.next_sample:self.next_sample + self.chunk]
+        self.next_sample += len(steps)
+        self.local = {k: j for j, k in enumerate(steps)}
+        self.buf = _MemoryRecorder(len(steps) - 1, sim.B, sim.n, sim.Be, sim.ne, 0)
+        self.upd_rows = []
+
+    def state(self, k, x, ekf, x_target, r_d):
+        if not self.is_sample[k]:
+            return
+        if k not in self.local:
+            self._flush()
+            self._open()
+        self.buf.state(self.local[k], x, ekf, x_target, r_d)
+
+    def r_d(self, k, r_d):
+        if k in self.local:
+            self.buf.r_d(self.local[k], r_d)
+
+    def commands(self, k, cmd):
+        if k in self.local:
+            self.buf.commands(self.local[k], cmd)
+
+    def update(self, j, info, gps):
+        row = {"j": j, "nis": np.where(info.dof > 0, info.nis, np.nan), "nis_dof": np.asarray(info.dof),
+               "gps": bool(gps), "loglik": np.where(info.dof > 0, info.loglik, np.nan)}
+        for kind in self.kinds:
+            d = info.dof_by_kind[kind]
+            row[f"nis_{kind}"] = np.where(d > 0, info.nis_by_kind[kind], np.nan)
+            row[f"dof_{kind}"] = np.asarray(d)
+            row[f"gated_{kind}"] = np.asarray(info.gated[kind])
+        self.upd_rows.append(row)
+
+    def _flush(self):
+        from platoon.results import build_dataset
+
+        sim = self.sim
+        rec, rows = self.buf.rec, self.upd_rows
+        for name in list(rec):
+            if rec[name].shape[:1] == (0,) or name == "gps":  # the per-update records
+                if rows:
+                    rec[name] = np.stack([np.asarray(r[name]) for r in rows])
+                else:
+                    rec[name] = np.zeros((0,) + rec[name].shape[1:], rec[name].dtype)
+        steps = np.array(sorted(self.local, key=self.local.get))
+        times = steps * sim.dt
+        collisions = _finish_records(rec, self.buf.cov, sim.active, sim.leader_target,
+                                     sim.config.collision_distance_m, sim.dt, times=times)
+        for c in collisions:
+            key = (c["platoon"], *c["agents"])
+            if key not in self.collisions:
+                self.collisions[key] = c
+        upd_times = (np.array([r["j"] for r in rows], float) + 1) * sim.upd_every * sim.dt
+        attrs = dict(self.attrs, chunk=self.n_chunks,
+                     collisions=json.dumps(sorted(self.collisions.values(), key=_collision_order)))
+        ds = build_dataset(sim.config, rec, time_s=times, update_time_s=upd_times, paths=sim.paths,
+                           active=sim.active, attrs=attrs)
+        self.acc.add(ds)
+        if self.folder is None:
+            self.parts.append(ds)
+        else:
+            from analysis.files import atomic_path
+
+            with atomic_path(self.folder / f"chunk-{self.n_chunks:06d}.nc") as tmp:
+                ds.to_netcdf(tmp, engine="netcdf4", unlimited_dims=["time"])
+        self.n_chunks += 1
+        self.buf = None
+
+    def finish(self, active, leader_target, collision_distance, dt):
+        """Write the last chunk; returns ``(None, collisions)``."""
+        if self.buf is not None:
+            self._flush()
+        return None, sorted(self.collisions.values(), key=_collision_order)
+
+
+def _collision_order(c):
+    return (c["t_s"], c["platoon"], c["agents"])
+
+
+class _EstimatorBlocks:
+    """Many independent estimators as blocks of :class:`platoon.deferred.DeferredEKF`.
+
+    The estimators of a large fleet (one per platoon) are independent: updating them in blocks
+    of :data:`ESTIMATOR_BLOCK` keeps each update's work arrays (the rows' dense ``C``, the
+    information matrices) in cache-sized pieces instead of one fleet-sized temporary (one update
+    of 11,112 platoons: 23 s in one batch, 4.7 s in blocks of 1024, 4.1 s in blocks of 256, on
+    the loaded 2-core machine). Same interface as the one filter it replaces (``x``, ``predict``,
+    ``update``, ``xy_covariance``, ``position_variance``), same per-estimator math.
+    """
+
+    def __init__(self, x0, P0, active, block, **kw):
+        from platoon.deferred import DeferredEKF
+
+        B = x0.shape[0]
+        self.edges = list(range(0, B, block)) + [B]
+        self.blocks = [DeferredEKF(x0[a:b], P0[a:b], active=active[a:b], **kw)
+                       for a, b in zip(self.edges[:-1], self.edges[1:])]
+
+    @property
+    def x(self):
+        return np.concatenate([e.x for e in self.blocks])
+
+    def xy_covariance(self):
+        return np.concatenate([e.xy_covariance() for e in self.blocks])
+
+    def position_variance(self):
+        return np.concatenate([e.position_variance() for e in self.blocks])
+
+    def predict(self, u, dt, substeps):
+        for e, a, b in zip(self.blocks, self.edges[:-1], self.edges[1:]):
+            e.predict(u[a:b], dt, substeps)
+
+    def update(self, meas):
+        from dataclasses import fields, replace
+        from types import SimpleNamespace
+
+        names = [f.name for f in fields(meas)]
+        kinds = [n[:-2] for n in names if n.endswith("_b")]
+        infos = []
+        for e, a, b in zip(self.blocks, self.edges[:-1], self.edges[1:]):
+            kw = {}
+            for kind in kinds:
+                rows = getattr(meas, kind + "_b")
+                sel = (rows >= a) & (rows < b)
+                for n in names:
+                    if n.startswith(kind + "_"):
+                        v = getattr(meas, n)[sel]
+                        kw[n] = v - a if n == kind + "_b" else v
+            infos.append(e.update(replace(meas, **kw)))
+        cat = np.concatenate
+        return SimpleNamespace(
+            nis=cat([i.nis for i in infos]), dof=cat([i.dof for i in infos]),
+            loglik=cat([i.loglik for i in infos]),
+            nis_by_kind={k: cat([i.nis_by_kind[k] for i in infos]) for k in infos[0].nis_by_kind},
+            dof_by_kind={k: cat([i.dof_by_kind[k] for i in infos]) for k in infos[0].dof_by_kind},
+            gated={k: cat([np.atleast_1d(i.gated[k]) for i in infos]) for k in infos[0].gated},
+        )
+
+
+#: Estimators per block of :class:`_EstimatorBlocks` (fleets of more than twice as many are
+#: split).
+ESTIMATOR_BLOCK = 256
+
+
+class Simulation:
+    """One run as a fleet of arrays and the stages of a step (BlueSky's ``Traffic.update()``).
+
+    The state is a structure of arrays over ``B`` platoons of ``n`` agent slots: true states
+    ``x (B, n, 4)``, the estimator (:class:`platoon.ekf.CentralizedEKF`), the virtual targets'
+    arclengths ``s_target (B,)``, the desired separations ``r_d (B,)``. :meth:`step` advances
+    by ``dt_s`` through named stages, each a function over whole arrays:
+
+    1. :meth:`separation` - Eq. 12's ``r_d`` from the covariance (dynamic separation);
+    2. :meth:`guidance` - Algorithm 1 (Eq. 10-13) on the estimates;
+    3. :meth:`truth` - Eq. 4 with the noises ``zeta_v``, ``zeta_omega``;
+    4. :meth:`predict` - the estimator's prediction (Eq. 2 or the exact arc);
+    5. :meth:`measurements` - GPS, altimeters and radar pairs in range (Eq. 5-7), when due;
+    6. :meth:`correct` - the estimator's update (Eq. 3);
+    7. :meth:`monitor` - the monitors' ``step``;
+    8. :meth:`record` - the recorder.
+
+    Parameters
+    ----------
+    config : ScenarioConfig
+    seed : int
+        Seed (>= 0) of the one generator that draws, in a fixed order, the initial estimation
+        errors, the process noise of every step and the measurement noise.
+    monitors : tuple
+        Checked objects with ``step`` and ``report``.
+    functions : GeneratedFunctions
+    """
+
+    def __init__(self, config, *, seed, monitors, functions, stream_to=None, chunked=None,
+                 platoon_ids=None):
+        from platoon.deferred import DeferredEKF
+
+        self.config = config
+        self.fns = fns = functions
+        self.monitors = monitors
+        g, sc, ec = config.guidance, config.sensors, config.estimator
+        self.B, self.n, self.T, self.dt = B, n, T, dt = (config.n_platoons, config.max_agents,
+                                                         config.n_steps, config.dt_s)
+        self.rng = rng = np.random.default_rng(int(seed))
+        # Global index of each platoon (a shard runs a subset), the key of its noise streams.
+        self.pid = np.arange(B) if platoon_ids is None else np.asarray(platoon_ids, np.int64)
+        self.keyed = KeyedNormals(seed) if config.random_streams == "platoon" else None
+        self.groups = groups = _path_groups(config)
+        paths = [None] * B
+        for path, bs in groups:
+            for b in bs:
+                paths[b] = path
+        self.paths = paths
+        self.guidance_law = Guidance.from_config(fns, g, config.limits)
+        self.noise = sc.noise()
+
+        # ---- initial state -------------------------------------------------------------------
+        self.x, self.active, s_leader = initial_states(config, paths)
+        x, active = self.x, self.active
+        self.v_d = np.array([p.v_d_mps for p in config.platoons])
+        self.leader_target = np.array([p.leader == "target" for p in config.platoons])
+        self.omega_const = np.array([0.0 if p.omega_d_dps == "path" else math.radians(p.omega_d_dps)
+                                     for p in config.platoons])
+        self.omega_from_path = np.array([p.omega_d_dps == "path" for p in config.platoons])
+        self.omega_sine = np.array([math.radians(p.omega_d_sine_dps) for p in config.platoons])
+        self.sine_rate = np.array([2 * math.pi / p.omega_d_sine_period_s for p in config.platoons])
+        self.has_sine = bool(np.any(self.omega_sine != 0))
+        self.r_d = _initial_r_d(config)
+        self.s_target = s_leader + self.r_d
+        self.s_flown = s_leader.copy()
+        self.target = _PathBatch(groups, B)
+
+        fleet = ec.scope == "fleet"
+        self.Be, self.ne = Be, ne = (1, B * n) if fleet else (B, n)
+        self.active_e = active.reshape(Be, ne)
+        self.slot_platoon = np.repeat(np.arange(B), n).reshape(Be, ne) if fleet else None
+        self.topology = "all" if fleet else sc.topology
+        sig = ec.initial_sigma_m
+        sig_h = math.radians(ec.initial_sigma_heading_deg)
+        std0 = np.array([sig, sig, sig, sig_h])
+        if self.keyed is None:
+            e0 = rng.standard_normal(x.shape)
+        else:
+            e0 = self.keyed.normal(_INIT, self.pid[:, None, None], np.arange(n)[None, :, None], np.arange(4))
+        x_hat0 = x + e0 * std0 * active[..., None]
+        P0 = np.broadcast_to(np.diag(std0**2), (Be, ne, 4, 4)).copy()
+        kw = dict(q_v=ec.q_v_m2ps, q_omega=ec.q_omega_rad2ps, noise=self.noise, functions=fns,
+                  kind=ec.kind, prediction=ec.prediction, gate_probability=ec.gate_probability)
+        if Be > 2 * ESTIMATOR_BLOCK:
+            self.ekf = _EstimatorBlocks(x_hat0.reshape(Be, ne, 4), P0, self.active_e, ESTIMATOR_BLOCK, **kw)
+        else:
+            self.ekf = DeferredEKF(x_hat0.reshape(Be, ne, 4), P0, active=self.active_e, **kw)
+        self.upd_every = int(round(ec.update_interval_s / dt))
+        self.substeps = max(1, math.ceil(ec.substeps * dt / ec.update_interval_s - 1e-9))
+        self.n_upd = T // self.upd_every
+        self.q_std = (np.sqrt(np.array([ec.q_v_m2ps, ec.q_omega_rad2ps]) / dt) if ec.process_noise
+                      else np.zeros(2))
+        self.events = _Events(config.events, B, n)
+        leader_mask = np.zeros((B, n), bool)
+        leader_mask[:, 0] = True
+        self.leader_mask = leader_mask & active
+        self.midpoint = config.truth_integrator == "midpoint"
+        self.feedback_truth = ec.feedback == "truth"
+        self.dynamic = g.separation == "dynamic"
+        self.active3 = active[..., None]
+        self.eps = 1e-9 * dt
+
+        # Truth integration on fixed buffers (one plan per motion call).
+        self.X_buf = np.empty((B * n, 4))
+        self.U_buf = np.empty((B * n, 2))
+        self.motion1 = fns.motion.plan([self.X_buf, self.U_buf])
+        (self.K1,) = self.motion1.outputs
+        if self.midpoint:
+            self.X_mid = np.empty((B * n, 4))
+            self.motion2 = fns.motion.plan([self.X_mid, self.U_buf])
+            (self.K2,) = self.motion2.outputs
+        self.inactive_u = ~np.broadcast_to(active[..., None], (B, n, 2)).reshape(B * n, 2)
+
+        every = config.recording_every
+        if chunked is None:
+            chunked = stream_to is not None or every > 1
+        if chunked:
+            from platoon.results import run_attrs
+
+            attrs = run_attrs(config, seed=seed, functions_key=str(getattr(fns, "key", "")))
+            self.recorder = _ChunkRecorder(self, every=every, chunk=config.chunk_records,
+                                           folder=None if stream_to is None else Path(stream_to),
+                                           attrs=attrs)
+        else:
+            self.recorder = _MemoryRecorder(T, B, n, Be, ne, self.n_upd)
+        self.monitor_every = config.monitor_every
+        self.k = 0  # steps done
+        self.upd = 0  # updates done
+        self.x_target = self.target_states(self.s_target)
+        self.v_now = np.where(active, self.v_d[:, None], 0.0)
+        self.recorder.state(0, x, self.ekf, self.x_target, self.r_d)
+
+    # ---- the step ----------------------------------------------------------------------------
+
+    def step(self) -> None:
+        """Advance the run by one step ``dt_s``: the stages in order."""
+        t = self.k * self.dt
+        if self.dynamic:
+            self.separation()
+        cmd = self.guidance(t)
+        u = self.truth(cmd)
+        self.predict(u)
+        if self.update_due():
+            self.correct(self.measurements())
+        self.monitor()
+        self.k += 1
+        self.record()
+
+    # ---- stages ------------------------------------------------------------------------------
+
+    def target_states(self, s):
+        """The virtual targets at the leaders' altitude.
+
+        Parameters
+        ----------
+        s : numpy.ndarray, shape (B,)
+            Arclengths of the targets on their paths (m).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, 4)
+        """
+        xt = self.target.point_heading(s)
+        xt[:, 2] = self.x[:, 0, 2]
+        return xt
+
+    def _dynamic_r_d(self):
+        g = self.config.guidance
+        var = self.ekf.position_variance().reshape(self.B, self.n, 2)
+        P_plat = np.where(self.active3, var, 0.0).max(axis=(1, 2))
+        return dynamic_separation(P_plat, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
+
+    def separation(self) -> None:
+        """Eq. 12: each platoon's ``r_d`` from its largest px or py variance (recorded now)."""
+        self.r_d = self._dynamic_r_d()
+        self.recorder.r_d(self.k, self.r_d)
+
+    def guidance(self, t):
+        """Algorithm 1 on the estimates (or the truth): the commands of every agent.
+
+        Parameters
+        ----------
+        t : float
+            Time at the start of the step (s).
+
+        Returns
+        -------
+        platoon.guidance.GuidanceCommands
+        """
+        x = self.x
+        x_ctrl = x if self.feedback_truth else self.ekf.x.reshape(self.B, self.n, 4)
+        x_ctrl = np.where(self.active3, x_ctrl, x)
+        kappa = self.target.curvature(self.s_flown)
+        omega_leader = np.where(self.omega_from_path, self.v_d * kappa, self.omega_const)
+        if self.has_sine:
+            # the mean of A cos(2 pi t / T) over the step, held: the leader's heading is then
+            # exact at every step (the value at t would bias it by A dt / 2, a lateral drift)
+            w, dt = self.sine_rate, self.dt
+            omega_leader = omega_leader + self.omega_sine * (np.sin(w * (t + dt)) - np.sin(w * t)) / (w * dt)
+        cmd = self.guidance_law.commands(
+            x_ctrl, self.active, r_d=self.r_d, v_d=self.v_d, leader_target=self.leader_target,
+            x_target=self.x_target, omega_leader=omega_leader,
+            override=self.events.apply(t, self.eps), v_now=self.v_now, dt=self.dt,
+        )
+        self.recorder.commands(self.k, cmd)
+        return cmd
+
+    def truth(self, cmd):
+        """Eq. 4 over one step (midpoint or Euler) with the commands plus ``zeta``.
+
+        Parameters
+        ----------
+        cmd : platoon.guidance.GuidanceCommands
+            The step's commands.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, n, 2)
+            The commanded inputs ``[v, omega]`` (m/s, rad/s), without the noise.
+        """
+        B, n, dt = self.B, self.n, self.dt
+        u = np.stack([cmd.v, cmd.omega], axis=-1)
+        if self.keyed is None:
+            zeta = self.rng.standard_normal((B, n, 2)) * self.q_std
+        else:
+            zeta = self.keyed.normal(_PROCESS, self.k, self.pid[:, None, None], np.arange(n)[None, :, None],
+                                     np.arange(2)) * self.q_std
+        X_buf, U_buf = self.X_buf, self.U_buf
+        np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2), out=U_buf)
+        U_buf[self.inactive_u] = 0.0
+        np.copyto(X_buf, self.x.reshape(B * n, 4))
+        self.motion1()
+        if self.midpoint:
+            np.multiply(self.K1, 0.5 * dt, out=self.X_mid)
+            self.X_mid += X_buf
+            self.motion2()
+            x = X_buf + dt * self.K2
+        else:
+            x = X_buf + dt * self.K1
+        x = x.reshape(B, n, 4)
+        x[..., 3] = wrap_angle(x[..., 3])
+        self.x = x
+        self.v_now = cmd.v
+        self.s_target = self.s_target + cmd.v_target * dt
+        self.s_flown = self.s_flown + cmd.v[:, 0] * dt
+        self.x_target = self.target_states(self.s_target)
+        return u
+
+    def predict(self, u) -> None:
+        """The estimator's prediction over the step.
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (B, n, 2)
+            Commanded inputs ``[v, omega]`` (m/s, rad/s).
+        """
+        self.ekf.predict(u.reshape(self.Be, self.ne, 2), self.dt, self.substeps)
+
+    def update_due(self) -> bool:
+        """Whether the step being finished ends an update interval."""
+        return (self.k + 1) % self.upd_every == 0 and self.upd < self.n_upd
+
+    def measurements(self):
+        """GPS (leaders, when due), altimeters and radar pairs in range at the end of the step."""
+        from platoon.sensors import find_radar_pairs, gps_due, simulate_measurements
+
+        sc, ec = self.config.sensors, self.config.estimator
+        t1 = (self.k + 1) * self.dt
+        self._gps_now = due = gps_due(t1, sc.gps_interval_s, ec.update_interval_s)
+        xe_true = self.x.reshape(self.Be, self.ne, 4)
+        pb, pi, pj = find_radar_pairs(xe_true, self.active_e, sc.sensing_range_m, self.topology,
+                                      platoon_of_slot=self.slot_platoon)
+        if pb.size:
+            keep = np.linalg.norm(xe_true[pb, pi, :3] - xe_true[pb, pj, :3], axis=-1) > RADAR_MIN_RANGE_M
+            pb, pi, pj = pb[keep], pi[keep], pj[keep]
+        keyed = self.keyed is not None
+        meas = simulate_measurements(
+            xe_true, self.active_e, _noiseless(self.noise) if keyed else self.noise,
+            np.random.default_rng(0) if keyed else self.rng,
+            gps_mask=(self.leader_mask & due).reshape(self.Be, self.ne),
+            altimeter=True, radar_pairs=(pb, pi, pj), functions=self.fns,
+        )
+        return _keyed_measurements(meas, self.keyed, self.upd, self.pid, self.noise) if keyed else meas
+
+    def correct(self, meas) -> None:
+        """The estimator's update (Eq. 3), recorded.
+
+        Parameters
+        ----------
+        meas : platoon.sensors.Measurements
+            The step's measurements.
+        """
+        info = self.ekf.update(meas)
+        self.recorder.update(self.upd, info, self._gps_now)
+        self.upd += 1
+
+    def monitor(self) -> None:
+        """Each monitor's ``step`` at the end of the step, on the true states.
+
+        Every ``recording.monitor_interval_s`` only.
+        """
+        if (self.k + 1) % self.monitor_every:
+            return
+        t1 = (self.k + 1) * self.dt
+        for m in self.monitors:
+            m.step(t1, self.x, self.active)
+
+    def record(self) -> None:
+        """The recorder's copy of the state after ``k`` steps."""
+        self.recorder.state(self.k, self.x, self.ekf, self.x_target, self.r_d)
+
+    def finish(self):
+        """Complete the records: the final r_d, NEES, separations and collisions."""
+        if self.dynamic:
+            self.recorder.r_d(self.T, self._dynamic_r_d())
+        return self.recorder.finish(self.active, self.leader_target,
+                                    self.config.collision_distance_m, self.dt)
+
+
+def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), functions=None,
+             stream_to=None):
     """Run a scenario.
 
     Parameters
@@ -279,14 +937,19 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     progress : bool
         Show a tqdm progress bar on stderr.
     monitors : sequence
-        Objects with ``step(t (s), x_true (B, n, 4), active (B, n))``, called after every
-        step, and ``report() -> dict``, stored in the result.
+        Objects with ``step(t (s), x_true (B, n, 4), active (B, n))``, called every
+        ``recording.monitor_interval_s``, and ``report() -> dict``, stored in the result.
     functions : GeneratedFunctions, optional
         Default :func:`platoon.loader.load_functions`.
+    stream_to : str or pathlib.Path, optional
+        An existing folder: the records stream into it as ``chunk-NNNNNN.nc`` files while the
+        run goes (memory holds one chunk, ``recording.chunk_s``), and a
+        :class:`platoon.results.StreamedResult` is returned.
 
     Returns
     -------
-    platoon.results.SimulationResult
+    platoon.results.SimulationResult or platoon.results.StreamedResult
+        Records every ``recording.interval_s``.
     """
     if not isinstance(config, ScenarioConfig):
         raise TypeError(f"config must be a ScenarioConfig, got {type(config).__name__}")
@@ -295,204 +958,58 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     monitors = _check_monitors(monitors)
-    from platoon.ekf import MEASUREMENT_KINDS, CentralizedEKF
+    if stream_to is not None and not Path(stream_to).is_dir():
+        raise ValueError(f"stream_to must be an existing folder, got {str(stream_to)!r}")
     from platoon.loader import load_functions
-    from platoon.results import SimulationResult
-    from platoon.sensors import find_radar_pairs, gps_due, simulate_measurements
+    from platoon.results import SimulationResult, StreamedResult
 
     wall0 = time.perf_counter()
     fns = load_functions() if functions is None else functions
-    g, sc, ec = config.guidance, config.sensors, config.estimator
-    B, n, T, dt = config.n_platoons, config.max_agents, config.n_steps, config.dt_s
-    rng = np.random.default_rng(int(seed))
-    groups = _path_groups(config)
-    paths = [None] * B
-    for path, bs in groups:
-        for b in bs:
-            paths[b] = path
-    guidance = Guidance.from_config(fns, g, config.limits)
-    noise = sc.noise()
-
-    # ---- initial state -----------------------------------------------------------------------
-    x, active, s_leader = initial_states(config, paths)
-    v_d = np.array([p.v_d_mps for p in config.platoons])
-    leader_target = np.array([p.leader == "target" for p in config.platoons])
-    omega_const = np.array([0.0 if p.omega_d_dps == "path" else math.radians(p.omega_d_dps)
-                            for p in config.platoons])
-    omega_from_path = np.array([p.omega_d_dps == "path" for p in config.platoons])
-    omega_sine = np.array([math.radians(p.omega_d_sine_dps) for p in config.platoons])
-    sine_rate = np.array([2 * math.pi / p.omega_d_sine_period_s for p in config.platoons])
-    has_sine = bool(np.any(omega_sine != 0))
-    r_d = _initial_r_d(config)
-    s_target = s_leader + r_d
-    s_flown = s_leader.copy()
-
-    target = _PathBatch(groups, B)
-
-    def target_states(s):
-        xt = target.point_heading(s)
-        xt[:, 2] = x[:, 0, 2]
-        return xt
-
-    fleet = ec.scope == "fleet"
-    Be, ne = (1, B * n) if fleet else (B, n)
-    active_e = active.reshape(Be, ne)
-    slot_platoon = np.repeat(np.arange(B), n).reshape(Be, ne) if fleet else None
-    topology = "all" if fleet else sc.topology
-    sig = ec.initial_sigma_m
-    sig_h = math.radians(ec.initial_sigma_heading_deg)
-    std0 = np.array([sig, sig, sig, sig_h])
-    x_hat0 = x + rng.standard_normal(x.shape) * std0 * active[..., None]
-    P0 = np.broadcast_to(np.diag(std0**2), (Be, ne, 4, 4)).copy()
-    ekf = CentralizedEKF(x_hat0.reshape(Be, ne, 4), P0, q_v=ec.q_v_m2ps, q_omega=ec.q_omega_rad2ps,
-                         noise=noise, active=active_e, functions=fns, kind=ec.kind,
-                         prediction=ec.prediction, gate_probability=ec.gate_probability)
-    upd_every = int(round(ec.update_interval_s / dt))
-    substeps = max(1, math.ceil(ec.substeps * dt / ec.update_interval_s - 1e-9))
-    n_upd = T // upd_every
-    q_std = np.sqrt(np.array([ec.q_v_m2ps, ec.q_omega_rad2ps]) / dt) if ec.process_noise else np.zeros(2)
-    events = _Events(config.events, B, n)
-    leader_mask = np.zeros((B, n), bool)
-    leader_mask[:, 0] = True
-    leader_mask &= active
-    midpoint = config.truth_integrator == "midpoint"
-
-    # ---- preallocated records (time first) ---------------------------------------------------
-    # Per step only what the loop produces (states, commands, the covariance entries, r_d,
-    # the target); NEES, separations and collisions are computed from them after the loop.
-    rec = {
-        "x_true": np.empty((T + 1, B, n, 4)),
-        "x_est": np.empty((T + 1, B, n, 4)),
-        "v_cmd": np.full((T + 1, B, n), np.nan),
-        "omega_cmd": np.full((T + 1, B, n), np.nan),
-        "r_d": np.full((T + 1, B), np.nan),
-        "x_target": np.empty((T + 1, B, 4)),
-        "nis": np.full((n_upd, Be), np.nan),
-        "nis_dof": np.zeros((n_upd, Be), np.int64),
-        "gps": np.zeros((n_upd,), bool),
-        "loglik": np.full((n_upd, Be), np.nan),
-    }
-    for kind in MEASUREMENT_KINDS:
-        rec[f"nis_{kind}"] = np.full((n_upd, Be), np.nan)
-        rec[f"dof_{kind}"] = np.zeros((n_upd, Be), np.int64)
-        rec[f"gated_{kind}"] = np.zeros((n_upd, Be), np.int64)
-    # var px, var py and cov px-py of every slot, in state coordinates (every kind).
-    cov_rec = np.empty((T + 1, Be, 3 * ne))
-    x_true_rec, x_est_rec, x_target_rec, r_d_rec = rec["x_true"], rec["x_est"], rec["x_target"], rec["r_d"]
-
-    def record(k, x_t, x_target, r_d_now):
-        x_true_rec[k] = x_t
-        x_est_rec[k] = ekf.x.reshape(B, n, 4)
-        cov_rec[k] = ekf.xy_covariance().transpose(0, 2, 1).reshape(Be, 3 * ne)
-        r_d_rec[k] = r_d_now
-        x_target_rec[k] = x_target
-
-    # Truth integration on fixed buffers (one plan per motion call).
-    X_buf = np.empty((B * n, 4))
-    U_buf = np.empty((B * n, 2))
-    motion1 = fns.motion.plan([X_buf, U_buf])
-    (K1,) = motion1.outputs
-    if midpoint:
-        X_mid = np.empty((B * n, 4))
-        motion2 = fns.motion.plan([X_mid, U_buf])
-        (K2,) = motion2.outputs
-    inactive_u = ~np.broadcast_to(active[..., None], (B, n, 2)).reshape(B * n, 2)
-    half_dt = 0.5 * dt
-
-    x_target = target_states(s_target)
-    record(0, x, x_target, r_d)
-    v_now = np.where(active, v_d[:, None], 0.0)
+    sim = Simulation(config, seed=seed, monitors=monitors, functions=fns, stream_to=stream_to)
+    T = sim.T
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=T, desc=config.name, unit="step", file=sys.stderr, leave=False)
-    eps = 1e-9 * dt
-    upd = 0
-    feedback_truth = ec.feedback == "truth"
-    dynamic = g.separation == "dynamic"
-    active3 = active[..., None]
-    v_cmd_rec, omega_cmd_rec = rec["v_cmd"], rec["omega_cmd"]
     for k in range(T):
-        t = k * dt
-        x_ctrl = x if feedback_truth else ekf.x.reshape(B, n, 4)
-        x_ctrl = np.where(active3, x_ctrl, x)
-        if dynamic:
-            var = ekf.position_variance().reshape(B, n, 2)
-            P_plat = np.where(active3, var, 0.0).max(axis=(1, 2))
-            r_d = dynamic_separation(P_plat, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
-            r_d_rec[k] = r_d
-        kappa = target.curvature(s_flown)
-        omega_leader = np.where(omega_from_path, v_d * kappa, omega_const)
-        if has_sine:
-            # the mean of A cos(2 pi t / T) over the step, held: the leader's heading is then
-            # exact at every step (the value at t would bias it by A dt / 2, a lateral drift)
-            omega_leader = omega_leader + omega_sine * (np.sin(sine_rate * (t + dt)) - np.sin(sine_rate * t)) / (sine_rate * dt)
-        cmd = guidance.commands(
-            x_ctrl, active, r_d=r_d, v_d=v_d, leader_target=leader_target, x_target=x_target,
-            omega_leader=omega_leader, override=events.apply(t, eps), v_now=v_now, dt=dt,
-        )
-        v_cmd_rec[k] = cmd.v
-        omega_cmd_rec[k] = cmd.omega
-        u = np.stack([cmd.v, cmd.omega], axis=-1)
-        zeta = rng.standard_normal((B, n, 2)) * q_std
-        np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2), out=U_buf)
-        U_buf[inactive_u] = 0.0
-        np.copyto(X_buf, x.reshape(B * n, 4))
-        motion1()
-        if midpoint:
-            np.multiply(K1, half_dt, out=X_mid)
-            X_mid += X_buf
-            motion2()
-            x = X_buf + dt * K2
-        else:
-            x = X_buf + dt * K1
-        x = x.reshape(B, n, 4)
-        x[..., 3] = wrap_angle(x[..., 3])
-        v_now = cmd.v
-        s_target = s_target + cmd.v_target * dt
-        s_flown = s_flown + cmd.v[:, 0] * dt
-        x_target = target_states(s_target)
-        ekf.predict(u.reshape(Be, ne, 2), dt, substeps)
-        if (k + 1) % upd_every == 0 and upd < n_upd:
-            t1 = (k + 1) * dt
-            due = gps_due(t1, sc.gps_interval_s, ec.update_interval_s)
-            xe_true = x.reshape(Be, ne, 4)
-            pb, pi, pj = find_radar_pairs(xe_true, active_e, sc.sensing_range_m, topology,
-                                          platoon_of_slot=slot_platoon)
-            if pb.size:
-                keep = np.linalg.norm(xe_true[pb, pi, :3] - xe_true[pb, pj, :3], axis=-1) > RADAR_MIN_RANGE_M
-                pb, pi, pj = pb[keep], pi[keep], pj[keep]
-            meas = simulate_measurements(
-                xe_true, active_e, noise, rng, gps_mask=(leader_mask & due).reshape(Be, ne),
-                altimeter=True, radar_pairs=(pb, pi, pj), functions=fns,
-            )
-            info = ekf.update(meas)
-            rec["nis"][upd] = np.where(info.dof > 0, info.nis, np.nan)
-            rec["nis_dof"][upd] = info.dof
-            rec["gps"][upd] = bool(due)
-            rec["loglik"][upd] = np.where(info.dof > 0, info.loglik, np.nan)
-            for kind in MEASUREMENT_KINDS:
-                d = info.dof_by_kind[kind]
-                rec[f"nis_{kind}"][upd] = np.where(d > 0, info.nis_by_kind[kind], np.nan)
-                rec[f"dof_{kind}"][upd] = d
-                rec[f"gated_{kind}"][upd] = info.gated[kind]
-            upd += 1
-        for m in monitors:
-            m.step((k + 1) * dt, x, active)
-        record(k + 1, x, x_target, r_d)
+        sim.step()
         if bar is not None and (k % 50 == 49 or k == T - 1):
             bar.update(k + 1 - bar.n)
     if bar is not None:
         bar.close()
-    if dynamic:
-        var = ekf.position_variance().reshape(B, n, 2)
-        P_plat = np.where(active3, var, 0.0).max(axis=(1, 2))
-        rec["r_d"][T] = dynamic_separation(P_plat, g.r_d_min_m, g.r_d_max_m, g.p_min_m2, g.p_max_m2)
-    collisions = _finish_records(rec, cov_rec, active, leader_target, config.collision_distance_m, dt)
+    rec, collisions = sim.finish()
     wall = time.perf_counter() - wall0
-    return SimulationResult.from_records(
-        config, rec, seed=int(seed), paths=paths, active=active, collisions=collisions,
-        wall_time_s=wall, monitors=[{"monitor": type(m).__name__, "report": m.report()} for m in monitors],
-        functions_key=str(getattr(fns, "key", "")),
-    )
+    reports = [{"monitor": type(m).__name__, "report": m.report()} for m in monitors]
+    if rec is not None:
+        return SimulationResult.from_records(
+            config, rec, seed=int(seed), paths=sim.paths, active=sim.active, collisions=collisions,
+            wall_time_s=wall, monitors=reports, functions_key=str(getattr(fns, "key", "")),
+        )
+    rc = sim.recorder
+    if stream_to is None:
+        import xarray as xr
+
+        ds = xr.concat(rc.parts, dim="time", data_vars="minimal", coords="minimal", compat="override",
+                       join="override", combine_attrs="override")
+        upd = xr.concat([p[[k for k in p.data_vars if "update_time" in p[k].dims]] for p in rc.parts],
+                        dim="update_time", data_vars="minimal", coords="minimal", compat="override",
+                        join="override", combine_attrs="override")
+        for k in upd.data_vars:
+            ds[k] = upd[k]
+        ds.attrs.update(rc.attrs, wall_time_s=float(wall), collisions=json.dumps(collisions),
+                        monitors=json.dumps(reports, default=_json_default))
+        ds.attrs.pop("chunk", None)
+        return SimulationResult(ds)
+    summary = rc.acc.summary(rc.attrs, collisions=collisions, wall_time_s=wall, monitors=reports)
+    summary["recording"] = {"interval_s": rc.every * config.dt_s, "chunks": rc.n_chunks,
+                            "samples": len(rc.steps), "folder": str(stream_to)}
+    return StreamedResult(stream_to, summary)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
