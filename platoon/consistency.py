@@ -33,12 +33,20 @@ import numpy as np
 if TYPE_CHECKING:
     import xarray as xr
 
-__all__ = ["KINDS", "SETTLE_S", "MEASUREMENT_KINDS", "consistency_band", "find_consistency",
+__all__ = ["KINDS", "PREDICTIONS", "DEFAULT_KINDS", "SETTLE_S", "MEASUREMENT_KINDS", "consistency_band", "find_consistency",
            "consistency_summary", "write_consistency", "run_case",
            "assemble_consistency"]
 
-#: Estimator kinds (``estimator.kind``) a comparison may name.
+#: Estimator kinds (``estimator.kind``) a comparison may name. A name may carry the prediction
+#: after a slash, ``KIND/PREDICTION`` (``estimator.prediction``, e.g. ``"ekf/euler"``, the
+#: paper's filter: Eq. 2's Euler substeps); a bare kind runs with the scenario's prediction.
 KINDS = ("ekf", "oc-ekf", "invariant")
+
+#: Predictions (``estimator.prediction``) a ``KIND/PREDICTION`` name may carry.
+PREDICTIONS = ("exact", "euler")
+
+#: What a comparison runs by default: the paper's filter beside the three kinds.
+DEFAULT_KINDS = ("ekf/euler", "ekf", "oc-ekf", "invariant")
 
 #: Measurement kinds whose NIS is reported when the results record them.
 MEASUREMENT_KINDS = ("gps", "alt", "radar", "radar2d", "landmark")
@@ -81,8 +89,16 @@ def consistency_band(runs: int, dof: int = DOF, probability: float = 0.95) -> tu
 
 def _kind_overrides(kind: str, overrides: dict) -> dict:
     out = dict(overrides)
-    out["estimator.kind"] = kind
+    name, _, prediction = kind.partition("/")
+    out["estimator.kind"] = name
+    if prediction:
+        out["estimator.prediction"] = prediction
     return out
+
+
+def _valid_kind(kind: str) -> bool:
+    name, slash, prediction = kind.partition("/")
+    return name in KINDS and (not slash or prediction in PREDICTIONS)
 
 
 def run_case(scenario: str, overrides: dict, seed: int) -> dict:
@@ -141,20 +157,24 @@ def _check_inputs(scenario, runs, seed, kinds, overrides):
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**63 - 1 - runs:
         raise ValueError(f"seed must be an integer in 0..2^63-1-runs, got {seed!r}")
     if kinds is None:
-        kinds = KINDS
+        kinds = DEFAULT_KINDS
     if isinstance(kinds, str):
         kinds = tuple(k.strip() for k in kinds.split(","))
     kinds = tuple(kinds)
     if not kinds:
         raise ValueError(f"kinds must name at least one of {', '.join(KINDS)}")
-    bad = [k for k in kinds if k not in KINDS]
+    bad = [k for k in kinds if not _valid_kind(k)]
     if bad:
-        raise ValueError(f"unknown estimator kind {bad[0]!r}; expected one of {', '.join(KINDS)}")
+        raise ValueError(f"unknown estimator kind {bad[0]!r}; expected one of {', '.join(KINDS)}, "
+                         f"optionally with a prediction ({'/'.join(PREDICTIONS)}) after a slash, "
+                         f"e.g. ekf/euler")
     if len(set(kinds)) != len(kinds):
         raise ValueError(f"kinds must not repeat, got {', '.join(kinds)}")
     overrides = dict(overrides or {})
     if "estimator.kind" in overrides:
         raise ValueError("estimator.kind is set by kinds, not by an override")
+    if "estimator.prediction" in overrides and any("/" in k for k in kinds):
+        raise ValueError("estimator.prediction is set both by an override and by a KIND/PREDICTION name")
     # Every kind's scenario must load (a bad --set is one line before any run).
     configs = {k: load_scenario(scenario, _kind_overrides(k, overrides)) for k in kinds}
     base = load_scenario(scenario, overrides)
@@ -177,8 +197,9 @@ def find_consistency(scenario: str, *, runs: int, seed: int = 0,
     seed : int
         Seed of the first run; run ``r`` has seed ``seed + r`` for every kind.
     kinds : sequence of str or str, optional
-        Estimator kinds (``estimator.kind``) among :data:`KINDS`; a comma-separated string is
-        accepted; default all.
+        Estimator kinds (``estimator.kind``) among :data:`KINDS`, each optionally
+        ``KIND/PREDICTION`` (``"ekf/euler"``: the paper's filter); a comma-separated string is
+        accepted; default :data:`DEFAULT_KINDS`.
     overrides : dict, optional
         Dotted scenario keys -> values applied to every run (not ``estimator.kind``).
     workers : int, optional

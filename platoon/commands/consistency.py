@@ -29,8 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", metavar="NAME_OR_FILE", help="shipped scenario name or .toml file")
     p.add_argument("--runs", type=int, required=True, help="runs per kind (>= 2)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first run (default: %(default)s)")
-    p.add_argument("--kinds", default="ekf,oc-ekf,invariant",
-                   help="comma-separated estimator kinds (default: %(default)s)")
+    p.add_argument("--kinds", default="ekf/euler,ekf,oc-ekf,invariant",
+                   help="comma-separated estimator kinds, each optionally KIND/PREDICTION "
+                        "(ekf/euler is the paper's filter; default: %(default)s)")
     p.add_argument("--set", action="append", dest="overrides", default=[], metavar="KEY=VALUE",
                    help="override a scenario key for every run (repeatable)")
     p.add_argument("--out", required=True, help="output folder")

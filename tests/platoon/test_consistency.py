@@ -172,6 +172,8 @@ def test_cli_json(tmp_path, capsys):
 @pytest.mark.parametrize("args, message", [
     (["--runs", "1"], "runs must be"),
     (["--runs", "3", "--kinds", "ekf,kalman"], "unknown estimator kind 'kalman'"),
+    (["--runs", "3", "--kinds", "ekf/rk4"], "unknown estimator kind 'ekf/rk4'"),
+    (["--runs", "3", "--kinds", "ekf/euler", "--set", "estimator.prediction=exact"], "set both"),
     (["--runs", "3", "--set", "estimator.gate_probability=1.5"], "gate_probability"),
     (["--runs", "3", "--set", "estimator.no_such_key=1"], "no_such_key"),
     (["--runs", "3", "--workers", "0"], "--workers"),
@@ -199,3 +201,22 @@ def test_unreachable_scheduler_one_line(tmp_path, capsys):
                           "--scheduler", "tcp://127.0.0.1:9", "--out", tmp_path / "s")
     assert status == 2 and "cannot reach the Dask scheduler" in err and err.count("\n") == 1
     assert not (tmp_path / "s").exists()
+
+
+def test_kind_with_prediction_runs_the_paper_filter(monkeypatch):
+    """``ekf/euler`` runs kind ekf with Eq. 2's Euler prediction, beside the bare kind."""
+    import platoon.consistency as pc
+
+    seen = []
+    real = pc.run_case
+
+    def spy(scenario, overrides, seed):
+        seen.append((overrides["estimator.kind"], overrides.get("estimator.prediction")))
+        return real(scenario, overrides, seed)
+
+    monkeypatch.setattr(pc, "run_case", spy)
+    ds = find_consistency("figure8", runs=2, seed=5, kinds="ekf/euler,ekf", overrides=dict(SMALL))
+    assert list(ds["kind"].values) == ["ekf/euler", "ekf"]
+    assert set(seen) == {("ekf", "euler"), ("ekf", None)}
+    # same truths and noises, different filters: the statistics differ
+    assert not np.allclose(ds["anees_mean"].sel(kind="ekf/euler"), ds["anees_mean"].sel(kind="ekf"))
