@@ -673,33 +673,95 @@ def _cubic_real_root(a2, a1, a0, polish=1):
 def _cubic_abscissa(a2, a1, a0):
     """Largest real part of the roots of ``s^3 + a2 s^2 + a1 s + a0`` (arrays of one shape).
 
-    With the real root ``r`` the others are the roots of ``s^2 + b s + c``, ``b = a2 + r``,
-    ``c = a1 + r b``; their largest real part is ``-b / 2 + sqrt(max(b^2 / 4 - c, 0))``.
+    Only the abscissa is formed, in the depressed variable ``y = s + a2 / 3``
+    (``y^3 + p y + q``): where the discriminant ``(q / 2)^2 + (p / 3)^3`` is positive, Cardano's
+    real root ``y0 = A + B`` (``A B = -p / 3``) and the complex pair's real part ``-y0 / 2``
+    (the roots sum to 0), so the abscissa is ``max(y0, -y0 / 2)``; elsewhere the trigonometric
+    form's largest root ``m cos(arccos(3 q / (p m)) / 3)``, ``m = 2 sqrt(-p / 3)``. Each formula
+    is evaluated on its own points only. Points near a multiple root that matters (the complex
+    pair's gap ``sqrt(3) |A - B|``, or the gap of the two largest real roots, at most
+    ``1e-4`` of the root scale, cf. :data:`_NEAR`) go through :func:`cubic_roots`, which
+    merges clusters that rounding cannot resolve (:func:`analysis.relative.merge_clusters`).
     """
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        r = _cubic_real_root(a2, a1, a0)
-        b = a2 + r
-        c = r * b
-        c += a1
-        disc = 0.25 * b * b
-        disc -= c
-        top = np.maximum(disc, 0.0)
-        np.sqrt(top, out=top)
-        b *= 0.5
-        top -= b  # the quadratic's largest real part
-        # Points near a multiple root (the quadratic's roots close to each other, or the real
-        # root close to the quadratic's top root, against the root scale): the exact path of
-        # cubic_roots, which merges unresolvable clusters (analysis.relative.merge_clusters).
-        s2 = r * r
-        s2 += b * b
-        s2 += np.abs(c)
-        s2 *= _NEAR
-        gap = r - top
-        gap *= gap
-        gap -= np.minimum(disc, 0.0)  # |r - q|^2 for a complex pair
-        np.minimum(gap, np.abs(disc), out=gap)
-        near = gap <= s2
-        np.maximum(top, r, out=top)
+        sh = a2 * (1.0 / 3.0)
+        p = a2 * sh
+        np.subtract(a1, p, out=p)  # a1 - a2^2 / 3
+        q = sh * sh
+        q *= 2.0
+        q -= a1
+        q *= sh
+        q += a0  # 2 sh^3 - sh a1 + a0
+        disc = q * 0.5
+        disc *= disc
+        t = p * (1.0 / 3.0)
+        t3 = t * t
+        t3 *= t
+        disc += t3
+        one = disc > 0
+        n1 = int(np.count_nonzero(one))
+        N = one.size
+
+        def cardano(p, q, disc, sh):
+            A = np.sqrt(disc)
+            A += 0.5 * np.abs(q)
+            np.cbrt(A, out=A)
+            np.copysign(A, q, out=A)
+            A *= -1.0  # A = -sign(q) cbrt(|q| / 2 + sqrt(disc)) != 0
+            B = p / A
+            B *= -1.0 / 3.0
+            y0 = A + B
+            top = y0 * -0.5
+            np.maximum(top, y0, out=top)
+            # near: pair gap^2 = 3 (A - B)^2 against 9 (sh^2 + A^2 + B^2) >= sum |s_i|^2
+            gap = A - B
+            gap *= gap
+            A *= A
+            B *= B
+            A += B
+            A += sh * sh
+            A *= 3.0 * _NEAR
+            near = gap <= A
+            return top, near
+
+        def trig(p, q, sh):
+            m = np.maximum(p * (-1.0 / 3.0), 0.0)
+            np.sqrt(m, out=m)
+            m *= 2.0
+            arg = p * m
+            np.divide(q, arg, out=arg)
+            arg *= 3.0
+            arg[m == 0] = 0.0
+            np.clip(arg, -1.0, 1.0, out=arg)
+            # near: the two largest roots' gap^2 = 3 m^2 sin^2((pi - theta) / 3)
+            # >= m^2 (1 + cos theta) / 3, against 6 (sh^2 + m^2) >= sum s_i^2
+            m2 = m * m
+            gap = arg + 1.0
+            gap *= m2
+            m2 += sh * sh
+            m2 *= 18.0 * _NEAR
+            near = gap <= m2
+            np.arccos(arg, out=arg)
+            arg *= 1.0 / 3.0
+            np.cos(arg, out=arg)
+            arg *= m
+            return arg, near
+
+        shb = np.broadcast_to(sh, one.shape)
+        if n1 == N:
+            top, near = cardano(p, q, disc, shb)
+        elif n1 == 0:
+            top, near = trig(p, q, shb)
+        else:
+            top = np.empty(one.shape)
+            near = np.empty(one.shape, dtype=bool)
+            of, tf, nf = one.reshape(-1), top.reshape(-1), near.reshape(-1)
+            pf, qf, sf = p.reshape(-1), q.reshape(-1), shb.reshape(-1)
+            i1 = np.flatnonzero(of)
+            i3 = np.flatnonzero(~of)
+            tf[i1], nf[i1] = cardano(pf[i1], qf[i1], disc.reshape(-1)[i1], sf[i1])
+            tf[i3], nf[i3] = trig(pf[i3], qf[i3], sf[i3])
+        top -= sh
         idx = np.flatnonzero(near.reshape(-1))
         if idx.size:
             sub = [np.broadcast_to(a, top.shape).reshape(-1)[idx] for a in (a2, a1, a0)]
