@@ -267,8 +267,52 @@ def _residual_ok(c, u):
     return np.isfinite(u) & (u > 0) & (np.abs(p) <= 1e-12 * scale)
 
 
-def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
-    """Newton's method from ``u = 1`` on ``sum_j c[j] u^(n-j)`` over a block.
+def _halley_from_one(c, shape):
+    """One Halley step from ``u = 1`` on ``sum_j c[j] u^(n-j)``, in closed form.
+
+    With the Taylor coefficients ``T0 = P(1)``, ``T1 = P'(1)``, ``T2 = P''(1) / 2`` (sums of the
+    coefficients, each kept in its broadcast shape until the last addition) the step is
+    ``-(T0 / T1) / (1 - L)``, ``L = T0 T2 / T1^2``; Newton's ``-T0 / T1`` where ``|L| > 1/2``
+    (Halley's correction unreliable). Non-finite results are left to the caller.
+
+    Returns
+    -------
+    numpy.ndarray, shape ``shape``
+        ``1 + step`` (dimensionless).
+    """
+    n = len(c) - 1
+    groups = {}  # terms of one broadcast shape are summed at that shape (cheap)
+    for j, cj in enumerate(c):
+        k = n - j
+        g = groups.setdefault(np.shape(cj), [0.0, 0.0, 0.0])
+        g[0] = g[0] + cj
+        g[1] = g[1] + k * cj
+        g[2] = g[2] + (k * (k - 1) // 2) * cj
+    parts = sorted(groups.values(), key=lambda g: np.size(g[0]))
+    T = []
+    for i in range(3):
+        t = parts[0][i]
+        for g in parts[1:]:
+            t = t + g[i]
+        t = np.asarray(t, dtype=float)
+        T.append(t if t.shape == shape and t.flags.writeable else np.array(np.broadcast_to(t, shape)))
+    T0, T1, T2 = T
+    T0 /= T1  # Newton's -step
+    T2 *= T0
+    T2 /= T1  # L
+    np.abs(T2, out=T1)
+    halley = T1 <= 0.5
+    T2 -= 1.0
+    np.divide(T0, T2, out=T2)  # -Newton / (1 - L)
+    np.negative(T2, out=T2)
+    np.copyto(T0, T2, where=halley)
+    np.subtract(1.0, T0, out=T0)
+    return T0
+
+
+def _newton_from_one(c, shape, iters=10, extra=40, block_iters=5):
+    """Newton's method from ``u = 1`` (first step Halley's, :func:`_halley_from_one`) on
+    ``sum_j c[j] u^(n-j)`` over a block.
 
     Parameters
     ----------
@@ -277,13 +321,14 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
     shape : tuple of int
         Block shape.
     iters : int
-        Maximum number of plain Newton steps; the iteration stops as soon as every finite step
-        is below ``1e-14 |u|``.
+        Maximum number of steps (the first Halley's); a point has converged when its last
+        Newton step is below ``1e-14 |u|``.
     extra : int
         Damped steps (kept in ``u > 0``, from ``u = 1`` again) for the points that did not
         converge.
     block_iters : int
-        Steps taken on the whole block (convergence checked once, after them); the few points
+        Steps taken on the whole block (the Halley step and ``block_iters - 1`` Newton steps;
+        convergence checked once, after them); the few points
         still moving continue on a compacted subset, so that they do not cost full-block steps.
 
     Returns
@@ -293,16 +338,21 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
     conv : numpy.ndarray of bool, shape ``shape``
         Converged (positive, last step below the tolerance, or residual small).
     """
-    u = np.ones(shape)
     p = np.empty(shape)
     dp = np.empty(shape)
     st = np.empty(shape)
     lim = np.empty(shape)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         # a fixed number of steps on the whole block (from u = 1 the step sizes go as w^2,
-        # w^4, w^8, ...: four steps converge for the usual turns), checked once
+        # w^4, w^8, ...: four or five steps converge for the usual turns), checked once. The first
+        # step is Halley's from u = 1, in closed form from the Taylor coefficients there
+        # (sums of the coefficients in their broadcast shapes, no Horner pass); Newton's
+        # where Halley's correction factor 1 / (1 - L) is far from 1 (|L| > 1/2).
+        u = _halley_from_one(c, shape) if iters > 0 else np.ones(shape)
         nb = min(iters, block_iters)
-        for _ in range(nb):
+        if nb <= 1:
+            st[...] = np.inf  # the convergence test needs a plain step
+        for _ in range(nb - 1):
             _horner_into(c, u, p, dp)
             np.divide(p, dp, out=st)
             u -= st
@@ -311,11 +361,13 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
         conv = st <= lim  # also requires u > 0; NaN compares False
         bad = np.flatnonzero(~conv)
         if bad.size:
-            cl = [np.broadcast_to(x, shape).reshape(-1)[bad] for x in c]
-            ub = u.reshape(-1)[bad]
+            at = np.unravel_index(bad, shape)
+            ub = u[at]
+            ub[~np.isfinite(ub)] = 1.0
+            cl = [np.broadcast_to(x, shape)[at] for x in c]  # no full-size copy
             pb = np.empty(bad.size)
             dpb = np.empty(bad.size)
-            for _ in range(iters - nb):  # plain steps on the subset
+            for _ in range(iters - nb):  # plain steps on the subset (the Halley step counts)
                 _horner_into(cl, ub, pb, dpb)
                 step = pb / dpb
                 ub = ub - step
@@ -335,8 +387,8 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
                     ud = np.where(un > 0, un, 0.5 * ud)
                 ub[nc] = ud
                 cb[nc] = _residual_ok(cl2, ud)
-            u.reshape(-1)[bad] = ub
-            conv.reshape(-1)[bad] = cb
+            u[at] = ub
+            conv[at] = cb
     return u, conv
 
 
