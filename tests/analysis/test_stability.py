@@ -280,3 +280,39 @@ def test_spectral_abscissa_broadcasts_and_uses_model_gains():
     assert np.ndim(sm.spectral_abscissa(m, v=30.0, r_d=50.0, omega=0.0)) == 0
     with pytest.raises(ValueError, match="broadcast"):
         sm.spectral_abscissa(m, v=[1.0, 2.0], r_d=[1.0, 2.0, 3.0], omega=0.0)
+
+
+def test_halley_first_step_vs_polynomial_derivatives(rng):
+    # cubic and quintic coefficients in mixed broadcast shapes, as in the tiles: (n, 1), (1, m),
+    # scalar; oracle: Halley's step from u = 1 with numpy.polyval of the derivatives, Newton's
+    # where |L| > 1/2
+    n, m = 7, 9
+    for deg in (3, 5):
+        shapes = [(n, 1), (1, m), (), (n, 1), (1, m), ()][: deg + 1]
+        c = [rng.normal(size=s) if s else float(rng.normal()) for s in shapes]
+        full = np.stack([np.broadcast_to(x, (n, m)).ravel() for x in c], axis=1)
+        P = np.array([np.polyval(row, 1.0) for row in full])
+        dP = np.array([np.polyval(np.polyder(row), 1.0) for row in full])
+        ddP = np.array([np.polyval(np.polyder(row, 2), 1.0) for row in full])
+        L = P * ddP / (2 * dP**2)
+        want = np.where(np.abs(L) <= 0.5, 1.0 - (P / dP) / (1.0 - L), 1.0 - P / dP)
+        assert (np.abs(L) <= 0.5).any() and (np.abs(L) > 0.5).any()
+        got = sm._halley_from_one(c, (n, m))
+        assert got.shape == (n, m)
+        assert_allclose(got.ravel(), want, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_cubic_abscissa_near_double_roots(sign):
+    # nearly double roots (gap 2^-20 ~ 1e-6 of the scale: flagged near, too far apart to be
+    # merged), the largest pair or the smallest pair, real or complex (imaginary part 2^-20);
+    # dyadic roots so that the coefficients are exact: the oracle is the exact largest root
+    d = 2.0**-20
+    cases = []
+    for a in (-1.5, -0.5, 0.25, 2.0):
+        b = a - sign * 1.75
+        cases += [(a, a + d, b), (a + d, a, b), (b, complex(a, d), complex(a, -d))]
+    co = np.array([np.poly(np.array(r, dtype=complex)).real[1:] for r in cases])
+    want = np.array([max(np.real(r)) for r in cases])
+    got = sm._cubic_abscissa(*(co[:, k].copy() for k in range(3)))
+    assert_allclose(got, want, rtol=1e-9, atol=1e-9)
