@@ -231,6 +231,26 @@ def _wrap_output(model, names, axes, fixed_values, sa, method):
 # ---------------------------------------------------------------------------------------------
 
 
+def _bcast(x, shape):
+    """``x`` broadcast to ``shape``: ``x`` itself when it already has that shape (a cheap test
+    first: :func:`numpy.broadcast_to` costs microseconds per call on the hot path)."""
+    if isinstance(x, np.ndarray) and x.shape == shape:
+        return x
+    return np.broadcast_to(x, shape)
+
+
+def _take(x, shape, at):
+    """``np.broadcast_to(x, shape)[at]`` for a tuple of index arrays ``at`` (one per axis of
+    ``shape``), without the broadcast view: an axis of length 1 is indexed by 0."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 0:
+        return np.full(at[0].shape, float(x))
+    if x.ndim != len(shape):
+        x = np.broadcast_to(x, shape)
+    r = x[tuple(a if s != 1 else 0 for a, s in zip(at, x.shape))]
+    return r if np.shape(r) == at[0].shape else np.full(at[0].shape, r)
+
+
 def _horner(c, u):
     """Value and derivative of the polynomials (rows of ``c``, highest degree first) at ``u``."""
     p = c[:, 0].copy()
@@ -364,7 +384,7 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=5):
             at = np.unravel_index(bad, shape)
             ub = u[at]
             ub[~np.isfinite(ub)] = 1.0
-            cl = [np.broadcast_to(x, shape)[at] for x in c]  # no full-size copy
+            cl = [_take(x, shape, at) for x in c]  # no full-size copy
             pb = np.empty(bad.size)
             dpb = np.empty(bad.size)
             for _ in range(iters - nb):  # plain steps on the subset (the Halley step counts)
@@ -799,7 +819,7 @@ def _cubic_abscissa(a2, a1, a0):
             arg *= m
             return arg, near
 
-        shb = np.broadcast_to(sh, one.shape)
+        shb = _bcast(sh, one.shape)
         if n1 == N:
             top, near = cardano(p, q, disc, shb)
         elif n1 == 0:
@@ -816,7 +836,8 @@ def _cubic_abscissa(a2, a1, a0):
         top -= sh
         idx = np.flatnonzero(near.reshape(-1))
         if idx.size:
-            sub = [np.broadcast_to(a, top.shape).reshape(-1)[idx] for a in (a2, a1, a0)]
+            at = np.unravel_index(idx, top.shape)
+            sub = [_take(a, top.shape, at) for a in (a2, a1, a0)]
             top.reshape(-1)[idx] = cubic_roots(*sub)[:, 0].real
         return top
 
@@ -950,8 +971,8 @@ def _sine_block_state(d, u, w, kt, ka):
     ig = np.flatnonzero(geo.reshape(-1))
     if ig.size:
         ub = u.reshape(-1)[ig]
-        wb = np.broadcast_to(w, shape).reshape(-1)[ig]
-        g1, g2 = (np.broadcast_to(x, ub.shape) for x in d._geo(ub, wb))
+        wb = _take(w, shape, np.unravel_index(ig, shape))
+        g1, g2 = (_bcast(x, ub.shape) for x in d._geo(ub, wb))
         s1.reshape(-1)[ig] = g1
         s2.reshape(-1)[ig] = g2
     valid = u > 0
@@ -1093,7 +1114,7 @@ def _sine_tile(model, P, shape, full, direct=False):
         l2 = np.arcsin(s2) if need_angles else None
         scale = v / r_d
         if kern is not None:
-            A = [np.broadcast_to(a, shape) for a in kern[0](l1, l2, s1, C1, s2, C2, u, w, kt, ka)]
+            A = [_bcast(a, shape) for a in kern[0](l1, l2, s1, C1, s2, C2, u, w, kt, ka)]
         else:  # pragma: no cover - dimensional fallback
             A = [np.broadcast_to(a, shape) / scale ** (k + 1)
                  for k, a in enumerate(d._char(l1, l2, s1, C1, s2, C2, u * r_d, v, r_d, om, kt, ka))]
