@@ -20,8 +20,9 @@ on the parameters alone (the equilibrium polynomial's coefficients, ``w``, ``v /
 built at full size. Per tile:
 
 1. the equilibrium polynomial in ``u = rho / r_d`` (SymPy-derived closed-form coefficients in
-   ``w, K_T, K_A``) is solved by Newton's method from ``u = 1`` (four steps on the whole tile,
-   then the few points still moving on a compacted subset; damped steps for the upstream law);
+   ``w, K_T, K_A``) is solved from ``u = 1`` by one Halley step in closed form (Taylor sums of
+   the coefficients at 1) and Newton's method (four steps on the whole tile, then the few
+   points still moving on a compacted subset; damped steps for the upstream law);
 2. the root is *certified* to be the closest root to 1 by a Cauchy bound on the deflated
    polynomial (no root of ``P(u) / (u - r)`` in the disc ``|u - 1| <= |r - 1|``), and to be a
    valid forward equilibrium (``|sin lambda| <= 1``); the sines come from the better
@@ -33,11 +34,11 @@ built at full size. Per tile:
    ``rho = u r_d`` its coefficients are ``a_k = (v / r_d)^k A_k(sin, cos, u, K_T, K_A)`` (SymPy
    checks that ``A_k`` is free of ``v`` and ``r_d``), so the eigenvalues are ``v / r_d`` times
    the roots of the dimensionless cubic; the cosines are ``sqrt(1 - sin^2)`` (forward branch);
-4. one real root of the cubic in closed form (Cardano where the discriminant is positive, the
-   trigonometric form, which gives the largest root, elsewhere; each on its own points only),
-   polished by a guarded Newton step; the spectral abscissa is the larger of that root and
-   the larger real part of the deflated quadratic's roots. Points near a multiple root go
-   through :func:`cubic_roots`, which merges clusters that rounding cannot resolve into their
+4. only the abscissa of the cubic, in closed form (:func:`_cubic_abscissa`): where the
+   discriminant is positive, Cardano's real root ``y0`` and the complex pair's real part
+   ``-y0 / 2`` (the roots of the depressed cubic sum to 0), elsewhere the trigonometric form's
+   largest root; each formula on its own points only. Points near a multiple root that matters
+   go through :func:`cubic_roots`, which merges clusters that rounding cannot resolve into their
    mean (:func:`analysis.relative.merge_clusters`, the rule every eigenvalue of the package
    follows, the reference's included).
 
@@ -232,16 +233,22 @@ def _wrap_output(model, names, axes, fixed_values, sa, method):
 
 
 def _bcast(x, shape):
-    """``x`` broadcast to ``shape``: ``x`` itself when it already has that shape (a cheap test
-    first: :func:`numpy.broadcast_to` costs microseconds per call on the hot path)."""
+    """``x`` broadcast to ``shape``, ``x`` itself when it already has that shape.
+
+    The cheap test comes first: :func:`numpy.broadcast_to` costs microseconds per call on the
+    hot path.
+    """
     if isinstance(x, np.ndarray) and x.shape == shape:
         return x
     return np.broadcast_to(x, shape)
 
 
 def _take(x, shape, at):
-    """``np.broadcast_to(x, shape)[at]`` for a tuple of index arrays ``at`` (one per axis of
-    ``shape``), without the broadcast view: an axis of length 1 is indexed by 0."""
+    """``np.broadcast_to(x, shape)[at]`` without the broadcast view.
+
+    ``at`` is a tuple of index arrays, one per axis of ``shape``; an axis of length 1 of ``x``
+    is indexed by 0.
+    """
     x = np.asarray(x, dtype=float)
     if x.ndim == 0:
         return np.full(at[0].shape, float(x))
@@ -331,8 +338,9 @@ def _halley_from_one(c, shape):
 
 
 def _newton_from_one(c, shape, iters=10, extra=40, block_iters=5):
-    """Newton's method from ``u = 1`` (first step Halley's, :func:`_halley_from_one`) on
-    ``sum_j c[j] u^(n-j)`` over a block.
+    """Newton's method from ``u = 1`` on ``sum_j c[j] u^(n-j)`` over a block.
+
+    The first step is Halley's, in closed form (:func:`_halley_from_one`).
 
     Parameters
     ----------
