@@ -20,8 +20,9 @@ on the parameters alone (the equilibrium polynomial's coefficients, ``w``, ``v /
 built at full size. Per tile:
 
 1. the equilibrium polynomial in ``u = rho / r_d`` (SymPy-derived closed-form coefficients in
-   ``w, K_T, K_A``) is solved by Newton's method from ``u = 1`` (four steps on the whole tile,
-   then the few points still moving on a compacted subset; damped steps for the upstream law);
+   ``w, K_T, K_A``) is solved from ``u = 1`` by one Halley step in closed form (Taylor sums of
+   the coefficients at 1) and Newton's method (four steps on the whole tile, then the few
+   points still moving on a compacted subset; damped steps for the upstream law);
 2. the root is *certified* to be the closest root to 1 by a Cauchy bound on the deflated
    polynomial (no root of ``P(u) / (u - r)`` in the disc ``|u - 1| <= |r - 1|``), and to be a
    valid forward equilibrium (``|sin lambda| <= 1``); the sines come from the better
@@ -33,11 +34,11 @@ built at full size. Per tile:
    ``rho = u r_d`` its coefficients are ``a_k = (v / r_d)^k A_k(sin, cos, u, K_T, K_A)`` (SymPy
    checks that ``A_k`` is free of ``v`` and ``r_d``), so the eigenvalues are ``v / r_d`` times
    the roots of the dimensionless cubic; the cosines are ``sqrt(1 - sin^2)`` (forward branch);
-4. one real root of the cubic in closed form (Cardano where the discriminant is positive, the
-   trigonometric form, which gives the largest root, elsewhere; each on its own points only),
-   polished by a guarded Newton step; the spectral abscissa is the larger of that root and
-   the larger real part of the deflated quadratic's roots. Points near a multiple root go
-   through :func:`cubic_roots`, which merges clusters that rounding cannot resolve into their
+4. only the abscissa of the cubic, in closed form (:func:`_cubic_abscissa`): where the
+   discriminant is positive, Cardano's real root ``y0`` and the complex pair's real part
+   ``-y0 / 2`` (the roots of the depressed cubic sum to 0), elsewhere the trigonometric form's
+   largest root; each formula on its own points only. Points near a multiple root that matters
+   go through :func:`cubic_roots`, which merges clusters that rounding cannot resolve into their
    mean (:func:`analysis.relative.merge_clusters`, the rule every eigenvalue of the package
    follows, the reference's included).
 
@@ -231,6 +232,32 @@ def _wrap_output(model, names, axes, fixed_values, sa, method):
 # ---------------------------------------------------------------------------------------------
 
 
+def _bcast(x, shape):
+    """``x`` broadcast to ``shape``, ``x`` itself when it already has that shape.
+
+    The cheap test comes first: :func:`numpy.broadcast_to` costs microseconds per call on the
+    hot path.
+    """
+    if isinstance(x, np.ndarray) and x.shape == shape:
+        return x
+    return np.broadcast_to(x, shape)
+
+
+def _take(x, shape, at):
+    """``np.broadcast_to(x, shape)[at]`` without the broadcast view.
+
+    ``at`` is a tuple of index arrays, one per axis of ``shape``; an axis of length 1 of ``x``
+    is indexed by 0.
+    """
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 0:
+        return np.full(at[0].shape, float(x))
+    if x.ndim != len(shape):
+        x = np.broadcast_to(x, shape)
+    r = x[tuple(a if s != 1 else 0 for a, s in zip(at, x.shape))]
+    return r if np.shape(r) == at[0].shape else np.full(at[0].shape, r)
+
+
 def _horner(c, u):
     """Value and derivative of the polynomials (rows of ``c``, highest degree first) at ``u``."""
     p = c[:, 0].copy()
@@ -268,8 +295,53 @@ def _residual_ok(c, u):
     return np.isfinite(u) & (u > 0) & (np.abs(p) <= 1e-12 * scale)
 
 
-def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
+def _halley_from_one(c, shape):
+    """One Halley step from ``u = 1`` on ``sum_j c[j] u^(n-j)``, in closed form.
+
+    With the Taylor coefficients ``T0 = P(1)``, ``T1 = P'(1)``, ``T2 = P''(1) / 2`` (sums of the
+    coefficients, each kept in its broadcast shape until the last addition) the step is
+    ``-(T0 / T1) / (1 - L)``, ``L = T0 T2 / T1^2``; Newton's ``-T0 / T1`` where ``|L| > 1/2``
+    (Halley's correction unreliable). Non-finite results are left to the caller.
+
+    Returns
+    -------
+    numpy.ndarray, shape ``shape``
+        ``1 + step`` (dimensionless).
+    """
+    n = len(c) - 1
+    groups = {}  # terms of one broadcast shape are summed at that shape (cheap)
+    for j, cj in enumerate(c):
+        k = n - j
+        g = groups.setdefault(np.shape(cj), [0.0, 0.0, 0.0])
+        g[0] = g[0] + cj
+        g[1] = g[1] + k * cj
+        g[2] = g[2] + (k * (k - 1) // 2) * cj
+    parts = sorted(groups.values(), key=lambda g: np.size(g[0]))
+    T = []
+    for i in range(3):
+        t = parts[0][i]
+        for g in parts[1:]:
+            t = t + g[i]
+        t = np.asarray(t, dtype=float)
+        T.append(t if t.shape == shape and t.flags.writeable else np.array(np.broadcast_to(t, shape)))
+    T0, T1, T2 = T
+    T0 /= T1  # Newton's -step
+    T2 *= T0
+    T2 /= T1  # L
+    np.abs(T2, out=T1)
+    halley = T1 <= 0.5
+    T2 -= 1.0
+    np.divide(T0, T2, out=T2)  # -Newton / (1 - L)
+    np.negative(T2, out=T2)
+    np.copyto(T0, T2, where=halley)
+    np.subtract(1.0, T0, out=T0)
+    return T0
+
+
+def _newton_from_one(c, shape, iters=10, extra=40, block_iters=5):
     """Newton's method from ``u = 1`` on ``sum_j c[j] u^(n-j)`` over a block.
+
+    The first step is Halley's, in closed form (:func:`_halley_from_one`).
 
     Parameters
     ----------
@@ -278,13 +350,14 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
     shape : tuple of int
         Block shape.
     iters : int
-        Maximum number of plain Newton steps; the iteration stops as soon as every finite step
-        is below ``1e-14 |u|``.
+        Maximum number of steps (the first Halley's); a point has converged when its last
+        Newton step is below ``1e-14 |u|``.
     extra : int
         Damped steps (kept in ``u > 0``, from ``u = 1`` again) for the points that did not
         converge.
     block_iters : int
-        Steps taken on the whole block (convergence checked once, after them); the few points
+        Steps taken on the whole block (the Halley step and ``block_iters - 1`` Newton steps;
+        convergence checked once, after them); the few points
         still moving continue on a compacted subset, so that they do not cost full-block steps.
 
     Returns
@@ -294,16 +367,21 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
     conv : numpy.ndarray of bool, shape ``shape``
         Converged (positive, last step below the tolerance, or residual small).
     """
-    u = np.ones(shape)
     p = np.empty(shape)
     dp = np.empty(shape)
     st = np.empty(shape)
     lim = np.empty(shape)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         # a fixed number of steps on the whole block (from u = 1 the step sizes go as w^2,
-        # w^4, w^8, ...: four steps converge for the usual turns), checked once
+        # w^4, w^8, ...: four or five steps converge for the usual turns), checked once. The first
+        # step is Halley's from u = 1, in closed form from the Taylor coefficients there
+        # (sums of the coefficients in their broadcast shapes, no Horner pass); Newton's
+        # where Halley's correction factor 1 / (1 - L) is far from 1 (|L| > 1/2).
+        u = _halley_from_one(c, shape) if iters > 0 else np.ones(shape)
         nb = min(iters, block_iters)
-        for _ in range(nb):
+        if nb <= 1:
+            st[...] = np.inf  # the convergence test needs a plain step
+        for _ in range(nb - 1):
             _horner_into(c, u, p, dp)
             np.divide(p, dp, out=st)
             u -= st
@@ -312,11 +390,13 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
         conv = st <= lim  # also requires u > 0; NaN compares False
         bad = np.flatnonzero(~conv)
         if bad.size:
-            cl = [np.broadcast_to(x, shape).reshape(-1)[bad] for x in c]
-            ub = u.reshape(-1)[bad]
+            at = np.unravel_index(bad, shape)
+            ub = u[at]
+            ub[~np.isfinite(ub)] = 1.0
+            cl = [_take(x, shape, at) for x in c]  # no full-size copy
             pb = np.empty(bad.size)
             dpb = np.empty(bad.size)
-            for _ in range(iters - nb):  # plain steps on the subset
+            for _ in range(iters - nb):  # plain steps on the subset (the Halley step counts)
                 _horner_into(cl, ub, pb, dpb)
                 step = pb / dpb
                 ub = ub - step
@@ -336,8 +416,8 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=4):
                     ud = np.where(un > 0, un, 0.5 * ud)
                 ub[nc] = ud
                 cb[nc] = _residual_ok(cl2, ud)
-            u.reshape(-1)[bad] = ub
-            conv.reshape(-1)[bad] = cb
+            u[at] = ub
+            conv[at] = cb
     return u, conv
 
 
@@ -677,36 +757,99 @@ def _cubic_real_root(a2, a1, a0, polish=1):
 def _cubic_abscissa(a2, a1, a0):
     """Largest real part of the roots of ``s^3 + a2 s^2 + a1 s + a0`` (arrays of one shape).
 
-    With the real root ``r`` the others are the roots of ``s^2 + b s + c``, ``b = a2 + r``,
-    ``c = a1 + r b``; their largest real part is ``-b / 2 + sqrt(max(b^2 / 4 - c, 0))``.
+    Only the abscissa is formed, in the depressed variable ``y = s + a2 / 3``
+    (``y^3 + p y + q``): where the discriminant ``(q / 2)^2 + (p / 3)^3`` is positive, Cardano's
+    real root ``y0 = A + B`` (``A B = -p / 3``) and the complex pair's real part ``-y0 / 2``
+    (the roots sum to 0), so the abscissa is ``max(y0, -y0 / 2)``; elsewhere the trigonometric
+    form's largest root ``m cos(arccos(3 q / (p m)) / 3)``, ``m = 2 sqrt(-p / 3)``. Each formula
+    is evaluated on its own points only. Points near a multiple root that matters (the complex
+    pair's gap ``sqrt(3) |A - B|``, or the gap of the two largest real roots, at most
+    ``1e-4`` of the root scale, cf. :data:`_NEAR`) go through :func:`cubic_roots`, which
+    merges clusters that rounding cannot resolve (:func:`analysis.relative.merge_clusters`).
     """
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        r = _cubic_real_root(a2, a1, a0)
-        b = a2 + r
-        c = r * b
-        c += a1
-        disc = 0.25 * b * b
-        disc -= c
-        top = np.maximum(disc, 0.0)
-        np.sqrt(top, out=top)
-        b *= 0.5
-        top -= b  # the quadratic's largest real part
-        # Points near a multiple root (the quadratic's roots close to each other, or the real
-        # root close to the quadratic's top root, against the root scale): the exact path of
-        # cubic_roots, which merges unresolvable clusters (analysis.relative.merge_clusters).
-        s2 = r * r
-        s2 += b * b
-        s2 += np.abs(c)
-        s2 *= _NEAR
-        gap = r - top
-        gap *= gap
-        gap -= np.minimum(disc, 0.0)  # |r - q|^2 for a complex pair
-        np.minimum(gap, np.abs(disc), out=gap)
-        near = gap <= s2
-        np.maximum(top, r, out=top)
+        sh = a2 * (1.0 / 3.0)
+        p = a2 * sh
+        np.subtract(a1, p, out=p)  # a1 - a2^2 / 3
+        q = sh * sh
+        q *= 2.0
+        q -= a1
+        q *= sh
+        q += a0  # 2 sh^3 - sh a1 + a0
+        disc = q * 0.5
+        disc *= disc
+        t = p * (1.0 / 3.0)
+        t3 = t * t
+        t3 *= t
+        disc += t3
+        one = disc > 0
+        n1 = int(np.count_nonzero(one))
+        N = one.size
+
+        def cardano(p, q, disc, sh):
+            A = np.sqrt(disc)
+            A += 0.5 * np.abs(q)
+            np.cbrt(A, out=A)
+            np.copysign(A, q, out=A)
+            A *= -1.0  # A = -sign(q) cbrt(|q| / 2 + sqrt(disc)) != 0
+            B = p / A
+            B *= -1.0 / 3.0
+            y0 = A + B
+            top = y0 * -0.5
+            np.maximum(top, y0, out=top)
+            # near: pair gap^2 = 3 (A - B)^2 against 9 (sh^2 + A^2 + B^2) >= sum |s_i|^2
+            gap = A - B
+            gap *= gap
+            A *= A
+            B *= B
+            A += B
+            A += sh * sh
+            A *= 3.0 * _NEAR
+            near = gap <= A
+            return top, near
+
+        def trig(p, q, sh):
+            m = np.maximum(p * (-1.0 / 3.0), 0.0)
+            np.sqrt(m, out=m)
+            m *= 2.0
+            arg = p * m
+            np.divide(q, arg, out=arg)
+            arg *= 3.0
+            arg[m == 0] = 0.0
+            np.clip(arg, -1.0, 1.0, out=arg)
+            # near: the two largest roots' gap^2 = 3 m^2 sin^2((pi - theta) / 3)
+            # >= m^2 (1 + cos theta) / 3, against 6 (sh^2 + m^2) >= sum s_i^2
+            m2 = m * m
+            gap = arg + 1.0
+            gap *= m2
+            m2 += sh * sh
+            m2 *= 18.0 * _NEAR
+            near = gap <= m2
+            np.arccos(arg, out=arg)
+            arg *= 1.0 / 3.0
+            np.cos(arg, out=arg)
+            arg *= m
+            return arg, near
+
+        shb = _bcast(sh, one.shape)
+        if n1 == N:
+            top, near = cardano(p, q, disc, shb)
+        elif n1 == 0:
+            top, near = trig(p, q, shb)
+        else:
+            top = np.empty(one.shape)
+            near = np.empty(one.shape, dtype=bool)
+            of, tf, nf = one.reshape(-1), top.reshape(-1), near.reshape(-1)
+            pf, qf, sf = p.reshape(-1), q.reshape(-1), shb.reshape(-1)
+            i1 = np.flatnonzero(of)
+            i3 = np.flatnonzero(~of)
+            tf[i1], nf[i1] = cardano(pf[i1], qf[i1], disc.reshape(-1)[i1], sf[i1])
+            tf[i3], nf[i3] = trig(pf[i3], qf[i3], sf[i3])
+        top -= sh
         idx = np.flatnonzero(near.reshape(-1))
         if idx.size:
-            sub = [np.broadcast_to(a, top.shape).reshape(-1)[idx] for a in (a2, a1, a0)]
+            at = np.unravel_index(idx, top.shape)
+            sub = [_take(a, top.shape, at) for a in (a2, a1, a0)]
             top.reshape(-1)[idx] = cubic_roots(*sub)[:, 0].real
         return top
 
@@ -841,8 +984,8 @@ def _sine_block_state(d, u, w, kt, ka):
     ig = np.flatnonzero(geo.reshape(-1))
     if ig.size:
         ub = u.reshape(-1)[ig]
-        wb = np.broadcast_to(w, shape).reshape(-1)[ig]
-        g1, g2 = (np.broadcast_to(x, ub.shape) for x in d._geo(ub, wb))
+        wb = _take(w, shape, np.unravel_index(ig, shape))
+        g1, g2 = (_bcast(x, ub.shape) for x in d._geo(ub, wb))
         s1.reshape(-1)[ig] = g1
         s2.reshape(-1)[ig] = g2
     valid = u > 0
@@ -984,7 +1127,7 @@ def _sine_tile(model, P, shape, full, direct=False):
         l2 = np.arcsin(s2) if need_angles else None
         scale = v / r_d
         if kern is not None:
-            A = [np.broadcast_to(a, shape) for a in kern[0](l1, l2, s1, C1, s2, C2, u, w, kt, ka)]
+            A = [_bcast(a, shape) for a in kern[0](l1, l2, s1, C1, s2, C2, u, w, kt, ka)]
         else:  # pragma: no cover - dimensional fallback
             A = [np.broadcast_to(a, shape) / scale ** (k + 1)
                  for k, a in enumerate(d._char(l1, l2, s1, C1, s2, C2, u * r_d, v, r_d, om, kt, ka))]
