@@ -269,8 +269,9 @@ def _horner(c, u):
 
 
 def _horner_into(c, u, p, dp):
-    """In-place Horner: ``p = P(u)``, ``dp = P'(u)`` for coefficients ``c`` (list, highest first,
-    each broadcastable to ``u``).
+    """In-place Horner: ``p = P(u)``, ``dp = P'(u)``.
+
+    ``c`` is the list of coefficients, highest first, each broadcastable to ``u``.
     """
     np.multiply(c[0], u, out=p)
     p += c[1]
@@ -500,8 +501,9 @@ def _sine_state(d, u, w, kt, ka, r_d):
 
 
 def _roots_closed_form(c):
-    """All roots of cubics (rows of ``c``, shape (N, 4)) in closed form (:func:`cubic_roots`);
-    rows with a nearly vanishing leading coefficient, and other degrees, by companion
+    """All roots of cubics (rows of ``c``, shape (N, 4)) in closed form (:func:`cubic_roots`).
+
+    Rows with a nearly vanishing leading coefficient, and other degrees, by companion
     eigenvalues. Complex (N, 3).
     """
     if c.shape[1] != 4:
@@ -519,8 +521,9 @@ def _roots_closed_form(c):
 
 
 def _nominal_reference_sine(d, cols, roots_fun=None):
-    """Nominal equilibrium from all roots (companion eigenvalues, or ``roots_fun``); returns
-    u, s1, s2, ok.
+    """Nominal equilibrium from all roots (companion eigenvalues, or ``roots_fun``).
+
+    Returns u, s1, s2, ok.
     """
     w = cols["omega"] * cols["r_d"] / cols["v"]
     kt, ka = cols["k_target"], cols["k_attacker"]
@@ -646,8 +649,10 @@ def _jac_batch(fun, x, args):
 
 
 def _nominal(model, cols, chunk=4000):
-    """Nominal equilibria on flat columns: companion roots (sine, reference) or the bracketed
-    scalar equation plus Newton polish (small-angle, both paths; ``chunk`` points at a time).
+    """Nominal equilibria on flat columns.
+
+    Companion roots (sine, reference) or the bracketed scalar equation plus Newton polish
+    (small-angle, both paths; ``chunk`` points at a time).
     """
     d = _derivation(model.lateral, model.velocity)
     if model.lateral == "sine":
@@ -962,8 +967,9 @@ def _full(x, shape):
 
 
 def _sine_block_state(d, u, w, kt, ka):
-    """Sines of the equilibrium angles at separation ``u`` (``w != 0``) and validity, in
-    broadcast form; the better conditioned formula per point (see ``_Derivation.sines``).
+    """Sines of the equilibrium angles at separation ``u`` (``w != 0``) and validity.
+
+    In broadcast form; the better conditioned formula per point (see ``_Derivation.sines``).
     """
     shape = u.shape
     den = _full(d._singular(u, w, kt, ka), shape)
@@ -1153,8 +1159,9 @@ def _flat_tile(model, P, shape, full):
 
 
 def _tile_function(model):
-    """The law's tile function; the SymPy work (not thread-safe, cached) happens here, before
-    any pool starts.
+    """The law's tile function.
+
+    The SymPy work (not thread-safe, cached) happens here, before any pool starts.
     """
     _derivation(model.lateral, model.velocity)
     if model.lateral != "sine":
@@ -1242,9 +1249,10 @@ def _evaluate_points(model, params):
 
 
 def _evaluate_block(model, cols, fast):
-    """Eigenvalues ``(N, 3)`` and states ``(N, 3)`` on flat columns: the reference path
-    (``fast=False``: eigvals of the lambdified Jacobian) or the small-angle fast path
-    (characteristic cubic, :func:`cubic_roots`).
+    """Eigenvalues ``(N, 3)`` and states ``(N, 3)`` on flat columns.
+
+    The reference path (``fast=False``: eigvals of the lambdified Jacobian) or the small-angle
+    fast path (characteristic cubic, :func:`cubic_roots`).
     """
     # the fast path brackets 256 points at a time: (256, 1201) temporaries stay in cache
     d, x, trig, ok = _nominal(model, cols, chunk=256 if fast else 4000)
