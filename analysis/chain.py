@@ -39,11 +39,15 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from analysis.models import build_casadi
 from analysis.relative import RelativeModel, check_parameter
+
+if TYPE_CHECKING:  # annotations only; imported lazily where used
+    import control
 
 __all__ = ["PlatoonChain", "ChainEquilibrium", "INTERCONNECT_MAX_AGENTS"]
 

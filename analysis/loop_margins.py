@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,6 +35,9 @@ from analysis.strings import (
     _polyval,
     _transfer_coefficients,
 )
+
+if TYPE_CHECKING:  # annotations only; imported lazily where used
+    import xarray
 
 __all__ = ["Margins", "margins", "delay_margin_points", "delay_margin_map", "PADE_ORDER"]
 

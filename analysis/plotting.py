@@ -667,8 +667,10 @@ def plot_stability_view(view, *, axes=None) -> StabilityViewArtists:
 
 @dataclass
 class MapArtists:
-    """Handles of the maps of :func:`plot_string_stability_map`, :func:`plot_robustness_map`
-    and :func:`plot_delay_margin_map`.
+    """Handles of the string-stability, robustness and delay-margin maps.
+
+    Returned by :func:`plot_string_stability_map`, :func:`plot_robustness_map` and
+    :func:`plot_delay_margin_map`.
 
     Attributes
     ----------

@@ -171,8 +171,9 @@ class _Derivation:
 
     # numpy helpers -----------------------------------------------------------------------
     def sines(self, u, w, kt, ka):
-        """Sine law: ``(s1, s2)`` of the equilibrium at separation ``u`` (a root of the
-        polynomial), broadcast arrays, for ``w != 0``.
+        """Sine law: ``(s1, s2)`` of the equilibrium at separation ``u``, for ``w != 0``.
+
+        ``u`` is a root of the polynomial; the arrays broadcast.
 
         Two exact formulas: the linear solve of the closing and turn-rate rows
         (``s_sine``, denominator ``K_A + K_T u``) and the geometric one from the closing and
@@ -668,47 +669,64 @@ class RelativeModel:
     # -- equilibria --------------------------------------------------------------------------
     def _candidates(self, v, r_d, omega):
         """(u, s1, s2) candidates on both branches as a list of (state, branch)."""
+        w = omega * r_d / v
+        if w == 0.0:
+            return self._straight_candidates(r_d)
+        if self.lateral == "sine":
+            return self._sine_candidates(w, r_d)
+        return self._small_angle_candidates(w, r_d)
+
+    def _straight_candidates(self, r_d):
+        """Candidates at straight flight (``w = 0``), every law, as a list of (state, branch)."""
+        kt, ka = self.k_target, self.k_attacker
+        out = []
+        # Straight flight, every law: rows 1 and 3 give s1 = u s2 and c1 = u c2, hence
+        # u = 1 and lambda_prev = lambda_k = l; the turn row is (K_T + K_A) sin l = 0 (sine)
+        # or (K_T + K_A) l = 0 (small-angle). l = 0 always; l = pi for the sine law (and for
+        # the small-angle law when K_T + K_A = 0, where every l is an equilibrium: a
+        # continuum of which l = 0 is the nominal one).
+        out.append((np.array([0.0, 0.0, r_d]), "forward"))
+        if self.lateral == "sine" or kt + ka == 0.0:
+            out.append((np.array([np.pi, np.pi, r_d]), "backward"))
+        return out
+
+    def _sine_candidates(self, w, r_d):
+        """Sine-law candidates at ``w != 0``: positive real roots of the polynomial in ``u``."""
         d = self._d
         kt, ka = self.k_target, self.k_attacker
-        w = omega * r_d / v
         out = []
-        if w == 0.0:
-            # Straight flight, every law: rows 1 and 3 give s1 = u s2 and c1 = u c2, hence
-            # u = 1 and lambda_prev = lambda_k = l; the turn row is (K_T + K_A) sin l = 0 (sine)
-            # or (K_T + K_A) l = 0 (small-angle). l = 0 always; l = pi for the sine law (and for
-            # the small-angle law when K_T + K_A = 0, where every l is an equilibrium: a
-            # continuum of which l = 0 is the nominal one).
-            out.append((np.array([0.0, 0.0, r_d]), "forward"))
-            if self.lateral == "sine" or kt + ka == 0.0:
-                out.append((np.array([np.pi, np.pi, r_d]), "backward"))
+        c = np.asarray(d.coeffs(w, kt, ka), dtype=float)
+        nz = np.flatnonzero(np.abs(c) > 1e-300)
+        if nz.size == 0:
             return out
-        if self.lateral == "sine":
-            c = np.asarray(d.coeffs(w, kt, ka), dtype=float)
-            nz = np.flatnonzero(np.abs(c) > 1e-300)
-            if nz.size == 0:
-                return out
-            c = c[nz[0]:]
-            roots = np.roots(c) if c.size > 1 else np.array([])
-            for r in roots:
-                if abs(r.imag) > 1e-7 * max(1.0, abs(r.real)) or r.real <= 0:
-                    continue
-                u = r.real
-                for _ in range(3):  # Newton polish on the polynomial
-                    pv = np.polyval(c, u)
-                    dp = np.polyval(np.polyder(c), u)
-                    if dp == 0:
-                        break
-                    u -= pv / dp
-                if u <= 0:
-                    continue
-                s1, s2 = (float(x) for x in d.sines(u, w, kt, ka))
-                if not (abs(s1) <= 1 + 1e-9 and abs(s2) <= 1 + 1e-9):
-                    continue
-                for branch in ("forward", "backward"):
-                    out.append((np.array([_branch_angles(s1, branch), _branch_angles(s2, branch), u * r_d]), branch))
-            return out
+        c = c[nz[0]:]
+        roots = np.roots(c) if c.size > 1 else np.array([])
+        for r in roots:
+            if abs(r.imag) > 1e-7 * max(1.0, abs(r.real)) or r.real <= 0:
+                continue
+            u = r.real
+            for _ in range(3):  # Newton polish on the polynomial
+                pv = np.polyval(c, u)
+                dp = np.polyval(np.polyder(c), u)
+                if dp == 0:
+                    break
+                u -= pv / dp
+            if u <= 0:
+                continue
+            s1, s2 = (float(x) for x in d.sines(u, w, kt, ka))
+            if not (abs(s1) <= 1 + 1e-9 and abs(s2) <= 1 + 1e-9):
+                continue
+            for branch in ("forward", "backward"):
+                out.append((np.array([_branch_angles(s1, branch), _branch_angles(s2, branch), u * r_d]), branch))
+        return out
+
+    def _small_angle_candidates(self, w, r_d):
+        """Small-angle-law candidates at ``w != 0``: sign changes of the turn row, refined by Brent."""
         from scipy.optimize import brentq
 
+        d = self._d
+        kt, ka = self.k_target, self.k_attacker
+        out = []
         # The admissible u (|s1|, |s2| <= 1) shrinks to a band of width ~|w| around u = 1 for
         # small turns: a local grid at that scale, and a global one.
         local = 1.0 + abs(w) * np.linspace(-4.0, 4.0, 2001)
@@ -1068,23 +1086,7 @@ def _gain_region(conditions, kt, ka):
     try:
         for sign in ("positive", "negative"):
             k = sp.Symbol("k_a_case", **{sign: True})
-            lower, upper, ka_conds = [], [], []
-            for c in conditions:
-                e = sp.factor(c.subs(ka, k))
-                if not e.has(kt):
-                    sol = sp.solve_univariate_inequality(e.subs(k, ka) > 0, ka, relational=False)
-                    ka_conds.append(sol)
-                    continue
-                if sp.Poly(e, kt).degree() != 1:
-                    raise NotImplementedError
-                cf, c0 = sp.Poly(e, kt).all_coeffs()
-                bound = sp.simplify(-c0 / cf)
-                if cf.is_positive:
-                    lower.append(bound)
-                elif cf.is_negative:
-                    upper.append(bound)
-                else:
-                    raise NotImplementedError
+            lower, upper, ka_conds = _kt_bounds(conditions, kt, ka, k)
             ka_set = sp.Interval.open(0, sp.oo) if sign == "positive" else sp.Interval.open(-sp.oo, 0)
             for s_ in ka_conds:
                 ka_set = ka_set.intersect(s_)
@@ -1094,25 +1096,59 @@ def _gain_region(conditions, kt, ka):
                         sp.solve_univariate_inequality((hi - lo).subs(k, ka) > 0, ka, relational=False))
             if ka_set is sp.S.EmptySet:
                 continue
-
-            def prune(bounds, tighter):
-                # drop a bound that another one dominates everywhere on ka_set
-                kept = list(bounds)
-                for b in bounds:
-                    for o in kept:
-                        if o is b:
-                            continue
-                        dom = sp.solve_univariate_inequality(tighter(o, b).subs(k, ka) >= 0, ka, relational=False)
-                        if ka_set.is_subset(dom):
-                            kept.remove(b)
-                            break
-                return kept
-
-            lower = prune(lower, lambda o, b: o - b)
-            upper = prune(upper, lambda o, b: b - o)
+            lower = _prune_bounds(lower, lambda o, b: o - b, ka_set, k, ka)
+            upper = _prune_bounds(upper, lambda o, b: b - o, ka_set, k, ka)
             rel = [ka_set.as_relational(ka)]
             rel += [kt > lo.subs(k, ka) for lo in lower] + [kt < hi.subs(k, ka) for hi in upper]
             pieces.append(sp.And(*rel))
         return sp.simplify(sp.Or(*pieces))
     except (NotImplementedError, TypeError, ValueError):
         return sp.And(*(c > 0 for c in conditions))
+
+
+def _kt_bounds(conditions, kt, ka, k):
+    """Each condition ``c > 0`` solved for ``kt``, with ``ka`` replaced by the signed symbol ``k``.
+
+    Returns ``(lower, upper, ka_conds)``: the lower and upper bounds on ``kt`` (expressions in
+    ``k``) and the sets of ``ka`` allowed by the conditions free of ``kt``. Raises
+    ``NotImplementedError`` where a condition is not linear in ``kt`` with a coefficient of known
+    sign.
+    """
+    import sympy as sp
+
+    lower, upper, ka_conds = [], [], []
+    for c in conditions:
+        e = sp.factor(c.subs(ka, k))
+        if not e.has(kt):
+            ka_conds.append(sp.solve_univariate_inequality(e.subs(k, ka) > 0, ka, relational=False))
+            continue
+        if sp.Poly(e, kt).degree() != 1:
+            raise NotImplementedError
+        cf, c0 = sp.Poly(e, kt).all_coeffs()
+        bound = sp.simplify(-c0 / cf)
+        if cf.is_positive:
+            lower.append(bound)
+        elif cf.is_negative:
+            upper.append(bound)
+        else:
+            raise NotImplementedError
+    return lower, upper, ka_conds
+
+
+def _prune_bounds(bounds, tighter, ka_set, k, ka):
+    """``bounds`` without those that another bound dominates everywhere on ``ka_set``.
+
+    ``tighter(o, b) >= 0`` says that bound ``o`` is at least as tight as ``b``.
+    """
+    import sympy as sp
+
+    kept = list(bounds)
+    for b in bounds:
+        for o in kept:
+            if o is b:
+                continue
+            dom = sp.solve_univariate_inequality(tighter(o, b).subs(k, ka) >= 0, ka, relational=False)
+            if ka_set.is_subset(dom):
+                kept.remove(b)
+                break
+    return kept

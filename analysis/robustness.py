@@ -1,4 +1,4 @@
-"""Stochastic robustness (Stengel and Ray): how likely is instability under uncertainty?
+"""Stochastic robustness (Stengel and Ray): the probability of instability under uncertainty.
 
 Parameters of the pair (``k_target``, ``k_attacker``, ``v``, ``r_d``, ``omega``) are drawn from
 frozen :mod:`scipy.stats` distributions; every sample is judged by the fast pointwise code
@@ -13,10 +13,14 @@ interval (:meth:`scipy.stats.binomtest`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from analysis.relative import RelativeModel
+
+if TYPE_CHECKING:  # annotations only; imported lazily where used
+    import xarray
 
 __all__ = ["ProbabilityOfInstability", "probability_of_instability", "robustness_map", "CRITERIA"]
 

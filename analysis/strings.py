@@ -1,4 +1,4 @@
-"""String stability of the platoon: does a disturbance of the leader grow down the chain?
+"""String stability of the platoon: whether a disturbance of the leader grows down the chain.
 
 The pair of Eq. 14-15, linearized at its nominal equilibrium (Eq. 16-17) with the predecessor's
 turn rate ``omega`` and speed ``v`` as inputs, has as outputs the follower's turn rate and
@@ -35,10 +35,14 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from analysis.relative import RelativeModel, check_parameter, classify_abscissa
+
+if TYPE_CHECKING:  # annotations only; imported lazily where used
+    import xarray
 
 __all__ = [
     "StringStability",
@@ -98,8 +102,10 @@ def _pair_function(name):
 
 
 def _points(model, cols):
-    """Nominal equilibria and spectral abscissae on flat columns, through the map's fast path
-    (the tiles of :mod:`analysis.stability`, then one fallback call for the points they defer).
+    """Nominal equilibria and spectral abscissae on flat columns, through the map's fast path.
+
+    The tiles of :mod:`analysis.stability` are evaluated first, then one fallback call for the
+    points they defer.
 
     Returns ``(sa (N,), state (N, 3))``, NaN where no nominal equilibrium exists.
     """

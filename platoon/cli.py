@@ -29,9 +29,9 @@ class UsageError(ValueError):
 
 
 class NumberFriendlyParser(argparse.ArgumentParser):
-    """``ArgumentParser`` that takes every negative float literal as a value, not an option.
+    r"""``ArgumentParser`` that takes every negative float literal as a value, not an option.
 
-    argparse's own matcher (``^-\\d+$|^-\\d*\\.\\d+$``) rejects e-notation (``-1e1``,
+    argparse's own matcher (``^-\d+$|^-\d*\.\d+$``) rejects e-notation (``-1e1``,
     ``-1e-1``) and ``-inf``/``-nan``, which then read as unknown options. Subparsers are built
     with the parent's class, so every subcommand gets the fix.
     """

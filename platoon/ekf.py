@@ -286,6 +286,46 @@ class _Rows:
     dof_by_kind: dict
 
 
+def _initial_state(x0, P0):
+    """Validated ``x0`` (B, n, 4) and the full initial covariance (B, 4n, 4n).
+
+    ``P0`` is either full (B, 4n, 4n) or the per-slot blocks (B, n, 4, 4); both must be finite,
+    and the full one symmetric.
+    """
+    x0 = _as_float_array("x0", x0)
+    if x0.ndim != 3 or x0.shape[2] != 4:
+        raise ValueError(f"x0 must have shape (B, n, 4), got {x0.shape}")
+    B, n, _ = x0.shape
+    if B < 1 or n < 1:
+        raise ValueError(f"x0 must hold at least one estimator and one slot, got {x0.shape}")
+    N = 4 * n
+    P0 = _as_float_array("P0", P0)
+    if P0.shape == (B, n, 4, 4):
+        P = np.zeros((B, N, N))
+        P.reshape(B, -1)[:, _block_diag_index(n).ravel()] = P0.reshape(B, -1)
+    elif P0.shape == (B, N, N):
+        P = P0.copy()
+    else:
+        raise ValueError(f"P0 must have shape ({B}, {N}, {N}) or ({B}, {n}, 4, 4), got {P0.shape}")
+    for name, v in (("x0", x0), ("P0", P)):
+        if not np.isfinite(v).all():
+            raise ValueError(f"{name} must be finite")
+    if not np.allclose(P, P.transpose(0, 2, 1), rtol=1e-10, atol=1e-12):
+        raise ValueError("P0 must be symmetric")
+    return x0, P
+
+
+def _check_positive_semidefinite(P):
+    """Raise ``ValueError`` naming the first estimator whose symmetric ``P`` (B, N, N) is indefinite."""
+    w = np.linalg.eigvalsh(P)
+    scale = np.abs(w).max(axis=1)
+    bad = w.min(axis=1) < -1e-10 * scale
+    if bad.any():
+        b = int(np.argmax(bad))
+        raise ValueError(f"P0 must be positive semi-definite: estimator {b} has eigenvalue "
+                         f"{w[b].min():.3g} (largest {w[b].max():.3g})")
+
+
 class _Base:
     """Validation, state, prediction terms and measurement-row assembly shared by both filters."""
 
@@ -293,31 +333,14 @@ class _Base:
                  noise: SensorNoise | None = None, active: ArrayLike | None = None, functions=None,
                  form: str = "auto", kind: str = DEFAULT_KIND, prediction: str = DEFAULT_PREDICTION,
                  gate_probability: float | str = DEFAULT_GATE_PROBABILITY):
-        if kind not in KINDS:
-            raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
-        if prediction not in PREDICTIONS:
-            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
+        for name, value, allowed in (("kind", kind, KINDS), ("prediction", prediction, PREDICTIONS),
+                                     ("form", form, FORMS)):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
         gate = _check_gate(gate_probability)
-        x0 = _as_float_array("x0", x0)
-        if x0.ndim != 3 or x0.shape[2] != 4:
-            raise ValueError(f"x0 must have shape (B, n, 4), got {x0.shape}")
+        x0, P = _initial_state(x0, P0)
         B, n, _ = x0.shape
-        if B < 1 or n < 1:
-            raise ValueError(f"x0 must hold at least one estimator and one slot, got {x0.shape}")
         N = 4 * n
-        P0 = _as_float_array("P0", P0)
-        if P0.shape == (B, n, 4, 4):
-            P = np.zeros((B, N, N))
-            P.reshape(B, -1)[:, _block_diag_index(n).ravel()] = P0.reshape(B, -1)
-        elif P0.shape == (B, N, N):
-            P = P0.copy()
-        else:
-            raise ValueError(f"P0 must have shape ({B}, {N}, {N}) or ({B}, {n}, 4, 4), got {P0.shape}")
-        for name, v in (("x0", x0), ("P0", P)):
-            if not np.isfinite(v).all():
-                raise ValueError(f"{name} must be finite")
-        if not np.allclose(P, P.transpose(0, 2, 1), rtol=1e-10, atol=1e-12):
-            raise ValueError("P0 must be symmetric")
         for name, q in (("q_v", q_v), ("q_omega", q_omega)):
             if isinstance(q, bool) or not np.isscalar(q) or not np.isfinite(q) or q < 0:
                 raise ValueError(f"{name} must be a finite spectral density >= 0, got {q!r}")
@@ -330,8 +353,6 @@ class _Base:
         active = np.asarray(active)
         if active.shape != (B, n) or active.dtype != bool:
             raise ValueError(f"active must be a bool array of shape ({B}, {n}), got {active.dtype} {active.shape}")
-        if form not in FORMS:
-            raise ValueError(f"form must be one of {FORMS}, got {form!r}")
         if functions is None:
             from platoon.loader import load_functions
 
@@ -355,13 +376,7 @@ class _Base:
         eye_inactive = np.repeat(~active, 4, axis=1).astype(float)
         P[:, np.arange(N), np.arange(N)] += eye_inactive
         P = 0.5 * (P + P.transpose(0, 2, 1))
-        w = np.linalg.eigvalsh(P)
-        scale = np.abs(w).max(axis=1)
-        bad = w.min(axis=1) < -1e-10 * scale
-        if bad.any():
-            b = int(np.argmax(bad))
-            raise ValueError(f"P0 must be positive semi-definite: estimator {b} has eigenvalue "
-                             f"{w[b].min():.3g} (largest {w[b].max():.3g})")
+        _check_positive_semidefinite(P)
         self.x = x0.copy()
         # Oc-ekf: the prior (propagated) positions the next transition starts from, when an
         # update has moved the estimate since (B, n, 2); None: the current estimate.
@@ -435,9 +450,11 @@ class _Base:
                     + (G[..., :, None, 1] * q[1]) * G[..., None, :, 1])
 
     def _substep_terms(self, x, u, h):
-        """One substep of every kind: next state (B,n,4), transition blocks (B,n,4,4) or None
-        (identity), and either process-noise blocks (B,n,4,4) added after ``Phi P Phi^T``
-        (exact) or the Euler increment pieces.
+        """One substep of every kind: next state, transition and process-noise terms.
+
+        The next state is (B,n,4), the transition blocks (B,n,4,4) or None (identity), and
+        either process-noise blocks (B,n,4,4) added after ``Phi P Phi^T`` (exact) or the Euler
+        increment pieces.
 
         Returns ``(x_next, Phi, Qd, euler)`` where for ``prediction == "euler"`` ``Phi`` holds
         ``A`` (continuous Jacobian) and ``euler`` is true: ``P += h (A P + P A^T) + Qd``.
@@ -494,14 +511,9 @@ class _Base:
         if meas.landmark_pos.size and not np.isfinite(meas.landmark_pos).all():
             raise ValueError("Measurements.landmark_pos must be finite")
 
-    def _rows(self, meas):
-        """Measurement blocks of all kinds at the current estimate, gated, flattened to rows."""
-        if not isinstance(meas, Measurements):
-            raise TypeError(f"meas must be a Measurements, got {type(meas).__name__}")
-        B, n, fns, noise, x = self.B, self.n, self.functions, self.noise, self.x
-        blocks = []  # (kind, b, a1, a2, H1 (M,k,4), H2 (M,k,4) or None, nu (M,k), var (k,), valid)
-        innovation, dropped_rows = {}, {}
-        dropped = np.zeros(B, dtype=np.intp)
+    def _check_indices(self, meas):
+        """Estimator and slot indices of every measurement in range, on active slots, i != j."""
+        B, n = self.B, self.n
 
         def check(kind, b, *agents):
             if b.size == 0:
@@ -523,7 +535,17 @@ class _Base:
             i, j = getattr(meas, kind + "_i"), getattr(meas, kind + "_j")
             if i.size and (i == j).any():
                 raise ValueError(f"Measurements.{kind}_i and {kind}_j must differ (an agent does not observe itself)")
+
+    def _rows(self, meas):
+        """Measurement blocks of all kinds at the current estimate, gated, flattened to rows."""
+        if not isinstance(meas, Measurements):
+            raise TypeError(f"meas must be a Measurements, got {type(meas).__name__}")
+        self._check_indices(meas)
         self._check_values(meas)
+        B, fns, noise, x = self.B, self.functions, self.noise, self.x
+        blocks = []  # (kind, b, a1, a2, H1 (M,k,4), H2 (M,k,4) or None, nu (M,k), var (k,), valid)
+        innovation, dropped_rows = {}, {}
+        dropped = np.zeros(B, dtype=np.intp)
 
         # GPS (Eq. 5)
         b, a = meas.gps_b, meas.gps_agent
@@ -768,7 +790,7 @@ _PARAMETERS_DOC = """
 """
 
 
-class CentralizedEKF(_Base):
+class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (shared parameter section)
     __doc__ = """Batched centralized EKF with block-structured prediction and row-gathered update.
 """ + _PARAMETERS_DOC + """
     Attributes
@@ -1050,7 +1072,7 @@ class CentralizedEKF(_Base):
         return nis, dx, logdet
 
 
-class DenseEKF(_Base):
+class DenseEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (shared parameter section)
     __doc__ = """The same filters with dense ``4n x 4n`` transition and dense ``C``: the reference.
 
     Textbook forms: ``P <- Phi P Phi^T + Q_d`` (exact), ``P += h (A P + P A^T) + h Q``

@@ -176,7 +176,7 @@ class Measurements:
     }
 
     def __post_init__(self):
-        for kind, (idx_names, y_name, tail) in self._KINDS.items():
+        for idx_names, y_name, tail in self._KINDS.values():
             y = np.asarray(getattr(self, y_name), dtype=float)
             if y.ndim == 1 and tail and y.size == 0:
                 y = y.reshape((0,) + tail)
@@ -399,20 +399,7 @@ def simulate_measurements(
     gps_mask = np.asarray(gps_mask)
     if gps_mask.shape != (B, n) or gps_mask.dtype != bool:
         raise ValueError(f"gps_mask must be a bool array of shape ({B}, {n}), got {gps_mask.dtype} {gps_mask.shape}")
-    if radar_pairs is None:
-        rb = ri = rj = _ints()
-    else:
-        try:
-            rb, ri, rj = (np.asarray(a, dtype=np.intp).reshape(-1) for a in radar_pairs)
-        except (TypeError, ValueError):
-            raise ValueError("radar_pairs must be a tuple (b, i, j) of integer arrays") from None
-        if not (rb.shape == ri.shape == rj.shape):
-            raise ValueError(f"radar_pairs arrays must have one length, got {rb.shape}, {ri.shape}, {rj.shape}")
-        if rb.size and (rb.min() < 0 or rb.max() >= B or min(ri.min(), rj.min()) < 0
-                        or max(ri.max(), rj.max()) >= n):
-            raise ValueError(f"radar_pairs indices out of range for x_true of shape {x_true.shape}")
-        if rb.size and not (active[rb, ri] & active[rb, rj]).all():
-            raise ValueError("radar_pairs touch an inactive slot")
+    rb, ri, rj = _check_radar_pairs(radar_pairs, active)
     if functions is None:
         from platoon.loader import load_functions
 
@@ -446,3 +433,25 @@ def simulate_measurements(
         ry[:, 1] = wrap_angle(ry[:, 1])
         kw.update(radar2d_b=rb, radar2d_i=ri, radar2d_j=rj, radar2d_y=ry)
     return Measurements(**kw)
+
+
+def _check_radar_pairs(radar_pairs, active):
+    """Radar pairs ``(b, i, j)`` as flat index arrays, checked against ``active`` (B, n).
+
+    ``None`` gives three empty arrays.
+    """
+    if radar_pairs is None:
+        return _ints(), _ints(), _ints()
+    B, n = active.shape
+    try:
+        rb, ri, rj = (np.asarray(a, dtype=np.intp).reshape(-1) for a in radar_pairs)
+    except (TypeError, ValueError):
+        raise ValueError("radar_pairs must be a tuple (b, i, j) of integer arrays") from None
+    if not (rb.shape == ri.shape == rj.shape):
+        raise ValueError(f"radar_pairs arrays must have one length, got {rb.shape}, {ri.shape}, {rj.shape}")
+    if rb.size and (rb.min() < 0 or rb.max() >= B or min(ri.min(), rj.min()) < 0
+                    or max(ri.max(), rj.max()) >= n):
+        raise ValueError(f"radar_pairs indices out of range for x_true of shape ({B}, {n}, 4)")
+    if rb.size and not (active[rb, ri] & active[rb, rj]).all():
+        raise ValueError("radar_pairs touch an inactive slot")
+    return rb, ri, rj

@@ -933,7 +933,9 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     config : ScenarioConfig
         The scenario (:func:`platoon.config.load_scenario`).
     seed : int, optional
-        Seed of the run (>= 0); default ``config.seed``.
+        Seed of the run (0 .. 2**64 - 1, :func:`analysis.checks.check_seed`); default
+        ``config.seed``. The seed and the memory the run needs
+        (:func:`platoon.memory.check_memory`) are checked before any work.
     progress : bool
         Show a tqdm progress bar on stderr.
     monitors : sequence
@@ -953,31 +955,21 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     """
     if not isinstance(config, ScenarioConfig):
         raise TypeError(f"config must be a ScenarioConfig, got {type(config).__name__}")
-    if seed is None:
-        seed = config.seed
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    from analysis.checks import check_seed
+    from platoon.memory import check_memory
+
+    seed = check_seed(config.seed if seed is None else seed)
     monitors = _check_monitors(monitors)
     if stream_to is not None and not Path(stream_to).is_dir():
         raise ValueError(f"stream_to must be an existing folder, got {str(stream_to)!r}")
+    check_memory(config)
     from platoon.loader import load_functions
     from platoon.results import SimulationResult, StreamedResult
 
     wall0 = time.perf_counter()
     fns = load_functions() if functions is None else functions
     sim = Simulation(config, seed=seed, monitors=monitors, functions=fns, stream_to=stream_to)
-    T = sim.T
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=T, desc=config.name, unit="step", file=sys.stderr, leave=False)
-    for k in range(T):
-        sim.step()
-        if bar is not None and (k % 50 == 49 or k == T - 1):
-            bar.update(k + 1 - bar.n)
-    if bar is not None:
-        bar.close()
+    _run_steps(sim, config.name if progress else None)
     rec, collisions = sim.finish()
     wall = time.perf_counter() - wall0
     reports = [{"monitor": type(m).__name__, "report": m.report()} for m in monitors]
@@ -988,15 +980,7 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
         )
     rc = sim.recorder
     if stream_to is None:
-        import xarray as xr
-
-        ds = xr.concat(rc.parts, dim="time", data_vars="minimal", coords="minimal", compat="override",
-                       join="override", combine_attrs="override")
-        upd = xr.concat([p[[k for k in p.data_vars if "update_time" in p[k].dims]] for p in rc.parts],
-                        dim="update_time", data_vars="minimal", coords="minimal", compat="override",
-                        join="override", combine_attrs="override")
-        for k in upd.data_vars:
-            ds[k] = upd[k]
+        ds = _join_parts(rc.parts)
         ds.attrs.update(rc.attrs, wall_time_s=float(wall), collisions=json.dumps(collisions),
                         monitors=json.dumps(reports, default=_json_default))
         ds.attrs.pop("chunk", None)
@@ -1005,6 +989,36 @@ def simulate(config: ScenarioConfig, *, seed=None, progress=False, monitors=(), 
     summary["recording"] = {"interval_s": rc.every * config.dt_s, "chunks": rc.n_chunks,
                             "samples": len(rc.steps), "folder": str(stream_to)}
     return StreamedResult(stream_to, summary)
+
+
+def _run_steps(sim, progress_name=None):
+    """Advance ``sim`` through all its steps; a tqdm bar on stderr named ``progress_name`` if given."""
+    T = sim.T
+    bar = None
+    if progress_name is not None:
+        from tqdm import tqdm
+
+        bar = tqdm(total=T, desc=progress_name, unit="step", file=sys.stderr, leave=False)
+    for k in range(T):
+        sim.step()
+        if bar is not None and (k % 50 == 49 or k == T - 1):
+            bar.update(k + 1 - bar.n)
+    if bar is not None:
+        bar.close()
+
+
+def _join_parts(parts):
+    """One dataset from the recorder's in-memory chunks (``time`` and ``update_time`` joined)."""
+    import xarray as xr
+
+    ds = xr.concat(parts, dim="time", data_vars="minimal", coords="minimal", compat="override",
+                   join="override", combine_attrs="override")
+    upd = xr.concat([p[[k for k in p.data_vars if "update_time" in p[k].dims]] for p in parts],
+                    dim="update_time", data_vars="minimal", coords="minimal", compat="override",
+                    join="override", combine_attrs="override")
+    for k in upd.data_vars:
+        ds[k] = upd[k]
+    return ds
 
 
 def _json_default(o):

@@ -376,7 +376,7 @@ _BARS = re.compile(r"(?<![\\`|])\|(?=[^\s|`])([^|`\n]*?[^\s|`\\])\|(?![`|_])")
 
 
 def escape_bars(app, what, name, obj, options, lines):
-    """``autodoc-process-docstring`` hook: ``|omega|`` -> ``\\|omega\\|`` outside literals.
+    r"""``autodoc-process-docstring`` hook: ``|omega|`` -> ``\|omega\|`` outside literals.
 
     Parameters
     ----------

@@ -47,7 +47,7 @@ def _simulate_with_delay(model, tau, t_end=24.0, dt=2e-3):
     x = np.array([0.01, -0.01, r_d])
     hist = [x.copy()] * (lag + 1)
     peak = []
-    for k in range(int(t_end / dt)):
+    for _ in range(int(t_end / dt)):
         fx = f(x)
         xd = hist[-(lag + 1)]
         fd = f(xd)

@@ -57,11 +57,11 @@ def test_equilibria_residual_and_fsolve(lateral, velocity):
             assert np.max(np.abs(m.rhs(e.state, **kw))) < 1e-10
             assert -np.pi < e.state[0] <= np.pi and e.state[2] > 0
         # fsolve from many starts: every converged root in range is one of ours
-        p = np.array([kw["v"], kw["r_d"], kw["omega"], 2.0, 4.0])
         starts = [np.array([a, b, r]) for a in (-0.5, 0.0, 0.5) for b in (-0.5, 0.0, 0.5) for r in (0.7, 1.0, 1.4)]
         for x0 in starts:
             x0 = x0 * np.array([1, 1, kw["r_d"]])
-            sol, info, ier, _ = fsolve(lambda z: m.rhs(z, **kw), x0, fprime=lambda z: m.jacobian(z, **kw),
+            sol, info, ier, _ = fsolve(lambda z, kw=kw: m.rhs(z, **kw), x0,
+                                       fprime=lambda z, kw=kw: m.jacobian(z, **kw),
                                        full_output=True, xtol=1e-13)
             sol[:2] = np.arctan2(np.sin(sol[:2]), np.cos(sol[:2]))
             if ier != 1 or sol[2] <= 0 or np.max(np.abs(m.rhs(sol, **kw))) > 1e-9:

@@ -273,7 +273,7 @@ def test_unobservable_directions_stay_unobservable_without_gps(rng, kind, constr
     u[..., 0], u[..., 1] = 30.0, 0.08
     U = None
     worst = 0.0
-    for step in range(6):
+    for _ in range(6):
         x = _truth_step(x, u, 1.0)
         ekf.predict(u, 1.0, 2)
         if U is None:

@@ -141,8 +141,26 @@ def test_monitors_called_every_step_and_reported():
 def test_bad_arguments():
     with pytest.raises(TypeError, match="ScenarioConfig"):
         simulate({"duration_s": 1})
-    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
-        simulate(_small(), seed=-1)
+    for bad in (-1, 2**64, 1.5, True):
+        with pytest.raises(ValueError, match=r"seed must be an integer from 0 to 2\*\*64 - 1"):
+            simulate(_small(), seed=bad)
+
+
+def test_memory_refused_before_any_work(monkeypatch):
+    # The Python API refuses like the command line, before the generated functions are touched.
+    from platoon import memory
+    from platoon import simulate as sim_module
+
+    cfg = _small()
+    need = memory.estimate_memory(cfg).total
+    monkeypatch.setattr(memory, "available_memory", lambda: need - 1)
+
+    class _Untouchable:
+        def __getattr__(self, name):
+            raise AssertionError(f"functions.{name} used before the memory check")
+
+    with pytest.raises(memory.InsufficientMemoryError, match="this run needs about"):
+        sim_module.simulate(cfg, functions=_Untouchable())
 
 
 def test_estimator_consistent_on_straight_line_with_model_truth():
