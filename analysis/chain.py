@@ -43,8 +43,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from analysis.checks import check_parameter
 from analysis.models import build_casadi
-from analysis.relative import RelativeModel, check_parameter
+from analysis.relative import RelativeModel
 
 if TYPE_CHECKING:  # annotations only; imported lazily where used
     import control

@@ -76,38 +76,18 @@ class StabilityView:
         return (float(self.params["k_target"]), float(self.params["k_attacker"]))
 
 
-def _stability_map_function():
-    # The stability-map module is being renamed (analysis.stability_map -> analysis.stability);
-    # take whichever this checkout has.
-    try:
-        from analysis.stability import stability_map
-    except ImportError:
-        from analysis.stability_map import stability_map
-    return stability_map
-
-
 @lru_cache(maxsize=64)
 def _gain_map(lateral, velocity, v, r_d, omega, grid):
     from analysis.relative import RelativeModel
 
     (n0, (a0, b0, k0)), (n1, (a1, b1, k1)) = grid
     model = RelativeModel(lateral=lateral, velocity=velocity)
-    return _stability_map_function()(
+    from analysis.stability import stability_map
+
+    return stability_map(
         model, grid={n0: np.linspace(a0, b0, k0), n1: np.linspace(a1, b1, k1)},
         v=v, r_d=r_d, omega=omega,
     )
-
-
-# A local check: the shared parameter validator of analysis.relative is being reworked
-# (issue 10: check_parameter); use it here once that lands.
-def _check_finite(name, value, unit, *, positive=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a number ({unit}), got {type(value).__name__} {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or (positive and value <= 0):
-        raise ValueError(f"{name} must be a finite{' positive' if positive else ''} number "
-                         f"({unit}), got {value!r}")
-    return value
 
 
 def find_stability_view(*, k_target: float = 2.0, k_attacker: float = 4.0, v: float = 30.0,
@@ -147,17 +127,20 @@ def find_stability_view(*, k_target: float = 2.0, k_attacker: float = 4.0, v: fl
     Raises
     ------
     TypeError, ValueError
-        For a parameter that is not a finite number, a non-positive ``v``, ``r_d`` or
+        For a parameter that is not a finite number, a physical parameter outside
+        :data:`analysis.checks.PARAMETER_RANGES` (``v`` and ``r_d`` > 0), a non-positive
         ``t_final``, an unknown law, or a bad ``map_grid``.
     """
+    from analysis.checks import check_parameter, check_real
     from analysis.relative import RelativeModel
 
-    kt = _check_finite("k_target", k_target, "-")
-    ka = _check_finite("k_attacker", k_attacker, "-")
-    v = _check_finite("v", v, "m/s", positive=True)
-    r_d = _check_finite("r_d", r_d, "m", positive=True)
-    omega = math.radians(_check_finite("omega_deg", omega_deg, "deg/s"))
-    t_final = _check_finite("t_final", t_final, "s", positive=True)
+    kt = check_parameter("k_target", k_target)
+    ka = check_parameter("k_attacker", k_attacker)
+    v = check_parameter("v", v)
+    r_d = check_parameter("r_d", r_d)
+    omega = check_parameter("omega", math.radians(check_real("omega_deg", omega_deg, "deg/s")),
+                            label="omega (from omega_deg)")
+    t_final = check_real("t_final", t_final, "s", positive=True)
     grid = dict(MAP_GRID if map_grid is None else map_grid)
     if sorted(grid) != ["k_attacker", "k_target"]:
         raise ValueError(f"map_grid must have the keys 'k_target' and 'k_attacker', got {sorted(grid)}")

@@ -45,6 +45,7 @@ __all__ = [
     "write_text_atomic",
     "write_json_atomic",
     "copy_atomic",
+    "save_figure_atomic",
     "sha256_file",
     "check_output_dir",
     "is_temporary",
@@ -124,6 +125,29 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
             else:
                 tmp.unlink()
         raise
+
+
+def save_figure_atomic(figure: Any, path: str | os.PathLike, **savefig_kw: Any) -> Path:
+    """Save a matplotlib figure to ``path`` through :func:`atomic_path` (never half-written).
+
+    Parameters
+    ----------
+    figure : matplotlib.figure.Figure
+        Anything with a ``savefig(path, **kw)`` method (matplotlib is not imported here).
+    path : path-like
+        The image file; its suffix picks the format. Its folder must exist.
+    **savefig_kw
+        Passed to ``figure.savefig`` (``dpi=...``).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+    """
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, **savefig_kw)
+    return path
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:

@@ -23,7 +23,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from analysis.relative import RelativeModel, check_parameter, classify_abscissa
+from analysis.checks import check_parameter
+from analysis.relative import RelativeModel, classify_abscissa
 from analysis.strings import (
     _UNITS,
     _check_model,

@@ -281,20 +281,13 @@ def default_initial_states(equilibrium_state: ArrayLike, r_d: float) -> np.ndarr
     return out
 
 
-def _check_positive(name, value, unit):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number ({unit}), got {type(value).__name__}")
-    if not np.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be finite and > 0 {unit}, got {value!r}")
-
-
 def _check_inputs(v, r_d, omega, t_final, tol, n_points, field_n, method, rho_min):
     """Validate the arguments of :func:`find_phase_portrait`; returns ``(v, r_d, omega, rho_min)``."""
-    from analysis.relative import check_parameter
+    from analysis.checks import check_parameter, check_real
 
     v, r_d, omega = (check_parameter(n, x) for n, x in (("v", v), ("r_d", r_d), ("omega", omega)))
-    _check_positive("t_final", t_final, "s")
-    _check_positive("tol", tol, "")
+    check_real("t_final", t_final, "s", positive=True)
+    check_real("tol", tol, positive=True)
     if not isinstance(n_points, (int, np.integer)) or n_points < 2:
         raise ValueError(f"n_points must be an integer >= 2, got {n_points!r}")
     if not isinstance(field_n, (int, np.integer)) or field_n < 2:
@@ -303,7 +296,7 @@ def _check_inputs(v, r_d, omega, t_final, tol, n_points, field_n, method, rho_mi
         raise ValueError(f"method must be one of 'Radau', 'BDF', 'LSODA' (stiff-capable), got {method!r}")
     if rho_min is None:
         rho_min = 1e-3 * r_d
-    _check_positive("rho_min", rho_min, "m")
+    rho_min = check_real("rho_min", rho_min, "m", positive=True)
     return v, r_d, omega, rho_min
 
 

@@ -40,8 +40,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from analysis.angles import wrap_angle
+from analysis.checks import PARAMETER_RANGES, check_parameter
 from analysis.models import LATERAL_LAWS, VELOCITY_LAWS, build_casadi, build_sympy, relative_name
 
+# check_parameter and PARAMETER_RANGES live in analysis.checks; re-exported here.
 __all__ = ["RelativeModel", "Equilibrium", "RouthHurwitz", "classify_abscissa", "check_parameter",
            "merge_clusters", "PARAMETER_RANGES", "MARGINAL_RTOL", "CLUSTER_RTOL", "VERDICTS"]
 
@@ -49,19 +51,6 @@ STATE_NAMES = ("lambda_prev", "lambda_k", "rho")
 PARAMETER_NAMES = ("v", "r_d", "omega")
 #: Residual (max |f|, rad/s or m/s) below which a point is accepted as an equilibrium.
 RESIDUAL_TOL = 1e-10
-
-#: Accepted range ``(low, high, unit)`` of every physical parameter, both ends included. The
-#: results depend on ``v / r_d`` (the eigenvalue scale, 1/s), ``w = omega r_d / v`` and the
-#: gains only; these bounds keep every intermediate (powers of ``v / r_d`` up to the third,
-#: of ``w`` and of the gains up to the fifth) far from overflow and underflow, far beyond any
-#: physical platoon (v up to 1000 km/s, r_d from 1 um to 1000 km).
-PARAMETER_RANGES = {
-    "v": (1e-6, 1e6, "m/s"),
-    "r_d": (1e-6, 1e6, "m"),
-    "omega": (-1e6, 1e6, "rad/s"),
-    "k_target": (-1e6, 1e6, "-"),
-    "k_attacker": (-1e6, 1e6, "-"),
-}
 
 #: Relative tolerance of the stability verdict: ``|spectral abscissa| <= MARGINAL_RTOL * v / r_d``
 #: is "marginal". Eigenvalues are computed to ~1e-13 of ``v / r_d``; a defective (Jordan) double
@@ -298,57 +287,6 @@ class RouthHurwitz:
 # ---------------------------------------------------------------------------------------------
 # Helpers
 # ---------------------------------------------------------------------------------------------
-
-
-def check_parameter(name: str, value: ArrayLike, *, array: bool = False,
-                    label: str | None = None) -> float | np.ndarray:
-    """Validate one physical parameter against :data:`PARAMETER_RANGES` (shared by the API).
-
-    Parameters
-    ----------
-    name : {"v", "r_d", "omega", "k_target", "k_attacker"}
-        Parameter name (units m/s, m, rad/s, -, -).
-    value : float or array_like
-        Value; an array only when ``array`` is true.
-    array : bool
-        Accept (and return) an array of any shape.
-    label : str, optional
-        Name used in the messages (default ``name``), e.g. ``"grid['v']"``.
-
-    Returns
-    -------
-    float or numpy.ndarray
-        The value as float (or float array).
-
-    Raises
-    ------
-    TypeError
-        Not a real number (or an array of them), or a bool.
-    ValueError
-        Not finite, or outside the accepted range (stated in the message).
-    """
-    lo, hi, unit = PARAMETER_RANGES[name]
-    rng = f"[{lo:g}, {hi:g}] {unit}"
-    name = label or name
-    if array:
-        if isinstance(value, bool):
-            raise TypeError(f"{name} must be a real number or an array of them ({unit}), got {value!r}")
-        try:
-            a = np.asarray(value, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"{name} must be a real number or an array of them ({unit}), got {value!r:.100}") from exc
-        if a.dtype == bool or np.asarray(value).dtype == bool:
-            raise TypeError(f"{name} must be real numbers ({unit}), got booleans")
-        bad = ~np.isfinite(a) | (a < lo) | (a > hi)
-        if bad.any():
-            raise ValueError(f"{name} must be finite and in {rng}, got {float(a[bad].reshape(-1)[0])!r}")
-        return a
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number ({unit}), got {value!r} ({type(value).__name__})")
-    value = float(value)
-    if not (np.isfinite(value) and lo <= value <= hi):
-        raise ValueError(f"{name} must be finite and in {rng}, got {value!r}")
-    return value
 
 
 def classify_abscissa(abscissa: ArrayLike, scale: ArrayLike) -> str | np.ndarray:

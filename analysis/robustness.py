@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from analysis.checks import check_parameter
 from analysis.relative import RelativeModel
 
 if TYPE_CHECKING:  # annotations only; imported lazily where used
@@ -137,11 +138,7 @@ def _fixed_values(model, fixed, distributed):
                 val = getattr(model, n)
             else:
                 raise ValueError(f"{n} is required (a fixed value) when it has no distribution")
-        if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)):
-            raise TypeError(f"{n} must be a real number, got {val!r}")
-        if not np.isfinite(val) or (n in ("v", "r_d") and val <= 0):
-            raise ValueError(f"{n} must be finite{' and > 0' if n in ('v', 'r_d') else ''}, got {val}")
-        values[n] = float(val)
+        values[n] = check_parameter(n, val)
     return values
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from analysis.angles import wrap_angle  # the one angle wrap, (-pi, pi]; re-exported
+from analysis.checks import check_real
 
 __all__ = [
     "SensorNoise",
@@ -78,12 +79,8 @@ class SensorNoise:
 
     def __post_init__(self):
         for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
-                raise TypeError(f"SensorNoise.{f.name} must be a real number, got {v!r}")
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"SensorNoise.{f.name} must be finite and > 0, got {v!r}")
-            object.__setattr__(self, f.name, float(v))
+            value = check_real(f"SensorNoise.{f.name}", getattr(self, f.name), positive=True)
+            object.__setattr__(self, f.name, value)
 
     @property
     def altimeter_constants(self) -> np.ndarray:

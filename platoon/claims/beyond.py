@@ -20,17 +20,23 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from analysis.files import save_figure_atomic
 from platoon.reproduce import Claim
 
 V, R_D, OMEGA_DEG = 30.0, 50.0, 3.0
 NOT_IN_PAPER = "not addressed (the paper analyses one pair)"
+BODE_SIZE, MAP_SIZE = (6.0, 4.0), (6.0, 4.8)  # inches, as the plot_* defaults
+
+
+def _axes(figsize):
+    """One Axes on a ``matplotlib.figure.Figure`` (no pyplot state, no backend selected)."""
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize, layout="constrained").subplots()
 
 
 def _save(art, path):
-    import matplotlib.pyplot as plt
-
-    art.figure.savefig(path, dpi=110)
-    plt.close(art.figure)
+    save_figure_atomic(art.figure, path, dpi=110)
 
 
 def section(out_dir: Path, *, quick: bool) -> list:
@@ -49,9 +55,6 @@ def section(out_dir: Path, *, quick: bool) -> list:
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    import matplotlib
-
-    matplotlib.use("Agg")
     import numpy as np
     from scipy import stats
 
@@ -83,9 +86,9 @@ def section(out_dir: Path, *, quick: bool) -> list:
     cond = string_stability_condition()
     sides = {(kt, ka): string_stability(RelativeModel(kt, ka), v=V, r_d=R_D) for kt, ka in
              ((2.0, 4.0), (1.0, 4.0), (4.0, 4.0))}
-    _save(plot_string_bode(list(sides.values())), out_dir / "string_bode.png")
+    _save(plot_string_bode(list(sides.values()), ax=_axes(BODE_SIZE)), out_dir / "string_bode.png")
     da = string_stability_map(paper, grid, v=V, r_d=R_D, omega=0.0)
-    _save(plot_string_stability_map(da), out_dir / "string_stability_map.png")
+    _save(plot_string_stability_map(da, ax=_axes(MAP_SIZE)), out_dir / "string_stability_map.png")
     kt, ka = np.meshgrid(grid["k_target"], grid["k_attacker"], indexing="ij")
     pair_stable = da.pair_stable.values
     away = pair_stable & (np.abs(ka - kt - 2) > 1e-6)
@@ -113,7 +116,7 @@ def section(out_dir: Path, *, quick: bool) -> list:
     runs = [measure_string_amplification(k_target=k, k_attacker=4.0, overrides=over, t_from=t_from)
             for k in (2.0, 4.0)]
     _save(plot_string_amplification([r.peaks for r in runs], [r.predicted for r in runs],
-                                    labels=[f"K_T={r.k_target:g}, K_A=4" for r in runs]),
+                                    labels=[f"K_T={r.k_target:g}, K_A=4" for r in runs], ax=_axes(BODE_SIZE)),
           out_dir / "string_amplification.png")
     err = max(r.max_relative_error for r in runs)
     claims.append(Claim(
@@ -141,7 +144,7 @@ def section(out_dir: Path, *, quick: bool) -> list:
                                   "k_attacker": grid["k_attacker"][::2] if not quick else grid["k_attacker"]},
                           gain_sigma=0.2, samples=300 if quick else 2000, seed=10, criterion="string_stability",
                           v=V, r_d=R_D, omega=omega)
-    _save(plot_robustness_map(rmap), out_dir / "robustness_map.png")
+    _save(plot_robustness_map(rmap, ax=_axes(MAP_SIZE)), out_dir / "robustness_map.png")
     ps, pss = res["stability"], res["string_stability"]
     # check: at straight flight the string-stable region is K_A > 0, -K_A < K_T <= K_A - 2, so
     # the probability is a one-dimensional integral over K_A
@@ -171,7 +174,7 @@ def section(out_dir: Path, *, quick: bool) -> list:
     m = margins(paper, v=V, r_d=R_D, omega=0.0)
     mt = margins(paper, v=V, r_d=R_D, omega=omega)
     dmap = delay_margin_map(paper, grid, v=V, r_d=R_D, omega=0.0)
-    _save(plot_delay_margin_map(dmap), out_dir / "delay_margin_map.png")
+    _save(plot_delay_margin_map(dmap, ax=_axes(MAP_SIZE)), out_dir / "delay_margin_map.png")
     agree = abs(m.delay_margin_s - m.delay_margin_pade_s) <= 1e-4 * m.delay_margin_s
     claims.append(Claim(
         where="beyond: delay margin",

@@ -129,7 +129,7 @@ def _check(key, value, option):
     ``omega`` arrives in deg/s on the command line and is checked in rad/s (the range is
     stated in rad/s in the message).
     """
-    from analysis.relative import check_parameter
+    from analysis.checks import check_parameter
 
     label = option if key != "omega" else f"{option} (as rad/s)"
     return check_parameter(key, math.radians(value) if key == "omega" else value, label=label)
