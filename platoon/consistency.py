@@ -34,6 +34,7 @@ if TYPE_CHECKING:
     import xarray as xr
 
 __all__ = ["KINDS", "SETTLE_S", "MEASUREMENT_KINDS", "consistency_band", "find_consistency",
+           "check_consistency_inputs",
            "consistency_summary", "write_consistency", "run_case",
            "assemble_consistency"]
 
@@ -133,13 +134,33 @@ def run_case(scenario: str, overrides: dict, seed: int) -> dict:
             "platoon": bb, "slot": kk}
 
 
+def check_consistency_inputs(scenario: str, *, runs: int, seed: int = 0,
+                             kinds: Sequence[str] | str | None = None, overrides: dict | None = None):
+    """Check the inputs of :func:`find_consistency` without running anything.
+
+    The command line calls it before it prepares ``--out``, so a refused run creates nothing.
+
+    Parameters
+    ----------
+    scenario, runs, seed, kinds, overrides
+        As for :func:`find_consistency`.
+
+    Raises
+    ------
+    ValueError
+        The first bad input, in one line (a bad override names the key).
+    """
+    _check_inputs(scenario, runs, seed, kinds, overrides)
+
+
 def _check_inputs(scenario, runs, seed, kinds, overrides):
+    from analysis.checks import check_seed
     from platoon.config import load_scenario
 
     if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 2:
         raise ValueError(f"runs must be an integer >= 2 (an average over runs needs two), got {runs!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**63 - 1 - runs:
-        raise ValueError(f"seed must be an integer in 0..2^63-1-runs, got {seed!r}")
+    seed = check_seed(seed)
+    check_seed(seed + runs - 1, f"the last run's seed (seed + runs - 1 = {seed} + {runs} - 1)")
     if kinds is None:
         kinds = KINDS
     if isinstance(kinds, str):
@@ -416,19 +437,12 @@ def write_consistency(ds: xr.Dataset, out: str | Path) -> dict:
     dict
         The summary written (:func:`consistency_summary`).
     """
-    import os
+    from analysis.files import atomic_path, write_json_atomic
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary = consistency_summary(ds)
-    pid = os.getpid()
-    tmp_nc, tmp_js = out / f".consistency.nc.{pid}.tmp", out / f".consistency.json.{pid}.tmp"
-    try:
-        ds.to_netcdf(tmp_nc)
-        tmp_js.write_text(json.dumps(summary, indent=2))
-        tmp_nc.replace(out / "consistency.nc")
-        tmp_js.replace(out / "consistency.json")
-    finally:
-        for t in (tmp_nc, tmp_js):
-            t.unlink(missing_ok=True)
+    with atomic_path(out / "consistency.nc") as tmp:
+        ds.to_netcdf(tmp)
+    write_json_atomic(out / "consistency.json", summary, indent=2)
     return summary

@@ -4,7 +4,10 @@ Seeded Monte Carlo of a scenario for each estimator kind (:mod:`platoon.consiste
 process or on Dask (``--workers N`` for a local cluster, ``--scheduler ADDRESS`` for an existing
 one). Writes ``consistency.nc`` (ANEES over time per agent and kind, NIS per measurement kind),
 ``consistency.png`` (ANEES with the two-sided 95 % chi-square band, one panel per kind) and
-``consistency.json`` (also on stdout with ``--json``).
+``consistency.json`` (also on stdout with ``--json``). Before any work: the seed
+(0 .. 2**64 - 1, also for the last run's ``S + N - 1``), the kinds and overrides, then ``--out``
+(:func:`analysis.files.check_output_dir`: missing, empty, or holding an earlier
+``platoon consistency`` run, which is replaced; anything else is refused).
 """
 from __future__ import annotations
 
@@ -44,22 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _check_out(out: str):
-    """Minimal output-folder check before any work: a folder, writable, not a file."""
-    import os
-    from pathlib import Path
-
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"--out {out!r} is an existing file; expected a folder")
-    parent = path
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ValueError(f"--out {out!r}: {parent} is a file, not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"--out {out!r}: {parent} is not writable")
-    return path
+#: What one run writes into ``--out`` (a folder holding anything else is refused).
+OWNED = ("consistency.nc", "consistency.png", "consistency.json")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,13 +67,19 @@ def run(args: argparse.Namespace) -> int:
     import json
     import sys
 
+    from analysis.checks import check_seed
+    from analysis.files import check_output_dir
     from platoon.config import parse_overrides
-    from platoon.consistency import find_consistency, write_consistency
+    from platoon.consistency import check_consistency_inputs, find_consistency, write_consistency
 
+    check_seed(args.seed, "--seed")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    out = _check_out(args.out)
     overrides = parse_overrides(args.overrides)
+    # Every input is checked before --out is touched: a refused run creates nothing.
+    check_consistency_inputs(args.scenario, runs=args.runs, seed=args.seed, kinds=args.kinds,
+                             overrides=overrides)
+    out = check_output_dir(args.out, owned=OWNED, command="platoon consistency")
     ds = find_consistency(args.scenario, runs=args.runs, seed=args.seed, kinds=args.kinds,
                           overrides=overrides, workers=args.workers, scheduler=args.scheduler,
                           progress=not args.no_progress and sys.stderr.isatty())
@@ -107,15 +102,13 @@ def run(args: argparse.Namespace) -> int:
 def _plot(ds, out) -> None:
     import matplotlib.pyplot as plt
 
+    from analysis.files import save_figure_atomic
     from platoon.plotting import plot_consistency
 
     axes = plot_consistency(ds)
     fig = axes[0].figure
-    fig.tight_layout()
-    tmp = out / ".consistency.tmp.png"
     try:
-        fig.savefig(tmp, dpi=110)
-        tmp.replace(out / "consistency.png")
+        fig.tight_layout()
+        save_figure_atomic(fig, out / "consistency.png", dpi=110)
     finally:
-        tmp.unlink(missing_ok=True)
         plt.close(fig)

@@ -166,7 +166,12 @@ def test_cli_json(tmp_path, capsys):
     d = json.loads(stdout)
     assert d["scenario"] == "figure8" and d["runs"] == 2 and list(d["kinds"]) == ["ekf"]
     assert d == json.loads((out / "consistency.json").read_text())
-    assert {f.name for f in out.iterdir()} == {"consistency.nc", "consistency.png", "consistency.json"}
+    assert {f.name for f in out.iterdir()} == {"consistency.nc", "consistency.png", "consistency.json",
+                                               ".platoon-out.json"}  # the run folder's marker
+    # The same command may rerun into its own folder (the earlier outputs are replaced).
+    status, _, err = _cli(capsys, "figure8", "--runs", "2", "--seed", "3", "--kinds", "ekf",
+                          "--set", "duration_s=12", "--set", "platoons.agents=2", "--out", out, "--json")
+    assert status == 0, err
 
 
 @pytest.mark.parametrize("args, message", [
@@ -175,6 +180,9 @@ def test_cli_json(tmp_path, capsys):
     (["--runs", "3", "--set", "estimator.gate_probability=1.5"], "gate_probability"),
     (["--runs", "3", "--set", "estimator.no_such_key=1"], "no_such_key"),
     (["--runs", "3", "--workers", "0"], "--workers"),
+    (["--runs", "3", "--seed", str(2**64)], "--seed must be an integer from 0 to 2**64 - 1"),
+    (["--runs", "3", "--seed", "-1"], "--seed must be an integer from 0 to 2**64 - 1"),
+    (["--runs", "3", "--seed", str(2**64 - 2)], "the last run's seed (seed + runs - 1"),
 ])
 def test_cli_bad_input_one_line_nothing_written(tmp_path, capsys, args, message):
     out = tmp_path / "never"
@@ -192,10 +200,32 @@ def test_cli_out_is_a_file(tmp_path, capsys):
     assert f.read_text() == "x"
 
 
+def test_cli_out_holding_another_commands_run_is_refused(tmp_path, capsys):
+    # The rule of every run folder (analysis.files.check_output_dir): never mix two runs.
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / ".platoon-out.json").write_text(json.dumps({"command": "platoon simulate"}))
+    (out / "result.nc").write_text("a simulate run")
+    status, _, err = _cli(capsys, "figure8", "--runs", "2", "--out", out)
+    assert status == 2 and err.count("\n") == 1, err
+    assert "already holds the outputs of `platoon simulate`" in err and "result.nc" in err
+    assert (out / "result.nc").read_text() == "a simulate run"
+    assert sorted(p.name for p in out.iterdir()) == [".platoon-out.json", "result.nc"]
+
+
+def test_cli_out_with_a_users_file_is_refused(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep")
+    status, _, err = _cli(capsys, "figure8", "--runs", "2", "--out", out)
+    assert status == 2 and "notes.txt" in err and (out / "notes.txt").read_text() == "keep"
+
+
 @pytest.mark.slow
 def test_unreachable_scheduler_one_line(tmp_path, capsys):
     pytest.importorskip("distributed")
     status, _, err = _cli(capsys, "figure8", "--runs", "2", "--set", "duration_s=2",
                           "--scheduler", "tcp://127.0.0.1:9", "--out", tmp_path / "s")
     assert status == 2 and "cannot reach the Dask scheduler" in err and err.count("\n") == 1
-    assert not (tmp_path / "s").exists()
+    # --out is prepared before the scheduler is contacted: it holds no output, only the marker.
+    assert [p.name for p in (tmp_path / "s").iterdir()] == [".platoon-out.json"]
