@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from analysis.checks import check_seed
 from platoon.sensors import Measurements, SensorNoise, wrap_angle
 
 if TYPE_CHECKING:
@@ -712,7 +713,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     landmarks : bool
         Also use the range-bearing rows to the known landmarks.
     seed : int
-        Seed of the fix noise.
+        Seed of the fix noise (0 .. 2**64 - 1).
     noise : dict or {"identify", "ground-truth"}, optional
         Noise parameters (``q_v`` m^2/s, ``q_omega`` rad^2/s, ``range_m`` m, ``bearing_rad``
         rad; with landmarks also ``landmark_range_m``, ``landmark_bearing_rad``, default the
@@ -747,6 +748,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     if not isinstance(data, MRCLAMData):
         raise TypeError(f"data must be an MRCLAMData (see load_mrclam), got {type(data).__name__}")
     _check_run_options(fix_robot, fix_interval_s, dt, duration_s, start_s, train_fraction)
+    seed = check_seed(seed)
     for name, v in (("fix_position_m", fix_position_m), ("fix_heading_rad", fix_heading_rad)):
         if isinstance(v, bool) or not (np.isscalar(v) and np.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be a positive standard deviation, got {v!r}")

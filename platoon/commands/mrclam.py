@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
     """
     import json
 
+    from analysis.checks import check_seed
     from platoon.mrclam import (
         DEFAULT_GATE_PROBABILITY,
         N_ROBOTS,
@@ -84,13 +85,12 @@ def run(args: argparse.Namespace) -> int:
         run_mrclam,
     )
 
+    check_seed(args.seed, "--seed")
     if not 0 <= args.fix_robot <= N_ROBOTS:
         raise ValueError(f"--fix-robot must be 0..{N_ROBOTS} (0: no robot gets fixes), got {args.fix_robot}")
     if not 0 <= args.train_fraction < 1 or (args.noise == "identify" and args.train_fraction == 0):
         raise ValueError(f"--train-fraction must be in (0, 1) (0 only with --noise ground-truth), "
                          f"got {args.train_fraction}")
-    if args.seed < 0:
-        raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
     gate = DEFAULT_GATE_PROBABILITY if args.gate is None else args.gate
     _estimator_options(args.kind, args.prediction, gate)  # checked before the data are read
     data = load_mrclam(args.path)

@@ -279,3 +279,10 @@ def test_cli_bad_robot_exit_2():
 def test_cli_bad_settings_one_line(capsys, argv, message):
     err = _cli_error(capsys, ARCHIVE, *argv)
     assert message in err
+
+
+@pytest.mark.parametrize("seed", [str(2**64), "-1"])
+def test_cli_seed_out_of_range_before_reading(capsys, tmp_path, seed):
+    # The seed is checked (analysis.checks.check_seed) before the data are looked at.
+    err = _cli_error(capsys, tmp_path / "no-such-archive.tar.xz", "--seed", seed)
+    assert "--seed must be an integer from 0 to 2**64 - 1" in err and "archive" not in err
