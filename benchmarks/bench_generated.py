@@ -44,7 +44,7 @@ def _lambdified(name):
     from analysis.models import MODELS, build_sympy
 
     inputs, outputs = build_sympy(name)
-    wrt = [i for i, (n, _) in enumerate(MODELS[name].inputs) if n.startswith("x")]
+    wrt = MODELS[name].jacobian_inputs()  # the inputs of <name>_jacobian (motion_exact: x and u)
     exprs = [outputs[0]] + [outputs[0].jacobian(inputs[i]) for i in wrt]
     flat = [s for m in inputs for s in m]
     funcs = [sp.lambdify(flat, list(e), "numpy", cse=True) for e in exprs]

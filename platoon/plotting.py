@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Union
 import numpy as np
 from numpy.typing import ArrayLike
 
+from analysis.files import atomic_path
 from platoon.airspace import LayersAirspace, ZonesAirspace
 
 if TYPE_CHECKING:
@@ -711,10 +712,11 @@ def animate_platoon(result: SimulationResult, out_path: str | PathLike, *,
 
     anim = FuncAnimation(fig, draw, frames=frames, blit=False)
     out_path = Path(out_path)
-    tmp = out_path.with_name(out_path.stem + ".tmp.gif")
-    anim.save(tmp, writer=PillowWriter(fps=fps))
-    tmp.replace(out_path)
-    plt.close(fig)
+    try:
+        with atomic_path(out_path) as tmp:  # hidden sibling with the .gif suffix (the writer's format)
+            anim.save(tmp, writer=PillowWriter(fps=fps))
+    finally:
+        plt.close(fig)
     return out_path
 
 

@@ -22,8 +22,6 @@ Quantities
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 from collections.abc import Sequence
 from os import PathLike
 from pathlib import Path
@@ -32,6 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
+from analysis.files import write_json_atomic
 from platoon.config import PathSpec, load_scenario, with_overrides
 from platoon.guidance import dynamic_separation
 from platoon.metrics import rmse
@@ -63,12 +62,6 @@ def estimator_label(config: ScenarioConfig) -> str:
     """
     e = config.estimator
     return f"{getattr(e, 'kind', 'ekf')}, {getattr(e, 'prediction', 'euler')} prediction"
-
-
-def _write_json(path, payload):
-    tmp = Path(path).with_name(Path(path).name + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2, default=float))
-    os.replace(tmp, path)
 
 
 def follower_path_rms(result: SimulationResult, t_from: float = 0.0) -> float:
@@ -247,9 +240,9 @@ def gps_gap_study(agents: Sequence[int] = (1, 3, 5, 7, 9),
         table["candidates"].append(_candidates(ds, agents))
         if out_dir is not None:
             res.to_netcdf(out_dir / f"interval_{T:g}s.nc")
-            _write_json(out_dir / "gps_gap.json",
-                        {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in table.items()}
-                        | {"finished_intervals_s": intervals[:m + 1]})
+            write_json_atomic(out_dir / "gps_gap.json",
+                              {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in table.items()}
+                              | {"finished_intervals_s": intervals[:m + 1]}, indent=2, default=float)
     return table
 
 

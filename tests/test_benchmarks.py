@@ -156,3 +156,27 @@ def test_run_all_markdown_names_each_command(capsys):
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if line.startswith("| `python benchmarks/")]
     assert rows and all("bench_simulate.py" in r and r.count("|") == 7 for r in rows)
+
+
+@pytest.mark.parametrize("name", ["motion", "radar", "motion_exact", "se2_retract"])
+def test_bench_generated_reference_has_the_models_jacobian_inputs(name, rng):
+    # The SymPy reference of bench_generated.py differentiates with respect to the inputs the
+    # generated <name>_jacobian has (MODELS[name].jacobian_inputs()): x and u for motion_exact,
+    # d for se2_retract; values and Jacobians equal the generated functions.
+    import numpy as np
+    from numpy.testing import assert_allclose
+
+    import bench_generated
+    from analysis.models import MODELS
+    from platoon.loader import load_functions
+
+    fns = load_functions()
+    n = 6
+    args = [rng.uniform(0.1, 1.0, (n, k)) if k == 1 else rng.normal(0.0, 1.0, (n, k))
+            for _, k in MODELS[name].inputs]
+    ref = bench_generated._lambdified(name)(*args)
+    value = fns[name](*args)[0]
+    jacobians = list(fns[name + "_jacobian"](*args))
+    assert len(ref) == 1 + len(MODELS[name].jacobian_inputs()) == 1 + len(jacobians)
+    for a, b in zip(ref, [value] + jacobians):
+        assert_allclose(np.reshape(a, b.shape), b, rtol=1e-9, atol=1e-10)

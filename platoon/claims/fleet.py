@@ -17,13 +17,13 @@ only checks the claims.
 """
 from __future__ import annotations
 
-import json
 from os import PathLike
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
+from analysis.files import save_figure_atomic, write_json_atomic
 from platoon.fleet import RMSE_BOUND_M, run_fleet
 from platoon.plotting import plot_agent_errors, plot_fleet
 from platoon.reproduce import Claim
@@ -114,14 +114,14 @@ def section(out_dir: str | PathLike, *, quick: bool) -> list[Claim]:
         run_c = run_fleet(name, duration_s=duration)
         label_c = estimator_label(run_c.result.config)
         s = run.summary
-        (out_dir / f"fleet_{name}_summary.json").write_text(json.dumps(
-            {**s, "separation": run.separation, "conformance": run.conformance,
-             "consistent": run_c.summary}, indent=1, default=float))
+        write_json_atomic(out_dir / f"fleet_{name}_summary.json",
+                          {**s, "separation": run.separation, "conformance": run.conformance,
+                           "consistent": run_c.summary}, indent=1, default=float)
         fig = Figure(figsize=(12, 5.2))
         plot_fleet(run.result, highlight=run.highlight,
                    axes=fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.3, 1]}))
         fig.tight_layout()
-        fig.savefig(out_dir / fig_a, dpi=110)
+        save_figure_atomic(fig, out_dir / fig_a, dpi=110)
         fig = Figure(figsize=(14, 8))
         rows = fig.subplots(2, 3)
         plot_agent_errors(run.result, run.highlight, axes=rows[0])
@@ -129,7 +129,7 @@ def section(out_dir: str | PathLike, *, quick: bool) -> list[Claim]:
         rows[0, 0].set_title("paper's filter (ekf, euler): " + rows[0, 0].get_title(), fontsize=9)
         rows[1, 0].set_title(f"{label_c}: " + rows[1, 0].get_title(), fontsize=9)
         fig.tight_layout()
-        fig.savefig(out_dir / fig_b, dpi=110)
+        save_figure_atomic(fig, out_dir / fig_b, dpi=110)
         seed0 = int(s["seed"])
         seeds = [seed0] if quick else [seed0 + k for k in range(SEEDS_FULL)]
         spread, r = _rmse_over_seeds(name, run, seeds, PAPER_FILTER)

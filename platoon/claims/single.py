@@ -10,7 +10,6 @@ and 13 is the distance of each follower to its predecessor (3-D, true positions)
 """
 from __future__ import annotations
 
-import os
 import traceback
 from os import PathLike
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from analysis.files import save_figure_atomic
 from platoon.config import load_scenario
 from platoon.guidance import dynamic_separation
 from platoon.plotting import (
@@ -56,9 +56,7 @@ def _figure(nrows=1, ncols=1, **kw):
 
 def _save(fig, path):
     fig.tight_layout()
-    tmp = Path(path).with_name(Path(path).stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    os.replace(tmp, path)
+    save_figure_atomic(fig, path, dpi=100)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ import math
 from os import PathLike
 from pathlib import Path
 
+from analysis.files import save_figure_atomic
 from platoon.reproduce import Claim
 
 V_D, R_D, LAMBDA_EQ_DEG, OMEGA_FIG11_DEG = 30.0, 50.0, 15.0, 3.0
@@ -82,7 +83,7 @@ def section(out_dir: str | PathLike, *, quick: bool) -> list[Claim]:
                 "toolkit Jacobian, omega = 17.80 deg/s (lambda_eq = 15 deg)",
                 "toolkit Jacobian, omega = 3 deg/s (Fig. 11)"],
     )
-    art.figure.savefig(out_dir / "eigenvalues.png", dpi=110)
+    save_figure_atomic(art.figure, out_dir / "eigenvalues.png", dpi=110)
     verdict = "reproduced" if (ours_negative and check.all_negative and agree) else (
         "partly reproduced" if ours_negative or check.all_negative else "not reproduced")
     claims.append(Claim(
@@ -119,7 +120,7 @@ def section(out_dir: str | PathLike, *, quick: bool) -> list[Claim]:
                         n=13 if quick else 19)
     plot_phase_portrait(portrait, kind="slices", ax=[fig.add_subplot(1, 4, 2 + i) for i in range(3)],
                         n=13 if quick else 19)
-    fig.savefig(out_dir / "fig11_phase_portrait.png", dpi=110)
+    save_figure_atomic(fig, out_dir / "fig11_phase_portrait.png", dpi=110)
     dists = portrait.final_distances
     if matches_print and n_conv == len(portrait.trajectories):
         verdict = "reproduced"
@@ -175,7 +176,7 @@ def section(out_dir: str | PathLike, *, quick: bool) -> list[Claim]:
     line = np.array([-5.0, 8.0])
     art.ax.plot(line, line + 2.0, "m--", lw=1.2, label="K_A - K_T = 2 (symmetric equilibrium, Eq. 16)")
     art.ax.legend(handles=art.legend.legend_handles + [art.ax.lines[-1]], fontsize=7, loc="lower right")
-    art.figure.savefig(out_dir / "stability_map_gains.png", dpi=110)
+    save_figure_atomic(art.figure, out_dir / "stability_map_gains.png", dpi=110)
     sa = np.asarray(da.values)
     map_verdict = stability_verdict(da).values  # tolerance-aware: stable / marginal / unstable
     frac_stable = float(np.mean(map_verdict == "stable"))

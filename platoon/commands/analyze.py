@@ -425,10 +425,9 @@ def _save(da, out, stem):
 def _savefig(art, path):
     import matplotlib.pyplot as plt
 
-    from analysis.files import atomic_path
+    from analysis.files import save_figure_atomic
 
-    with atomic_path(path) as tmp:
-        art.figure.savefig(tmp, dpi=120, format="png")
+    save_figure_atomic(art.figure, path, dpi=120, format="png")
     plt.close(art.figure)
     return path
 
