@@ -163,10 +163,10 @@ def test_bench_generated_reference_has_the_models_jacobian_inputs(name, rng):
     # The SymPy reference of bench_generated.py differentiates with respect to the inputs the
     # generated <name>_jacobian has (MODELS[name].jacobian_inputs()): x and u for motion_exact,
     # d for se2_retract; values and Jacobians equal the generated functions.
+    import bench_generated
     import numpy as np
     from numpy.testing import assert_allclose
 
-    import bench_generated
     from analysis.models import MODELS
     from platoon.loader import load_functions
 
