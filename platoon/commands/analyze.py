@@ -479,9 +479,6 @@ def run_string(args) -> int:
 
 
 def _string_outputs(args, params, model, ss, out):
-    import matplotlib
-
-    matplotlib.use("Agg")
     from analysis.plotting import (
         plot_string_amplification,
         plot_string_bode,
@@ -546,9 +543,6 @@ def run_robustness(args) -> int:
                                      **{k: params[k] for k in ("k_target", "k_attacker") if k not in dist})
     written = []
     if out is not None:
-        import matplotlib
-
-        matplotlib.use("Agg")
         from analysis.plotting import plot_robustness_map
 
         da = robustness_map(model, _gain_grid(args.n), gain_sigma=args.gain_sigma, distributions=v_dist or None,
@@ -586,9 +580,6 @@ def run_margins(args) -> int:
     m = margins(model, v=params["v"], r_d=params["r_d"], omega=params["omega"], delay_s=args.delay_s)
     written = []
     if out is not None:
-        import matplotlib
-
-        matplotlib.use("Agg")
         from analysis.plotting import plot_delay_margin_map
 
         da = delay_margin_map(model, _gain_grid(args.n), v=params["v"], r_d=params["r_d"], omega=params["omega"])
