@@ -142,3 +142,22 @@ def test_bad_arguments():
         check_output_dir(".", kind="link")
     with pytest.raises(OutputPathError, match="must not be empty"):
         check_output_dir("")
+
+
+def test_save_figure_atomic_png_and_a_failing_savefig_leaves_nothing(tmp_path):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(2, 2))
+    fig.subplots().plot([0, 1], [1, 0])
+    png = files.save_figure_atomic(fig, tmp_path / "a.png", dpi=50)
+    assert png == tmp_path / "a.png" and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    class Broken:
+        def savefig(self, path, **kw):
+            open(path, "wb").write(b"half")
+            raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        files.save_figure_atomic(Broken(), tmp_path / "a.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png"]
