@@ -39,11 +39,16 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from analysis.checks import check_parameter
 from analysis.models import build_casadi
-from analysis.relative import RelativeModel, check_parameter
+from analysis.relative import RelativeModel
+
+if TYPE_CHECKING:  # annotations only; imported lazily where used
+    import control
 
 __all__ = ["PlatoonChain", "ChainEquilibrium", "INTERCONNECT_MAX_AGENTS"]
 

@@ -19,10 +19,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from analysis.relative import RelativeModel, check_parameter, classify_abscissa
+from analysis.checks import check_parameter
+from analysis.relative import RelativeModel, classify_abscissa
 from analysis.strings import (
     _UNITS,
     _check_model,
@@ -34,6 +36,9 @@ from analysis.strings import (
     _polyval,
     _transfer_coefficients,
 )
+
+if TYPE_CHECKING:  # annotations only; imported lazily where used
+    import xarray
 
 __all__ = ["Margins", "margins", "delay_margin_points", "delay_margin_map", "PADE_ORDER"]
 

@@ -129,7 +129,7 @@ def _check(key, value, option):
     ``omega`` arrives in deg/s on the command line and is checked in rad/s (the range is
     stated in rad/s in the message).
     """
-    from analysis.relative import check_parameter
+    from analysis.checks import check_parameter
 
     label = option if key != "omega" else f"{option} (as rad/s)"
     return check_parameter(key, math.radians(value) if key == "omega" else value, label=label)
@@ -425,10 +425,9 @@ def _save(da, out, stem):
 def _savefig(art, path):
     import matplotlib.pyplot as plt
 
-    from analysis.files import atomic_path
+    from analysis.files import save_figure_atomic
 
-    with atomic_path(path) as tmp:
-        art.figure.savefig(tmp, dpi=120, format="png")
+    save_figure_atomic(art.figure, path, dpi=120, format="png")
     plt.close(art.figure)
     return path
 
@@ -480,9 +479,6 @@ def run_string(args) -> int:
 
 
 def _string_outputs(args, params, model, ss, out):
-    import matplotlib
-
-    matplotlib.use("Agg")
     from analysis.plotting import (
         plot_string_amplification,
         plot_string_bode,
@@ -547,9 +543,6 @@ def run_robustness(args) -> int:
                                      **{k: params[k] for k in ("k_target", "k_attacker") if k not in dist})
     written = []
     if out is not None:
-        import matplotlib
-
-        matplotlib.use("Agg")
         from analysis.plotting import plot_robustness_map
 
         da = robustness_map(model, _gain_grid(args.n), gain_sigma=args.gain_sigma, distributions=v_dist or None,
@@ -587,9 +580,6 @@ def run_margins(args) -> int:
     m = margins(model, v=params["v"], r_d=params["r_d"], omega=params["omega"], delay_s=args.delay_s)
     written = []
     if out is not None:
-        import matplotlib
-
-        matplotlib.use("Agg")
         from analysis.plotting import plot_delay_margin_map
 
         da = delay_margin_map(model, _gain_grid(args.n), v=params["v"], r_d=params["r_d"], omega=params["omega"])
