@@ -75,7 +75,11 @@ def notebook_stamp(path: pathlib.Path, digest: str | None = None) -> str:
     return h.hexdigest()
 
 
-def executed_notebook(name: str, *, timeout: int = 600, digest: str | None = None):
+#: Runs of a notebook after a cell timeout or a dead kernel before the error is raised.
+RETRIES = 1
+
+
+def executed_notebook(name: str, *, timeout: int = 180, digest: str | None = None):
     """The executed notebook ``notebooks/<name>``, reused from ``docs/executed/`` when current.
 
     Parameters
@@ -109,14 +113,25 @@ def executed_notebook(name: str, *, timeout: int = 600, digest: str | None = Non
             nb = None
         if nb is not None and nb.metadata.get(STAMP_KEY) == stamp:
             return nb, True
-    nb = nbformat.read(src, as_version=4)
-    with tempfile.TemporaryDirectory(prefix="platoon-nb-") as cwd:
-        client = nbclient.NotebookClient(
-            nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": cwd}}
-        )
-        # Figures inline (as in Jupyter), whatever MPLBACKEND the caller set (tests use Agg).
-        env = {**os.environ, "MPLBACKEND": "module://matplotlib_inline.backend_inline"}
-        client.execute(env=env)
+    from nbclient.exceptions import CellTimeoutError, DeadKernelError
+
+    # Figures inline (as in Jupyter), whatever MPLBACKEND the caller set (tests use Agg).
+    env = {**os.environ, "MPLBACKEND": "module://matplotlib_inline.backend_inline"}
+    for attempt in range(RETRIES + 1):
+        nb = nbformat.read(src, as_version=4)
+        with tempfile.TemporaryDirectory(prefix="platoon-nb-") as cwd:
+            client = nbclient.NotebookClient(
+                nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": cwd}}
+            )
+            try:
+                client.execute(env=env)
+                break
+            except (CellTimeoutError, DeadKernelError):
+                # A kernel message lost between the kernel and the client leaves a finished cell
+                # waiting forever (seen once on a loaded machine, not reproducible): the cell
+                # timeout ends the wait and the notebook runs again from a fresh kernel.
+                if attempt == RETRIES:
+                    raise
     nb.metadata[STAMP_KEY] = stamp
     EXECUTED.mkdir(exist_ok=True)
     tmp = out.with_suffix(".ipynb.tmp")

@@ -86,9 +86,32 @@ EVENT_ACTIONS = ("stop", "speed", "resume")
 class ConfigError(ValueError):
     """A scenario mistake: names where (file), the key, what was given and what is accepted."""
 
-    def __init__(self, key: str, given: Any, accepted: str, where: str = "ScenarioConfig"):
+    def __init__(self, key: str | None, given: Any, accepted: str, where: str = "ScenarioConfig"):
         self.key, self.given, self.accepted, self.where = key, given, accepted, where
-        super().__init__(f"{where}: key {key!r}: given {given!r}; accepted: {accepted}")
+        if key is None:  # a mistake not about one key (file, TOML syntax, --set syntax)
+            super().__init__(f"{where}: {accepted}")
+        else:
+            super().__init__(f"{where}: key {key!r}: given {given!r}; accepted: {accepted}")
+
+    @classmethod
+    def about(cls, where: str, text: str, given: Any = None) -> "ConfigError":
+        """A configuration mistake that is not about one key.
+
+        Parameters
+        ----------
+        where : str
+            Source name (file, ``--set``).
+        text : str
+            What is wrong and what is expected.
+        given : object, optional
+            What was received.
+
+        Returns
+        -------
+        ConfigError
+            With ``key`` None.
+        """
+        return cls(None, given, text, where)
 
     def located(self, where: str, prefix: str = "") -> "ConfigError":
         """The same error, attributed to another source.
@@ -1559,14 +1582,13 @@ def _resolve(name_or_path) -> Path:
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
-            raise ValueError(f"scenario file {str(p)!r} does not exist")
+            raise ConfigError.about(str(p), "scenario file does not exist (expected a .toml file)", str(p))
         return p
     cand = SCENARIO_DIR / f"{name_or_path}.toml"
     if not cand.is_file():
-        raise ValueError(
-            f"unknown scenario {str(name_or_path)!r}; expected a .toml file or one of "
-            + ", ".join(shipped_scenarios())
-        )
+        raise ConfigError.about(
+            "scenario", f"unknown scenario {str(name_or_path)!r}; expected a .toml file or one of "
+            + ", ".join(shipped_scenarios()), str(name_or_path))
     return cand
 
 
@@ -1588,11 +1610,11 @@ def parse_overrides(items) -> dict:
     out = {}
     for item in items or ():
         if not isinstance(item, str) or "=" not in item:
-            raise ValueError(f"--set expects KEY=VALUE (e.g. guidance.velocity=upstream), got {item!r}")
+            raise ConfigError.about("--set", f"expected KEY=VALUE (e.g. guidance.velocity=upstream), got {item!r}", item)
         key, _, text = item.partition("=")
         key = key.strip()
         if not key:
-            raise ValueError(f"--set expects KEY=VALUE with a non-empty key, got {item!r}")
+            raise ConfigError.about("--set", f"expected KEY=VALUE with a non-empty key, got {item!r}", item)
         out[key] = _parse_value(text.strip())
     return out
 
@@ -1672,12 +1694,15 @@ def load_scenario(name_or_path, overrides: dict | None = None) -> ScenarioConfig
         Naming the file, the key, the given value and what is accepted.
     """
     path = _resolve(name_or_path)
-    text = path.read_text()
     where = path.name
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError.about(where, f"cannot read the scenario file as UTF-8 text ({exc})") from None
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{where}: not valid TOML: {exc}") from None
+        raise ConfigError.about(where, f"not valid TOML: {exc}") from None
     overridden = _apply_overrides(d, dict(overrides or {}), where) if overrides else set()
     d.setdefault("name", path.stem)
     return scenario_from_dict(d, where=where, overridden=overridden)

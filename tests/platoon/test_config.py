@@ -144,3 +144,27 @@ def test_largest_seed_and_a_duration_of_whole_steps_are_accepted(tmp_path):
     assert cfg.seed == 2**64 - 1 and cfg.n_steps == 3  # 0.3 / 0.1 is 2.9999999999999996
     with pytest.raises(ConfigError, match="platoons.0.altitude_m|altitude_m"):
         with_overrides(cfg, {"platoons.0.altitude_m": -1.0})
+
+
+@pytest.mark.parametrize("make, args", [
+    (lambda d: None, ("nope",)),
+    (lambda d: (d / "bad.toml").write_text("name = [unclosed"), ("bad.toml",)),
+    (lambda d: (d / "bin.toml").write_bytes(b"\xff\xfe\x00garbage"), ("bin.toml",)),
+    (lambda d: (d / "dir.toml").mkdir(), ("dir.toml",)),
+])
+def test_every_configuration_mistake_is_a_config_error(tmp_path, make, args):
+    """One error type for configuration: file, syntax and key mistakes alike."""
+    from platoon.config import ConfigError, load_scenario
+
+    make(tmp_path)
+    target = args[0] if args[0] == "nope" else str(tmp_path / args[0])
+    with pytest.raises(ConfigError):
+        load_scenario(target)
+
+
+def test_malformed_set_is_a_config_error():
+    from platoon.config import ConfigError, parse_overrides
+
+    for bad in ("novalue", "=3"):
+        with pytest.raises(ConfigError, match="KEY=VALUE"):
+            parse_overrides([bad])
