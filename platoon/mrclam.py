@@ -482,6 +482,59 @@ def _prepare(data, *, fix_robot, fix_interval_s, duration_s, start_s, dt, landma
                      ly[o_l], ls[o_l], int(fix_robot), fix_steps, fix_y)
 
 
+def _loglik_batch(prep: _Prepared, noise: dict, q: np.ndarray, *, stop_step, functions=None,
+                  fix_position_m=0.05, fix_heading_rad=FIX_HEADING_RAD, **ekf_options) -> np.ndarray:
+    """Training log-likelihood of ``B`` filters at once, each its own odometry noise.
+
+    The sensor noise of ``noise`` is shared; ``q`` (B, n, 2) holds each filter's per-robot
+    ``[q_v, q_omega]`` (m^2/s, rad^2/s). The filters are independent estimators of one batch
+    (the same rows for each), so entry ``b`` equals :func:`_filter`'s ``loglik`` at ``q[b]``
+    (tested); one pass costs little more than one filter. Needs the exact prediction.
+    """
+    from platoon.ekf import CentralizedEKF
+
+    n = N_ROBOTS
+    B = q.shape[0]
+    sn = SensorNoise(gps_position_m=fix_position_m, gps_heading_rad=fix_heading_rad,
+                     radar_range_m=noise["range_m"], radar_azimuth_rad=noise["bearing_rad"])
+    sn_l = dataclasses.replace(sn, radar_range_m=noise.get("landmark_range_m", noise["range_m"]),
+                               radar_azimuth_rad=noise.get("landmark_bearing_rad", noise["bearing_rad"]))
+    x0 = np.repeat(prep.truth[0][None], B, axis=0)
+    P0 = np.broadcast_to(np.diag([1e-4, 1e-4, 1.0, 1e-4]), (B, n, 4, 4))
+    ekf = CentralizedEKF(x0, P0, q_v=float(q[..., 0].mean()), q_omega=float(q[..., 1].mean()),
+                         noise=sn, functions=functions, **ekf_options)
+    if ekf.prediction != "exact":
+        raise ValueError("per-robot odometry noise needs prediction='exact'")
+    ekf.q = np.ascontiguousarray(q.reshape(B * n, 2), dtype=float)
+    br, bl = prep.bounds()
+    fix_at = np.full(prep.steps + 2, -1)
+    fix_at[prep.fix_steps] = np.arange(prep.fix_steps.size)
+    loglik = np.zeros(B)
+    bb = np.arange(B)
+    for k in range(1, int(stop_step) + 1):
+        ekf.predict(np.repeat(prep.u[k - 1][None], B, axis=0), prep.dt, 1)
+        sr, sl = slice(br[k], br[k + 1]), slice(bl[k], bl[k + 1])
+        f = fix_at[k]
+        m_r, m_l = sr.stop - sr.start, sl.stop - sl.start
+        if f >= 0 or m_r:
+            kw_m = {}
+            if f >= 0:
+                kw_m.update(gps_b=bb, gps_agent=np.full(B, prep.fix_robot - 1),
+                            gps_y=np.repeat(prep.fix_y[f][None], B, axis=0))
+            info = ekf.update(Measurements(radar2d_b=np.repeat(bb, m_r), radar2d_i=np.tile(prep.ri[sr], B),
+                                           radar2d_j=np.tile(prep.rj[sr], B),
+                                           radar2d_y=np.tile(prep.ry[sr], (B, 1)), **kw_m))
+            loglik += info.loglik
+        if m_l:
+            ekf.noise = sn_l
+            info = ekf.update(Measurements(landmark_b=np.repeat(bb, m_l), landmark_i=np.tile(prep.li[sl], B),
+                                           landmark_pos=np.tile(prep.lpos[sl], (B, 1)),
+                                           landmark_y=np.tile(prep.ly[sl], (B, 1))))
+            ekf.noise = sn
+            loglik += info.loglik
+    return loglik
+
+
 def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functions=None,
             fix_position_m=0.05, fix_heading_rad=FIX_HEADING_RAD, **ekf_options) -> dict:
     """Run the EKF (and dead reckoning when ``record``) over steps 1..stop_step."""
@@ -495,8 +548,16 @@ def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functi
                                radar_azimuth_rad=noise.get("landmark_bearing_rad", noise["bearing_rad"]))
     x0 = prep.truth[0][None].copy()
     P0 = np.broadcast_to(np.diag([1e-4, 1e-4, 1.0, 1e-4]), (1, n, 4, 4))
-    kw = dict(q_v=noise["q_v"], q_omega=noise["q_omega"], noise=sn, functions=functions)
+    q = _odometry_q(noise, n)  # (n, 2): per robot [q_v, q_omega]
+    kw = dict(q_v=float(q[:, 0].mean()), q_omega=float(q[:, 1].mean()), noise=sn, functions=functions)
     ekf = CentralizedEKF(x0, P0, **kw, **ekf_options)
+    if np.ptp(q, axis=0).any():
+        # Each robot its own odometry noise: the generated closed-form prediction takes one
+        # [q_v, q_omega] row per slot (B = 1, so the rows are the robots).
+        if ekf.prediction != "exact":
+            raise ValueError("per-robot odometry noise needs prediction='exact' (the Euler "
+                             "prediction takes one q_v, q_omega for all robots)")
+        ekf.q = q
     dr = CentralizedEKF(x0, P0, **kw) if record else None
     br, bl = prep.bounds()
     fix_at = np.full(prep.steps + 2, -1)
@@ -553,14 +614,31 @@ def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functi
 
 
 def _noise_from_theta(theta, keys=_NOISE_KEYS):
-    return dict(zip(keys, (float(np.exp(t)) for t in theta)))
+    """Noise dict of log-parameters; keys ``q_v_1..`` / ``q_omega_1..`` become per-robot lists."""
+    out, per = {}, {"q_v": {}, "q_omega": {}}
+    for k, t in zip(keys, theta):
+        m = re.fullmatch(r"(q_v|q_omega)_(\d+)", k)
+        if m:
+            per[m.group(1)][int(m.group(2))] = float(np.exp(t))
+        else:
+            out[k] = float(np.exp(t))
+    for k, d in per.items():
+        if d:
+            out[k] = [d[r] for r in sorted(d)]
+    return out
+
+
+def _odometry_q(noise, n) -> np.ndarray:
+    """Per robot ``[q_v, q_omega]`` (m^2/s, rad^2/s), shape (n, 2), from shared or per-robot values."""
+    return np.column_stack([np.broadcast_to(np.asarray(noise[k], float), (n,)) for k in ("q_v", "q_omega")])
 
 
 def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: int = 1,
                    fix_interval_s: float = 30.0, duration_s: float | None = None,
                    start_s: float = 0.0, dt: float = 0.1, landmarks: bool = False, seed: int = 0,
                    kind: str | None = None, prediction: str = "exact",
-                   max_evaluations: int = 150, functions: GeneratedFunctions | None = None) -> dict:
+                   max_evaluations: int = 150, odometry: str | None = None,
+                   functions: GeneratedFunctions | None = None) -> dict:
     """Noise parameters that maximize the innovation likelihood on a training window.
 
     The log-likelihood of the innovations, ``sum_k -1/2 (nu_k^T S_k^-1 nu_k + log det 2 pi S_k)``
@@ -585,13 +663,19 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
     prediction : str
         ``"exact"`` or ``"euler"``.
     max_evaluations : int
-        Likelihood evaluations of the fit (each a filter run over the training window).
+        Likelihood evaluations of each fit (each a filter run over the training window).
+    odometry : {"per-robot", "shared"}, optional
+        ``"shared"``: one ``q_v``, ``q_omega`` for all robots. ``"per-robot"``: each robot's
+        odometry its own pair (the sensor noise shared), fitted from the shared fit's maximum
+        (a second fit of ``2 n + 2`` parameters, kept when its likelihood is at least the
+        shared one's). Default: per-robot with the exact prediction, shared with Euler.
     functions : platoon.loader.GeneratedFunctions, optional
 
     Returns
     -------
     dict
-        ``q_v`` (m^2/s), ``q_omega`` (rad^2/s), ``range_m`` (m), ``bearing_rad`` (rad) of the
+        ``q_v`` (m^2/s), ``q_omega`` (rad^2/s) (lists of one value per robot when per-robot),
+        ``range_m`` (m), ``bearing_rad`` (rad) of the
         robot-to-robot rows, ``landmark_range_m`` (m), ``landmark_bearing_rad`` (rad) of the
         landmark rows (with ``landmarks``), and ``loglik`` (the maximum), ``evaluations``,
         ``train_s`` (s).
@@ -604,33 +688,35 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
     if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, (int, np.integer)) or max_evaluations < 5:
         raise ValueError(f"max_evaluations must be an integer >= 5, got {max_evaluations!r}")
     options = _estimator_options(kind, prediction, "off")
+    _check_odometry(odometry, options["prediction"])
     prep = _prepare(data, fix_robot=fix_robot, fix_interval_s=fix_interval_s, duration_s=duration_s,
                     start_s=start_s, dt=dt, landmarks=landmarks, seed=seed, fix_position_m=0.05,
                     fix_heading_rad=FIX_HEADING_RAD)
-    return _identify(prep, train_fraction, options, max_evaluations, functions)
+    return _identify(prep, train_fraction, options, max_evaluations, functions,
+                     _odometry_default(odometry, options["prediction"]))
 
 
-def _identify(prep: _Prepared, train_fraction, options, max_evaluations, functions) -> dict:
+def _identify(prep: _Prepared, train_fraction, options, max_evaluations, functions,
+              odometry="per-robot") -> dict:
     """:func:`identify_noise` on a prepared run."""
     from scipy.optimize import minimize
 
     k_train = max(1, int(round(train_fraction * prep.steps)))
     keys = _NOISE_KEYS + (_LANDMARK_KEYS if prep.li.size else ())
     plain = {**options, "gate_probability": "off"}
-    lo = np.log([IDENTIFY_BOUNDS[k][0] for k in keys])
-    hi = np.log([IDENTIFY_BOUNDS[k][1] for k in keys])
     evaluations = 0
 
-    def fit(p, theta0, budget):
-        """Maximum of the likelihood over the rows of ``p``, from ``theta0``."""
+    def fit(names, theta0, budget):
+        """Maximum of the likelihood over the log-parameters ``names``, from ``theta0``."""
         nonlocal evaluations
+        lo, hi = _log_bounds(names)
 
         def cost(theta):
             nonlocal evaluations
             evaluations += 1
             theta = np.clip(theta, lo, hi)
             try:
-                out = _filter(p, _noise_from_theta(theta, keys), stop_step=k_train, record=False,
+                out = _filter(prep, _noise_from_theta(theta, names), stop_step=k_train, record=False,
                               functions=functions, **plain)
             except (np.linalg.LinAlgError, ValueError):  # a covariance lost: not a candidate
                 return 1e12
@@ -644,10 +730,58 @@ def _identify(prep: _Prepared, train_fraction, options, max_evaluations, functio
         return np.clip(res.x, lo, hi), -float(res.fun)
 
     theta0 = np.log([IDENTIFY_START[k] for k in keys])
-    theta, ll = fit(prep, theta0, max_evaluations)
+    theta, ll = fit(keys, theta0, max_evaluations)
     noise = _noise_from_theta(theta, keys)
+    if odometry == "per-robot":
+        # Each robot's odometry its own q_v, q_omega (sensor noise shared), from the shared fit:
+        # the shared model is a point of this one, so the maximum can only rise. The gradient in
+        # the 2 n odometry parameters comes from one batched pass of 2 n + 1 filters (forward
+        # differences, the same step as the shared fit's), the sensor parameters' from one
+        # filter each.
+        n = prep.u.shape[1]
+        names = tuple(f"q_{c}_{r + 1}" for c in ("v", "omega") for r in range(n)) + keys[2:]
+        lo, hi = _log_bounds(names)
+        eps = 1e-3
+        m = len(names)
+
+        def cost_grad(theta):
+            nonlocal evaluations
+            theta = np.clip(theta, lo, hi)
+            sensor = _noise_from_theta(theta[2 * n:], keys[2:])
+            lq = theta[:2 * n].reshape(2, n).T  # (n, 2) log [q_v, q_omega]
+            Q = np.repeat(lq[None], 2 * n + 1, axis=0)
+            for c in range(2 * n):
+                Q[c + 1, c % n, c // n] += eps
+            try:
+                ll_q = _loglik_batch(prep, sensor, np.exp(Q), stop_step=k_train, functions=functions, **plain)
+                ll_s = []
+                for c in range(2 * n, m):
+                    th = theta.copy()
+                    th[c] += eps
+                    ll_s.append(_filter(prep, _noise_from_theta(th, names), stop_step=k_train,
+                                        record=False, functions=functions, **plain)["loglik"])
+            except (np.linalg.LinAlgError, ValueError):  # a covariance lost: not a candidate
+                return 1e12, np.zeros(m)
+            evaluations += m + 1
+            f0 = ll_q[0]
+            if not np.isfinite(f0):
+                return 1e12, np.zeros(m)
+            g = (np.concatenate([ll_q[1:], ll_s]) - f0) / eps
+            return -f0, np.where(np.isfinite(g), -g, 0.0)
+
+        theta0 = np.concatenate([np.full(n, theta[0]), np.full(n, theta[1]), theta[2:]])
+        res = minimize(cost_grad, theta0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                       options={"maxfun": max(5, int(max_evaluations) // 2), "ftol": 1e-6})
+        if -float(res.fun) >= ll:
+            noise, ll = _noise_from_theta(np.clip(res.x, lo, hi), names), -float(res.fun)
     noise.update(loglik=ll, evaluations=evaluations, train_s=k_train * prep.dt)
     return noise
+
+
+def _log_bounds(keys):
+    """Log of :data:`IDENTIFY_BOUNDS` of ``keys`` (per-robot keys bounded as the shared one)."""
+    base = [re.sub(r"_\d+$", "", k) for k in keys]
+    return (np.log([IDENTIFY_BOUNDS[k][0] for k in base]), np.log([IDENTIFY_BOUNDS[k][1] for k in base]))
 
 
 def _estimator_options(kind, prediction, gate_probability) -> dict:
@@ -663,6 +797,23 @@ def _estimator_options(kind, prediction, gate_probability) -> dict:
     return {"kind": cfg.kind, "prediction": cfg.prediction, "gate_probability": cfg.gate_probability}
 
 
+def _check_odometry(odometry, prediction) -> None:
+    """``odometry`` of the identification: "per-robot" (needs the exact prediction), "shared", None."""
+    if odometry not in ("per-robot", "shared", None):
+        raise ValueError(f"odometry must be 'per-robot', 'shared' or None, got {odometry!r}")
+    if odometry == "per-robot" and prediction != "exact":
+        raise ValueError(f"odometry='per-robot' needs prediction='exact' (the Euler prediction "
+                         f"takes one q_v, q_omega for all robots), got prediction={prediction!r}; "
+                         f"use odometry='shared'")
+
+
+def _odometry_default(odometry, prediction) -> str:
+    """``odometry`` with None resolved: per-robot with the exact prediction, else shared."""
+    if odometry is None:
+        return "per-robot" if prediction == "exact" else "shared"
+    return odometry
+
+
 def _check_noise(noise) -> None:
     """``noise`` of :func:`run_mrclam`: a dict of positive numbers, "identify" or "ground-truth"."""
     if isinstance(noise, str) and noise not in ("identify", "ground-truth"):
@@ -673,6 +824,12 @@ def _check_noise(noise) -> None:
             raise ValueError(f"noise lacks {', '.join(missing)} (expected {', '.join(_NOISE_KEYS)})")
         for k in _NOISE_KEYS:
             v = noise[k]
+            if k in ("q_v", "q_omega") and isinstance(v, (list, tuple, np.ndarray)):
+                a = np.asarray(v, dtype=float) if all(not isinstance(e, bool) for e in np.ravel(v)) else None
+                if a is None or a.shape != (N_ROBOTS,) or not (np.isfinite(a).all() and (a > 0).all()):
+                    raise ValueError(f"noise[{k!r}] must be a positive number or {N_ROBOTS} positive "
+                                     f"numbers (one per robot), got {v!r}")
+                continue
             if isinstance(v, bool) or not (np.isscalar(v) and np.isfinite(v) and v > 0):
                 raise ValueError(f"noise[{k!r}] must be a positive number, got {v!r}")
     elif noise is not None and not isinstance(noise, str):
@@ -686,7 +843,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
                gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
                fix_position_m: float = 0.05, fix_heading_rad: float = FIX_HEADING_RAD,
                max_evaluations: int = 150, landmark_interval_s: float = 10.0,
-               functions: GeneratedFunctions | None = None) -> MRCLAMResult:
+               odometry: str | None = None, functions: GeneratedFunctions | None = None) -> MRCLAMResult:
     """Run dead reckoning and the cooperative EKF on an MR.CLAM data set.
 
     The run is split in a training window (the first ``train_fraction`` of it) and an
@@ -714,8 +871,8 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     seed : int
         Seed of the fix noise.
     noise : dict or {"identify", "ground-truth"}, optional
-        Noise parameters (``q_v`` m^2/s, ``q_omega`` rad^2/s, ``range_m`` m, ``bearing_rad``
-        rad; with landmarks also ``landmark_range_m``, ``landmark_bearing_rad``, default the
+        Noise parameters (``q_v`` m^2/s, ``q_omega`` rad^2/s, each a number or one per robot
+        (needs the exact prediction), ``range_m`` m, ``bearing_rad`` rad; with landmarks also ``landmark_range_m``, ``landmark_bearing_rad``, default the
         robot-to-robot values); ``"identify"`` (default): maximum innovation likelihood on the
         training window;
         ``"ground-truth"`` or None: :func:`estimate_noise` against the ground truth.
@@ -731,7 +888,9 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     fix_position_m, fix_heading_rad : float
         Standard deviations of the synthetic fixes (m, rad).
     max_evaluations : int
-        Likelihood evaluations of the identification.
+        Likelihood evaluations of each fit of the identification.
+    odometry : {"per-robot", "shared"}, optional
+        Odometry noise of the identification (:func:`identify_noise`).
     landmark_interval_s : float
         With ``landmarks``, use only the first sighting of each landmark by each robot in each
         interval of this length (s); 0: every sighting. Successive sightings of a landmark share
@@ -752,6 +911,8 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
             raise ValueError(f"{name} must be a positive standard deviation, got {v!r}")
     options = _estimator_options(kind, prediction, gate_probability)
     _check_noise(noise)
+    if noise == "identify":
+        _check_odometry(odometry, options["prediction"])
     if noise == "identify" and train_fraction <= 0:
         raise ValueError("noise='identify' needs a training window: train_fraction in (0, 1)")
     if isinstance(landmark_interval_s, bool) or not (np.isscalar(landmark_interval_s)
@@ -769,7 +930,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
                 or max_evaluations < 5:
             raise ValueError(f"max_evaluations must be an integer >= 5, got {max_evaluations!r}")
         ident = _identify(prep, train_fraction, {**options, "gate_probability": "off"},
-                          max_evaluations, functions)
+                          max_evaluations, functions, _odometry_default(odometry, options["prediction"]))
         noise = {k: ident[k] for k in _NOISE_KEYS + _LANDMARK_KEYS if k in ident}
         extra = {k: ident[k] for k in ("loglik", "evaluations")}
     elif noise is None or noise == "ground-truth":

@@ -52,6 +52,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--train-fraction", type=float, default=0.2,
                    help="share of the run used to identify the noise, in (0, 1); the results are "
                    "reported on the rest (default: %(default)s)")
+    p.add_argument("--odometry", choices=("per-robot", "shared"), default=None,
+                   help="identify q_v, q_omega per robot (each robot's odometry its own noise) or "
+                   "one pair for all robots (default: per-robot with the exact prediction, shared "
+                   "with euler)")
     p.add_argument("--kind", default=None,
                    help="estimator kind: ekf, oc-ekf or invariant (default: the scenarios' default)")
     p.add_argument("--prediction", default="exact", help="exact or euler (default: %(default)s)")
@@ -79,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
     from platoon.mrclam import (
         DEFAULT_GATE_PROBABILITY,
         N_ROBOTS,
+        _check_odometry,
         _estimator_options,
         load_mrclam,
         run_mrclam,
@@ -92,14 +97,16 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise ValueError(f"--seed must be an integer >= 0, got {args.seed}")
     gate = DEFAULT_GATE_PROBABILITY if args.gate is None else args.gate
-    _estimator_options(args.kind, args.prediction, gate)  # checked before the data are read
+    options = _estimator_options(args.kind, args.prediction, gate)  # checked before the data are read
+    if args.noise == "identify":
+        _check_odometry(args.odometry, options["prediction"])
     data = load_mrclam(args.path)
     res = run_mrclam(data, fix_robot=args.fix_robot, fix_interval_s=args.fix_interval,
                      duration_s=args.duration, start_s=args.start, dt=args.dt,
                      landmarks=args.landmarks, seed=args.seed, noise=args.noise,
                      train_fraction=args.train_fraction, kind=args.kind,
                      prediction=args.prediction, gate_probability=gate,
-                     landmark_interval_s=args.landmark_interval)
+                     landmark_interval_s=args.landmark_interval, odometry=args.odometry)
     if args.json:
         print(json.dumps(res.to_dict()))
         return 0
@@ -115,7 +122,10 @@ def run(args: argparse.Namespace) -> int:
            "ground-truth": "estimated against the ground truth"}.get(s["noise_source"], s["noise_source"])
     lm = (f"; landmarks: range {nz['landmark_range_m']:.3g} m, bearing {nz['landmark_bearing_rad']:.3g} rad"
           if "landmark_range_m" in nz else "")
-    print(f"noise ({how}): q_v {nz['q_v']:.3g} m^2/s, q_omega {nz['q_omega']:.3g} rad^2/s, "
+    def g(v):
+        return ", ".join(f"{x:.3g}" for x in v) if isinstance(v, list) else f"{v:.3g}"
+
+    print(f"noise ({how}): q_v {g(nz['q_v'])} m^2/s, q_omega {g(nz['q_omega'])} rad^2/s, "
           f"range {nz['range_m']:.3g} m, bearing {nz['bearing_rad']:.3g} rad{lm}")
     lo, hi = s["evaluation_s"]
     print(f"errors from {lo:.0f} s to {hi:.0f} s:")

@@ -63,7 +63,8 @@ def _synthetic(data, rng, q_v, q_omega, sigma_r, sigma_b, duration_s=40.0, h=0.0
     """An MR.CLAM-shaped data set with known noise: Eq. 4 driven by noisy inputs, exact radar.
 
     The robots follow the real ground truth's inputs; the true path integrates them plus
-    white noise of spectral densities ``q_v``, ``q_omega`` (Euler, step ``h`` s); every 0.2 s
+    white noise of spectral densities ``q_v``, ``q_omega`` (one value, or one per robot;
+    Euler, step ``h`` s); every 0.2 s
     each robot measures range and bearing of every other one with noise ``sigma_r``,
     ``sigma_b``.
     """
@@ -73,13 +74,14 @@ def _synthetic(data, rng, q_v, q_omega, sigma_r, sigma_b, duration_s=40.0, h=0.0
     t0 = max(max(o[0, 0] for o in data.odometry), max(g[0, 0] for g in data.groundtruth))
     t = t0 + np.arange(0.0, duration_s + h / 2, h)
     odo, gt, paths = [], [], []
+    q_v, q_omega = np.broadcast_to(q_v, (5,)), np.broadcast_to(q_omega, (5,))
     for r in range(5):
         g = _gt_at(data.groundtruth[r], t)
         psi = np.unwrap(g[:, 2])
         v = np.hypot(np.diff(g[:, 0]), np.diff(g[:, 1])) / h
         w = np.diff(psi) / h
-        vn = v + rng.standard_normal(v.size) * np.sqrt(q_v / h)
-        wn = w + rng.standard_normal(w.size) * np.sqrt(q_omega / h)
+        vn = v + rng.standard_normal(v.size) * np.sqrt(q_v[r] / h)
+        wn = w + rng.standard_normal(w.size) * np.sqrt(q_omega[r] / h)
         x = np.zeros((t.size, 3))
         x[0] = [g[0, 0], g[0, 1], psi[0]]
         for k in range(v.size):
@@ -108,7 +110,7 @@ def test_identification_recovers_known_noise(data, rng):
 
     truth = {"q_v": 2e-3, "q_omega": 1e-3, "range_m": 0.05, "bearing_rad": 0.01}
     syn = _synthetic(data, rng, *truth.values())
-    nz = identify_noise(syn, train_fraction=0.5, max_evaluations=60, dt=0.05)
+    nz = identify_noise(syn, train_fraction=0.5, max_evaluations=60, dt=0.05, odometry="shared")
     assert_allclose([nz["range_m"], nz["bearing_rad"]], [truth["range_m"], truth["bearing_rad"]],
                     rtol=0.15, atol=0)
     assert_allclose([nz["q_v"], nz["q_omega"]], [truth["q_v"], truth["q_omega"]], rtol=0.5, atol=0)
@@ -279,3 +281,23 @@ def test_cli_bad_robot_exit_2():
 def test_cli_bad_settings_one_line(capsys, argv, message):
     err = _cli_error(capsys, ARCHIVE, *argv)
     assert message in err
+
+
+@pytest.mark.slow
+@needs_data
+def test_identification_recovers_per_robot_odometry_noise(data, rng):
+    # Oracle: each robot's odometry its own known noise (ten-fold apart); the per-robot fit
+    # finds each robot's pair and the shared sensor noise, and its likelihood is at least the
+    # shared fit's (the shared model is a point of the per-robot one).
+    from platoon.mrclam import identify_noise
+
+    q_v = np.array([5e-4, 5e-3, 1e-3, 5e-3, 5e-4])
+    q_omega = np.array([2e-3, 2e-4, 2e-3, 5e-4, 1e-3])
+    syn = _synthetic(data, rng, q_v, q_omega, 0.05, 0.01, duration_s=60.0)
+    shared = identify_noise(syn, train_fraction=0.5, max_evaluations=40, dt=0.05, odometry="shared")
+    nz = identify_noise(syn, train_fraction=0.5, max_evaluations=60, dt=0.05, odometry="per-robot")
+    assert len(nz["q_v"]) == len(nz["q_omega"]) == 5
+    assert nz["loglik"] >= shared["loglik"] - 1e-9
+    assert_allclose([nz["range_m"], nz["bearing_rad"]], [0.05, 0.01], rtol=0.15, atol=0)
+    assert_allclose(nz["q_v"], q_v, rtol=0.6, atol=0)
+    assert_allclose(nz["q_omega"], q_omega, rtol=0.6, atol=0)
