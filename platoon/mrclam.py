@@ -637,7 +637,7 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
                    fix_interval_s: float = 30.0, duration_s: float | None = None,
                    start_s: float = 0.0, dt: float = 0.1, landmarks: bool = False, seed: int = 0,
                    kind: str | None = None, prediction: str = "exact",
-                   max_evaluations: int = 150, odometry: str | None = None,
+                   max_evaluations: int = 150, odometry: str = "shared",
                    functions: GeneratedFunctions | None = None) -> dict:
     """Noise parameters that maximize the innovation likelihood on a training window.
 
@@ -664,11 +664,16 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
         ``"exact"`` or ``"euler"``.
     max_evaluations : int
         Likelihood evaluations of each fit (each a filter run over the training window).
-    odometry : {"per-robot", "shared"}, optional
-        ``"shared"``: one ``q_v``, ``q_omega`` for all robots. ``"per-robot"``: each robot's
-        odometry its own pair (the sensor noise shared), fitted from the shared fit's maximum
-        (a second fit of ``2 n + 2`` parameters, kept when its likelihood is at least the
-        shared one's). Default: per-robot with the exact prediction, shared with Euler.
+    odometry : {"shared", "per-robot"}
+        ``"shared"`` (default): one ``q_v``, ``q_omega`` for all robots. ``"per-robot"`` (exact
+        prediction only): each robot's odometry its own pair (the sensor noise shared), fitted
+        from the shared fit's maximum (a second fit of ``2 n + 2`` parameters, or ``2 n + 4``
+        with landmarks, kept when its likelihood is at least the shared one's; the odometry
+        part of its gradient from one batched pass of ``2 n + 1`` filters). On dataset 6 it
+        raises the training likelihood (2505 -> 2624) and the evaluation window's innovation
+        likelihood (4187 -> 4956), yet the RMSE against the ground truth worsens (0.55-0.94 m,
+        NEES 6-10): the relative rows dominate the likelihood and do not see the drift of
+        the whole group, so it is not the default.
     functions : platoon.loader.GeneratedFunctions, optional
 
     Returns
@@ -692,12 +697,11 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
     prep = _prepare(data, fix_robot=fix_robot, fix_interval_s=fix_interval_s, duration_s=duration_s,
                     start_s=start_s, dt=dt, landmarks=landmarks, seed=seed, fix_position_m=0.05,
                     fix_heading_rad=FIX_HEADING_RAD)
-    return _identify(prep, train_fraction, options, max_evaluations, functions,
-                     _odometry_default(odometry, options["prediction"]))
+    return _identify(prep, train_fraction, options, max_evaluations, functions, odometry)
 
 
 def _identify(prep: _Prepared, train_fraction, options, max_evaluations, functions,
-              odometry="per-robot") -> dict:
+              odometry="shared") -> dict:
     """:func:`identify_noise` on a prepared run."""
     from scipy.optimize import minimize
 
@@ -798,20 +802,13 @@ def _estimator_options(kind, prediction, gate_probability) -> dict:
 
 
 def _check_odometry(odometry, prediction) -> None:
-    """``odometry`` of the identification: "per-robot" (needs the exact prediction), "shared", None."""
-    if odometry not in ("per-robot", "shared", None):
-        raise ValueError(f"odometry must be 'per-robot', 'shared' or None, got {odometry!r}")
+    """``odometry`` of the identification: "shared" or "per-robot" (needs the exact prediction)."""
+    if odometry not in ("per-robot", "shared"):
+        raise ValueError(f"odometry must be 'per-robot' or 'shared', got {odometry!r}")
     if odometry == "per-robot" and prediction != "exact":
         raise ValueError(f"odometry='per-robot' needs prediction='exact' (the Euler prediction "
                          f"takes one q_v, q_omega for all robots), got prediction={prediction!r}; "
                          f"use odometry='shared'")
-
-
-def _odometry_default(odometry, prediction) -> str:
-    """``odometry`` with None resolved: per-robot with the exact prediction, else shared."""
-    if odometry is None:
-        return "per-robot" if prediction == "exact" else "shared"
-    return odometry
 
 
 def _check_noise(noise) -> None:
@@ -843,7 +840,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
                gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
                fix_position_m: float = 0.05, fix_heading_rad: float = FIX_HEADING_RAD,
                max_evaluations: int = 150, landmark_interval_s: float = 10.0,
-               odometry: str | None = None, functions: GeneratedFunctions | None = None) -> MRCLAMResult:
+               odometry: str = "shared", functions: GeneratedFunctions | None = None) -> MRCLAMResult:
     """Run dead reckoning and the cooperative EKF on an MR.CLAM data set.
 
     The run is split in a training window (the first ``train_fraction`` of it) and an
@@ -889,7 +886,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
         Standard deviations of the synthetic fixes (m, rad).
     max_evaluations : int
         Likelihood evaluations of each fit of the identification.
-    odometry : {"per-robot", "shared"}, optional
+    odometry : {"shared", "per-robot"}
         Odometry noise of the identification (:func:`identify_noise`).
     landmark_interval_s : float
         With ``landmarks``, use only the first sighting of each landmark by each robot in each
@@ -930,7 +927,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
                 or max_evaluations < 5:
             raise ValueError(f"max_evaluations must be an integer >= 5, got {max_evaluations!r}")
         ident = _identify(prep, train_fraction, {**options, "gate_probability": "off"},
-                          max_evaluations, functions, _odometry_default(odometry, options["prediction"]))
+                          max_evaluations, functions, odometry)
         noise = {k: ident[k] for k in _NOISE_KEYS + _LANDMARK_KEYS if k in ident}
         extra = {k: ident[k] for k in ("loglik", "evaluations")}
     elif noise is None or noise == "ground-truth":

@@ -52,10 +52,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--train-fraction", type=float, default=0.2,
                    help="share of the run used to identify the noise, in (0, 1); the results are "
                    "reported on the rest (default: %(default)s)")
-    p.add_argument("--odometry", choices=("per-robot", "shared"), default=None,
-                   help="identify q_v, q_omega per robot (each robot's odometry its own noise) or "
-                   "one pair for all robots (default: per-robot with the exact prediction, shared "
-                   "with euler)")
+    p.add_argument("--odometry", choices=("shared", "per-robot"), default="shared",
+                   help="identify one q_v, q_omega for all robots (default) or one pair per robot "
+                   "(exact prediction only; raises the training likelihood on dataset 6 but "
+                   "worsens the RMSE and NEES, see the README)")
     p.add_argument("--kind", default=None,
                    help="estimator kind: ekf, oc-ekf or invariant (default: the scenarios' default)")
     p.add_argument("--prediction", default="exact", help="exact or euler (default: %(default)s)")

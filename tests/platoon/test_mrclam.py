@@ -301,3 +301,36 @@ def test_identification_recovers_per_robot_odometry_noise(data, rng):
     assert_allclose([nz["range_m"], nz["bearing_rad"]], [0.05, 0.01], rtol=0.15, atol=0)
     assert_allclose(nz["q_v"], q_v, rtol=0.6, atol=0)
     assert_allclose(nz["q_omega"], q_omega, rtol=0.6, atol=0)
+
+
+@needs_data
+def test_batched_likelihood_equals_one_filter_each(data, rng):
+    # The per-robot fit's batched pass: filter b of the batch is the filter run alone at q[b].
+    from platoon.mrclam import FIX_HEADING_RAD, _estimator_options, _filter, _loglik_batch, _prepare
+
+    prep = _prepare(data, fix_robot=1, fix_interval_s=5.0, duration_s=20.0, start_s=0.0, dt=0.1,
+                    landmarks=True, seed=0, fix_position_m=0.05, fix_heading_rad=FIX_HEADING_RAD)
+    opts = _estimator_options(None, "exact", "off")
+    sensor = {"range_m": 0.05, "bearing_rad": 2e-3, "landmark_range_m": 0.2, "landmark_bearing_rad": 0.02}
+    q = 10.0 ** rng.uniform(-4, -2, (3, 5, 2))
+    batch = _loglik_batch(prep, sensor, q, stop_step=prep.steps, **opts)
+    alone = [_filter(prep, {**sensor, "q_v": list(q[b, :, 0]), "q_omega": list(q[b, :, 1])},
+                     record=False, **opts)["loglik"] for b in range(3)]
+    assert prep.li.size and prep.fix_steps.size
+    assert_allclose(batch, alone, rtol=1e-12, atol=1e-9)
+    # Equal per-robot rows (the per-slot q path) are the shared model (the scalar q path).
+    same = _loglik_batch(prep, sensor, np.broadcast_to([1e-3, 2e-3], (1, 5, 2)), stop_step=prep.steps, **opts)
+    shared = _filter(prep, {**sensor, "q_v": 1e-3, "q_omega": 2e-3}, record=False, **opts)
+    assert_allclose(same, [shared["loglik"]], rtol=1e-12, atol=1e-9)
+
+
+def test_per_robot_odometry_bad_input():
+    from platoon.mrclam import MRCLAMData, identify_noise
+
+    empty = MRCLAMData([], [], [], {}, "x")
+    with pytest.raises(ValueError, match="odometry must be"):
+        identify_noise(empty, odometry="each")
+    with pytest.raises(ValueError, match="needs prediction='exact'"):
+        identify_noise(empty, odometry="per-robot", prediction="euler")
+    with pytest.raises(ValueError, match=r"noise\['q_v'\] must be a positive number or 5"):
+        run_mrclam(empty, noise={"q_v": [1e-3] * 4, "q_omega": 1e-3, "range_m": 0.1, "bearing_rad": 0.01})
