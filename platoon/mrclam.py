@@ -298,7 +298,8 @@ IDENTIFY_START = {"q_v": 1e-3, "q_omega": 1e-3, "range_m": 0.1, "bearing_rad": 0
 #: Bounds of the identified parameters (the same order), wide: the data decide.
 IDENTIFY_BOUNDS = {"q_v": (1e-8, 1.0), "q_omega": (1e-8, 1.0), "range_m": (1e-3, 2.0),
                    "bearing_rad": (1e-4, 0.5), "landmark_range_m": (1e-3, 2.0),
-                   "landmark_bearing_rad": (1e-4, 0.5)}
+                   "landmark_bearing_rad": (1e-4, 0.5), "q_v_per_v2": (1e-8, 10.0),
+                   "q_omega_per_omega2": (1e-8, 10.0), "q_omega_per_v2": (1e-8, 10.0)}
 
 #: Standard deviations of the synthetic fixes: position (m) and heading (rad).
 FIX_POSITION_M = 0.05
@@ -558,6 +559,13 @@ def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functi
             raise ValueError("per-robot odometry noise needs prediction='exact' (the Euler "
                              "prediction takes one q_v, q_omega for all robots)")
         ekf.q = q
+    motion = _MOTION_KEYS[0] in noise
+    if motion:
+        # Motion-dependent odometry noise: each step's per-robot q from its inputs (in place:
+        # the prediction's call plan holds the array).
+        if ekf.prediction != "exact":
+            raise ValueError("motion-dependent odometry noise needs prediction='exact'")
+        ekf.q = _motion_q(noise, prep.u[0])
     dr = CentralizedEKF(x0, P0, **kw) if record else None
     br, bl = prep.bounds()
     fix_at = np.full(prep.steps + 2, -1)
@@ -572,6 +580,8 @@ def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functi
     dropped = 0
     zero = np.zeros(1, int)
     for k in range(1, steps + 1):
+        if motion:
+            np.copyto(ekf.q, _motion_q(noise, prep.u[k - 1]))
         ekf.predict(prep.u[k - 1][None], prep.dt, 1)
         if record:
             dr.predict(prep.u[k - 1][None], prep.dt, 1)
@@ -626,6 +636,18 @@ def _noise_from_theta(theta, keys=_NOISE_KEYS):
         if d:
             out[k] = [d[r] for r in sorted(d)]
     return out
+
+
+#: Motion-dependent odometry noise (``odometry="motion"``): q_v += a v^2, q_omega += b omega^2
+#: + c v^2, the coefficients in s (the velocity-proportional error of a wheel odometry).
+_MOTION_KEYS = ("q_v_per_v2", "q_omega_per_omega2", "q_omega_per_v2")
+
+
+def _motion_q(noise, u) -> np.ndarray:
+    """Per robot ``[q_v, q_omega]`` (m^2/s, rad^2/s), shape (n, 2), at inputs ``u`` (n, 2)."""
+    v2, w2 = u[:, 0] ** 2, u[:, 1] ** 2
+    return np.column_stack([noise["q_v"] + noise["q_v_per_v2"] * v2,
+                            noise["q_omega"] + noise["q_omega_per_omega2"] * w2 + noise["q_omega_per_v2"] * v2])
 
 
 def _odometry_q(noise, n) -> np.ndarray:
@@ -778,6 +800,20 @@ def _identify(prep: _Prepared, train_fraction, options, max_evaluations, functio
                        options={"maxfun": max(5, int(max_evaluations) // 2), "ftol": 1e-6})
         if -float(res.fun) >= ll:
             noise, ll = _noise_from_theta(np.clip(res.x, lo, hi), names), -float(res.fun)
+    if odometry == "motion":
+        # From the shared fit: half of each q from a floor, half from the motion terms at the
+        # training window's mean squared inputs (odometry only); kept when the likelihood rises.
+        u = prep.u[:k_train]
+        v2, w2 = float(np.mean(u[..., 0] ** 2)), float(np.mean(u[..., 1] ** 2))
+        qv, qw = np.exp(theta[:2])
+        names = keys[:2] + _MOTION_KEYS + keys[2:]
+        start = np.log([qv / 2, qw / 2, qv / 2 / max(v2, 1e-6), qw / 4 / max(w2, 1e-6),
+                        qw / 4 / max(v2, 1e-6)])
+        lo, hi = _log_bounds(names)
+        theta0 = np.clip(np.concatenate([start[:2], start[2:], theta[2:]]), lo, hi)
+        theta3, ll3 = fit(names, theta0, max_evaluations)
+        if ll3 >= ll:
+            noise, ll = _noise_from_theta(theta3, names), ll3
     noise.update(loglik=ll, evaluations=evaluations, train_s=k_train * prep.dt)
     return noise
 
@@ -803,9 +839,9 @@ def _estimator_options(kind, prediction, gate_probability) -> dict:
 
 def _check_odometry(odometry, prediction) -> None:
     """``odometry`` of the identification: "shared" or "per-robot" (needs the exact prediction)."""
-    if odometry not in ("per-robot", "shared"):
-        raise ValueError(f"odometry must be 'per-robot' or 'shared', got {odometry!r}")
-    if odometry == "per-robot" and prediction != "exact":
+    if odometry not in ("per-robot", "shared", "motion"):
+        raise ValueError(f"odometry must be 'shared', 'per-robot' or 'motion', got {odometry!r}")
+    if odometry != "shared" and prediction != "exact":
         raise ValueError(f"odometry='per-robot' needs prediction='exact' (the Euler prediction "
                          f"takes one q_v, q_omega for all robots), got prediction={prediction!r}; "
                          f"use odometry='shared'")
@@ -928,7 +964,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
             raise ValueError(f"max_evaluations must be an integer >= 5, got {max_evaluations!r}")
         ident = _identify(prep, train_fraction, {**options, "gate_probability": "off"},
                           max_evaluations, functions, odometry)
-        noise = {k: ident[k] for k in _NOISE_KEYS + _LANDMARK_KEYS if k in ident}
+        noise = {k: ident[k] for k in _NOISE_KEYS + _LANDMARK_KEYS + _MOTION_KEYS if k in ident}
         extra = {k: ident[k] for k in ("loglik", "evaluations")}
     elif noise is None or noise == "ground-truth":
         noise = estimate_noise(data)

@@ -52,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--train-fraction", type=float, default=0.2,
                    help="share of the run used to identify the noise, in (0, 1); the results are "
                    "reported on the rest (default: %(default)s)")
-    p.add_argument("--odometry", choices=("shared", "per-robot"), default="shared",
+    p.add_argument("--odometry", choices=("shared", "per-robot", "motion"), default="shared",
                    help="identify one q_v, q_omega for all robots (default) or one pair per robot "
                    "(exact prediction only; raises the training likelihood on dataset 6 but "
                    "worsens the RMSE and NEES, see the README)")
