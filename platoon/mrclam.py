@@ -659,7 +659,7 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
                    fix_interval_s: float = 30.0, duration_s: float | None = None,
                    start_s: float = 0.0, dt: float = 0.1, landmarks: bool = False, seed: int = 0,
                    kind: str | None = None, prediction: str = "exact",
-                   max_evaluations: int = 150, odometry: str = "shared",
+                   max_evaluations: int = 150, odometry: str | None = None,
                    functions: GeneratedFunctions | None = None) -> dict:
     """Noise parameters that maximize the innovation likelihood on a training window.
 
@@ -686,16 +686,23 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
         ``"exact"`` or ``"euler"``.
     max_evaluations : int
         Likelihood evaluations of each fit (each a filter run over the training window).
-    odometry : {"shared", "per-robot"}
-        ``"shared"`` (default): one ``q_v``, ``q_omega`` for all robots. ``"per-robot"`` (exact
-        prediction only): each robot's odometry its own pair (the sensor noise shared), fitted
-        from the shared fit's maximum (a second fit of ``2 n + 2`` parameters, or ``2 n + 4``
-        with landmarks, kept when its likelihood is at least the shared one's; the odometry
-        part of its gradient from one batched pass of ``2 n + 1`` filters). On dataset 6 it
-        raises the training likelihood (2505 -> 2624) and the evaluation window's innovation
-        likelihood (4187 -> 4956), yet the RMSE against the ground truth worsens (0.55-0.94 m,
-        NEES 6-10): the relative rows dominate the likelihood and do not see the drift of
-        the whole group, so it is not the default.
+    odometry : {"motion", "shared", "per-robot"}, optional
+        Model of the odometry noise. ``"shared"``: one ``q_v``, ``q_omega`` for all robots.
+        ``"motion"`` (exact prediction only): the shared fit, then a fit from it of
+        ``q_v + a v^2`` and ``q_omega + b omega^2 + c v^2`` at each step's inputs (keys
+        ``q_v_per_v2``, ``q_omega_per_omega2``, ``q_omega_per_v2``, in s; the error of a wheel
+        odometry grows with the motion, as in the odometry motion model of Thrun, Burgard and
+        Fox, Probabilistic Robotics, 2005, Sec. 5.4), kept when its likelihood is at least the
+        shared one's. ``"per-robot"`` (exact prediction only): each robot its own ``q_v``,
+        ``q_omega`` (sensor noise shared), fitted from the shared fit (``2 n + 2`` parameters,
+        ``2 n + 4`` with landmarks; the odometry part of the gradient from one batched pass of
+        ``2 n + 1`` filters). Default: ``"motion"`` with the exact prediction, else
+        ``"shared"``. On dataset 6 the motion model raises the training log-likelihood from
+        2505 to 2739 (2571 to 2927 with landmarks); per-robot raises it to 2624 (and the
+        evaluation window's innovation likelihood from 4187 to 4956), yet its RMSE against
+        the ground truth is worse (0.55-0.94 m, NEES 6-10: the relative rows dominate the
+        likelihood and do not see the drift of the whole group; the robots' motion differs
+        between the training window and the rest), so it is not the default.
     functions : platoon.loader.GeneratedFunctions, optional
 
     Returns
@@ -715,7 +722,7 @@ def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: 
     if isinstance(max_evaluations, bool) or not isinstance(max_evaluations, (int, np.integer)) or max_evaluations < 5:
         raise ValueError(f"max_evaluations must be an integer >= 5, got {max_evaluations!r}")
     options = _estimator_options(kind, prediction, "off")
-    _check_odometry(odometry, options["prediction"])
+    odometry = _check_odometry(odometry, options["prediction"])
     prep = _prepare(data, fix_robot=fix_robot, fix_interval_s=fix_interval_s, duration_s=duration_s,
                     start_s=start_s, dt=dt, landmarks=landmarks, seed=seed, fix_position_m=0.05,
                     fix_heading_rad=FIX_HEADING_RAD)
@@ -837,14 +844,17 @@ def _estimator_options(kind, prediction, gate_probability) -> dict:
     return {"kind": cfg.kind, "prediction": cfg.prediction, "gate_probability": cfg.gate_probability}
 
 
-def _check_odometry(odometry, prediction) -> None:
-    """``odometry`` of the identification: "shared" or "per-robot" (needs the exact prediction)."""
+def _check_odometry(odometry, prediction) -> str:
+    """``odometry`` of the identification, checked, None resolved (motion with exact, else shared)."""
+    if odometry is None:
+        return "motion" if prediction == "exact" else "shared"
     if odometry not in ("per-robot", "shared", "motion"):
         raise ValueError(f"odometry must be 'shared', 'per-robot' or 'motion', got {odometry!r}")
     if odometry != "shared" and prediction != "exact":
-        raise ValueError(f"odometry='per-robot' needs prediction='exact' (the Euler prediction "
+        raise ValueError(f"odometry={odometry!r} needs prediction='exact' (the Euler prediction "
                          f"takes one q_v, q_omega for all robots), got prediction={prediction!r}; "
                          f"use odometry='shared'")
+    return odometry
 
 
 def _check_noise(noise) -> None:
@@ -876,7 +886,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
                gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
                fix_position_m: float = 0.05, fix_heading_rad: float = FIX_HEADING_RAD,
                max_evaluations: int = 150, landmark_interval_s: float = 10.0,
-               odometry: str = "shared", functions: GeneratedFunctions | None = None) -> MRCLAMResult:
+               odometry: str | None = None, functions: GeneratedFunctions | None = None) -> MRCLAMResult:
     """Run dead reckoning and the cooperative EKF on an MR.CLAM data set.
 
     The run is split in a training window (the first ``train_fraction`` of it) and an
@@ -922,8 +932,9 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
         Standard deviations of the synthetic fixes (m, rad).
     max_evaluations : int
         Likelihood evaluations of each fit of the identification.
-    odometry : {"shared", "per-robot"}
-        Odometry noise of the identification (:func:`identify_noise`).
+    odometry : {"motion", "shared", "per-robot"}, optional
+        Odometry noise model of the identification (:func:`identify_noise`; default
+        ``"motion"`` with the exact prediction, else ``"shared"``).
     landmark_interval_s : float
         With ``landmarks``, use only the first sighting of each landmark by each robot in each
         interval of this length (s); 0: every sighting. Successive sightings of a landmark share
@@ -945,7 +956,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     options = _estimator_options(kind, prediction, gate_probability)
     _check_noise(noise)
     if noise == "identify":
-        _check_odometry(odometry, options["prediction"])
+        odometry = _check_odometry(odometry, options["prediction"])
     if noise == "identify" and train_fraction <= 0:
         raise ValueError("noise='identify' needs a training window: train_fraction in (0, 1)")
     if isinstance(landmark_interval_s, bool) or not (np.isscalar(landmark_interval_s)
@@ -966,6 +977,7 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
                           max_evaluations, functions, odometry)
         noise = {k: ident[k] for k in _NOISE_KEYS + _LANDMARK_KEYS + _MOTION_KEYS if k in ident}
         extra = {k: ident[k] for k in ("loglik", "evaluations")}
+        extra["odometry"] = odometry
     elif noise is None or noise == "ground-truth":
         noise = estimate_noise(data)
     out = _filter(prep, noise, functions=functions, fix_position_m=fix_position_m,

@@ -52,10 +52,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--train-fraction", type=float, default=0.2,
                    help="share of the run used to identify the noise, in (0, 1); the results are "
                    "reported on the rest (default: %(default)s)")
-    p.add_argument("--odometry", choices=("shared", "per-robot", "motion"), default="shared",
-                   help="identify one q_v, q_omega for all robots (default) or one pair per robot "
-                   "(exact prediction only; raises the training likelihood on dataset 6 but "
-                   "worsens the RMSE and NEES, see the README)")
+    p.add_argument("--odometry", choices=("motion", "shared", "per-robot"), default=None,
+                   help="odometry noise identified: motion (q_v, q_omega growing with the speed "
+                   "and the turn rate; default with the exact prediction), shared (one q_v, "
+                   "q_omega; default with euler) or per-robot (one pair per robot)")
     p.add_argument("--kind", default=None,
                    help="estimator kind: ekf, oc-ekf or invariant (default: the scenarios' default)")
     p.add_argument("--prediction", default="exact", help="exact or euler (default: %(default)s)")
@@ -122,9 +122,13 @@ def run(args: argparse.Namespace) -> int:
            "ground-truth": "estimated against the ground truth"}.get(s["noise_source"], s["noise_source"])
     lm = (f"; landmarks: range {nz['landmark_range_m']:.3g} m, bearing {nz['landmark_bearing_rad']:.3g} rad"
           if "landmark_range_m" in nz else "")
+
     def g(v):
         return ", ".join(f"{x:.3g}" for x in v) if isinstance(v, list) else f"{v:.3g}"
 
+    if "q_v_per_v2" in nz:
+        lm += (f"; plus {nz['q_v_per_v2']:.3g} s * v^2 to q_v, {nz['q_omega_per_omega2']:.3g} s * "
+               f"omega^2 + {nz['q_omega_per_v2']:.3g} s * v^2 to q_omega")
     print(f"noise ({how}): q_v {g(nz['q_v'])} m^2/s, q_omega {g(nz['q_omega'])} rad^2/s, "
           f"range {nz['range_m']:.3g} m, bearing {nz['bearing_rad']:.3g} rad{lm}")
     lo, hi = s["evaluation_s"]

@@ -59,12 +59,13 @@ def test_cooperative_ekf_beats_dead_reckoning(data):
     assert res.settings["train_s"] == pytest.approx(res.settings["evaluation_s"][0], abs=1e-9)
 
 
-def _synthetic(data, rng, q_v, q_omega, sigma_r, sigma_b, duration_s=40.0, h=0.05):
+def _synthetic(data, rng, q_v, q_omega, sigma_r, sigma_b, duration_s=40.0, h=0.05, motion=(0, 0, 0)):
     """An MR.CLAM-shaped data set with known noise: Eq. 4 driven by noisy inputs, exact radar.
 
     The robots follow the real ground truth's inputs; the true path integrates them plus
     white noise of spectral densities ``q_v``, ``q_omega`` (one value, or one per robot;
-    Euler, step ``h`` s); every 0.2 s
+    Euler, step ``h`` s), plus ``motion = (a, b, c)`` (s): ``q_v + a v^2``,
+    ``q_omega + b omega^2 + c v^2`` at each instant's inputs; every 0.2 s
     each robot measures range and bearing of every other one with noise ``sigma_r``,
     ``sigma_b``.
     """
@@ -80,8 +81,9 @@ def _synthetic(data, rng, q_v, q_omega, sigma_r, sigma_b, duration_s=40.0, h=0.0
         psi = np.unwrap(g[:, 2])
         v = np.hypot(np.diff(g[:, 0]), np.diff(g[:, 1])) / h
         w = np.diff(psi) / h
-        vn = v + rng.standard_normal(v.size) * np.sqrt(q_v[r] / h)
-        wn = w + rng.standard_normal(w.size) * np.sqrt(q_omega[r] / h)
+        a, b, c = motion
+        vn = v + rng.standard_normal(v.size) * np.sqrt((q_v[r] + a * v ** 2) / h)
+        wn = w + rng.standard_normal(w.size) * np.sqrt((q_omega[r] + b * w ** 2 + c * v ** 2) / h)
         x = np.zeros((t.size, 3))
         x[0] = [g[0, 0], g[0, 1], psi[0]]
         for k in range(v.size):
@@ -334,3 +336,23 @@ def test_per_robot_odometry_bad_input():
         identify_noise(empty, odometry="per-robot", prediction="euler")
     with pytest.raises(ValueError, match=r"noise\['q_v'\] must be a positive number or 5"):
         run_mrclam(empty, noise={"q_v": [1e-3] * 4, "q_omega": 1e-3, "range_m": 0.1, "bearing_rad": 0.01})
+
+
+@pytest.mark.slow
+@needs_data
+def test_identification_recovers_motion_dependent_noise(data, rng):
+    # Oracle: odometry noise growing with the speed and the turn rate (known coefficients); the
+    # motion fit finds them and the sensor noise, with a likelihood at least the shared fit's.
+    from platoon.mrclam import identify_noise
+
+    a, b, c = 0.05, 0.02, 0.0
+    syn = _synthetic(data, rng, 2e-4, 1e-4, 0.05, 0.01, duration_s=60.0, motion=(a, b, c))
+    shared = identify_noise(syn, train_fraction=0.5, max_evaluations=40, dt=0.05)
+    nz = identify_noise(syn, train_fraction=0.5, max_evaluations=60, dt=0.05, odometry="motion")
+    assert nz["loglik"] > shared["loglik"] + 10.0
+    assert_allclose([nz["range_m"], nz["bearing_rad"]], [0.05, 0.01], rtol=0.15, atol=0)
+    assert_allclose([nz["q_v_per_v2"], nz["q_omega_per_omega2"]], [a, b], rtol=0.5, atol=0)
+    # The turn-rate noise the fit implies, averaged over the inputs, is the true one.
+    u = np.concatenate([o[:, 1:3] for o in syn.odometry])
+    implied = nz["q_omega"] + nz["q_omega_per_omega2"] * u[:, 1] ** 2 + nz["q_omega_per_v2"] * u[:, 0] ** 2
+    assert_allclose(implied.mean(), (1e-4 + b * u[:, 1] ** 2 + c * u[:, 0] ** 2).mean(), rtol=0.3, atol=0)
