@@ -536,6 +536,23 @@ def _loglik_batch(prep: _Prepared, noise: dict, q: np.ndarray, *, stop_step, fun
     return loglik
 
 
+def _set_odometry_q(ekf, noise, q, u0) -> bool:
+    """Per-robot or motion-dependent odometry noise into ``ekf`` (B = 1); True if motion-dependent.
+
+    The generated closed-form prediction takes one ``[q_v, q_omega]`` row per slot; the
+    motion-dependent rows are refreshed in place each step (the prediction's call plan holds
+    the array).
+    """
+    motion = _MOTION_KEYS[0] in noise
+    if not (motion or np.ptp(q, axis=0).any()):
+        return False
+    if ekf.prediction != "exact":
+        raise ValueError("per-robot or motion-dependent odometry noise needs prediction='exact' "
+                         "(the Euler prediction takes one q_v, q_omega for all robots)")
+    ekf.q = _motion_q(noise, u0) if motion else q
+    return motion
+
+
 def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functions=None,
             fix_position_m=0.05, fix_heading_rad=FIX_HEADING_RAD, **ekf_options) -> dict:
     """Run the EKF (and dead reckoning when ``record``) over steps 1..stop_step."""
@@ -552,20 +569,7 @@ def _filter(prep: _Prepared, noise: dict, *, stop_step=None, record=True, functi
     q = _odometry_q(noise, n)  # (n, 2): per robot [q_v, q_omega]
     kw = dict(q_v=float(q[:, 0].mean()), q_omega=float(q[:, 1].mean()), noise=sn, functions=functions)
     ekf = CentralizedEKF(x0, P0, **kw, **ekf_options)
-    if np.ptp(q, axis=0).any():
-        # Each robot its own odometry noise: the generated closed-form prediction takes one
-        # [q_v, q_omega] row per slot (B = 1, so the rows are the robots).
-        if ekf.prediction != "exact":
-            raise ValueError("per-robot odometry noise needs prediction='exact' (the Euler "
-                             "prediction takes one q_v, q_omega for all robots)")
-        ekf.q = q
-    motion = _MOTION_KEYS[0] in noise
-    if motion:
-        # Motion-dependent odometry noise: each step's per-robot q from its inputs (in place:
-        # the prediction's call plan holds the array).
-        if ekf.prediction != "exact":
-            raise ValueError("motion-dependent odometry noise needs prediction='exact'")
-        ekf.q = _motion_q(noise, prep.u[0])
+    motion = _set_odometry_q(ekf, noise, q, prep.u[0])
     dr = CentralizedEKF(x0, P0, **kw) if record else None
     br, bl = prep.bounds()
     fix_at = np.full(prep.steps + 2, -1)
