@@ -8,7 +8,9 @@ given absolute ``[x, y, psi]`` fixes (ground truth plus seeded noise, the GPS ro
 a fixed interval, landmarks off by default. ``pz`` is not observed and has no process noise
 (``pz' = 0``); its variance stays at its initial value and does not couple to anything.
 
-Noise parameters (:func:`estimate_noise`) are estimated from the data against the ground truth:
+By default the noise is identified without the ground truth (:func:`identify_noise`: maximum
+innovation likelihood on a training window, odometry noise growing with the motion).
+Alternatively (:func:`estimate_noise`) it is estimated from the data against the ground truth:
 odometry spectral densities from the distance and heading errors accumulated over 1 s windows
 (``q = var(error) / 1 s``), range and bearing standard deviations from robust (median absolute
 deviation) residuals of the robot-to-robot measurements. The fix noise is chosen
