@@ -663,7 +663,7 @@ def _odometry_q(noise, n) -> np.ndarray:
 
 def identify_noise(data: MRCLAMData, *, train_fraction: float = 0.2, fix_robot: int = 1,
                    fix_interval_s: float = 30.0, duration_s: float | None = None,
-                   start_s: float = 0.0, dt: float = 0.1, landmarks: bool = False, seed: int = 0,
+                   start_s: float = 0.0, dt: float = 0.05, landmarks: bool = False, seed: int = 0,
                    kind: str | None = None, prediction: str = "exact",
                    max_evaluations: int = 150, odometry: str | None = None,
                    functions: GeneratedFunctions | None = None) -> dict:
@@ -886,7 +886,7 @@ def _check_noise(noise) -> None:
 
 
 def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 30.0,
-               duration_s: float | None = None, start_s: float = 0.0, dt: float = 0.1,
+               duration_s: float | None = None, start_s: float = 0.0, dt: float = 0.05,
                landmarks: bool = False, seed: int = 0, noise: dict | str | None = "identify",
                train_fraction: float = 0.2, kind: str | None = None, prediction: str = "exact",
                gate_probability: float | str = DEFAULT_GATE_PROBABILITY,
@@ -915,6 +915,9 @@ def run_mrclam(data: MRCLAMData, *, fix_robot: int = 1, fix_interval_s: float = 
     dt : float
         Time step (s) of the filter: the odometry (zero-order hold between its samples) is
         averaged over each step and the measurements are used at the end of their step.
+        Default 0.05 s: on dataset 6 the training likelihood of the same rows is higher than
+        with 0.1 s (2761 against 2739, 2977 against 2927 with landmarks; the measurements are
+        used closer to their time), at twice the cost.
     landmarks : bool
         Also use the range-bearing rows to the known landmarks.
     seed : int

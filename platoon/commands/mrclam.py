@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None,
                    help="length of the run from the start, s (default: the whole data set)")
     p.add_argument("--start", type=float, default=0.0, help="offset of the start, s (default: 0)")
-    p.add_argument("--dt", type=float, default=0.1, help="filter time step, s (default: %(default)s)")
+    p.add_argument("--dt", type=float, default=0.05, help="filter time step, s (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fix noise (default: %(default)s)")
     p.add_argument("--noise", choices=("identify", "ground-truth"), default="identify",
                    help="identify: maximum innovation likelihood on the training window (default); "
