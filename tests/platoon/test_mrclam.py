@@ -59,11 +59,13 @@ def test_cooperative_ekf_beats_dead_reckoning(data):
     assert res.settings["train_s"] == pytest.approx(res.settings["evaluation_s"][0], abs=1e-9)
 
 
-def _synthetic(data, rng, q_v, q_omega, sigma_r, sigma_b, duration_s=40.0, h=0.05):
+def _synthetic(data, rng, q_v, q_omega, sigma_r, sigma_b, duration_s=40.0, h=0.05, motion=(0, 0, 0)):
     """An MR.CLAM-shaped data set with known noise: Eq. 4 driven by noisy inputs, exact radar.
 
     The robots follow the real ground truth's inputs; the true path integrates them plus
-    white noise of spectral densities ``q_v``, ``q_omega`` (Euler, step ``h`` s); every 0.2 s
+    white noise of spectral densities ``q_v``, ``q_omega`` (one value, or one per robot;
+    Euler, step ``h`` s), plus ``motion = (a, b, c)`` (s): ``q_v + a v^2``,
+    ``q_omega + b omega^2 + c v^2`` at each instant's inputs; every 0.2 s
     each robot measures range and bearing of every other one with noise ``sigma_r``,
     ``sigma_b``.
     """
@@ -73,13 +75,15 @@ def _synthetic(data, rng, q_v, q_omega, sigma_r, sigma_b, duration_s=40.0, h=0.0
     t0 = max(max(o[0, 0] for o in data.odometry), max(g[0, 0] for g in data.groundtruth))
     t = t0 + np.arange(0.0, duration_s + h / 2, h)
     odo, gt, paths = [], [], []
+    q_v, q_omega = np.broadcast_to(q_v, (5,)), np.broadcast_to(q_omega, (5,))
     for r in range(5):
         g = _gt_at(data.groundtruth[r], t)
         psi = np.unwrap(g[:, 2])
         v = np.hypot(np.diff(g[:, 0]), np.diff(g[:, 1])) / h
         w = np.diff(psi) / h
-        vn = v + rng.standard_normal(v.size) * np.sqrt(q_v / h)
-        wn = w + rng.standard_normal(w.size) * np.sqrt(q_omega / h)
+        a, b, c = motion
+        vn = v + rng.standard_normal(v.size) * np.sqrt((q_v[r] + a * v ** 2) / h)
+        wn = w + rng.standard_normal(w.size) * np.sqrt((q_omega[r] + b * w ** 2 + c * v ** 2) / h)
         x = np.zeros((t.size, 3))
         x[0] = [g[0, 0], g[0, 1], psi[0]]
         for k in range(v.size):
@@ -108,7 +112,7 @@ def test_identification_recovers_known_noise(data, rng):
 
     truth = {"q_v": 2e-3, "q_omega": 1e-3, "range_m": 0.05, "bearing_rad": 0.01}
     syn = _synthetic(data, rng, *truth.values())
-    nz = identify_noise(syn, train_fraction=0.5, max_evaluations=60, dt=0.05)
+    nz = identify_noise(syn, train_fraction=0.5, max_evaluations=60, dt=0.05, odometry="shared")
     assert_allclose([nz["range_m"], nz["bearing_rad"]], [truth["range_m"], truth["bearing_rad"]],
                     rtol=0.15, atol=0)
     assert_allclose([nz["q_v"], nz["q_omega"]], [truth["q_v"], truth["q_omega"]], rtol=0.5, atol=0)
@@ -286,3 +290,76 @@ def test_cli_seed_out_of_range_before_reading(capsys, tmp_path, seed):
     # The seed is checked (analysis.checks.check_seed) before the data are looked at.
     err = _cli_error(capsys, tmp_path / "no-such-archive.tar.xz", "--seed", seed)
     assert "--seed must be an integer from 0 to 2**64 - 1" in err and "archive" not in err
+
+
+@pytest.mark.slow
+@needs_data
+def test_identification_recovers_per_robot_odometry_noise(data, rng):
+    # Oracle: each robot's odometry its own known noise (ten-fold apart); the per-robot fit
+    # finds each robot's pair and the shared sensor noise, and its likelihood is at least the
+    # shared fit's (the shared model is a point of the per-robot one).
+    from platoon.mrclam import identify_noise
+
+    q_v = np.array([5e-4, 5e-3, 1e-3, 5e-3, 5e-4])
+    q_omega = np.array([2e-3, 2e-4, 2e-3, 5e-4, 1e-3])
+    syn = _synthetic(data, rng, q_v, q_omega, 0.05, 0.01, duration_s=60.0)
+    shared = identify_noise(syn, train_fraction=0.5, max_evaluations=40, dt=0.05, odometry="shared")
+    nz = identify_noise(syn, train_fraction=0.5, max_evaluations=60, dt=0.05, odometry="per-robot")
+    assert len(nz["q_v"]) == len(nz["q_omega"]) == 5
+    assert nz["loglik"] >= shared["loglik"] - 1e-9
+    assert_allclose([nz["range_m"], nz["bearing_rad"]], [0.05, 0.01], rtol=0.15, atol=0)
+    assert_allclose(nz["q_v"], q_v, rtol=0.6, atol=0)
+    assert_allclose(nz["q_omega"], q_omega, rtol=0.6, atol=0)
+
+
+@needs_data
+def test_batched_likelihood_equals_one_filter_each(data, rng):
+    # The per-robot fit's batched pass: filter b of the batch is the filter run alone at q[b].
+    from platoon.mrclam import FIX_HEADING_RAD, _estimator_options, _filter, _loglik_batch, _prepare
+
+    prep = _prepare(data, fix_robot=1, fix_interval_s=5.0, duration_s=20.0, start_s=0.0, dt=0.1,
+                    landmarks=True, seed=0, fix_position_m=0.05, fix_heading_rad=FIX_HEADING_RAD)
+    opts = _estimator_options(None, "exact", "off")
+    sensor = {"range_m": 0.05, "bearing_rad": 2e-3, "landmark_range_m": 0.2, "landmark_bearing_rad": 0.02}
+    q = 10.0 ** rng.uniform(-4, -2, (3, 5, 2))
+    batch = _loglik_batch(prep, sensor, q, stop_step=prep.steps, **opts)
+    alone = [_filter(prep, {**sensor, "q_v": list(q[b, :, 0]), "q_omega": list(q[b, :, 1])},
+                     record=False, **opts)["loglik"] for b in range(3)]
+    assert prep.li.size and prep.fix_steps.size
+    assert_allclose(batch, alone, rtol=1e-12, atol=1e-9)
+    # Equal per-robot rows (the per-slot q path) are the shared model (the scalar q path).
+    same = _loglik_batch(prep, sensor, np.broadcast_to([1e-3, 2e-3], (1, 5, 2)), stop_step=prep.steps, **opts)
+    shared = _filter(prep, {**sensor, "q_v": 1e-3, "q_omega": 2e-3}, record=False, **opts)
+    assert_allclose(same, [shared["loglik"]], rtol=1e-12, atol=1e-9)
+
+
+def test_per_robot_odometry_bad_input():
+    from platoon.mrclam import MRCLAMData, identify_noise
+
+    empty = MRCLAMData([], [], [], {}, "x")
+    with pytest.raises(ValueError, match="odometry must be"):
+        identify_noise(empty, odometry="each")
+    with pytest.raises(ValueError, match="needs prediction='exact'"):
+        identify_noise(empty, odometry="per-robot", prediction="euler")
+    with pytest.raises(ValueError, match=r"noise\['q_v'\] must be a positive number or 5"):
+        run_mrclam(empty, noise={"q_v": [1e-3] * 4, "q_omega": 1e-3, "range_m": 0.1, "bearing_rad": 0.01})
+
+
+@pytest.mark.slow
+@needs_data
+def test_identification_recovers_motion_dependent_noise(data, rng):
+    # Oracle: odometry noise growing with the speed and the turn rate (known coefficients); the
+    # motion fit finds them and the sensor noise, with a likelihood at least the shared fit's.
+    from platoon.mrclam import identify_noise
+
+    a, b, c = 0.05, 0.02, 0.0
+    syn = _synthetic(data, rng, 2e-4, 1e-4, 0.05, 0.01, duration_s=60.0, motion=(a, b, c))
+    shared = identify_noise(syn, train_fraction=0.5, max_evaluations=40, dt=0.05)
+    nz = identify_noise(syn, train_fraction=0.5, max_evaluations=60, dt=0.05, odometry="motion")
+    assert nz["loglik"] > shared["loglik"] + 10.0
+    assert_allclose([nz["range_m"], nz["bearing_rad"]], [0.05, 0.01], rtol=0.15, atol=0)
+    assert_allclose([nz["q_v_per_v2"], nz["q_omega_per_omega2"]], [a, b], rtol=0.5, atol=0)
+    # The turn-rate noise the fit implies, averaged over the inputs, is the true one.
+    u = np.concatenate([o[:, 1:3] for o in syn.odometry])
+    implied = nz["q_omega"] + nz["q_omega_per_omega2"] * u[:, 1] ** 2 + nz["q_omega_per_v2"] * u[:, 0] ** 2
+    assert_allclose(implied.mean(), (1e-4 + b * u[:, 1] ** 2 + c * u[:, 0] ** 2).mean(), rtol=0.3, atol=0)
