@@ -179,6 +179,7 @@ def main() -> int:
     int
         Sphinx's exit status.
     """
+    ensure_executed()  # in this process first; the build inside Sphinx then reuses the copies
     return subprocess.call(SPHINX_COMMAND, cwd=ROOT)
 
 

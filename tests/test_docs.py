@@ -92,7 +92,12 @@ def test_readme_shows_the_figures_near_its_top():
 @pytest.fixture(scope="module")
 def site():
     build = _load("build")
-    out = subprocess.run(build.SPHINX_COMMAND, cwd=ROOT, capture_output=True, text=True)
+    # The notebooks run here, in the test process (as tests/test_notebooks.py runs them): run
+    # from inside the Sphinx subprocess, whose output this test captures, notebook 05's kernel
+    # was seen to finish a cell whose reply never reached the client. Sphinx then reuses them.
+    build.ensure_executed()
+    out = subprocess.run(build.SPHINX_COMMAND, cwd=ROOT, capture_output=True, text=True,
+                         stdin=subprocess.DEVNULL)
     log = out.stdout + out.stderr
     # Sphinx's own warnings and errors (-W makes them fatal too); the notebook kernels' log
     # lines ("[IPKernelApp] WARNING | ...") are not the site's.
