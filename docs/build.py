@@ -27,6 +27,8 @@ DOCS = pathlib.Path(__file__).resolve().parent
 ROOT = DOCS.parent
 NOTEBOOKS = ROOT / "notebooks"
 EXECUTED = DOCS / "executed"
+#: Where a child process writes a notebook it executed, before the stamp is added.
+PENDING = EXECUTED / ".pending"
 STAMP_KEY = "platoon_docs_stamp"
 #: The build command (run from the repository root).
 SPHINX_COMMAND = [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-b", "html",
@@ -94,11 +96,10 @@ def executed_notebook(name: str, *, timeout: int = 180, digest: str | None = Non
     Returns
     -------
     nb : nbformat.NotebookNode
-        The executed notebook (cell errors raise ``nbclient.exceptions.CellExecutionError``).
+        The executed notebook (a failing cell, run twice, raises ``RuntimeError``).
     reused : bool
         True when a current copy was read instead of executing.
     """
-    import nbclient
     import nbformat
 
     src = NOTEBOOKS / name
@@ -113,31 +114,44 @@ def executed_notebook(name: str, *, timeout: int = 180, digest: str | None = Non
             nb = None
         if nb is not None and nb.metadata.get(STAMP_KEY) == stamp:
             return nb, True
-    from nbclient.exceptions import CellTimeoutError, DeadKernelError
-
-    # Figures inline (as in Jupyter), whatever MPLBACKEND the caller set (tests use Agg).
-    env = {**os.environ, "MPLBACKEND": "module://matplotlib_inline.backend_inline"}
+    # Each notebook runs in a fresh Python process: run one after another in one process, the
+    # fifth notebook's kernel was seen (twice) to finish a cell whose reply never reached the
+    # client. A cell timeout then ends the wait and the notebook runs once more.
     for attempt in range(RETRIES + 1):
-        nb = nbformat.read(src, as_version=4)
-        with tempfile.TemporaryDirectory(prefix="platoon-nb-") as cwd:
-            client = nbclient.NotebookClient(
-                nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": cwd}}
-            )
-            try:
-                client.execute(env=env)
-                break
-            except (CellTimeoutError, DeadKernelError):
-                # A kernel message lost between the kernel and the client leaves a finished cell
-                # waiting forever (seen once on a loaded machine, not reproducible): the cell
-                # timeout ends the wait and the notebook runs again from a fresh kernel.
-                if attempt == RETRIES:
-                    raise
+        done = subprocess.run([sys.executable, str(pathlib.Path(__file__).resolve()), "--execute", name,
+                               "--timeout", str(int(timeout))], cwd=ROOT, stdin=subprocess.DEVNULL)
+        if done.returncode == 0:
+            break
+        if attempt == RETRIES:
+            raise RuntimeError(f"executing notebooks/{name} failed (exit {done.returncode}); "
+                               f"run: python docs/build.py --execute {name}")
+    nb = nbformat.read(PENDING / name, as_version=4)
+    (PENDING / name).unlink()
     nb.metadata[STAMP_KEY] = stamp
     EXECUTED.mkdir(exist_ok=True)
     tmp = out.with_suffix(".ipynb.tmp")
     nbformat.write(nb, tmp)
     tmp.replace(out)
     return nb, False
+
+
+def _execute_here(name: str, timeout: int) -> None:
+    """Execute ``notebooks/<name>`` in this process into ``docs/executed/.pending/<name>``."""
+    import nbclient
+    import nbformat
+
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    # Figures inline (as in Jupyter), whatever MPLBACKEND the caller set (tests use Agg).
+    env = {**os.environ, "MPLBACKEND": "module://matplotlib_inline.backend_inline"}
+    with tempfile.TemporaryDirectory(prefix="platoon-nb-") as cwd:
+        client = nbclient.NotebookClient(
+            nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": cwd}}
+        )
+        client.execute(env=env)
+    PENDING.mkdir(parents=True, exist_ok=True)
+    tmp = PENDING / (name + ".tmp")
+    nbformat.write(nb, tmp)
+    tmp.replace(PENDING / name)
 
 
 def notebook_names() -> list[str]:
@@ -184,4 +198,7 @@ def main() -> int:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) >= 3 and sys.argv[1] == "--execute":
+        _execute_here(sys.argv[2], int(sys.argv[4]) if len(sys.argv) >= 5 else 180)
+        sys.exit(0)
     sys.exit(main())

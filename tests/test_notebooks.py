@@ -39,7 +39,7 @@ def test_notebook_committed_without_outputs(name):
 def test_notebook_executes(name):
     pytest.importorskip("nbformat")
     pytest.importorskip("nbclient")
-    nb, _ = _docs_build().executed_notebook(name)  # a failing cell raises CellExecutionError
+    nb, _ = _docs_build().executed_notebook(name)  # a failing cell raises RuntimeError
     errors = [
         o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
         if o.get("output_type") == "error"
