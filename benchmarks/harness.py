@@ -290,7 +290,9 @@ def environment():
     dict
         ``python``, ``numpy``, ``casadi``, ``platform``, ``cpu_count``, ``loadavg`` (1, 5,
         15 min), ``blas`` (threadpoolctl's list of loaded thread pools: library, API, threads),
-        ``toolkit_threads`` and the thread environment variables that are set.
+        ``toolkit_threads``, ``estimator_lapack_single_thread`` (whether the estimator's large
+        LAPACK calls run on one thread: NumPy and SciPy with separate OpenBLAS pools,
+        :mod:`platoon.lapack_pool`) and the thread environment variables that are set.
     """
     import numpy as np
 
@@ -300,9 +302,10 @@ def environment():
     except ImportError:  # pragma: no cover - casadi is a dependency
         casadi_version = None
     try:
+        import scipy.linalg.lapack  # noqa: F401 - SciPy's own BLAS pool, listed below too
         from threadpoolctl import threadpool_info
         blas = [{k: d.get(k) for k in ("internal_api", "user_api", "num_threads", "version",
-                                       "prefix", "threading_layer")} for d in threadpool_info()]
+                                       "prefix", "threading_layer", "filepath")} for d in threadpool_info()]
     except ImportError:
         blas = "threadpoolctl not installed (pip install threadpoolctl)"
     try:
@@ -310,6 +313,8 @@ def environment():
     except Exception as exc:  # noqa: BLE001 - informational only
         threads = f"unknown ({exc})"
     load = loadavg()
+    from platoon.lapack_pool import separate_pools
+
     return {
         "python": platform.python_version(),
         "numpy": np.__version__,
@@ -319,6 +324,7 @@ def environment():
         "loadavg": load,
         "blas": blas,
         "toolkit_threads": threads,
+        "estimator_lapack_single_thread": separate_pools(),
         "thread_env": {k: os.environ[k] for k in THREAD_VARS if k in os.environ},
     }
 
@@ -350,8 +356,12 @@ def format_environment(env):
         lines.append(f"thread pools: {env['blas']}")
     else:
         for d in env["blas"]:
+            where = Path(d["filepath"]).parent.name if d.get("filepath") else d["prefix"]
             lines.append(f"thread pool: {d['internal_api']} {d['version']} ({d['user_api']}, "
-                         f"{d['prefix']}, {d.get('threading_layer')}): {d['num_threads']} threads")
+                         f"{where}, {d.get('threading_layer')}): {d['num_threads']} threads")
+    if env.get("estimator_lapack_single_thread"):
+        lines.append("estimator LAPACK (large SPD inverses): SciPy's pool on 1 thread "
+                     "(NumPy and SciPy run separate OpenBLAS pools; platoon.lapack_pool)")
     return "\n".join(lines)
 
 

@@ -64,6 +64,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
+from platoon.lapack_pool import scipy_lapack_single_thread
 from platoon.sensors import RADAR_MIN_RANGE_M, Measurements, SensorNoise, wrap_angle
 
 __all__ = ["CentralizedEKF", "DenseEKF", "UpdateInfo", "CovarianceError", "FORMS", "KINDS", "PREDICTIONS",
@@ -171,8 +172,9 @@ def _spd_inverse(M, *, logdet=False, symmetric=True):
     """Inverse of a batch of symmetric positive definite matrices, through their Cholesky factor.
 
     The result ``L^-T L^-1`` is a Gram matrix, symmetric positive semi-definite by construction.
-    Large matrices go to LAPACK ``potrf``/``potri`` one estimator at a time (each call is heavy);
-    small ones to numpy's batched Cholesky.
+    Large matrices go to LAPACK ``potrf``/``potri`` one estimator at a time (each call is heavy),
+    on one thread when NumPy and SciPy run separate OpenBLAS pools
+    (:mod:`platoon.lapack_pool`); small ones to numpy's batched Cholesky.
 
     Parameters
     ----------
@@ -196,24 +198,8 @@ def _spd_inverse(M, *, logdet=False, symmetric=True):
     """
     B, k, _ = M.shape
     if k >= 48 and B <= 64:
-        from scipy.linalg import lapack
-
-        out = np.empty_like(M)
-        ld = np.empty(B)
-        upper = _upper_mask(k)
-        for b in range(B):
-            c, info = lapack.dpotrf(M[b], lower=False, clean=False)
-            if info != 0:
-                raise np.linalg.LinAlgError(f"matrix {b} is not positive definite (potrf info {info})")
-            ld[b] = 2.0 * np.log(np.diagonal(c)).sum()
-            inv, info = lapack.dpotri(c, lower=False)
-            if info != 0:
-                raise np.linalg.LinAlgError(f"matrix {b} is singular (potri info {info})")
-            if symmetric:
-                np.copyto(out[b], np.where(upper, inv, inv.T))
-            else:
-                out[b] = inv
-        return (out, ld) if logdet else out
+        with scipy_lapack_single_thread():
+            return _spd_inverse_lapack(M, logdet, symmetric)
     L = np.linalg.cholesky(M)
     ld = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
     if 8 <= k and B <= 64:
@@ -229,6 +215,29 @@ def _spd_inverse(M, *, logdet=False, symmetric=True):
     else:
         Linv = np.linalg.inv(L)
     out = Linv.transpose(0, 2, 1) @ Linv
+    return (out, ld) if logdet else out
+
+
+def _spd_inverse_lapack(M, logdet, symmetric):
+    """The LAPACK ``potrf``/``potri`` branch of :func:`_spd_inverse`, one matrix at a time."""
+    from scipy.linalg import lapack
+
+    B, k, _ = M.shape
+    out = np.empty_like(M)
+    ld = np.empty(B)
+    upper = _upper_mask(k)
+    for b in range(B):
+        c, info = lapack.dpotrf(M[b], lower=False, clean=False)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"matrix {b} is not positive definite (potrf info {info})")
+        ld[b] = 2.0 * np.log(np.diagonal(c)).sum()
+        inv, info = lapack.dpotri(c, lower=False)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"matrix {b} is singular (potri info {info})")
+        if symmetric:
+            np.copyto(out[b], np.where(upper, inv, inv.T))
+        else:
+            out[b] = inv
     return (out, ld) if logdet else out
 
 
@@ -315,9 +324,31 @@ def _initial_state(x0, P0):
     return x0, P
 
 
+def _eigvalsh(P):
+    """Eigenvalues (B, N) of symmetric ``P`` (B, N, N), exploiting a block-diagonal ``P``.
+
+    A ``P`` with no correlation between slots (the usual prior) has the eigenvalues of its 4x4
+    blocks; a large dense one goes to SciPy's LAPACK one estimator at a time, under the same
+    thread rule as the update (:mod:`platoon.lapack_pool`).
+    """
+    B, N, _ = P.shape
+    n = N // 4
+    blocks = P.reshape(B, -1)[:, _block_diag_index(n).ravel()].reshape(B, n, 4, 4)
+    off = P.copy()
+    off.reshape(B, -1)[:, _block_diag_index(n).ravel()] = 0.0
+    if not off.any():
+        return np.linalg.eigvalsh(blocks).reshape(B, N)
+    if N >= 48 and B <= 64:
+        from scipy.linalg import eigvalsh
+
+        with scipy_lapack_single_thread():
+            return np.stack([eigvalsh(P[b], check_finite=False) for b in range(B)])
+    return np.linalg.eigvalsh(P)
+
+
 def _check_positive_semidefinite(P):
     """Raise ``ValueError`` naming the first estimator whose symmetric ``P`` (B, N, N) is indefinite."""
-    w = np.linalg.eigvalsh(P)
+    w = _eigvalsh(P)
     scale = np.abs(w).max(axis=1)
     bad = w.min(axis=1) < -1e-10 * scale
     if bad.any():
@@ -667,7 +698,7 @@ class _Base:
                      dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
 
     def _lost_definiteness(self):
-        w = np.linalg.eigvalsh(self._P).min(axis=1)
+        w = _eigvalsh(self._P).min(axis=1)
         b = int(np.argmin(w))
         return CovarianceError(
             f"the covariance of estimator {b} is not positive definite (smallest eigenvalue "
