@@ -297,9 +297,12 @@ def simulate_sharded(config, client, *, workers: int, seed=None, stream_to=None)
     cfg = _resolved(config)
     parts_ids = shard_platoons(cfg, workers)
     actors = []
+    # The fleet's scenario (tens of MB for 10^5 platoons) goes to the workers once, as data,
+    # instead of inside every actor's task graph.
+    cfg_data = client.scatter(cfg, broadcast=True)
     for k, ids in enumerate(parts_ids):
         folder = None if stream_to is None else str(Path(stream_to) / f"shard-{k:02d}")
-        actors.append(client.submit(ShardActor, cfg, ids, seed, folder, actor=True, pure=False))
+        actors.append(client.submit(ShardActor, cfg_data, ids, seed, folder, actor=True, pure=False))
     actors = [a.result() for a in actors]
     every = cfg.monitor_every
     T = cfg.n_steps
