@@ -227,7 +227,11 @@ class SeparationMonitor:
         sel = {"active": active.copy(), "group": group, "index": index_of[active], "order": order,
                "starts": starts, "sizes": ends - starts,
                "members": [order[a:b] for a, b in zip(starts, ends)],
-               "upper": np.triu(np.ones((G, G), dtype=bool), 1), "pairs": {}}
+               # Only the broad phase (at most _MAX_BOX_GROUPS platoons) reads it: a (G, G)
+               # mask of 10^5 platoons would be 10 GB.
+               "upper": (np.triu(np.ones((G, G), dtype=bool), 1) if G <= self._MAX_BOX_GROUPS
+                         else None),
+               "pairs": {}}
         self._sel = sel
         return sel
 

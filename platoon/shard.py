@@ -212,8 +212,13 @@ class ShardActor:
 
             acc = SummaryAccumulator(sim.active)
             acc.add(res.dataset)
+        import resource
+
+        # Peak resident memory of this worker process (ru_maxrss is in KiB on Linux).
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 2**30
         return {"acc": acc, "ids": self.ids, "collisions": collisions,
-                "reports": [m.report() for m in self.monitors], "attrs": getattr(rc, "attrs", None)}
+                "reports": [m.report() for m in self.monitors], "attrs": getattr(rc, "attrs", None),
+                "peak_rss_gib": float(peak)}
 
 
 def _merge_accumulators(parts, active):
@@ -355,5 +360,6 @@ def simulate_sharded(config, client, *, workers: int, seed=None, stream_to=None)
         "shards": len(parts_ids), "platoons": [int(len(ids)) for ids in parts_ids],
         "agents": [int(sum(cfg.platoons[i].agents for i in ids)) for ids in parts_ids],
         "border_agents_exchanged": int(exchanged), "monitor_interval_s": every * cfg.dt_s,
+        "peak_rss_gib": [round(p["peak_rss_gib"], 3) for p in parts],
     }
     return summary

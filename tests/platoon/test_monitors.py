@@ -120,6 +120,9 @@ def test_separation_monitor_scales_without_all_pairs(rng):
             if np.hypot(d[0], d[1]) < 50.0 and abs(d[2]) < 150.0:
                 expected.add(tuple(sorted([(int(a // n), int(a % n)), (int(b // n), int(b % n))])))
     assert got == expected and len(expected) > 0
+    # No (platoons x platoons) work array is kept for a fleet the broad phase does not serve
+    # (at 55,000 platoons per shard it was a 3 GB mask, 10 GB peak per worker).
+    assert P > SeparationMonitor._MAX_BOX_GROUPS and mon._sel["upper"] is None
 
 
 def test_conformance_monitor_reports_wrong_way_interval():

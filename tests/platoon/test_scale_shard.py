@@ -32,6 +32,8 @@ def test_sharded_summary_equals_unsharded(client):
     a = ref.summary()
     b = simulate_sharded(cfg, client, workers=2)
     assert b["sharding"]["shards"] == 2 and sum(b["sharding"]["agents"]) == cfg.n_agents
+    peaks = b["sharding"]["peak_rss_gib"]
+    assert len(peaks) == 2 and all(0.05 < p < 8.0 for p in peaks)  # a worker's peak RSS (GiB)
     for key in set(a) - {"wall_time_s", "real_time_factor", "nis_mean"}:
         assert a[key] == b[key], key
     assert_allclose(b["nis_mean"], a["nis_mean"], rtol=1e-12, atol=0)  # a sum over platoons
