@@ -69,6 +69,7 @@ from numpy.typing import ArrayLike
 if TYPE_CHECKING:  # pragma: no cover
     import xarray as xr
 
+from analysis import map_kernels
 from analysis.relative import (
     MARGINAL_RTOL,
     RelativeModel,
@@ -91,6 +92,9 @@ CHUNK = 1 << 14
 THREADS = None
 #: Relative Newton step below which the equilibrium separation counts as converged.
 _NEWTON_TOL = 1e-14
+#: Compiled per-point kernels (:mod:`analysis.map_kernels`) for the Newton steps and the cubic
+#: abscissa; False runs the array expressions (the kernels' reference in the tests).
+USE_KERNELS = True
 #: Squared relative root distance below which the characteristic cubic counts as near a
 #: multiple root (then :func:`cubic_roots` with cluster merging decides, on those points only).
 _NEAR = 1e-8
@@ -258,6 +262,11 @@ def _take(x, shape, at):
     return r if np.shape(r) == at[0].shape else np.full(at[0].shape, r)
 
 
+def _kernels_on():
+    """bool: the compiled kernels are used (:data:`USE_KERNELS` and numba importable)."""
+    return USE_KERNELS and map_kernels.available()
+
+
 def _horner(c, u):
     """Value and derivative of the polynomials (rows of ``c``, highest degree first) at ``u``."""
     p = c[:, 0].copy()
@@ -382,7 +391,9 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=5):
         nb = min(iters, block_iters)
         if nb <= 1:
             st[...] = np.inf  # the convergence test needs a plain step
-        for _ in range(nb - 1):
+        if nb > 1 and _kernels_on():
+            st = map_kernels.newton_steps(c, u, nb - 1)
+        for _ in range(nb - 1 if not _kernels_on() else 0):
             _horner_into(c, u, p, dp)
             np.divide(p, dp, out=st)
             u -= st
@@ -773,6 +784,24 @@ def _cubic_abscissa(a2, a1, a0):
     merges clusters that rounding cannot resolve (:func:`analysis.relative.merge_clusters`).
     """
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        if _kernels_on():
+            top, near = map_kernels.cubic_abscissa(a2, a1, a0, _NEAR)
+        else:
+            top, near = _cubic_abscissa_numpy(a2, a1, a0)
+        idx = np.flatnonzero(near.reshape(-1))
+        if idx.size:
+            at = np.unravel_index(idx, top.shape)
+            sub = [_take(a, top.shape, at) for a in (a2, a1, a0)]
+            top.reshape(-1)[idx] = cubic_roots(*sub)[:, 0].real
+        return top
+
+
+def _cubic_abscissa_numpy(a2, a1, a0):
+    """The abscissa and the near-multiple flag of :func:`_cubic_abscissa` as array expressions.
+
+    The reference of the compiled kernel :func:`analysis.map_kernels.cubic_abscissa`.
+    """
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         sh = a2 * (1.0 / 3.0)
         p = a2 * sh
         np.subtract(a1, p, out=p)  # a1 - a2^2 / 3
@@ -851,12 +880,7 @@ def _cubic_abscissa(a2, a1, a0):
             tf[i1], nf[i1] = cardano(pf[i1], qf[i1], disc.reshape(-1)[i1], sf[i1])
             tf[i3], nf[i3] = trig(pf[i3], qf[i3], sf[i3])
         top -= sh
-        idx = np.flatnonzero(near.reshape(-1))
-        if idx.size:
-            at = np.unravel_index(idx, top.shape)
-            sub = [_take(a, top.shape, at) for a in (a2, a1, a0)]
-            top.reshape(-1)[idx] = cubic_roots(*sub)[:, 0].real
-        return top
+        return top, near
 
 
 def cubic_roots(a2: ArrayLike, a1: ArrayLike, a0: ArrayLike, *, merge: bool = True) -> np.ndarray:
