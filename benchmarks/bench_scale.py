@@ -85,9 +85,13 @@ def _child(agents, duration):
             finally:
                 spent[_name] += time.perf_counter() - t
         setattr(sim, name, timed)
+    per_s = max(1, round(1.0 / cfg.dt_s))
+    trace = []  # resident memory (bytes) after every simulated second
     t1 = time.perf_counter()
-    for _ in range(sim.T):
+    for k in range(sim.T):
         sim.step()
+        if (k + 1) % per_s == 0:
+            trace.append(_rss_now())
     t_fin = time.perf_counter()
     sim.finish()
     finish = time.perf_counter() - t_fin
@@ -109,7 +113,40 @@ def _child(agents, duration):
     movement = time.perf_counter() - t2
     return {"agents": n, "platoons": cfg.n_platoons, "duration_s": duration, "steps": T,
             "setup_s": setup, "wall_s": wall, "stages_s": spent, "peak_rss_bytes": peak,
-            "movement_s": movement, "streamed": cfg.streamed}
+            "movement_s": movement, "streamed": cfg.streamed, "rss_trace_bytes": trace}
+
+
+def _rss_now():
+    """int: current resident set size of this process (bytes), from /proc (0 elsewhere)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * 4096
+    except OSError:  # pragma: no cover - not Linux
+        return 0
+
+
+def memory_growth(trace, duration):
+    """Resident-memory growth over a run, from the trace of :func:`_child`.
+
+    Parameters
+    ----------
+    trace : list of int
+        Resident set size (bytes) after each simulated second.
+    duration : float
+        Simulated time (s).
+
+    Returns
+    -------
+    tuple of float
+        ``(rss at 10 % of the run, rss at the end, growth per simulated minute)`` in GiB, from
+        the 10 % mark on (the first seconds fill the buffers of the first chunk).
+    """
+    if len(trace) < 2:
+        return (float("nan"),) * 3
+    i0 = max(0, len(trace) // 10 - 1)
+    a, b = trace[i0] / 2**30, trace[-1] / 2**30
+    span = (len(trace) - 1 - i0) / 60.0
+    return a, b, (b - a) / span if span > 0 else float("nan")
 
 
 def _child_huge(workers, duration):
@@ -163,6 +200,10 @@ def run(args, log=print):
                 f"{rss:.2f} GiB, setup {m['setup_s']:.1f} s (not timed); stages: {shares}; "
                 f"movement-only numpy {1e6 * m['movement_s'] / (n * steps):.3f} us per agent-step, "
                 f"toolkit / movement {wall / m['movement_s']:.0f}x")
+        a, b, slope = memory_growth(m.get("rss_trace_bytes", []), duration)
+        if a == a:
+            note += (f"; resident memory {a:.2f} GiB at 10 % of the run, {b:.2f} GiB at the end "
+                     f"({slope * 1024:+.1f} MiB per simulated minute)")
         big = n >= 100000
         r = harness.Result(name=f"metro {n} agents: real-time factor", target=RTF_TARGET if big else None,
                            sense=">=", value=rtf, spread=(rtf, rtf), unit="sim s/s",

@@ -180,3 +180,16 @@ def test_bench_generated_reference_has_the_models_jacobian_inputs(name, rng):
     assert len(ref) == 1 + len(MODELS[name].jacobian_inputs()) == 1 + len(jacobians)
     for a, b in zip(ref, [value] + jacobians):
         assert_allclose(np.reshape(a, b.shape), b, rtol=1e-9, atol=1e-10)
+
+
+def test_bench_scale_memory_growth_from_the_trace():
+    import bench_scale
+
+    gib = 2**30
+    # Flat after the first tenth: no growth; a steady climb of 1 GiB over 10 minutes.
+    flat = [gib // 2] + [gib] * 599
+    assert bench_scale.memory_growth(flat, 600.0) == (1.0, 1.0, 0.0)
+    climb = [gib + i * gib // 600 for i in range(600)]
+    a, b, slope = bench_scale.memory_growth(climb, 600.0)
+    assert abs(slope - (b - a) / ((600 - 1 - 59) / 60.0)) < 1e-12 and 0.095 < slope < 0.105
+    assert all(v != v for v in bench_scale.memory_growth([gib], 1.0))
