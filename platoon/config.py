@@ -139,16 +139,40 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _within(v, low=None, low_open=True, high=None) -> bool:
+    """Whether ``v`` is a finite number within the bounds.
+
+    The one range rule of :func:`_number` and :func:`_numbers` (and their messages'
+    :func:`_range_text`).
+
+    Parameters
+    ----------
+    v : object
+        The value (a ``bool`` is not a number).
+    low : float, optional
+        Lower bound, in the unit of ``v``; None for none.
+    low_open : bool
+        ``v > low`` when true, ``v >= low`` when false.
+    high : float, optional
+        Upper bound (``v <= high``), in the unit of ``v``; None for none.
+
+    Returns
+    -------
+    bool
+    """
+    if not _is_number(v) or not math.isfinite(v):
+        return False
+    if low is not None and (v <= low if low_open else v < low):
+        return False
+    return high is None or v <= high
+
+
 def _number(obj, name, *, low=None, low_open=True, high=None, unit="", optional=False, word=None):
     v = getattr(obj, name)
     if optional and v is None:
         return
     desc = word or _range_text(low, low_open, high, unit, optional)
-    if not _is_number(v) or not math.isfinite(v):
-        raise ConfigError(name, v, desc)
-    if low is not None and (v <= low if low_open else v < low):
-        raise ConfigError(name, v, desc)
-    if high is not None and v > high:
+    if not _within(v, low, low_open, high):
         raise ConfigError(name, v, desc)
     if isinstance(v, int):
         object.__setattr__(obj, name, float(v))
@@ -391,9 +415,7 @@ class PlatoonSpec:
             if _is_number(v):
                 object.__setattr__(self, name, float(v))
                 continue
-            ok = isinstance(v, (list, tuple)) and len(v) == self.agents and all(
-                _is_number(c) and math.isfinite(c) for c in v
-            )
+            ok = isinstance(v, (list, tuple)) and len(v) == self.agents and all(_within(c) for c in v)
             if not ok:
                 raise ConfigError(name, v, f"a number or a list of {self.agents} numbers ({unit})")
             object.__setattr__(self, name, tuple(float(c) for c in v))
@@ -968,14 +990,8 @@ def _numbers(obj, name, *, length=None, low=None, low_open=True, high=None, unit
     each = _range_text(low, low_open, high, unit, False)
     count = f"{length}" if length is not None else ("zero or more" if empty else "one or more")
     desc = f"a list of {count} values, each {each}"
-    ok = isinstance(v, (list, tuple)) and (length is None or len(v) == length) and (empty or v)
-    if ok:
-        for c in v:
-            if not _is_number(c) or not math.isfinite(c) or (
-                low is not None and (c <= low if low_open else c < low)
-            ) or (high is not None and c > high):
-                ok = False
-                break
+    ok = (isinstance(v, (list, tuple)) and (length is None or len(v) == length) and (empty or v)
+          and all(_within(c, low, low_open, high) for c in v))
     if not ok:
         raise ConfigError(name, v, desc)
     object.__setattr__(obj, name, tuple(float(c) for c in v))
