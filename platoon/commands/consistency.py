@@ -66,16 +66,15 @@ def run(args: argparse.Namespace) -> int:
         Exit status (0).
     """
     import json
-    import sys
 
     from analysis.checks import check_seed
     from analysis.files import check_output_dir
+    from platoon.commands import check_workers, show_progress
     from platoon.config import parse_overrides
     from platoon.consistency import check_consistency_inputs, find_consistency, write_consistency
 
     check_seed(args.seed, "--seed")
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    check_workers(args.workers)
     overrides = parse_overrides(args.overrides)
     # Every input is checked before --out is touched: a refused run creates nothing.
     check_consistency_inputs(args.scenario, runs=args.runs, seed=args.seed, kinds=args.kinds,
@@ -83,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, owned=OWNED, command="platoon consistency")
     ds = find_consistency(args.scenario, runs=args.runs, seed=args.seed, kinds=args.kinds,
                           overrides=overrides, workers=args.workers, scheduler=args.scheduler,
-                          progress=not args.no_progress and sys.stderr.isatty())
+                          progress=show_progress(args.no_progress))
     summary = write_consistency(ds, out)
     _plot(ds, out)
     if args.json:

@@ -19,8 +19,6 @@ run keeps every finished chunk, read with :func:`platoon.results.open_chunks`) i
 """
 from __future__ import annotations
 
-import sys
-
 
 def register(sub):
     p = sub.add_parser(
@@ -61,6 +59,7 @@ def run(args) -> int:
     from analysis.checks import check_seed
     from analysis.files import check_output_dir, write_json_atomic, write_text_atomic
     from platoon.cli import UsageError
+    from platoon.commands import show_progress
     from platoon.config import load_scenario, parse_overrides
     from platoon.memory import check_memory
 
@@ -81,7 +80,7 @@ def run(args) -> int:
     from platoon.monitors import monitors_for
     from platoon.simulate import simulate
 
-    progress = (not args.quiet) and sys.stderr.isatty()
+    progress = show_progress(args.quiet)
     monitors = monitors_for(config) if config.airspace is not None else ()
     write_text_atomic(out / "scenario.toml", config.to_toml())
     if config.streamed:

@@ -35,10 +35,10 @@ def register(sub):
 
 
 def run(args) -> int:
+    from platoon.commands import check_workers
     from platoon.sweep import check_scheduler, check_sweep_out, run_sweep
 
-    if args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    check_workers(args.workers)
     check_sweep_out(args.out, what="--out")  # before any work, named as on the command line
     if args.scheduler is not None:
         check_scheduler(args.scheduler)
