@@ -10,7 +10,9 @@ the one home of these checks:
 * :func:`check_parameter`: a physical parameter of the pair (``v``, ``r_d``, ``omega``, the
   gains) within :data:`PARAMETER_RANGES` (``analysis.relative`` re-exports both);
 * :func:`check_real`: any other real number that must be finite (and optionally > 0), such as
-  an integration time or a tolerance.
+  an integration time or a tolerance;
+* :func:`check_grid`: the two axes of a map over the pair's parameters and the fixed values
+  beside them (the string-stability and delay-margin maps).
 """
 from __future__ import annotations
 
@@ -19,7 +21,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["SEED_MAX", "check_seed", "PARAMETER_RANGES", "check_parameter", "check_real"]
+__all__ = ["SEED_MAX", "check_seed", "PARAMETER_RANGES", "check_parameter", "check_real", "GRID_NAMES",
+           "check_grid"]
 
 #: Largest seed: NumPy's ``SeedSequence`` accepts any integer >= 0, but a seed is stored in
 #: netCDF attributes and sweep records as an unsigned 64-bit integer.
@@ -167,3 +170,62 @@ def check_real(name: str, value: Any, unit: str = "", *, positive: bool = False)
     if not np.isfinite(value) or (positive and value <= 0):
         raise ValueError(f"{name} must be finite{' and > 0' if positive else ''}{shown}, got {value!r}")
     return value
+
+
+#: Names a map's grid may sweep, in the order the messages list them (units -, -, m/s, m, rad/s).
+GRID_NAMES = ("k_target", "k_attacker", "v", "r_d", "omega")
+
+
+def check_grid(grid: Any, fixed: dict) -> tuple[list, list]:
+    """The two axes of a map's grid, checked against the fixed values given beside them.
+
+    Parameters
+    ----------
+    grid : dict of str to array_like
+        Exactly two axes named from :data:`GRID_NAMES`, each a non-empty 1-D array of finite
+        numbers, shapes (n,) and (m,) (gains -, ``v`` m/s, ``r_d`` m, ``omega`` rad/s).
+    fixed : dict of str to float or None
+        The keyword values of ``v``, ``r_d``, ``omega``, ``k_target``, ``k_attacker`` (same
+        units), None where not given: ``v``, ``r_d`` and ``omega`` are required unless on the
+        grid, and a name on the grid must not also be fixed.
+
+    Returns
+    -------
+    names : list of str
+        The two axis names, in the grid's order.
+    axes : list of numpy.ndarray
+        The axes as float arrays, shapes (n,) and (m,).
+
+    Raises
+    ------
+    ValueError
+        Not two axes, an unknown name, an axis that is not a non-empty 1-D array of finite
+        numbers, a name both on the grid and fixed, or a required fixed value missing.
+    TypeError
+        A fixed value that is not a real number.
+    """
+    if not isinstance(grid, dict) or len(grid) != 2:
+        raise ValueError(f"grid must be a dict of exactly two axes from {GRID_NAMES}, got {grid!r:.200}")
+    names = list(grid)
+    bad = [n for n in names if n not in GRID_NAMES]
+    if bad:
+        raise ValueError(f"grid names {bad} are not parameters; accepted names: {GRID_NAMES}")
+    axes = []
+    for n in names:
+        try:
+            a = np.asarray(grid[n], dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"grid[{n!r}] must be a 1-D array of finite numbers, got {grid[n]!r:.100}") from exc
+        if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
+            raise ValueError(f"grid[{n!r}] must be a non-empty 1-D array of finite numbers, got shape {a.shape}")
+        axes.append(a)
+    for n in names:
+        if fixed.get(n) is not None:
+            raise ValueError(f"{n} is on the grid; do not also pass {n}={fixed[n]!r}")
+    missing = [n for n in ("v", "r_d", "omega") if n not in names and fixed.get(n) is None]
+    if missing:
+        raise ValueError(f"{', '.join(missing)} required (a fixed value) when not on the grid")
+    for n, val in fixed.items():
+        if val is not None and n not in names and (isinstance(val, bool) or np.ndim(val) != 0):
+            raise TypeError(f"{n} must be a real number, got {val!r}")
+    return names, axes

@@ -30,10 +30,12 @@ from analysis.strings import (
     _check_model,
     _columns,
     _even_square,
-    _grid,
+    _fixed_attrs,
+    _grid_points,
     _linear_pairs,
     _points,
     _polyval,
+    _positive_real_roots,
     _transfer_coefficients,
 )
 
@@ -61,19 +63,10 @@ def _loops(model, cols, state):
 
 def _delay_margin(num, den):
     """Exact delay margin (dimensionless time) and the gain crossovers, batched."""
-    from analysis.stability import _roots_companion
-
     Pn, Qd = _even_square(num), _even_square(den)
     m = Qd.shape[1]
     Pn = np.concatenate([np.zeros((Pn.shape[0], m - Pn.shape[1])), Pn], axis=1)
-    gap = Qd - Pn
-    scale = np.max(np.abs(gap), axis=1, keepdims=True)
-    scale[scale == 0] = 1.0
-    gap = gap / scale
-    gap[np.abs(gap) < 1e-13] = 0.0
-    roots = _roots_companion(np.where(np.all(gap == 0, axis=1, keepdims=True), 1.0, gap))
-    real = np.isfinite(roots) & (np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real)))
-    x = np.where(real & (roots.real > 0), roots.real, np.nan)
+    x = _positive_real_roots(Qd - Pn, np.nan)
     w = np.sqrt(x)
     s = 1j * w
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -306,16 +299,10 @@ def delay_margin_map(model: RelativeModel, grid: dict, *, v=None, r_d=None, omeg
 
     _check_model(model)
     fixed = {"v": v, "r_d": r_d, "omega": omega, "k_target": k_target, "k_attacker": k_attacker}
-    names, axes = _grid(grid, fixed)
-    P = {k: val for k, val in fixed.items() if k not in names}
-    P[names[0]] = axes[0][:, None]
-    P[names[1]] = axes[1][None, :]
+    names, axes, P = _grid_points(grid, fixed)
     tau = np.broadcast_to(delay_margin_points(model, **P), (axes[0].size, axes[1].size))
     coords = {n: (n, a, {"units": _UNITS[n]}) for n, a in zip(names, axes)}
     attrs = {"units": "s", "long_name": "delay margin of the pair loop (turn-rate command)",
-             "lateral": model.lateral, "velocity": model.velocity, "model": model.name}
-    for k, val in fixed.items():
-        if k not in names:
-            attrs[k] = float(getattr(model, k) if val is None else val)
-            attrs[f"{k}_units"] = _UNITS[k]
+             "lateral": model.lateral, "velocity": model.velocity, "model": model.name,
+             **_fixed_attrs(model, names, fixed)}
     return xr.DataArray(np.array(tau), coords=coords, dims=tuple(names), name="delay_margin", attrs=attrs)

@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from analysis.checks import check_parameter
+from analysis.checks import check_grid, check_parameter
 from analysis.relative import RelativeModel, classify_abscissa
 
 if TYPE_CHECKING:  # annotations only; imported lazily where used
@@ -61,7 +61,6 @@ CHANNELS = ("lateral", "spacing")
 #: ``hinf <= 1 + STRING_TOL`` counts as string stable (the peak 1 at w = 0 is exact only up to
 #: rounding).
 STRING_TOL = 1e-9
-_GRID_NAMES = ("k_target", "k_attacker", "v", "r_d", "omega")
 _UNITS = {"k_target": "1", "k_attacker": "1", "v": "m/s", "r_d": "m", "omega": "rad/s"}
 
 
@@ -190,10 +189,38 @@ def _polyval(c, x):
     return out
 
 
-def _peak(num, den):
-    """``(hinf, peak frequency)`` of ``num/den`` (dimensionless), batched; exact stationary points."""
+def _positive_real_roots(c, fill):
+    """The positive real roots of a batch of polynomials, ``fill`` in place of the others.
+
+    Each row is scaled by its largest coefficient and coefficients below ``1e-13`` of it are
+    dropped (a vanished leading coefficient lowers the degree); a root counts as real when its
+    imaginary part is within ``1e-7`` of ``max(1, |real part|)``.
+
+    Parameters
+    ----------
+    c : numpy.ndarray, shape (N, d + 1)
+        Coefficients, highest power first (dimensionless); not modified.
+    fill : float
+        Stands for each root that is not real and > 0 (``0.0``, ``numpy.nan``).
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, d)
+        Real parts of the positive real roots, ``fill`` elsewhere.
+    """
     from analysis.stability import _roots_companion
 
+    scale = np.max(np.abs(c), axis=1, keepdims=True)
+    scale[scale == 0] = 1.0
+    c = c / scale
+    c[np.abs(c) < 1e-13] = 0.0
+    roots = _roots_companion(np.where(np.all(c == 0, axis=1, keepdims=True), 1.0, c))
+    real = np.isfinite(roots) & (np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real)))
+    return np.where(real & (roots.real > 0), roots.real, fill)
+
+
+def _peak(num, den):
+    """``(hinf, peak frequency)`` of ``num/den`` (dimensionless), batched; exact stationary points."""
     P, Q = _even_square(num), _even_square(den)
     m = Q.shape[1]
     P = np.concatenate([np.zeros((P.shape[0], m - P.shape[1])), P], axis=1)
@@ -206,13 +233,7 @@ def _peak(num, den):
         R[:, i:i + m] += dP[:, i:i + 1] * Q
         R[:, i:i + m] -= dQ[:, i:i + 1] * P
     # leading coefficient of R vanishes identically (P'Q and PQ' share it up to degree)
-    scale = np.max(np.abs(R), axis=1, keepdims=True)
-    scale[scale == 0] = 1.0
-    R = R / scale
-    R[np.abs(R) < 1e-13] = 0.0
-    roots = _roots_companion(np.where(np.all(R == 0, axis=1, keepdims=True), 1.0, R))
-    real = np.isfinite(roots) & (np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(roots.real)))
-    x = np.where(real & (roots.real > 0), roots.real, 0.0)
+    x = _positive_real_roots(R, 0.0)
     cand = np.concatenate([np.zeros((x.shape[0], 1)), x], axis=1)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         g2 = _polyval(P, cand) / _polyval(Q, cand)
@@ -436,32 +457,56 @@ def string_stability(model: RelativeModel, *, v: float, r_d: float, omega: float
 # ---------------------------------------------------------------------------------------------
 
 
-def _grid(grid, fixed):
-    if not isinstance(grid, dict) or len(grid) != 2:
-        raise ValueError(f"grid must be a dict of exactly two axes from {_GRID_NAMES}, got {grid!r:.200}")
-    names = list(grid)
-    bad = [n for n in names if n not in _GRID_NAMES]
-    if bad:
-        raise ValueError(f"grid names {bad} are not parameters; accepted names: {_GRID_NAMES}")
-    axes = []
-    for n in names:
-        try:
-            a = np.asarray(grid[n], dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"grid[{n!r}] must be a 1-D array of finite numbers, got {grid[n]!r:.100}") from exc
-        if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
-            raise ValueError(f"grid[{n!r}] must be a non-empty 1-D array of finite numbers, got shape {a.shape}")
-        axes.append(a)
-    for n in names:
-        if fixed.get(n) is not None:
-            raise ValueError(f"{n} is on the grid; do not also pass {n}={fixed[n]!r}")
-    missing = [n for n in ("v", "r_d", "omega") if n not in names and fixed.get(n) is None]
-    if missing:
-        raise ValueError(f"{', '.join(missing)} required (a fixed value) when not on the grid")
-    for n, val in fixed.items():
-        if val is not None and n not in names and (isinstance(val, bool) or np.ndim(val) != 0):
-            raise TypeError(f"{n} must be a real number, got {val!r}")
-    return names, axes
+def _grid_points(grid, fixed):
+    """A map's grid checked (:func:`analysis.checks.check_grid`) and in broadcast form.
+
+    Parameters
+    ----------
+    grid : dict of str to array_like
+        Exactly two axes, shapes (n,) and (m,) (gains -, ``v`` m/s, ``r_d`` m, ``omega`` rad/s).
+    fixed : dict of str to float or None
+        The values of the parameters not on the grid (same units), None where not given.
+
+    Returns
+    -------
+    names : list of str
+        The two axis names.
+    axes : list of numpy.ndarray
+        The axes, shapes (n,) and (m,).
+    P : dict of str to float or numpy.ndarray
+        Keyword arguments of the point functions: the fixed values (None: the model's gain),
+        the first axis as shape (n, 1), the second as (1, m).
+    """
+    names, axes = check_grid(grid, fixed)
+    P = {k: val for k, val in fixed.items() if k not in names}
+    P[names[0]] = axes[0][:, None]
+    P[names[1]] = axes[1][None, :]
+    return names, axes, P
+
+
+def _fixed_attrs(model, names, fixed):
+    """Attributes of a map naming the value and unit of each parameter not on its grid.
+
+    Parameters
+    ----------
+    model : RelativeModel
+        Gives the gains not fixed.
+    names : list of str
+        The grid's axis names.
+    fixed : dict of str to float or None
+        The fixed values (m/s, m, rad/s, -, -), None for the model's gain.
+
+    Returns
+    -------
+    dict
+        ``{name: float, name + "_units": str}`` for every name not on the grid.
+    """
+    attrs = {}
+    for k, val in fixed.items():
+        if k not in names:
+            attrs[k] = float(getattr(model, k) if val is None else val)
+            attrs[f"{k}_units"] = _UNITS[k]
+    return attrs
 
 
 def string_stability_map(model: RelativeModel, grid: dict, *, channel: str = "lateral", v=None,
@@ -504,10 +549,7 @@ def string_stability_map(model: RelativeModel, grid: dict, *, channel: str = "la
     _check_model(model)
     _check_channel(model, channel)
     fixed = {"v": v, "r_d": r_d, "omega": omega, "k_target": k_target, "k_attacker": k_attacker}
-    names, axes = _grid(grid, fixed)
-    P = {k: val for k, val in fixed.items() if k not in names}
-    P[names[0]] = axes[0][:, None]
-    P[names[1]] = axes[1][None, :]
+    names, axes, P = _grid_points(grid, fixed)
     h, peak, sa = hinf_points(model, channel=channel, **P)
     shape = (axes[0].size, axes[1].size)
     h, peak, sa = (np.broadcast_to(a, shape) for a in (h, peak, sa))
@@ -518,11 +560,8 @@ def string_stability_map(model: RelativeModel, grid: dict, *, channel: str = "la
     coords["string_stable"] = (dims, pair_stable & (h <= 1 + STRING_TOL))
     coords["peak_frequency"] = (dims, peak, {"units": "rad/s"})
     attrs = {"units": "1", "long_name": f"peak predecessor-to-follower gain ||G||_inf ({channel})",
-             "channel": channel, "lateral": model.lateral, "velocity": model.velocity, "model": model.name}
-    for k, val in fixed.items():
-        if k not in names:
-            attrs[k] = float(getattr(model, k) if val is None else val)
-            attrs[f"{k}_units"] = _UNITS[k]
+             "channel": channel, "lateral": model.lateral, "velocity": model.velocity, "model": model.name,
+             **_fixed_attrs(model, names, fixed)}
     return xr.DataArray(np.array(h), coords=coords, dims=dims, name="hinf", attrs=attrs)
 
 
