@@ -53,11 +53,8 @@ OWNED = ("result.nc", "result.chunks", "summary.json", "scenario.toml", "*.png",
 
 
 def run(args) -> int:
-    import json
-    from pathlib import Path
-
     from analysis.checks import check_seed
-    from analysis.files import check_output_dir, write_json_atomic, write_text_atomic
+    from analysis.files import write_text_atomic
     from platoon.cli import UsageError
     from platoon.commands import show_progress
     from platoon.config import load_scenario, parse_overrides
@@ -74,8 +71,7 @@ def run(args) -> int:
     if sharded:
         return _run_sharded(args, config)
     check_memory(config)
-    out = Path(args.out) if args.out else Path("results") / "simulate" / config.name
-    out = check_output_dir(out, owned=OWNED, command="platoon simulate")
+    out = _out_dir(args, config)
 
     from platoon.monitors import monitors_for
     from platoon.simulate import simulate
@@ -96,24 +92,17 @@ def run(args) -> int:
             summary["monitors"] = result.monitors
         if not args.no_plots:
             summary["figures"] = _plots(result, out, gif=args.gif)
-    write_json_atomic(out / "summary.json", summary, indent=2, default=float)
-    if args.json:
-        print(json.dumps(summary, indent=2, default=float))
-    else:
-        written = "result.chunks/" if config.streamed else "result.nc"
-        print(f"wrote {out}/ ({written}, summary.json); {summary['n_agents']} agents, "
-              f"real-time factor {summary['real_time_factor']:.2f}; collisions: {summary['collisions']}, "
-              f"min separation {_fmt_m(summary['min_separation_m'])}, "
-              f"wall time {summary['wall_time_s']:.1f} s")
-    return 0
+    written = "result.chunks/" if config.streamed else "result.nc"
+    return _report(out, summary, args.json, lambda: (
+        f"wrote {out}/ ({written}, summary.json); {summary['n_agents']} agents, "
+        f"real-time factor {summary['real_time_factor']:.2f}; collisions: {summary['collisions']}, "
+        f"min separation {_fmt_m(summary['min_separation_m'])}, "
+        f"wall time {summary['wall_time_s']:.1f} s"))
 
 
 def _run_sharded(args, config) -> int:
     """``--workers`` / ``--scheduler``: the run sharded by region (:mod:`platoon.shard`)."""
-    import json
-    from pathlib import Path
-
-    from analysis.files import check_output_dir, write_json_atomic, write_text_atomic
+    from analysis.files import write_text_atomic
     from platoon.shard import check_sharding, connect, simulate_sharded
 
     client = connect(scheduler=args.scheduler) if args.scheduler else None
@@ -122,8 +111,7 @@ def _run_sharded(args, config) -> int:
         if workers is None:
             workers = max(1, len(client.scheduler_info()["workers"]))
         check_sharding(config, workers)
-        out = Path(args.out) if args.out else Path("results") / "simulate" / config.name
-        out = check_output_dir(out, owned=OWNED, command="platoon simulate")
+        out = _out_dir(args, config)
         if client is None:
             client = connect(workers=workers)
         write_text_atomic(out / "scenario.toml", config.to_toml())
@@ -137,15 +125,65 @@ def _run_sharded(args, config) -> int:
             client.close()
             if cluster is not None and args.scheduler is None:
                 cluster.close()
+    written = "summary.json, result.chunks/shard-*/" if config.streamed else "summary.json"
+    return _report(out, summary, args.json, lambda: (
+        f"wrote {out}/ ({written}); {summary['n_agents']} agents on "
+        f"{summary['sharding']['shards']} shards, real-time factor "
+        f"{summary['real_time_factor']:.2f}; collisions: {summary['collisions']}, "
+        f"wall time {summary['wall_time_s']:.1f} s"))
+
+
+def _out_dir(args, config):
+    """The checked ``--out`` folder (default ``results/simulate/<scenario name>``).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments of :func:`register` (``out``).
+    config : platoon.config.ScenarioConfig
+        The scenario, for the default folder's name.
+
+    Returns
+    -------
+    pathlib.Path
+        From :func:`analysis.files.check_output_dir` (an earlier run's files removed).
+    """
+    from pathlib import Path
+
+    from analysis.files import check_output_dir
+
+    out = Path(args.out) if args.out else Path("results") / "simulate" / config.name
+    return check_output_dir(out, owned=OWNED, command="platoon simulate")
+
+
+def _report(out, summary, as_json, line):
+    """Write ``summary.json`` into ``out``, then print it (``--json``) or the one-line report.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The output folder.
+    summary : dict
+        The run's summary (JSON-serializable, NumPy scalars as floats).
+    as_json : bool
+        Print the summary as JSON instead of the line.
+    line : callable
+        Returns the one-line report; called only without ``as_json``.
+
+    Returns
+    -------
+    int
+        Exit status (0).
+    """
+    import json
+
+    from analysis.files import write_json_atomic
+
     write_json_atomic(out / "summary.json", summary, indent=2, default=float)
-    if args.json:
+    if as_json:
         print(json.dumps(summary, indent=2, default=float))
     else:
-        written = "summary.json, result.chunks/shard-*/" if config.streamed else "summary.json"
-        print(f"wrote {out}/ ({written}); {summary['n_agents']} agents on "
-              f"{summary['sharding']['shards']} shards, real-time factor "
-              f"{summary['real_time_factor']:.2f}; collisions: {summary['collisions']}, "
-              f"wall time {summary['wall_time_s']:.1f} s")
+        print(line())
     return 0
 
 
