@@ -35,6 +35,51 @@ def _as_points(p):
     return p
 
 
+def _check_point(name, value):
+    """A point ``[x, y]`` as a float array, shape (2,).
+
+    Parameters
+    ----------
+    name : str
+        The parameter's name in the message (``"start"``, ``"center"``).
+    value : array_like, shape (2,)
+        The point (m).
+
+    Returns
+    -------
+    numpy.ndarray, shape (2,)
+        The point (m).
+
+    Raises
+    ------
+    ValueError
+        Not two finite numbers.
+    """
+    point = np.asarray(value, dtype=float)
+    if point.shape != (2,) or not np.all(np.isfinite(point)):
+        raise ValueError(f"{name} must be two finite numbers [x, y] (m), got {point!r}")
+    return point
+
+
+def _check_positive(name, value):
+    """Refuse a length that is not a Python number > 0.
+
+    Parameters
+    ----------
+    name : str
+        The parameter's name in the message (``"length"``, ``"radius"``, ``"width"``).
+    value : float
+        The length (m).
+
+    Raises
+    ------
+    ValueError
+        Not an ``int`` or ``float`` > 0.
+    """
+    if not (isinstance(value, (int, float)) and value > 0):
+        raise ValueError(f"{name} must be a number > 0 (m), got {value!r}")
+
+
 def _project_segments(p, a, b, s_a, chunk=4096):
     """Nearest point of segments ``a[m] -> b[m]`` (m, 2) to each of ``p`` (k, 2).
 
@@ -163,11 +208,8 @@ class Straight(Path):
 
     def __init__(self, start: ArrayLike = (0.0, 0.0), heading: float = 0.0,
                  length: float = 10000.0) -> None:
-        start = np.asarray(start, dtype=float)
-        if start.shape != (2,) or not np.all(np.isfinite(start)):
-            raise ValueError(f"start must be two finite numbers [x, y] (m), got {start!r}")
-        if not (isinstance(length, (int, float)) and length > 0):
-            raise ValueError(f"length must be a number > 0 (m), got {length!r}")
+        start = _check_point("start", start)
+        _check_positive("length", length)
         self.start = start
         self.angle = float(heading)
         self.direction = np.array([math.cos(heading), math.sin(heading)])
@@ -221,11 +263,8 @@ class Circle(Path):
 
     def __init__(self, center: ArrayLike = (0.0, 0.0), radius: float = 200.0,
                  clockwise: bool = False) -> None:
-        center = np.asarray(center, dtype=float)
-        if center.shape != (2,) or not np.all(np.isfinite(center)):
-            raise ValueError(f"center must be two finite numbers [x, y] (m), got {center!r}")
-        if not (isinstance(radius, (int, float)) and radius > 0):
-            raise ValueError(f"radius must be a number > 0 (m), got {radius!r}")
+        center = _check_point("center", center)
+        _check_positive("radius", radius)
         self.center = center
         self.radius = float(radius)
         self.clockwise = bool(clockwise)
@@ -339,9 +378,8 @@ class Figure8(Path):
 
     def __init__(self, width: float = 1200.0, height: float = 400.0,
                  center: ArrayLike = (0.0, 0.0), samples: int = 20001) -> None:
-        for name, v in (("width", width), ("height", height)):
-            if not (isinstance(v, (int, float)) and v > 0):
-                raise ValueError(f"{name} must be a number > 0 (m), got {v!r}")
+        _check_positive("width", width)
+        _check_positive("height", height)
         self.width, self.height = float(width), float(height)
         self.center = np.asarray(center, dtype=float)
         self._A, self._B = self.width / 2, self.height / 2
