@@ -73,6 +73,9 @@ __all__ = ["CentralizedEKF", "DenseEKF", "UpdateInfo", "CovarianceError", "FORMS
 #: ``C^T R^-1 C`` from a dense ``C`` (one batched product); larger ones scatter the rows'
 #: 4x4 outer products into their agents' blocks (cost linear in the rows).
 _DENSE_ROWS_MAX_STATES = 64
+#: Estimators of at most :data:`_DENSE_ROWS_MAX_STATES` states update through the compiled
+#: kernels of :mod:`platoon.kernels` (numba); false: the batched numpy reference.
+_USE_KERNELS = True
 
 #: Update forms: ``"auto"`` picks the information form when there are more rows than states.
 FORMS = ("auto", "covariance", "information")
@@ -328,6 +331,10 @@ def _check_positive_semidefinite(P):
 
 class _Base:
     """Validation, state, prediction terms and measurement-row assembly shared by both filters."""
+
+    #: Small estimators update through :mod:`platoon.kernels` (:class:`CentralizedEKF`; the
+    #: dense reference keeps numpy).
+    _kernels = False
 
     def __init__(self, x0: ArrayLike, P0: ArrayLike, *, q_v: float, q_omega: float,
                  noise: SensorNoise | None = None, active: ArrayLike | None = None, functions=None,
@@ -616,6 +623,9 @@ class _Base:
         B = self.B
         T = self._retraction_jacobian() if self.kind == "invariant" and blocks else None
         P4 = self._P.reshape(B, self.n, 4, self.n, 4)
+        kernels = None
+        if self._small_kernels():
+            from platoon import kernels
         gated, gated_rows, mnis, nis_k, dof_k = {}, {}, {}, {}, {}
         parts = []
         for kind in MEASUREMENT_KINDS:
@@ -626,19 +636,11 @@ class _Base:
             dof_k[kind] = np.zeros(B, np.intp)
         for kind, b, a1, a2, H1, H2, nu, var, valid in blocks:
             M, k, _ = H1.shape
-            if T is not None:
-                # Rows in the invariant error coordinates: dh/dx T(x_hat).
-                H1 = H1 @ T[b, a1]
-                if H2 is not None:
-                    H2 = H2 @ T[b, a2]
-            # Marginal innovation covariance of each measurement from its agents' blocks.
-            S = H1 @ P4[b, a1, :, a1] @ H1.transpose(0, 2, 1)
-            if H2 is not None:
-                C12 = H1 @ P4[b, a1, :, a2] @ H2.transpose(0, 2, 1)
-                S += C12 + C12.transpose(0, 2, 1) + H2 @ P4[b, a2, :, a2] @ H2.transpose(0, 2, 1)
-            S[:, np.arange(k), np.arange(k)] += var
             try:
-                nis = np.einsum("mi,mi->m", nu, np.linalg.solve(S, nu[..., None])[..., 0])
+                if kernels:
+                    H1, H2, nis = kernels.marginal_gate(self._P, T, b, a1, a2, H1, H2, nu, var)
+                else:
+                    H1, H2, nis = self._marginal_gate_numpy(P4, T, b, a1, a2, H1, H2, nu, var)
             except np.linalg.LinAlgError:
                 raise self._lost_definiteness() from None
             nis = np.where(valid, nis, np.nan)
@@ -665,6 +667,28 @@ class _Base:
         b, a1, a2, H1, H2, nu, var, valid = cols
         return _Rows(b, a1, a2, H1, H2, nu, np.ascontiguousarray(var), valid, innovation,
                      dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
+
+    @staticmethod
+    def _marginal_gate_numpy(P4, T, b, a1, a2, H1, H2, nu, var):
+        """Rows in the filter's coordinates and marginal NIS of one kind's measurements (numpy)."""
+        k = H1.shape[1]
+        if T is not None:
+            # Rows in the invariant error coordinates: dh/dx T(x_hat).
+            H1 = H1 @ T[b, a1]
+            if H2 is not None:
+                H2 = H2 @ T[b, a2]
+        # Marginal innovation covariance of each measurement from its agents' blocks.
+        S = H1 @ P4[b, a1, :, a1] @ H1.transpose(0, 2, 1)
+        if H2 is not None:
+            C12 = H1 @ P4[b, a1, :, a2] @ H2.transpose(0, 2, 1)
+            S += C12 + C12.transpose(0, 2, 1) + H2 @ P4[b, a2, :, a2] @ H2.transpose(0, 2, 1)
+        S[:, np.arange(k), np.arange(k)] += var
+        nis = np.einsum("mi,mi->m", nu, np.linalg.solve(S, nu[..., None])[..., 0])
+        return H1, H2, nis
+
+    def _small_kernels(self):
+        """Whether this filter's update runs through :mod:`platoon.kernels` (small estimators)."""
+        return self._kernels and _USE_KERNELS and self.N <= _DENSE_ROWS_MAX_STATES
 
     def _lost_definiteness(self):
         w = np.linalg.eigvalsh(self._P).min(axis=1)
@@ -801,6 +825,8 @@ class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (s
     kind, prediction : str
     gate_probability : float or None
     """
+
+    _kernels = True
 
     def predict(self, u: ArrayLike, dt: float, substeps: int = 10) -> None:
         """Propagate estimates and covariance over ``dt`` in ``substeps`` substeps.
@@ -984,20 +1010,20 @@ class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (s
         dof = np.bincount(rows.b[rows.valid], minlength=B).astype(np.intp)
         if not rows.valid.any():
             return self._info(rows, np.zeros(B), dof, "none")
-        pad, m = self._padded(rows)
+        m = int(np.bincount(rows.b, minlength=B).max())
         form = self.form
         if form == "auto":
             form = "information" if m > N else "covariance"
         if form == "information":
             try:
-                nis, dx, ld = self._update_information(pad)
+                nis, dx, ld = self._update_information(rows)
             except np.linalg.LinAlgError:
                 if self.form == "information":
                     raise
                 form = "covariance"
         if form == "covariance":
             try:
-                nis, dx, ld = self._update_covariance(pad)
+                nis, dx, ld = self._update_covariance(self._padded(rows)[0])
             except np.linalg.LinAlgError:
                 raise self._lost_definiteness() from None
         self._correct(dx.reshape(B, self.n, 4))
@@ -1025,7 +1051,19 @@ class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (s
         self._P = 0.5 * (Pn + Pn.transpose(0, 2, 1))
         return nis, dx, logdet
 
-    def _update_information(self, r):
+    def _update_information(self, rows):
+        """The information form: the compiled kernels for small estimators, else numpy."""
+        if self._small_kernels():
+            from platoon.kernels import information_update
+
+            Pn, dx, nis, logdet = information_update(self._P, self.active, rows.b, rows.a1, rows.a2, rows.H1,
+                                                     rows.H2, rows.nu, rows.var, rows.valid)
+            self._P = Pn
+            return nis, dx, logdet
+        return self._update_information_numpy(self._padded(rows)[0])
+
+    def _update_information_numpy(self, r):
+        """The information form in batched numpy on padded rows (the reference of the kernels)."""
         B, N = self.B, self.N
         w = r["w"]
         wnu = w * r["nu"]

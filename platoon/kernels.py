@@ -1,0 +1,446 @@
+"""Compiled kernels of the small-estimator update (numba): one loop nest per estimator.
+
+The information form of :mod:`platoon.ekf` (SPEC section 3, Eq. 3) for ``B`` independent
+estimators of ``N = 4n <= 64`` states is, per estimator,
+
+    J = C^T R^-1 C,  g = C^T R^-1 nu,  Y = P^-1 + J,  P+ = Y^-1,  dx = P+ g,
+    NIS = nu^T R^-1 nu - g^T dx,  log det S = log det R + log det P + log det Y,
+
+with ``P^-1`` and ``Y^-1`` from Cholesky factors (``L^-T L^-1``, a Gram matrix). numpy does
+this as a sequence of batched calls, each of which costs a LAPACK call per 40 x 40 matrix plus
+fancy-indexed temporaries; here each estimator is one pass over its own rows and matrices, the
+estimators spread over the cores (``prange``). The rows are read straight from the flat row
+arrays (grouped by estimator with a counting sort, no padding); ``J`` is scattered from each
+row's one or two 4-state agent blocks into the lower triangle, the only one the factorization
+reads. Inactive slots (a unit block uncorrelated with the rest, never measured) are left out
+of the factorizations and come back as the unit block: the same numbers with fewer states.
+
+The marginal gate of each measurement (``S_i = H_i P H_i^T + R_i``, ``nu_i^T S_i^-1 nu_i`` for
+a 1-, 2- or 3-row measurement, the invariant kind's rows ``H T`` first) is a second kernel.
+
+The Cholesky factorization, the triangular inverse and the Gram products are written out for
+these sizes (no per-call overhead); a matrix that is not positive definite is reported by a
+status per estimator, which :mod:`platoon.ekf` turns into :class:`numpy.linalg.LinAlgError`.
+numba compiles on the first call and caches the machine code next to this module
+(``cache=True``); this module is imported only when a small estimator first updates.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+__all__ = ["information_update", "marginal_gate"]
+
+#: Re-association and contraction (FMA) let the inner products vectorize; no fast-math
+#: assumption about NaN or infinity (a NaN pivot must still fail the positive-definite test).
+_FM = {"reassoc", "contract"}
+#: Pieces a parallel loop over measurements is cut into (work buffers allocated once per piece).
+_CHUNKS = 8
+
+
+@nb.njit(cache=True)
+def _group(b, B):
+    """Rows grouped by estimator: ``start (B + 1,)`` and ``order (m,)`` (a stable counting sort)."""
+    start = np.zeros(B + 1, np.int64)
+    for r in range(b.size):
+        start[b[r] + 1] += 1
+    for e in range(B):
+        start[e + 1] += start[e]
+    pos = start[:-1].copy()
+    order = np.empty(b.size, np.int64)
+    for r in range(b.size):
+        order[pos[b[r]]] = r
+        pos[b[r]] += 1
+    return start, order
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _cholesky_lower(A, K):
+    """In place: the lower triangle of ``A[:K, :K]`` becomes its Cholesky factor ``L``.
+
+    Reads the lower triangle only. Returns ``log det A``, or NaN if ``A`` is not positive
+    definite (a pivot that is not > 0, NaN included).
+    """
+    ld = 0.0
+    for j in range(K):
+        s = A[j, j]
+        for p in range(j):
+            s -= A[j, p] * A[j, p]
+        if not s > 0.0:
+            return np.nan
+        d = np.sqrt(s)
+        A[j, j] = d
+        ld += np.log(s)
+        inv = 1.0 / d
+        for i in range(j + 1, K):
+            t = A[i, j]
+            for p in range(j):
+                t -= A[i, p] * A[j, p]
+            A[i, j] = t * inv
+    return ld
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _lower_inverse(L, Li, K):
+    """``Li[:K, :K] = L^-1`` (lower triangular; its upper triangle is set to zero), by rows."""
+    for i in range(K):
+        row = Li[i]
+        for q in range(K):
+            row[q] = 0.0
+        row[i] = 1.0
+        for p in range(i):
+            c = L[i, p]
+            prev = Li[p]
+            for q in range(p + 1):
+                row[q] -= c * prev[q]
+        d = 1.0 / L[i, i]
+        for q in range(i + 1):
+            row[q] *= d
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _gram_lower(Li, G, K):
+    """Lower triangle of ``G[:K, :K] += Li^T Li`` for lower-triangular ``Li`` (rank-1 updates by rows)."""
+    for i in range(K):
+        row = Li[i]
+        for p in range(i + 1):
+            c = row[p]
+            gp = G[p]
+            for q in range(p + 1):
+                gp[q] += c * row[q]
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _one_estimator(P, active, rows, a1, a2, H1, H2, nu, var, valid, out, dx):
+    """The information update of one estimator; writes ``out`` (N, N) and ``dx`` (N,).
+
+    Returns ``(status, nis, logdet)``: status 0, or 1 if ``P`` and 2 if ``P^-1 + J`` is not
+    positive definite.
+    """
+    N = P.shape[0]
+    n = N // 4
+    # Compressed index of each slot's first state; an inactive slot whose block is the unit
+    # block with no correlation (as the filter keeps it) is left out (-1).
+    pos = np.empty(n, np.int64)
+    K = 0
+    for s in range(n):
+        keep = active[s]
+        if not keep:
+            for i in range(4 * s, 4 * s + 4):
+                for j in range(N):
+                    want = 1.0 if i == j else 0.0
+                    if P[i, j] != want:
+                        keep = True
+        if keep:
+            pos[s] = K
+            K += 4
+        else:
+            pos[s] = -1
+    sel = np.empty(K, np.int64)
+    for s in range(n):
+        if pos[s] >= 0:
+            for c in range(4):
+                sel[pos[s] + c] = 4 * s + c
+    A = np.empty((K, K))
+    for i in range(K):
+        for j in range(i + 1):
+            A[i, j] = P[sel[i], sel[j]]
+    ld_P = _cholesky_lower(A, K)
+    if ld_P != ld_P:
+        return 1, 0.0, 0.0
+    Li = np.empty((K, K))
+    _lower_inverse(A, Li, K)
+    Y = np.zeros((K, K))
+    _gram_lower(Li, Y, K)  # P^-1
+    g = np.zeros(K)
+    wnn = 0.0
+    ld_R = 0.0
+    col = np.empty(8, np.int64)
+    h = np.empty(8)
+    for r in rows:
+        if not valid[r]:
+            continue
+        w = 1.0 / var[r]
+        wnu = w * nu[r]
+        wnn += wnu * nu[r]
+        ld_R += np.log(var[r])
+        c1 = pos[a1[r]]
+        c2 = pos[a2[r]]
+        for c in range(4):
+            col[c] = c1 + c
+            h[c] = H1[r, c]
+            col[4 + c] = c2 + c
+            h[4 + c] = H2[r, c]
+        for u in range(8):
+            hu = h[u]
+            if hu == 0.0:
+                continue
+            cu = col[u]
+            g[cu] += wnu * hu
+            whu = w * hu
+            for v in range(8):
+                cv = col[v]
+                if cv <= cu:
+                    Y[cu, cv] += whu * h[v]
+    ld_Y = _cholesky_lower(Y, K)
+    if ld_Y != ld_Y:
+        return 2, 0.0, 0.0
+    _lower_inverse(Y, Li, K)
+    G = np.zeros((K, K))
+    _gram_lower(Li, G, K)  # P+ (lower triangle)
+    for i in range(K):
+        for j in range(i):
+            G[j, i] = G[i, j]
+    d = np.empty(K)
+    gd = 0.0
+    for i in range(K):
+        t = 0.0
+        for j in range(K):
+            t += G[i, j] * g[j]
+        d[i] = t
+        gd += g[i] * t
+    for i in range(N):
+        dx[i] = 0.0
+        for j in range(N):
+            out[i, j] = 0.0
+    for s in range(n):
+        if pos[s] < 0:
+            for c in range(4):
+                out[4 * s + c, 4 * s + c] = 1.0
+    for i in range(K):
+        si = sel[i]
+        dx[si] = d[i]
+        for j in range(K):
+            out[si, sel[j]] = G[i, j]
+    return 0, wnn - gd, ld_R + ld_P + ld_Y
+
+
+@nb.njit(cache=True, parallel=True)
+def _information_update(P, active, b, a1, a2, H1, H2, nu, var, valid):
+    B, N, _ = P.shape
+    start, order = _group(b, B)
+    out = np.empty_like(P)
+    dx = np.empty((B, N))
+    nis = np.empty(B)
+    logdet = np.empty(B)
+    status = np.empty(B, np.int64)
+    for e in nb.prange(B):
+        st, v, ld = _one_estimator(P[e], active[e], order[start[e]:start[e + 1]], a1, a2, H1, H2, nu,
+                                   var, valid, out[e], dx[e])
+        status[e] = st
+        nis[e] = v
+        logdet[e] = ld
+    return out, dx, nis, logdet, status
+
+
+def information_update(P, active, b, a1, a2, H1, H2, nu, var, valid):
+    """The information-form update of ``B`` estimators from their flat measurement rows.
+
+    Parameters
+    ----------
+    P : numpy.ndarray, shape (B, N, N)
+        Prior covariances (symmetric; only the lower triangle is read), N = 4n states
+        (m^2, m rad, rad^2 entries).
+    active : numpy.ndarray of bool, shape (B, n)
+        Slots in use.
+    b : numpy.ndarray of int, shape (m,)
+        Estimator of each scalar row.
+    a1, a2 : numpy.ndarray of int, shape (m,)
+        The one or two slots each row touches (``a2 == a1`` with ``H2 = 0`` for one slot).
+    H1, H2 : numpy.ndarray, shape (m, 4)
+        Each row's Jacobian with respect to the states of ``a1`` and ``a2``.
+    nu : numpy.ndarray, shape (m,)
+        Innovations (m, Pa or rad, angles wrapped).
+    var : numpy.ndarray, shape (m,)
+        Noise variances of the rows (> 0; squared units of ``nu``).
+    valid : numpy.ndarray of bool, shape (m,)
+        Rows used (gated and dropped rows are not).
+
+    Returns
+    -------
+    P_new : numpy.ndarray, shape (B, N, N)
+        Posterior covariances ``(P^-1 + C^T R^-1 C)^-1``, exactly symmetric.
+    dx : numpy.ndarray, shape (B, N)
+        Corrections ``P+ C^T R^-1 nu``.
+    nis : numpy.ndarray, shape (B,)
+        ``nu^T S^-1 nu`` over the rows used (Woodbury).
+    logdet : numpy.ndarray, shape (B,)
+        ``log det S`` of the rows used (matrix determinant lemma).
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If a ``P`` or a ``P^-1 + C^T R^-1 C`` is not positive definite.
+    """
+    c = np.ascontiguousarray
+    out, dx, nis, logdet, status = _information_update(
+        c(P, float), c(active, np.bool_), c(b, np.int64), c(a1, np.int64), c(a2, np.int64), c(H1, float),
+        c(H2, float), c(nu, float), c(var, float), c(valid, np.bool_))
+    bad = np.flatnonzero(status)
+    if bad.size:
+        e = int(bad[0])
+        what = "P" if status[e] == 1 else "P^-1 + C^T R^-1 C"
+        raise np.linalg.LinAlgError(f"{what} of estimator {e} is not positive definite")
+    return out, dx, nis, logdet
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _gate_one(P, T, e, i, j, H1, H2, G1, G2, nu, var, two, invariant, S, C, tmp, x):
+    """One measurement of :func:`marginal_gate`: writes ``G1``, ``G2``; returns its NIS (NaN: singular)."""
+    k = H1.shape[0]
+    for p in range(k):
+        for c in range(4):
+            if invariant:
+                t1 = 0.0
+                t2 = 0.0
+                for d in range(4):
+                    t1 += H1[p, d] * T[e, i, d, c]
+                    if two:
+                        t2 += H2[p, d] * T[e, j, d, c]
+                G1[p, c] = t1
+                if two:
+                    G2[p, c] = t2
+            else:
+                G1[p, c] = H1[p, c]
+                if two:
+                    G2[p, c] = H2[p, c]
+    ri, rj = 4 * i, 4 * j
+    for p in range(k):
+        for c in range(4):
+            t = 0.0
+            for d in range(4):
+                t += G1[p, d] * P[e, ri + d, ri + c]
+            tmp[c] = t
+        for q in range(k):
+            t = 0.0
+            for c in range(4):
+                t += tmp[c] * G1[q, c]
+            S[p, q] = t
+    if two:
+        for p in range(k):
+            for c in range(4):
+                t = 0.0
+                for d in range(4):
+                    t += G1[p, d] * P[e, ri + d, rj + c]
+                tmp[c] = t
+            for q in range(k):
+                t = 0.0
+                for c in range(4):
+                    t += tmp[c] * G2[q, c]
+                C[p, q] = t
+        for p in range(k):
+            for c in range(4):
+                t = 0.0
+                for d in range(4):
+                    t += G2[p, d] * P[e, rj + d, rj + c]
+                tmp[c] = t
+            for q in range(k):
+                t = 0.0
+                for c in range(4):
+                    t += tmp[c] * G2[q, c]
+                S[p, q] += C[p, q] + C[q, p] + t
+    for p in range(k):
+        S[p, p] += var[p]
+        x[p] = nu[p]
+    # S x = nu by Gaussian elimination with partial pivoting (LAPACK getrf's pivots): an
+    # exactly zero pivot is a singular S, as numpy.linalg.solve reports it.
+    for c in range(k):
+        piv = c
+        for p in range(c + 1, k):
+            if abs(S[p, c]) > abs(S[piv, c]):
+                piv = p
+        if S[piv, c] == 0.0:
+            return np.nan
+        if piv != c:
+            for q in range(k):
+                t = S[c, q]
+                S[c, q] = S[piv, q]
+                S[piv, q] = t
+            t = x[c]
+            x[c] = x[piv]
+            x[piv] = t
+        for p in range(c + 1, k):
+            f = S[p, c] / S[c, c]
+            for q in range(c, k):
+                S[p, q] -= f * S[c, q]
+            x[p] -= f * x[c]
+    v = 0.0
+    for c in range(k - 1, -1, -1):
+        t = x[c]
+        for q in range(c + 1, k):
+            t -= S[c, q] * x[q]
+        x[c] = t / S[c, c]
+    for c in range(k):
+        v += nu[c] * x[c]
+    return v
+
+
+@nb.njit(cache=True, parallel=True)
+def _marginal_gate(P, T, b, a1, a2, H1, H2, nu, var, chunks):
+    M, k, _ = H1.shape
+    two = H2.shape[0] > 0
+    invariant = T.shape[0] > 0
+    G1 = np.empty_like(H1)
+    G2 = np.empty_like(H2)
+    nis = np.empty(M)
+    status = np.zeros(chunks, np.int64)
+    for t in nb.prange(chunks):
+        S = np.empty((k, k))
+        C = np.empty((k, k))
+        tmp = np.empty(4)
+        x = np.empty(k)
+        for r in range(t * M // chunks, (t + 1) * M // chunks):
+            H2r = H2[r] if two else H1[r]
+            G2r = G2[r] if two else G1[r]
+            v = _gate_one(P, T, b[r], a1[r], a2[r], H1[r], H2r, G1[r], G2r, nu[r], var, two, invariant, S, C,
+                          tmp, x)
+            nis[r] = v
+            if v != v and status[t] == 0:
+                status[t] = r + 1
+    return G1, G2, nis, status
+
+
+def marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
+    """Each measurement's rows in the filter's coordinates and its marginal NIS.
+
+    ``S_i = H1 P_aa H1^T + H1 P_ab H2^T + (H1 P_ab H2^T)^T + H2 P_bb H2^T + R``,
+    ``NIS_i = nu_i^T S_i^-1 nu_i``, with ``H <- H T(x_hat)`` first for the invariant kind.
+
+    Parameters
+    ----------
+    P : numpy.ndarray, shape (B, N, N)
+        Prior covariances, N = 4n states.
+    T : numpy.ndarray, shape (B, n, 4, 4), or None
+        Retraction Jacobians of the invariant kind (None: rows used as given).
+    b, a1, a2 : numpy.ndarray of int, shape (M,)
+        Estimator and slots of each measurement (``a2`` unused without ``H2``).
+    H1, H2 : numpy.ndarray, shape (M, k, 4)
+        Jacobians with respect to the states of ``a1`` and ``a2``; ``H2`` None for a one-slot
+        measurement. ``k`` in 1..3 rows per measurement.
+    nu : numpy.ndarray, shape (M, k)
+        Innovations (m, Pa or rad).
+    var : numpy.ndarray, shape (k,)
+        Noise variances of the rows.
+
+    Returns
+    -------
+    H1, H2 : numpy.ndarray, shape (M, k, 4)
+        The rows in the filter's coordinates (``H2`` None if given None).
+    nis : numpy.ndarray, shape (M,)
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If an ``S_i`` is exactly singular.
+    """
+    c = np.ascontiguousarray
+    H1 = c(H1, float)
+    M, k = H1.shape[:2]
+    H2c = np.zeros((0, k, 4)) if H2 is None else c(H2, float)
+    Tc = np.zeros((0, 1, 4, 4)) if T is None else c(T, float)
+    G1, G2, nis, status = _marginal_gate(c(P, float), Tc, c(b, np.int64), c(a1, np.int64), c(a2, np.int64), H1,
+                                         H2c, c(nu, float), c(var, float), _CHUNKS)
+    if status.any():
+        r = int(status[status > 0][0]) - 1
+        raise np.linalg.LinAlgError(f"the innovation covariance of measurement {r} is singular")
+    return G1, (None if H2 is None else G2), nis

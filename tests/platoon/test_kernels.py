@@ -1,0 +1,201 @@
+"""The compiled small-estimator update (platoon.kernels) against the numpy path and DenseEKF."""
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from platoon import ekf as ekf_mod
+from platoon.ekf import CentralizedEKF, CovarianceError, DenseEKF
+from platoon.loader import load_functions
+from platoon.sensors import Measurements, SensorNoise, find_radar_pairs, simulate_measurements
+
+FNS = load_functions()
+Q = dict(q_v=0.25, q_omega=0.0065**2)
+P0 = np.diag([4.0, 4.0, 1.0, np.deg2rad(2.0) ** 2])
+TOL = dict(rtol=1e-9, atol=1e-9)
+
+
+def _scene(rng, B, n):
+    """Platoon lines with holes (inactive slots)."""
+    x = np.zeros((B, n, 4))
+    # Within a few hundred metres of the origin: the invariant kind's information form loses
+    # digits with |p|^2 (the heading error moves a far-off position), in every implementation.
+    x[..., 0] = -40.0 * np.arange(n) + 25.0 * (np.arange(B) % 8)[:, None]
+    x[..., 1] = rng.normal(0, 3, (B, n))
+    x[..., 2] = 300 + rng.normal(0, 2, (B, n))
+    x[..., 3] = rng.normal(0, 0.2, (B, n))
+    active = np.ones((B, n), bool)
+    active[::3, -1] = False
+    if B > 1:
+        active[1, 1] = False  # a hole in the middle
+    return x, active
+
+
+def _measurements(rng, x, active, bad_gps=True):
+    """GPS on each leader (the last one far outside the gate if ``bad_gps``), altimeters, radar."""
+    B, n = active.shape
+    xm = x
+    gps = np.zeros((B, n), bool)
+    gps[:, 0] = True
+    pairs = find_radar_pairs(xm, active, 90.0, "all")
+    m = simulate_measurements(xm, active, SensorNoise(), rng, gps_mask=gps, radar_pairs=pairs)
+    if bad_gps:
+        m.gps_y[-1, :2] += 500.0  # far outside the gate
+    return m
+
+
+def _filters(x0, active, kind, prediction, form="information"):
+    P = np.broadcast_to(P0, x0.shape[:2] + (4, 4))
+    kw = dict(**Q, active=active, functions=FNS, kind=kind, prediction=prediction)
+    fast = CentralizedEKF(x0, P, **kw, form=form)
+    ref = CentralizedEKF(x0, P, **kw, form=form)
+    ref._kernels = False  # the batched numpy path
+    dense = DenseEKF(x0, P, **kw)
+    return fast, ref, dense
+
+
+@pytest.mark.parametrize("prediction", ["exact", "euler"])
+@pytest.mark.parametrize("kind", ["ekf", "oc-ekf", "invariant"])
+@pytest.mark.parametrize("B, n", [(1, 6), (300, 5)])
+def test_kernels_match_numpy_path_and_dense(rng, kind, prediction, B, n):
+    x, active = _scene(rng, B, n)
+    x0 = x + rng.normal(0, 1, x.shape) * [2, 2, 1, 0.03] * active[..., None]
+    fast, ref, dense = _filters(x0, active, kind, prediction)
+    assert fast._small_kernels() and not ref._small_kernels()
+    u = np.zeros((B, n, 2))
+    u[..., 0], u[..., 1] = 30.0, 0.03
+    for step in range(3):
+        x = x.copy()
+        x[..., 0] += 30 * np.cos(x[..., 3])
+        x[..., 1] += 30 * np.sin(x[..., 3])
+        x[..., 3] += 0.03
+        meas = _measurements(rng, x, active, bad_gps=step == 1)
+        for f in (fast, ref, dense):
+            f.predict(u, 1.0, 5)
+            # Slots 0 and 1 of estimator 0 estimated 0.1 mm apart: their radar rows are dropped.
+            xh = f.x.copy()
+            xh[0, 1, :2] = xh[0, 0, :2] + 1e-4
+            f.x = xh
+        a, r, d = fast.update(meas), ref.update(meas), dense.update(meas)
+        assert a.form == r.form == "information"
+        assert a.dropped[0] >= 1 and a.dropped_rows["radar"].any()
+        if step == 1:
+            assert a.gated["gps"][-1] == 1
+        for other in (r, d):
+            np.testing.assert_array_equal(a.dof, other.dof)
+            np.testing.assert_array_equal(a.gated_rows["gps"], other.gated_rows["gps"])
+            assert_allclose(a.nis, other.nis, **TOL)
+            assert_allclose(a.loglik, other.loglik, **TOL)
+            for k in ("gps", "alt", "radar"):
+                assert_allclose(a.measurement_nis[k], other.measurement_nis[k], **TOL)
+        for other in (ref, dense):
+            assert_allclose(fast.x, other.x, **TOL)
+            assert_allclose(fast.P, other.P, rtol=1e-9, atol=1e-9 * np.abs(other.P).max())
+    # Inactive slots keep the unit block, uncorrelated.
+    Pi = fast._P.reshape(B, n, 4, n, 4)
+    for b, s in zip(*np.nonzero(~active)):
+        assert_allclose(Pi[b, s, :, s], np.eye(4), rtol=0, atol=0)
+        assert not np.delete(Pi[b, s], s, axis=1).any()
+
+
+def _spd(rng, B, N):
+    A = rng.normal(size=(B, N, N))
+    return A @ A.transpose(0, 2, 1) / N + np.eye(N)
+
+
+def test_information_update_against_closed_form(rng):
+    # (P^-1 + C^T R^-1 C)^-1, its correction, NIS and log det S straight from dense matrices;
+    # estimator 1 has an inactive slot correlated with the rest (kept in the factorization).
+    from platoon.kernels import information_update
+
+    B, n, m = 3, 3, 14
+    N = 4 * n
+    P = _spd(rng, B, N)
+    active = np.ones((B, n), bool)
+    active[0, 2] = active[1, 0] = False
+    P[0, 8:, :] = P[0, :, 8:] = 0.0
+    P[0, 8:, 8:] = np.eye(4)
+    b = np.sort(rng.integers(0, B, m))
+    a1 = rng.integers(0, n, m)
+    a2 = (a1 + rng.integers(0, 2, m)) % n
+    a1[b == 0] %= 2
+    a2[b == 0] %= 2
+    H1, H2 = rng.normal(size=(m, 4)), rng.normal(size=(m, 4))
+    H2[a2 == a1] = 0.0
+    nu, var = rng.normal(size=m), rng.uniform(0.5, 2.0, m)
+    valid = rng.uniform(size=m) > 0.2
+    Pn, dx, nis, logdet = information_update(P, active, b, a1, a2, H1, H2, nu, var, valid)
+    for e in range(B):
+        r = np.flatnonzero((b == e) & valid)
+        C = np.zeros((r.size, N))
+        for row, i in enumerate(r):
+            C[row, 4 * a1[i]:4 * a1[i] + 4] += H1[i]
+            C[row, 4 * a2[i]:4 * a2[i] + 4] += H2[i]
+        S = C @ P[e] @ C.T + np.diag(var[r])
+        K = P[e] @ C.T @ np.linalg.inv(S)
+        assert_allclose(Pn[e], P[e] - K @ S @ K.T, rtol=1e-9, atol=1e-11)
+        assert_allclose(dx[e], K @ nu[r], rtol=1e-9, atol=1e-11)
+        assert_allclose(nis[e], nu[r] @ np.linalg.solve(S, nu[r]), rtol=1e-9, atol=1e-11)
+        assert_allclose(logdet[e], np.linalg.slogdet(S)[1], rtol=1e-9, atol=1e-11)
+    assert_allclose(Pn, Pn.transpose(0, 2, 1), rtol=0, atol=0)
+
+
+def test_not_positive_definite_raises_as_numpy(rng):
+    from platoon.kernels import information_update
+
+    B, n = 4, 3
+    P = _spd(rng, B, 4 * n)
+    P[2, 5, 5] = -1.0  # indefinite
+    rows = dict(b=np.array([0, 2]), a1=np.array([0, 1]), a2=np.array([0, 1]), H1=np.ones((2, 4)),
+                H2=np.zeros((2, 4)), nu=np.ones(2), var=np.ones(2), valid=np.ones(2, bool))
+    with pytest.raises(np.linalg.LinAlgError, match="P of estimator 2"):
+        information_update(P, np.ones((B, n), bool), **rows)
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.cholesky(P)
+    # A negative weight makes P^-1 + J indefinite with P positive definite.
+    P[2] = np.eye(4 * n)
+    rows["var"] = np.array([1.0, -0.5])
+    with pytest.raises(np.linalg.LinAlgError, match="estimator 2"):
+        information_update(P, np.ones((B, n), bool), **rows)
+
+
+@pytest.mark.parametrize("use_kernels", [True, False])
+def test_lost_definiteness_same_exception_both_paths(rng, monkeypatch, use_kernels):
+    # An indefinite covariance at an update: LinAlgError in the information form, and the
+    # auto form's fallback to the covariance form ends in CovarianceError, on both paths.
+    monkeypatch.setattr(ekf_mod, "_USE_KERNELS", use_kernels)
+    x, active = _scene(rng, 2, 4)
+    meas = _measurements(rng, x, active, bad_gps=False)
+    for form, exc in (("information", np.linalg.LinAlgError), ("auto", CovarianceError)):
+        f = CentralizedEKF(x, np.broadcast_to(P0, (2, 4, 4, 4)), **Q, active=active, functions=FNS,
+                           form=form, kind="ekf", gate_probability="off")
+        assert f._small_kernels() is use_kernels
+        P = f._P.copy()
+        P[0, 6, 6] = -0.5  # the altitude of slot 1: indefinite, every marginal S still regular
+        f._P = P
+        with pytest.raises(exc):
+            f.update(meas)
+
+
+def test_marginal_gate_matches_numpy(rng):
+    from platoon.kernels import marginal_gate
+
+    B, n, M, k = 5, 4, 40, 3
+    N = 4 * n
+    P = _spd(rng, B, N)
+    T = rng.normal(size=(B, n, 4, 4))
+    b, a1 = rng.integers(0, B, M), rng.integers(0, n, M)
+    a2 = (a1 + 1 + rng.integers(0, n - 1, M)) % n
+    H1, H2 = rng.normal(size=(M, k, 4)), rng.normal(size=(M, k, 4))
+    nu, var = rng.normal(size=(M, k)), np.array([1.0, 0.1, 0.01])
+    P4 = P.reshape(B, n, 4, n, 4)
+    for TT, HH2 in ((T, H2), (None, H2), (T, None), (None, None)):
+        ref = CentralizedEKF._marginal_gate_numpy(P4, TT, b, a1, a2, H1, HH2, nu, var)
+        got = marginal_gate(P, TT, b, a1, a2, H1, HH2, nu, var)
+        for g, r in zip(got, ref):
+            if r is None:
+                assert g is None
+            else:
+                assert_allclose(g, r, rtol=1e-10, atol=1e-12)
+    P[:] = 0.0
+    with pytest.raises(np.linalg.LinAlgError, match="singular"):
+        marginal_gate(P, None, b, a1, a2, H1, H2, nu, np.zeros(k))
