@@ -34,8 +34,6 @@ __all__ = ["information_update", "marginal_gate"]
 #: Re-association and contraction (FMA) let the inner products vectorize; no fast-math
 #: assumption about NaN or infinity (a NaN pivot must still fail the positive-definite test).
 _FM = {"reassoc", "contract"}
-#: Pieces a parallel loop over measurements is cut into (work buffers allocated once per piece).
-_CHUNKS = 8
 
 
 @nb.njit(cache=True)
@@ -375,28 +373,26 @@ def _gate_one(P, T, e, i, j, H1, H2, G1, G2, nu, var, two, invariant, S, C, tmp,
     return v
 
 
-@nb.njit(cache=True, parallel=True)
-def _marginal_gate(P, T, b, a1, a2, H1, H2, nu, var, chunks):
+@nb.njit(cache=True)
+def _marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
     M, k, _ = H1.shape
     two = H2.shape[0] > 0
     invariant = T.shape[0] > 0
     G1 = np.empty_like(H1)
     G2 = np.empty_like(H2)
     nis = np.empty(M)
-    status = np.zeros(chunks, np.int64)
-    for t in nb.prange(chunks):
-        S = np.empty((k, k))
-        C = np.empty((k, k))
-        tmp = np.empty(4)
-        x = np.empty(k)
-        for r in range(t * M // chunks, (t + 1) * M // chunks):
-            H2r = H2[r] if two else H1[r]
-            G2r = G2[r] if two else G1[r]
-            v = _gate_one(P, T, b[r], a1[r], a2[r], H1[r], H2r, G1[r], G2r, nu[r], var, two, invariant, S, C,
-                          tmp, x)
-            nis[r] = v
-            if v != v and status[t] == 0:
-                status[t] = r + 1
+    status = 0
+    S = np.empty((k, k))
+    C = np.empty((k, k))
+    tmp = np.empty(4)
+    x = np.empty(k)
+    for r in range(M):
+        H2r = H2[r] if two else H1[r]
+        G2r = G2[r] if two else G1[r]
+        v = _gate_one(P, T, b[r], a1[r], a2[r], H1[r], H2r, G1[r], G2r, nu[r], var, two, invariant, S, C, tmp, x)
+        nis[r] = v
+        if v != v and status == 0:
+            status = r + 1
     return G1, G2, nis, status
 
 
@@ -439,8 +435,8 @@ def marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
     H2c = np.zeros((0, k, 4)) if H2 is None else c(H2, float)
     Tc = np.zeros((0, 1, 4, 4)) if T is None else c(T, float)
     G1, G2, nis, status = _marginal_gate(c(P, float), Tc, c(b, np.int64), c(a1, np.int64), c(a2, np.int64), H1,
-                                         H2c, c(nu, float), c(var, float), _CHUNKS)
-    if status.any():
-        r = int(status[status > 0][0]) - 1
+                                         H2c, c(nu, float), c(var, float))
+    if status:
+        r = status - 1
         raise np.linalg.LinAlgError(f"the innovation covariance of measurement {r} is singular")
     return G1, (None if H2 is None else G2), nis
