@@ -31,6 +31,14 @@ Run::
 
 ``--fleet`` also times the toolkit on 12 platoons of 9 (``B = 12``, one batched filter) against
 12 single-platoon toolkit filters stepped one after the other.
+
+Always: the update alone of ``--update-platoons`` (default 1,112, 128 with ``--quick``)
+platoons of 9 in one filter, as the ``metro`` scenario has them (default kind and prediction,
+radar ``all`` within 105 m, an altimeter per agent, leader GPS: about 100 rows for 36 states,
+the information form), through the compiled kernels of :mod:`platoon.kernels` against the
+batched numpy path (``_update_information_numpy`` and the numpy marginal gate, the strongest
+simple thing a user would write). Agreement (x and P, relative to the largest entry) is checked
+before any time is printed. Informational target: 5x.
 """
 from __future__ import annotations
 
@@ -206,6 +214,8 @@ def add_args(ap):
     ap.add_argument("--sizes", type=int, nargs="+", default=None,
                     help="agents per platoon line (default 9 108)")
     ap.add_argument("--fleet", action="store_true", help="also B = 12 platoons of 9")
+    ap.add_argument("--update-platoons", type=int, default=None,
+                    help="platoons of 9 of the update comparison (default 1112, 128 with --quick)")
 
 
 def _step(f, u, meas):
@@ -300,6 +310,68 @@ def bench_fleet(B, n, args, fns):
         labels=("batched", "sequential"), target=None, repeats=args.repeats, warmup=args.warmup)
 
 
+def metro_update_scenario(B, n=9, seed=2):
+    """``B`` platoon lines of ``n`` on a city grid around the origin, one set of measurements.
+
+    Lines 50 m apart within a platoon, radar ``all`` within 105 m, an altimeter per agent,
+    leader GPS; the prior one predicted second ahead. Returns ``(x0, P0, u, meas)``.
+    """
+    rng = np.random.default_rng(seed)
+    side = int(np.ceil(np.sqrt(B)))
+    gx, gy = np.divmod(np.arange(B), side)
+    x = np.zeros((B, n, 4))
+    x[..., 0] = -50.0 * np.arange(n) + 600.0 * (gx - side / 2)[:, None]
+    x[..., 1] = rng.normal(0, 2.0, (B, n)) + 300.0 * (gy - side / 2)[:, None]
+    x[..., 2] = 300.0 + rng.normal(0, 1.0, (B, n))
+    x[..., 3] = rng.normal(0, 0.05, (B, n))
+    P0 = np.broadcast_to(np.diag([25.0, 25.0, 4.0, 1e-3]), (B, n, 4, 4)).copy()
+    x0 = x + rng.normal(0, 1.0, x.shape) * [5, 5, 2, 0.03]
+    u = np.zeros((B, n, 2))
+    u[..., 0] = 30.0
+    active = np.ones((B, n), bool)
+    x_next = x.copy()
+    x_next[..., 0] += 30.0 * DT * np.cos(x[..., 3])
+    x_next[..., 1] += 30.0 * DT * np.sin(x[..., 3])
+    gps = np.zeros((B, n), bool)
+    gps[:, 0] = True
+    pairs = find_radar_pairs(x_next, active, 105.0, "all")
+    meas = simulate_measurements(x_next, active, SensorNoise(), rng, gps_mask=gps, radar_pairs=pairs)
+    return x0, P0, u, meas
+
+
+def bench_update(B, args, fns, log):
+    """The update of ``B`` platoons of 9: compiled kernels against the batched numpy path."""
+    x0, P0, u, meas = metro_update_scenario(B)
+    kw = dict(q_v=Q_V, q_omega=Q_OMEGA, functions=fns)
+    base = CentralizedEKF(x0, P0, **kw)
+    base.predict(u, DT, SUBSTEPS)
+    x_prior, P_prior = base.x.copy(), base._P.copy()
+
+    def fresh(kernels):
+        def make():
+            f = CentralizedEKF(x0, P0, **kw)
+            f._kernels = kernels  # False: the batched numpy reference path
+            f.x, f._P = x_prior.copy(), P_prior.copy()
+            return f
+        return make
+
+    fast, ref = fresh(True)(), fresh(False)()
+    info = fast.update(meas)  # also the first call: numba compiles or loads its cache here
+    ref.update(meas)
+    dx = np.abs(fast.x - ref.x).max() / np.abs(ref.x).max()
+    dP = np.abs(fast.P - ref.P).max() / np.abs(ref.P).max()
+    ok = bool(dx < 1e-9 and dP < 1e-9)
+    desc = (f"B={B} platoons of 9 ({int(info.dof.mean())} rows per platoon on average, 36 states, "
+            f"{info.form} form, kind {fast.kind}); kernels and numpy path agree: max rel. diff x "
+            f"{dx:.1e}, P {dP:.1e} {'(<= 1e-9)' if ok else '(DISAGREE)'}")
+    log(desc)
+    res = harness.compare(
+        f"EKF update, B={B} platoons of 9: numpy path / kernels", lambda f: f.update(meas),
+        lambda f: f.update(meas), setup_toolkit=fresh(True), setup_reference=fresh(False),
+        labels=("kernels", "numpy"), target=5.0, repeats=args.repeats, warmup=args.warmup, note=desc)
+    return res, ok
+
+
 def run(args, log=print):
     sizes = harness.pick(args.sizes, [9, 108], [9, 108], args)
     if min(sizes) < 2:
@@ -312,7 +384,12 @@ def run(args, log=print):
         ok &= good
     if args.fleet:
         results.append(bench_fleet(12, 9, args, fns))
-    return results, ok
+    B = harness.pick(args.update_platoons, 1112, 128, args)
+    if B < 1:
+        raise ValueError(f"--update-platoons must be >= 1, got {B}")
+    res, good = bench_update(B, args, fns, log)
+    results.append(res)
+    return results, ok and good
 
 
 def main(argv=None):

@@ -29,11 +29,14 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["information_update", "marginal_gate"]
+__all__ = ["information_update", "marginal_gate", "PARALLEL_MIN_ESTIMATORS"]
 
 #: Re-association and contraction (FMA) let the inner products vectorize; no fast-math
 #: assumption about NaN or infinity (a NaN pivot must still fail the positive-definite test).
 _FM = {"reassoc", "contract"}
+#: Fewer estimators than this update in the calling thread alone; more spread over numba's
+#: threads (``NUMBA_NUM_THREADS``, default the number of cores).
+PARALLEL_MIN_ESTIMATORS = 16
 
 
 @nb.njit(cache=True)
@@ -271,9 +274,18 @@ def information_update(P, active, b, a1, a2, H1, H2, nu, var, valid):
         If a ``P`` or a ``P^-1 + C^T R^-1 C`` is not positive definite.
     """
     c = np.ascontiguousarray
-    out, dx, nis, logdet, status = _information_update(
-        c(P, float), c(active, np.bool_), c(b, np.int64), c(a1, np.int64), c(a2, np.int64), c(H1, float),
-        c(H2, float), c(nu, float), c(var, float), c(valid, np.bool_))
+    args = (c(P, float), c(active, np.bool_), c(b, np.int64), c(a1, np.int64), c(a2, np.int64), c(H1, float),
+            c(H2, float), c(nu, float), c(var, float), c(valid, np.bool_))
+    threads = nb.get_num_threads()
+    if P.shape[0] < PARALLEL_MIN_ESTIMATORS and threads > 1:
+        # A few estimators: the calling thread alone (waking the pool costs more than it saves).
+        nb.set_num_threads(1)
+        try:
+            out, dx, nis, logdet, status = _information_update(*args)
+        finally:
+            nb.set_num_threads(threads)
+    else:
+        out, dx, nis, logdet, status = _information_update(*args)
     bad = np.flatnonzero(status)
     if bad.size:
         e = int(bad[0])
