@@ -76,6 +76,10 @@ _DENSE_ROWS_MAX_STATES = 64
 #: Estimators of at most :data:`_DENSE_ROWS_MAX_STATES` states update through the compiled
 #: kernels of :mod:`platoon.kernels` (numba); false: the batched numpy reference.
 _USE_KERNELS = True
+#: ... when a filter holds at least this many estimators: below, importing numba and loading
+#: the compiled kernels (about a second, once per process) costs more than a short run of a
+#: few platoons saves.
+_KERNEL_MIN_ESTIMATORS = 32
 
 #: Update forms: ``"auto"`` picks the information form when there are more rows than states.
 FORMS = ("auto", "covariance", "information")
@@ -688,7 +692,8 @@ class _Base:
 
     def _small_kernels(self):
         """Whether this filter's update runs through :mod:`platoon.kernels` (small estimators)."""
-        return self._kernels and _USE_KERNELS and self.N <= _DENSE_ROWS_MAX_STATES
+        return (self._kernels and _USE_KERNELS and self.N <= _DENSE_ROWS_MAX_STATES
+                and self.B >= _KERNEL_MIN_ESTIMATORS)
 
     def _lost_definiteness(self):
         w = np.linalg.eigvalsh(self._P).min(axis=1)

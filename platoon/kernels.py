@@ -29,7 +29,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["information_update", "marginal_gate", "PARALLEL_MIN_ESTIMATORS"]
+__all__ = ["information_update", "marginal_gate", "warm_up", "PARALLEL_MIN_ESTIMATORS"]
 
 #: Re-association and contraction (FMA) let the inner products vectorize; no fast-math
 #: assumption about NaN or infinity (a NaN pivot must still fail the positive-definite test).
@@ -452,3 +452,22 @@ def marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
         r = status - 1
         raise np.linalg.LinAlgError(f"the innovation covariance of measurement {r} is singular")
     return G1, (None if H2 is None else G2), nis
+
+
+def warm_up():
+    """Compile (or load from numba's cache) every kernel now, on tiny inputs.
+
+    The first call of each kernel in a process costs its compilation (seconds, once per
+    machine) or the load of the cached machine code (about a second); a long run calls this
+    in its setup so that the first update is not the slow one.
+    """
+    P = np.broadcast_to(np.eye(8), (2, 8, 8)).copy()
+    one = np.zeros(1, np.int64)
+    H = np.ones((1, 4))
+    information_update(P, np.ones((2, 2), bool), one, one, one, H, np.zeros((1, 4)), np.ones(1), np.ones(1),
+                       np.ones(1, bool))
+    for k in (1, 3):
+        Hk = np.ones((1, k, 4))
+        for T in (None, np.broadcast_to(np.eye(4), (2, 2, 4, 4))):
+            for H2 in (None, Hk):
+                marginal_gate(P, T, one, one, one + 1, Hk, H2, np.ones((1, k)), np.ones(k))

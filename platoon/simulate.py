@@ -558,6 +558,10 @@ class _EstimatorBlocks:
         self.edges = list(range(0, B, block)) + [B]
         self.blocks = [DeferredEKF(x0[a:b], P0[a:b], active=active[a:b], **kw)
                        for a, b in zip(self.edges[:-1], self.edges[1:])]
+        if any(e._small_kernels() for e in self.blocks):
+            from platoon.kernels import warm_up
+
+            warm_up()  # numba's one-off load in the setup, not in the first update
 
     @property
     def x(self):

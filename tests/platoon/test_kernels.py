@@ -43,6 +43,12 @@ def _measurements(rng, x, active, bad_gps=True):
     return m
 
 
+@pytest.fixture(autouse=True)
+def _kernels_for_every_batch(monkeypatch):
+    # The kernels also for B = 1 (by default a filter of few estimators keeps numpy).
+    monkeypatch.setattr(ekf_mod, "_KERNEL_MIN_ESTIMATORS", 1)
+
+
 def _filters(x0, active, kind, prediction, form="information"):
     P = np.broadcast_to(P0, x0.shape[:2] + (4, 4))
     kw = dict(**Q, active=active, functions=FNS, kind=kind, prediction=prediction)
@@ -199,3 +205,13 @@ def test_marginal_gate_matches_numpy(rng):
     P[:] = 0.0
     with pytest.raises(np.linalg.LinAlgError, match="singular"):
         marginal_gate(P, None, b, a1, a2, H1, H2, nu, np.zeros(k))
+
+
+def test_kernels_only_for_small_states_and_enough_estimators(monkeypatch):
+    monkeypatch.setattr(ekf_mod, "_KERNEL_MIN_ESTIMATORS", 32)
+    P = np.broadcast_to(P0, (1, 1, 4, 4))
+    for B, n, want in ((31, 3, False), (32, 3, True), (32, 17, False)):
+        f = CentralizedEKF(np.zeros((B, n, 4)), np.broadcast_to(P0, (B, n, 4, 4)), **Q, functions=FNS)
+        assert f._small_kernels() is want, (B, n)
+    dense = DenseEKF(np.zeros((40, 1, 4)), np.broadcast_to(P, (40, 1, 4, 4)), **Q, functions=FNS)
+    assert not dense._small_kernels()
