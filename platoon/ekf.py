@@ -45,6 +45,11 @@ quantile of its rows is not used (counted in :class:`UpdateInfo`). Two exact for
   ``log det S = log det R + log det P + log det (P^-1 + C^T R^-1 C)`` (determinant lemma), so
   the ``m x m`` innovation covariance is never factorized.
 
+For small estimators (at most :data:`_DENSE_ROWS_MAX_STATES` states, batches of at least
+:data:`_KERNEL_MIN_ESTIMATORS`) the information form and the marginal gate run as compiled
+loops per estimator (:mod:`platoon.kernels`, numba; the same equations); the batched numpy code
+stays beside them as their reference.
+
 Angle innovations (GPS heading, radar azimuth and elevation) are wrapped to (-pi, pi]. Radar
 rows whose estimated horizontal distance is below :data:`platoon.sensors.RADAR_MIN_RANGE_M`
 (where the bearing Jacobian is singular) or whose Jacobian is not finite are dropped and

@@ -111,49 +111,45 @@ def _gram_lower(Li, G, K):
                 gp[q] += c * row[q]
 
 
-@nb.njit(cache=True, fastmath=_FM)
-def _one_estimator(P, active, rows, a1, a2, H1, H2, nu, var, valid, out, dx):
-    """The information update of one estimator; writes ``out`` (N, N) and ``dx`` (N,).
+@nb.njit(cache=True)
+def _unit_uncorrelated(P, s):
+    """Whether the rows of slot ``s`` in ``P`` are those of a unit block with no correlation."""
+    for i in range(4 * s, 4 * s + 4):
+        for j in range(P.shape[1]):
+            if P[i, j] != (1.0 if i == j else 0.0):
+                return False
+    return True
 
-    Returns ``(status, nis, logdet)``: status 0, or 1 if ``P`` and 2 if ``P^-1 + J`` is not
-    positive definite.
+
+@nb.njit(cache=True)
+def _kept_states(P, active):
+    """Compressed index of each slot's first state (-1: left out) and the kept states' indices.
+
+    An inactive slot whose block is the unit block with no correlation (as the filter keeps
+    it) is left out; any other slot is kept.
     """
     N = P.shape[0]
     n = N // 4
-    # Compressed index of each slot's first state; an inactive slot whose block is the unit
-    # block with no correlation (as the filter keeps it) is left out (-1).
     pos = np.empty(n, np.int64)
     K = 0
     for s in range(n):
-        keep = active[s]
-        if not keep:
-            for i in range(4 * s, 4 * s + 4):
-                for j in range(N):
-                    want = 1.0 if i == j else 0.0
-                    if P[i, j] != want:
-                        keep = True
-        if keep:
-            pos[s] = K
-            K += 4
-        else:
-            pos[s] = -1
+        keep = active[s] or not _unit_uncorrelated(P, s)
+        pos[s] = K if keep else -1
+        K += 4 if keep else 0
     sel = np.empty(K, np.int64)
     for s in range(n):
-        if pos[s] >= 0:
-            for c in range(4):
+        for c in range(4):
+            if pos[s] >= 0:
                 sel[pos[s] + c] = 4 * s + c
-    A = np.empty((K, K))
-    for i in range(K):
-        for j in range(i + 1):
-            A[i, j] = P[sel[i], sel[j]]
-    ld_P = _cholesky_lower(A, K)
-    if ld_P != ld_P:
-        return 1, 0.0, 0.0
-    Li = np.empty((K, K))
-    _lower_inverse(A, Li, K)
-    Y = np.zeros((K, K))
-    _gram_lower(Li, Y, K)  # P^-1
-    g = np.zeros(K)
+    return pos, sel
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _add_rows(rows, pos, a1, a2, H1, H2, nu, var, valid, Y, g):
+    """``Y += C^T R^-1 C`` (lower triangle) and ``g += C^T R^-1 nu`` from the rows' agent blocks.
+
+    Returns ``(nu^T R^-1 nu, log det R)`` of the rows used.
+    """
     wnn = 0.0
     ld_R = 0.0
     col = np.empty(8, np.int64)
@@ -165,54 +161,90 @@ def _one_estimator(P, active, rows, a1, a2, H1, H2, nu, var, valid, out, dx):
         wnu = w * nu[r]
         wnn += wnu * nu[r]
         ld_R += np.log(var[r])
-        c1 = pos[a1[r]]
-        c2 = pos[a2[r]]
         for c in range(4):
-            col[c] = c1 + c
+            col[c] = pos[a1[r]] + c
             h[c] = H1[r, c]
-            col[4 + c] = c2 + c
+            col[4 + c] = pos[a2[r]] + c
             h[4 + c] = H2[r, c]
         for u in range(8):
-            hu = h[u]
-            if hu == 0.0:
+            if h[u] == 0.0:
                 continue
             cu = col[u]
-            g[cu] += wnu * hu
-            whu = w * hu
+            g[cu] += wnu * h[u]
+            whu = w * h[u]
             for v in range(8):
-                cv = col[v]
-                if cv <= cu:
-                    Y[cu, cv] += whu * h[v]
-    ld_Y = _cholesky_lower(Y, K)
-    if ld_Y != ld_Y:
-        return 2, 0.0, 0.0
-    _lower_inverse(Y, Li, K)
-    G = np.zeros((K, K))
-    _gram_lower(Li, G, K)  # P+ (lower triangle)
+                if col[v] <= cu:
+                    Y[cu, col[v]] += whu * h[v]
+    return wnn, ld_R
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _spd_inverse_lower(A, K, work, out):
+    """Add the lower triangle of ``A^-1`` to ``out``; returns ``log det A``.
+
+    Reads the lower triangle of ``A`` and overwrites it with its Cholesky factor. NaN: not
+    positive definite, ``out`` untouched.
+    """
+    ld = _cholesky_lower(A, K)
+    if ld == ld:
+        _lower_inverse(A, work, K)
+        _gram_lower(work, out, K)
+    return ld
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _scatter_result(G, g, pos, sel, out, dx):
+    """Write ``out`` and ``dx = G g`` from the kept states' ``G``; returns ``g^T dx``.
+
+    ``G`` holds its lower triangle (mirrored here); ``out`` is the full symmetric matrix with
+    unit blocks on the slots left out.
+    """
+    K = sel.size
     for i in range(K):
         for j in range(i):
             G[j, i] = G[i, j]
-    d = np.empty(K)
+    out[:, :] = 0.0
+    dx[:] = 0.0
+    for s in range(pos.size):
+        for c in range(4):
+            if pos[s] < 0:
+                out[4 * s + c, 4 * s + c] = 1.0
     gd = 0.0
     for i in range(K):
         t = 0.0
         for j in range(K):
             t += G[i, j] * g[j]
-        d[i] = t
+            out[sel[i], sel[j]] = G[i, j]
+        dx[sel[i]] = t
         gd += g[i] * t
-    for i in range(N):
-        dx[i] = 0.0
-        for j in range(N):
-            out[i, j] = 0.0
-    for s in range(n):
-        if pos[s] < 0:
-            for c in range(4):
-                out[4 * s + c, 4 * s + c] = 1.0
+    return gd
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _one_estimator(P, active, rows, a1, a2, H1, H2, nu, var, valid, out, dx):
+    """The information update of one estimator; writes ``out`` (N, N) and ``dx`` (N,).
+
+    Returns ``(status, nis, logdet)``: status 0, or 1 if ``P`` and 2 if ``P^-1 + J`` is not
+    positive definite.
+    """
+    pos, sel = _kept_states(P, active)
+    K = sel.size
+    A = np.empty((K, K))
     for i in range(K):
-        si = sel[i]
-        dx[si] = d[i]
-        for j in range(K):
-            out[si, sel[j]] = G[i, j]
+        for j in range(i + 1):
+            A[i, j] = P[sel[i], sel[j]]
+    work = np.empty((K, K))
+    Y = np.zeros((K, K))
+    g = np.zeros(K)
+    wnn, ld_R = _add_rows(rows, pos, a1, a2, H1, H2, nu, var, valid, Y, g)  # J, g
+    ld_P = _spd_inverse_lower(A, K, work, Y)  # Y = P^-1 + J
+    if ld_P != ld_P:
+        return 1, 0.0, 0.0
+    G = np.zeros((K, K))
+    ld_Y = _spd_inverse_lower(Y, K, work, G)  # P+ = Y^-1
+    if ld_Y != ld_Y:
+        return 2, 0.0, 0.0
+    gd = _scatter_result(G, g, pos, sel, out, dx)
     return 0, wnn - gd, ld_R + ld_P + ld_Y
 
 
@@ -295,65 +327,45 @@ def information_update(P, active, b, a1, a2, H1, H2, nu, var, valid):
 
 
 @nb.njit(cache=True, fastmath=_FM)
-def _gate_one(P, T, e, i, j, H1, H2, G1, G2, nu, var, two, invariant, S, C, tmp, x):
-    """One measurement of :func:`marginal_gate`: writes ``G1``, ``G2``; returns its NIS (NaN: singular)."""
-    k = H1.shape[0]
-    for p in range(k):
+def _filter_rows(H, T, e, a, G, invariant):
+    """``G (k, 4) = H T[e, a]`` (invariant kind: the rows in the error coordinates), else ``H``."""
+    for p in range(H.shape[0]):
         for c in range(4):
             if invariant:
-                t1 = 0.0
-                t2 = 0.0
+                t = 0.0
                 for d in range(4):
-                    t1 += H1[p, d] * T[e, i, d, c]
-                    if two:
-                        t2 += H2[p, d] * T[e, j, d, c]
-                G1[p, c] = t1
-                if two:
-                    G2[p, c] = t2
+                    t += H[p, d] * T[e, a, d, c]
+                G[p, c] = t
             else:
-                G1[p, c] = H1[p, c]
-                if two:
-                    G2[p, c] = H2[p, c]
-    ri, rj = 4 * i, 4 * j
+                G[p, c] = H[p, c]
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _quadratic(Ga, Pe, ra, Gb, rb, C, tmp):
+    """``C (k, k) = Ga Pe[ra:ra+4, rb:rb+4] Gb^T``."""
+    k = Ga.shape[0]
     for p in range(k):
         for c in range(4):
             t = 0.0
             for d in range(4):
-                t += G1[p, d] * P[e, ri + d, ri + c]
+                t += Ga[p, d] * Pe[ra + d, rb + c]
             tmp[c] = t
         for q in range(k):
             t = 0.0
             for c in range(4):
-                t += tmp[c] * G1[q, c]
-            S[p, q] = t
-    if two:
-        for p in range(k):
-            for c in range(4):
-                t = 0.0
-                for d in range(4):
-                    t += G1[p, d] * P[e, ri + d, rj + c]
-                tmp[c] = t
-            for q in range(k):
-                t = 0.0
-                for c in range(4):
-                    t += tmp[c] * G2[q, c]
-                C[p, q] = t
-        for p in range(k):
-            for c in range(4):
-                t = 0.0
-                for d in range(4):
-                    t += G2[p, d] * P[e, rj + d, rj + c]
-                tmp[c] = t
-            for q in range(k):
-                t = 0.0
-                for c in range(4):
-                    t += tmp[c] * G2[q, c]
-                S[p, q] += C[p, q] + C[q, p] + t
-    for p in range(k):
-        S[p, p] += var[p]
-        x[p] = nu[p]
-    # S x = nu by Gaussian elimination with partial pivoting (LAPACK getrf's pivots): an
-    # exactly zero pivot is a singular S, as numpy.linalg.solve reports it.
+                t += tmp[c] * Gb[q, c]
+            C[p, q] = t
+
+
+@nb.njit(cache=True)
+def _solve_nis(S, nu, x):
+    """``nu^T S^-1 nu`` by Gaussian elimination with partial pivoting (LAPACK getrf's pivots).
+
+    NaN for an exactly zero pivot: a singular ``S``, as :func:`numpy.linalg.solve` reports it.
+    ``S`` is overwritten.
+    """
+    k = nu.size
+    x[:k] = nu
     for c in range(k):
         piv = c
         for p in range(c + 1, k):
@@ -361,14 +373,9 @@ def _gate_one(P, T, e, i, j, H1, H2, G1, G2, nu, var, two, invariant, S, C, tmp,
                 piv = p
         if S[piv, c] == 0.0:
             return np.nan
-        if piv != c:
-            for q in range(k):
-                t = S[c, q]
-                S[c, q] = S[piv, q]
-                S[piv, q] = t
-            t = x[c]
-            x[c] = x[piv]
-            x[piv] = t
+        for q in range(k):
+            S[c, q], S[piv, q] = S[piv, q], S[c, q]
+        x[c], x[piv] = x[piv], x[c]
         for p in range(c + 1, k):
             f = S[p, c] / S[c, c]
             for q in range(c, k):
@@ -380,9 +387,29 @@ def _gate_one(P, T, e, i, j, H1, H2, G1, G2, nu, var, two, invariant, S, C, tmp,
         for q in range(c + 1, k):
             t -= S[c, q] * x[q]
         x[c] = t / S[c, c]
-    for c in range(k):
         v += nu[c] * x[c]
     return v
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _gate_one(P, T, e, i, j, H1, H2, G1, G2, nu, var, two, invariant, S, C, tmp, x):
+    """One measurement of :func:`marginal_gate`: writes ``G1``, ``G2``; returns its NIS (NaN: singular)."""
+    k = H1.shape[0]
+    _filter_rows(H1, T, e, i, G1, invariant)
+    _quadratic(G1, P[e], 4 * i, G1, 4 * i, S, tmp)
+    if two:
+        _filter_rows(H2, T, e, j, G2, invariant)
+        _quadratic(G1, P[e], 4 * i, G2, 4 * j, C, tmp)
+        for p in range(k):
+            for q in range(k):
+                S[p, q] += C[p, q] + C[q, p]
+        _quadratic(G2, P[e], 4 * j, G2, 4 * j, C, tmp)
+        for p in range(k):
+            for q in range(k):
+                S[p, q] += C[p, q]
+    for p in range(k):
+        S[p, p] += var[p]
+    return _solve_nis(S, nu, x)
 
 
 @nb.njit(cache=True)

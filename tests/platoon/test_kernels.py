@@ -6,7 +6,7 @@ from numpy.testing import assert_allclose
 from platoon import ekf as ekf_mod
 from platoon.ekf import CentralizedEKF, CovarianceError, DenseEKF
 from platoon.loader import load_functions
-from platoon.sensors import Measurements, SensorNoise, find_radar_pairs, simulate_measurements
+from platoon.sensors import SensorNoise, find_radar_pairs, simulate_measurements
 
 FNS = load_functions()
 Q = dict(q_v=0.25, q_omega=0.0065**2)
