@@ -39,7 +39,7 @@ _FM = {"reassoc", "contract"}
 PARALLEL_MIN_ESTIMATORS = 16
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _group(b, B):
     """Rows grouped by estimator: ``start (B + 1,)`` and ``order (m,)`` (a stable counting sort)."""
     start = np.zeros(B + 1, np.int64)
@@ -55,7 +55,7 @@ def _group(b, B):
     return start, order
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _cholesky_lower(A, K):
     """In place: the lower triangle of ``A[:K, :K]`` becomes its Cholesky factor ``L``.
 
@@ -81,7 +81,7 @@ def _cholesky_lower(A, K):
     return ld
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _lower_inverse(L, Li, K):
     """``Li[:K, :K] = L^-1`` (lower triangular; its upper triangle is set to zero), by rows."""
     for i in range(K):
@@ -99,7 +99,7 @@ def _lower_inverse(L, Li, K):
             row[q] *= d
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _gram_lower(Li, G, K):
     """Lower triangle of ``G[:K, :K] += Li^T Li`` for lower-triangular ``Li`` (rank-1 updates by rows)."""
     for i in range(K):
@@ -111,7 +111,7 @@ def _gram_lower(Li, G, K):
                 gp[q] += c * row[q]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _unit_uncorrelated(P, s):
     """Whether the rows of slot ``s`` in ``P`` are those of a unit block with no correlation."""
     for i in range(4 * s, 4 * s + 4):
@@ -121,7 +121,7 @@ def _unit_uncorrelated(P, s):
     return True
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _kept_states(P, active):
     """Compressed index of each slot's first state (-1: left out) and the kept states' indices.
 
@@ -144,7 +144,7 @@ def _kept_states(P, active):
     return pos, sel
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _add_rows(rows, pos, a1, a2, H1, H2, nu, var, valid, Y, g):
     """``Y += C^T R^-1 C`` (lower triangle) and ``g += C^T R^-1 nu`` from the rows' agent blocks.
 
@@ -178,7 +178,7 @@ def _add_rows(rows, pos, a1, a2, H1, H2, nu, var, valid, Y, g):
     return wnn, ld_R
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _spd_inverse_lower(A, K, work, out):
     """Add the lower triangle of ``A^-1`` to ``out``; returns ``log det A``.
 
@@ -192,7 +192,7 @@ def _spd_inverse_lower(A, K, work, out):
     return ld
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _scatter_result(G, g, pos, sel, out, dx):
     """Write ``out`` and ``dx = G g`` from the kept states' ``G``; returns ``g^T dx``.
 
@@ -220,7 +220,7 @@ def _scatter_result(G, g, pos, sel, out, dx):
     return gd
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _one_estimator(P, active, rows, a1, a2, H1, H2, nu, var, valid, out, dx):
     """The information update of one estimator; writes ``out`` (N, N) and ``dx`` (N,).
 
@@ -248,7 +248,7 @@ def _one_estimator(P, active, rows, a1, a2, H1, H2, nu, var, valid, out, dx):
     return 0, wnn - gd, ld_R + ld_P + ld_Y
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def _information_update(P, active, b, a1, a2, H1, H2, nu, var, valid):
     B, N, _ = P.shape
     start, order = _group(b, B)
@@ -326,7 +326,7 @@ def information_update(P, active, b, a1, a2, H1, H2, nu, var, valid):
     return out, dx, nis, logdet
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _filter_rows(H, T, e, a, G, invariant):
     """``G (k, 4) = H T[e, a]`` (invariant kind: the rows in the error coordinates), else ``H``."""
     for p in range(H.shape[0]):
@@ -340,7 +340,7 @@ def _filter_rows(H, T, e, a, G, invariant):
                 G[p, c] = H[p, c]
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _quadratic(Ga, Pe, ra, Gb, rb, C, tmp):
     """``C (k, k) = Ga Pe[ra:ra+4, rb:rb+4] Gb^T``."""
     k = Ga.shape[0]
@@ -357,7 +357,7 @@ def _quadratic(Ga, Pe, ra, Gb, rb, C, tmp):
             C[p, q] = t
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _solve_nis(S, nu, x):
     """``nu^T S^-1 nu`` by Gaussian elimination with partial pivoting (LAPACK getrf's pivots).
 
@@ -391,7 +391,7 @@ def _solve_nis(S, nu, x):
     return v
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _gate_one(P, T, e, i, j, H1, H2, G1, G2, nu, var, two, invariant, S, C, tmp, x):
     """One measurement of :func:`marginal_gate`: writes ``G1``, ``G2``; returns its NIS (NaN: singular)."""
     k = H1.shape[0]
@@ -412,7 +412,7 @@ def _gate_one(P, T, e, i, j, H1, H2, G1, G2, nu, var, two, invariant, S, C, tmp,
     return _solve_nis(S, nu, x)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
     M, k, _ = H1.shape
     two = H2.shape[0] > 0
