@@ -29,7 +29,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["information_update", "marginal_gate", "warm_up", "PARALLEL_MIN_ESTIMATORS"]
+__all__ = ["information_update", "marginal_gate", "warm_up", "PARALLEL_MIN_ESTIMATORS",
+           "PARALLEL_MIN_MEASUREMENTS"]
 
 #: Re-association and contraction (FMA) let the inner products vectorize; no fast-math
 #: assumption about NaN or infinity (a NaN pivot must still fail the positive-definite test).
@@ -37,6 +38,8 @@ _FM = {"reassoc", "contract"}
 #: Fewer estimators than this update in the calling thread alone; more spread over numba's
 #: threads (``NUMBA_NUM_THREADS``, default the number of cores).
 PARALLEL_MIN_ESTIMATORS = 16
+#: The same for the measurements of one kind in the marginal gate.
+PARALLEL_MIN_MEASUREMENTS = 2048
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -308,16 +311,7 @@ def information_update(P, active, b, a1, a2, H1, H2, nu, var, valid):
     c = np.ascontiguousarray
     args = (c(P, float), c(active, np.bool_), c(b, np.int64), c(a1, np.int64), c(a2, np.int64), c(H1, float),
             c(H2, float), c(nu, float), c(var, float), c(valid, np.bool_))
-    threads = nb.get_num_threads()
-    if P.shape[0] < PARALLEL_MIN_ESTIMATORS and threads > 1:
-        # A few estimators: the calling thread alone (waking the pool costs more than it saves).
-        nb.set_num_threads(1)
-        try:
-            out, dx, nis, logdet, status = _information_update(*args)
-        finally:
-            nb.set_num_threads(threads)
-    else:
-        out, dx, nis, logdet, status = _information_update(*args)
+    out, dx, nis, logdet, status = _threads_for(P.shape[0], PARALLEL_MIN_ESTIMATORS, _information_update, *args)
     bad = np.flatnonzero(status)
     if bad.size:
         e = int(bad[0])
@@ -412,27 +406,44 @@ def _gate_one(P, T, e, i, j, H1, H2, G1, G2, nu, var, two, invariant, S, C, tmp,
     return _solve_nis(S, nu, x)
 
 
-@nb.njit(cache=True, error_model="numpy")
-def _marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _marginal_gate(P, T, b, a1, a2, H1, H2, nu, var, chunks):
     M, k, _ = H1.shape
     two = H2.shape[0] > 0
     invariant = T.shape[0] > 0
     G1 = np.empty_like(H1)
     G2 = np.empty_like(H2)
     nis = np.empty(M)
-    status = 0
-    S = np.empty((k, k))
-    C = np.empty((k, k))
-    tmp = np.empty(4)
-    x = np.empty(k)
-    for r in range(M):
-        H2r = H2[r] if two else H1[r]
-        G2r = G2[r] if two else G1[r]
-        v = _gate_one(P, T, b[r], a1[r], a2[r], H1[r], H2r, G1[r], G2r, nu[r], var, two, invariant, S, C, tmp, x)
-        nis[r] = v
-        if v != v and status == 0:
-            status = r + 1
-    return G1, G2, nis, status
+    first_bad = np.zeros(chunks, np.int64)
+    for t in nb.prange(chunks):
+        S = np.empty((k, k))
+        C = np.empty((k, k))
+        tmp = np.empty(4)
+        x = np.empty(k)
+        for r in range(t * M // chunks, (t + 1) * M // chunks):
+            H2r = H2[r] if two else H1[r]
+            G2r = G2[r] if two else G1[r]
+            v = _gate_one(P, T, b[r], a1[r], a2[r], H1[r], H2r, G1[r], G2r, nu[r], var, two, invariant, S, C,
+                          tmp, x)
+            nis[r] = v
+            if v != v and first_bad[t] == 0:
+                first_bad[t] = r + 1
+    return G1, G2, nis, first_bad
+
+
+def _threads_for(count, minimum, kernel, *args):
+    """``kernel(*args)`` over numba's threads; below ``minimum`` items in the calling thread alone.
+
+    Waking the pool for a few items costs more than it saves.
+    """
+    threads = nb.get_num_threads()
+    if count >= minimum or threads == 1:
+        return kernel(*args)
+    nb.set_num_threads(1)
+    try:
+        return kernel(*args)
+    finally:
+        nb.set_num_threads(threads)
 
 
 def marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
@@ -473,10 +484,11 @@ def marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
     M, k = H1.shape[:2]
     H2c = np.zeros((0, k, 4)) if H2 is None else c(H2, float)
     Tc = np.zeros((0, 1, 4, 4)) if T is None else c(T, float)
-    G1, G2, nis, status = _marginal_gate(c(P, float), Tc, c(b, np.int64), c(a1, np.int64), c(a2, np.int64), H1,
-                                         H2c, c(nu, float), c(var, float))
-    if status:
-        r = status - 1
+    G1, G2, nis, first_bad = _threads_for(
+        M, PARALLEL_MIN_MEASUREMENTS, _marginal_gate, c(P, float), Tc, c(b, np.int64), c(a1, np.int64),
+        c(a2, np.int64), H1, H2c, c(nu, float), c(var, float), 4 * nb.get_num_threads())
+    if first_bad.any():
+        r = int(first_bad[first_bad > 0][0]) - 1
         raise np.linalg.LinAlgError(f"the innovation covariance of measurement {r} is singular")
     return G1, (None if H2 is None else G2), nis
 
