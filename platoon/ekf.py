@@ -632,9 +632,8 @@ class _Base:
         B = self.B
         T = self._retraction_jacobian() if self.kind == "invariant" and blocks else None
         P4 = self._P.reshape(B, self.n, 4, self.n, 4)
-        kernels = None
         if self._small_kernels():
-            from platoon import kernels
+            return self._gate_and_flatten_kernels(blocks, innovation, dropped_rows, dropped, T)
         gated, gated_rows, mnis, nis_k, dof_k = {}, {}, {}, {}, {}
         parts = []
         for kind in MEASUREMENT_KINDS:
@@ -646,10 +645,7 @@ class _Base:
         for kind, b, a1, a2, H1, H2, nu, var, valid in blocks:
             M, k, _ = H1.shape
             try:
-                if kernels:
-                    H1, H2, nis = kernels.marginal_gate(self._P, T, b, a1, a2, H1, H2, nu, var)
-                else:
-                    H1, H2, nis = self._marginal_gate_numpy(P4, T, b, a1, a2, H1, H2, nu, var)
+                H1, H2, nis = self._marginal_gate_numpy(P4, T, b, a1, a2, H1, H2, nu, var)
             except np.linalg.LinAlgError:
                 raise self._lost_definiteness() from None
             nis = np.where(valid, nis, np.nan)
@@ -676,6 +672,37 @@ class _Base:
         b, a1, a2, H1, H2, nu, var, valid = cols
         return _Rows(b, a1, a2, H1, H2, nu, np.ascontiguousarray(var), valid, innovation,
                      dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
+
+    def _gate_and_flatten_kernels(self, blocks, innovation, dropped_rows, dropped, T):
+        """As :meth:`_gate_and_flatten`, the gate and the rows written by :func:`platoon.kernels.gate_rows`."""
+        from platoon.kernels import gate_rows
+
+        B = self.B
+        gated = {kind: np.zeros(B, np.intp) for kind in MEASUREMENT_KINDS}
+        gated_rows = {kind: np.zeros(0, bool) for kind in MEASUREMENT_KINDS}
+        mnis = {kind: np.zeros(0) for kind in MEASUREMENT_KINDS}
+        nis_k = {kind: np.zeros(B) for kind in MEASUREMENT_KINDS}
+        dof_k = {kind: np.zeros(B, np.intp) for kind in MEASUREMENT_KINDS}
+        m = sum(H1.shape[0] * H1.shape[1] for _, _, _, _, H1, *_ in blocks)
+        cols = (np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64), np.empty((m, 4)),
+                np.empty((m, 4)), np.empty(m), np.empty(m), np.empty(m, bool))
+        start = 0
+        for kind, b, a1, a2, H1, H2, nu, var, valid in blocks:
+            M, k, _ = H1.shape
+            out = tuple(c[start:start + M * k] for c in cols)
+            start += M * k
+            try:
+                nis, g = gate_rows(self._P, T, b, a1, a2, H1, H2, nu, var, valid,
+                                   self._gate_thresholds.get(k), out)
+            except np.linalg.LinAlgError:
+                raise self._lost_definiteness() from None
+            valid = valid & ~g
+            gated[kind] = np.bincount(b[g], minlength=B).astype(np.intp)
+            gated_rows[kind] = g
+            mnis[kind] = nis
+            nis_k[kind] = np.bincount(b[valid], weights=nis[valid], minlength=B)
+            dof_k[kind] = k * np.bincount(b[valid], minlength=B).astype(np.intp)
+        return _Rows(*cols, innovation, dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
 
     @staticmethod
     def _marginal_gate_numpy(P4, T, b, a1, a2, H1, H2, nu, var):

@@ -16,7 +16,8 @@ reads. Inactive slots (a unit block uncorrelated with the rest, never measured) 
 of the factorizations and come back as the unit block: the same numbers with fewer states.
 
 The marginal gate of each measurement (``S_i = H_i P H_i^T + R_i``, ``nu_i^T S_i^-1 nu_i`` for
-a 1-, 2- or 3-row measurement, the invariant kind's rows ``H T`` first) is a second kernel.
+a 1-, 2- or 3-row measurement, the invariant kind's rows ``H T`` first) is a second kernel,
+which also writes the measurements out as the scalar rows the update reads.
 
 The Cholesky factorization, the triangular inverse and the Gram products are written out for
 these sizes (no per-call overhead); a matrix that is not positive definite is reported by a
@@ -26,20 +27,19 @@ numba compiles on the first call and caches the machine code next to this module
 """
 from __future__ import annotations
 
+import os
+
 import numba as nb
 import numpy as np
 
-__all__ = ["information_update", "marginal_gate", "warm_up", "PARALLEL_MIN_ESTIMATORS",
-           "PARALLEL_MIN_MEASUREMENTS"]
+__all__ = ["information_update", "gate_rows", "warm_up", "threads", "PARALLEL_MIN_ESTIMATORS"]
 
 #: Re-association and contraction (FMA) let the inner products vectorize; no fast-math
 #: assumption about NaN or infinity (a NaN pivot must still fail the positive-definite test).
 _FM = {"reassoc", "contract"}
-#: Fewer estimators than this update in the calling thread alone; more spread over numba's
-#: threads (``NUMBA_NUM_THREADS``, default the number of cores).
+#: Fewer estimators than this update in the calling thread alone; more spread over
+#: :func:`threads` threads.
 PARALLEL_MIN_ESTIMATORS = 16
-#: The same for the measurements of one kind in the marginal gate.
-PARALLEL_MIN_MEASUREMENTS = 2048
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -406,51 +406,90 @@ def _gate_one(P, T, e, i, j, H1, H2, G1, G2, nu, var, two, invariant, S, C, tmp,
     return _solve_nis(S, nu, x)
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def _marginal_gate(P, T, b, a1, a2, H1, H2, nu, var, chunks):
+@nb.njit(cache=True, error_model="numpy")
+def _gate_rows(P, T, b, a1, a2, H1, H2, nu, var, valid, threshold, gate, out_b, out_a1, out_a2, out_H1, out_H2,
+               out_nu, out_var, out_valid):
+    # Serial: a few hundred nanoseconds per measurement, and a parallel version of this loop was
+    # measured slower on 2 threads than on 1.
     M, k, _ = H1.shape
     two = H2.shape[0] > 0
     invariant = T.shape[0] > 0
-    G1 = np.empty_like(H1)
-    G2 = np.empty_like(H2)
     nis = np.empty(M)
-    first_bad = np.zeros(chunks, np.int64)
-    for t in nb.prange(chunks):
-        S = np.empty((k, k))
-        C = np.empty((k, k))
-        tmp = np.empty(4)
-        x = np.empty(k)
-        for r in range(t * M // chunks, (t + 1) * M // chunks):
-            H2r = H2[r] if two else H1[r]
-            G2r = G2[r] if two else G1[r]
-            v = _gate_one(P, T, b[r], a1[r], a2[r], H1[r], H2r, G1[r], G2r, nu[r], var, two, invariant, S, C,
-                          tmp, x)
-            nis[r] = v
-            if v != v and first_bad[t] == 0:
-                first_bad[t] = r + 1
-    return G1, G2, nis, first_bad
+    gated = np.zeros(M, np.bool_)
+    first_bad = 0
+    S = np.empty((k, k))
+    C = np.empty((k, k))
+    tmp = np.empty(4)
+    x = np.empty(k)
+    for r in range(M):
+        G1, G2 = out_H1[r], out_H2[r]
+        v = _gate_one(P, T, b[r], a1[r], a2[r], H1[r], H2[r] if two else H1[r], G1, G2, nu[r], var, two,
+                      invariant, S, C, tmp, x)
+        if not two:
+            for p in range(k):
+                for q in range(4):
+                    G2[p, q] = 0.0
+        if v != v and first_bad == 0:
+            first_bad = r + 1
+        use = valid[r]
+        nis[r] = v if use else np.nan
+        g = gate and use and not v <= threshold
+        gated[r] = g
+        for p in range(k):
+            i = r * k + p
+            out_b[i] = b[r]
+            out_a1[i] = a1[r]
+            out_a2[i] = a2[r]
+            out_nu[i] = nu[r, p]
+            out_var[i] = var[p]
+            out_valid[i] = use and not g
+    return nis, gated, first_bad
+
+
+def threads():
+    """Number of threads the kernels use: ``$PLATOON_KERNEL_THREADS``, default 1.
+
+    At most numba's pool (``NUMBA_NUM_THREADS``, default the number of cores). One thread by
+    default: on a machine whose cores are busy with other processes, a parallel region waits
+    for its slowest thread, and the update of a fleet was measured 3.5x slower with 2 threads
+    than with 1 (load 2.7 on 2 cores); on an idle machine 2 threads are faster.
+
+    Returns
+    -------
+    int
+    """
+    raw = os.environ.get("PLATOON_KERNEL_THREADS", "1")
+    try:
+        want = int(raw)
+    except ValueError:
+        raise ValueError(f"PLATOON_KERNEL_THREADS must be an integer >= 1, got {raw!r}") from None
+    if want < 1:
+        raise ValueError(f"PLATOON_KERNEL_THREADS must be an integer >= 1, got {raw!r}")
+    return min(want, nb.config.NUMBA_NUM_THREADS)
 
 
 def _threads_for(count, minimum, kernel, *args):
-    """``kernel(*args)`` over numba's threads; below ``minimum`` items in the calling thread alone.
+    """``kernel(*args)`` over :func:`threads` threads; below ``minimum`` items on one thread.
 
     Waking the pool for a few items costs more than it saves.
     """
-    threads = nb.get_num_threads()
-    if count >= minimum or threads == 1:
+    want = threads() if count >= minimum else 1
+    before = nb.get_num_threads()
+    if want == before:
         return kernel(*args)
-    nb.set_num_threads(1)
+    nb.set_num_threads(want)
     try:
         return kernel(*args)
     finally:
-        nb.set_num_threads(threads)
+        nb.set_num_threads(before)
 
 
-def marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
-    """Each measurement's rows in the filter's coordinates and its marginal NIS.
+def gate_rows(P, T, b, a1, a2, H1, H2, nu, var, valid, threshold, out):
+    """Gate one kind's measurements on their marginal NIS and write them as scalar rows.
 
     ``S_i = H1 P_aa H1^T + H1 P_ab H2^T + (H1 P_ab H2^T)^T + H2 P_bb H2^T + R``,
-    ``NIS_i = nu_i^T S_i^-1 nu_i``, with ``H <- H T(x_hat)`` first for the invariant kind.
+    ``NIS_i = nu_i^T S_i^-1 nu_i``, with ``H <- H T(x_hat)`` first for the invariant kind; a
+    valid measurement whose NIS is not <= ``threshold`` is gated.
 
     Parameters
     ----------
@@ -467,12 +506,20 @@ def marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
         Innovations (m, Pa or rad).
     var : numpy.ndarray, shape (k,)
         Noise variances of the rows.
+    valid : numpy.ndarray of bool, shape (M,)
+        Measurements not dropped.
+    threshold : float or None
+        Chi-square gate of ``k`` degrees of freedom; None: no gate.
+    out : tuple of numpy.ndarray
+        The ``M k`` scalar rows to write (C-contiguous, e.g. slices of the step's row arrays):
+        ``b, a1, a2 (int64)``, ``H1, H2 (M k, 4)`` in the filter's coordinates (``H2`` zero
+        without), ``nu, var (M k,)``, ``valid (bool)`` (used: valid and not gated).
 
     Returns
     -------
-    H1, H2 : numpy.ndarray, shape (M, k, 4)
-        The rows in the filter's coordinates (``H2`` None if given None).
     nis : numpy.ndarray, shape (M,)
+        Marginal NIS (NaN where not valid).
+    gated : numpy.ndarray of bool, shape (M,)
 
     Raises
     ------
@@ -484,13 +531,15 @@ def marginal_gate(P, T, b, a1, a2, H1, H2, nu, var):
     M, k = H1.shape[:2]
     H2c = np.zeros((0, k, 4)) if H2 is None else c(H2, float)
     Tc = np.zeros((0, 1, 4, 4)) if T is None else c(T, float)
-    G1, G2, nis, first_bad = _threads_for(
-        M, PARALLEL_MIN_MEASUREMENTS, _marginal_gate, c(P, float), Tc, c(b, np.int64), c(a1, np.int64),
-        c(a2, np.int64), H1, H2c, c(nu, float), c(var, float), 4 * nb.get_num_threads())
-    if first_bad.any():
-        r = int(first_bad[first_bad > 0][0]) - 1
+    ob, oa1, oa2, oH1, oH2, onu, ovar, ovalid = out
+    nis, gated, first_bad = _gate_rows(
+        c(P, float), Tc, c(b, np.int64), c(a1, np.int64), c(a2, np.int64), H1, H2c, c(nu, float), c(var, float),
+        c(valid, np.bool_), np.inf if threshold is None else float(threshold), threshold is not None,
+        ob, oa1, oa2, oH1.reshape(M, k, 4), oH2.reshape(M, k, 4), onu, ovar, ovalid)
+    if first_bad:
+        r = first_bad - 1
         raise np.linalg.LinAlgError(f"the innovation covariance of measurement {r} is singular")
-    return G1, (None if H2 is None else G2), nis
+    return nis, gated
 
 
 def warm_up():
@@ -507,6 +556,8 @@ def warm_up():
                        np.ones(1, bool))
     for k in (1, 3):
         Hk = np.ones((1, k, 4))
+        out = (np.empty(k, np.int64), np.empty(k, np.int64), np.empty(k, np.int64), np.empty((k, 4)),
+               np.empty((k, 4)), np.empty(k), np.empty(k), np.empty(k, bool))
         for T in (None, np.broadcast_to(np.eye(4), (2, 2, 4, 4))):
             for H2 in (None, Hk):
-                marginal_gate(P, T, one, one, one + 1, Hk, H2, np.ones((1, k)), np.ones(k))
+                gate_rows(P, T, one, one, one + 1, Hk, H2, np.ones((1, k)), np.ones(k), np.ones(1, bool), 9.0, out)

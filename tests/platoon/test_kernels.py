@@ -182,8 +182,15 @@ def test_lost_definiteness_same_exception_both_paths(rng, monkeypatch, use_kerne
             f.update(meas)
 
 
-def test_marginal_gate_matches_numpy(rng):
-    from platoon.kernels import marginal_gate
+def _row_arrays(m):
+    return (np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64), np.empty((m, 4)),
+            np.empty((m, 4)), np.empty(m), np.empty(m), np.empty(m, bool))
+
+
+def test_gate_rows_matches_numpy(rng):
+    # Rows in the filter's coordinates, marginal NIS, the gate and the flattened rows against the
+    # numpy gate (with and without the invariant kind's T, one- and two-slot measurements).
+    from platoon.kernels import gate_rows
 
     B, n, M, k = 5, 4, 40, 3
     N = 4 * n
@@ -193,18 +200,29 @@ def test_marginal_gate_matches_numpy(rng):
     a2 = (a1 + 1 + rng.integers(0, n - 1, M)) % n
     H1, H2 = rng.normal(size=(M, k, 4)), rng.normal(size=(M, k, 4))
     nu, var = rng.normal(size=(M, k)), np.array([1.0, 0.1, 0.01])
+    valid = rng.uniform(size=M) > 0.1
     P4 = P.reshape(B, n, 4, n, 4)
     for TT, HH2 in ((T, H2), (None, H2), (T, None), (None, None)):
-        ref = CentralizedEKF._marginal_gate_numpy(P4, TT, b, a1, a2, H1, HH2, nu, var)
-        got = marginal_gate(P, TT, b, a1, a2, H1, HH2, nu, var)
-        for g, r in zip(got, ref):
-            if r is None:
-                assert g is None
-            else:
-                assert_allclose(g, r, rtol=1e-10, atol=1e-12)
+        G1, G2, nis = CentralizedEKF._marginal_gate_numpy(P4, TT, b, a1, a2, H1, HH2, nu, var)
+        threshold = float(np.median(nis))
+        out = _row_arrays(M * k)
+        got, gated = gate_rows(P, TT, b, a1, a2, H1, HH2, nu, var, valid, threshold, out)
+        assert_allclose(got, np.where(valid, nis, np.nan), rtol=1e-10, atol=1e-12)
+        np.testing.assert_array_equal(gated, valid & (nis > threshold))
+        assert gated.any() and (valid & ~gated).any()
+        rb, ra1, ra2, rH1, rH2, rnu, rvar, rvalid = out
+        for got_col, want in ((rb, b), (ra1, a1), (ra2, a2), (rvalid, valid & ~gated)):
+            np.testing.assert_array_equal(got_col, np.repeat(want, k))
+        assert_allclose(rH1, G1.reshape(-1, 4), rtol=1e-10, atol=1e-12)
+        assert_allclose(rH2, np.zeros((M * k, 4)) if G2 is None else G2.reshape(-1, 4), rtol=1e-10, atol=1e-12)
+        assert_allclose(rnu, nu.ravel(), rtol=0, atol=0)
+        assert_allclose(rvar, np.tile(var, M), rtol=0, atol=0)
+        _, ungated = gate_rows(P, TT, b, a1, a2, H1, HH2, nu, var, valid, None, out)
+        assert not ungated.any()
+        np.testing.assert_array_equal(out[-1], np.repeat(valid, k))
     P[:] = 0.0
     with pytest.raises(np.linalg.LinAlgError, match="singular"):
-        marginal_gate(P, None, b, a1, a2, H1, H2, nu, np.zeros(k))
+        gate_rows(P, None, b, a1, a2, H1, H2, nu, np.zeros(k), valid, None, _row_arrays(M * k))
 
 
 def test_kernels_only_for_small_states_and_enough_estimators(monkeypatch):
@@ -215,3 +233,26 @@ def test_kernels_only_for_small_states_and_enough_estimators(monkeypatch):
         assert f._small_kernels() is want, (B, n)
     dense = DenseEKF(np.zeros((40, 1, 4)), np.broadcast_to(P, (40, 1, 4, 4)), **Q, functions=FNS)
     assert not dense._small_kernels()
+
+
+def test_threads_give_the_same_numbers(rng, monkeypatch):
+    # The estimators are independent: spread over two threads, each gets the same operations.
+    from platoon import kernels
+
+    B, n, m = 40, 3, 200
+    P = _spd(rng, B, 4 * n)
+    b = rng.integers(0, B, m)
+    a1 = rng.integers(0, n, m)
+    a2 = (a1 + 1) % n
+    rows = (b, a1, a2, rng.normal(size=(m, 4)), rng.normal(size=(m, 4)), rng.normal(size=m),
+            rng.uniform(0.5, 2, m), np.ones(m, bool))
+    monkeypatch.setenv("PLATOON_KERNEL_THREADS", "1")
+    one = kernels.information_update(P, np.ones((B, n), bool), *rows)
+    monkeypatch.setenv("PLATOON_KERNEL_THREADS", "2")
+    assert kernels.threads() == min(2, kernels.nb.config.NUMBA_NUM_THREADS)
+    two = kernels.information_update(P, np.ones((B, n), bool), *rows)
+    for x, y in zip(one, two):
+        np.testing.assert_array_equal(x, y)
+    monkeypatch.setenv("PLATOON_KERNEL_THREADS", "two")
+    with pytest.raises(ValueError, match="PLATOON_KERNEL_THREADS"):
+        kernels.threads()
