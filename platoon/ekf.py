@@ -45,9 +45,8 @@ quantile of its rows is not used (counted in :class:`UpdateInfo`). Two exact for
   ``log det S = log det R + log det P + log det (P^-1 + C^T R^-1 C)`` (determinant lemma), so
   the ``m x m`` innovation covariance is never factorized.
 
-For small estimators (at most :data:`_DENSE_ROWS_MAX_STATES` states, batches of at least
-:data:`_KERNEL_MIN_ESTIMATORS`) the information form and the marginal gate run as compiled
-loops per estimator (:mod:`platoon.kernels`, numba; the same equations); the batched numpy code
+For small estimators (at most :data:`_DENSE_ROWS_MAX_STATES` states) the information form and
+the marginal gate run as compiled loops per estimator (:mod:`platoon.kernels`, numba; the same equations); the batched numpy code
 stays beside them as their reference.
 
 Angle innovations (GPS heading, radar azimuth and elevation) are wrapped to (-pi, pi]. Radar
@@ -81,10 +80,6 @@ _DENSE_ROWS_MAX_STATES = 64
 #: Estimators of at most :data:`_DENSE_ROWS_MAX_STATES` states update through the compiled
 #: kernels of :mod:`platoon.kernels` (numba); false: the batched numpy reference.
 _USE_KERNELS = True
-#: ... when a filter holds at least this many estimators: below, importing numba and loading
-#: the compiled kernels (about a second, once per process) costs more than a short run of a
-#: few platoons saves.
-_KERNEL_MIN_ESTIMATORS = 32
 
 #: Update forms: ``"auto"`` picks the information form when there are more rows than states.
 FORMS = ("auto", "covariance", "information")
@@ -724,8 +719,9 @@ class _Base:
 
     def _small_kernels(self):
         """Whether this filter's update runs through :mod:`platoon.kernels` (small estimators)."""
-        return (self._kernels and _USE_KERNELS and self.N <= _DENSE_ROWS_MAX_STATES
-                and self.B >= _KERNEL_MIN_ESTIMATORS)
+        # Not by batch size: each estimator's numbers must not depend on the batch it is in
+        # (a sharded fleet equals the unsharded one).
+        return self._kernels and _USE_KERNELS and self.N <= _DENSE_ROWS_MAX_STATES
 
     def _lost_definiteness(self):
         w = np.linalg.eigvalsh(self._P).min(axis=1)

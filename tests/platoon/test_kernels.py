@@ -43,12 +43,6 @@ def _measurements(rng, x, active, bad_gps=True):
     return m
 
 
-@pytest.fixture(autouse=True)
-def _kernels_for_every_batch(monkeypatch):
-    # The kernels also for B = 1 (by default a filter of few estimators keeps numpy).
-    monkeypatch.setattr(ekf_mod, "_KERNEL_MIN_ESTIMATORS", 1)
-
-
 def _filters(x0, active, kind, prediction, form="information"):
     P = np.broadcast_to(P0, x0.shape[:2] + (4, 4))
     kw = dict(**Q, active=active, functions=FNS, kind=kind, prediction=prediction)
@@ -225,14 +219,32 @@ def test_gate_rows_matches_numpy(rng):
         gate_rows(P, None, b, a1, a2, H1, H2, nu, np.zeros(k), valid, None, _row_arrays(M * k))
 
 
-def test_kernels_only_for_small_states_and_enough_estimators(monkeypatch):
-    monkeypatch.setattr(ekf_mod, "_KERNEL_MIN_ESTIMATORS", 32)
-    P = np.broadcast_to(P0, (1, 1, 4, 4))
-    for B, n, want in ((31, 3, False), (32, 3, True), (32, 17, False)):
+def test_kernels_for_small_estimators_only():
+    for B, n, want in ((1, 3, True), (40, 16, True), (2, 17, False)):
         f = CentralizedEKF(np.zeros((B, n, 4)), np.broadcast_to(P0, (B, n, 4, 4)), **Q, functions=FNS)
         assert f._small_kernels() is want, (B, n)
-    dense = DenseEKF(np.zeros((40, 1, 4)), np.broadcast_to(P, (40, 1, 4, 4)), **Q, functions=FNS)
+    dense = DenseEKF(np.zeros((3, 2, 4)), np.broadcast_to(P0, (3, 2, 4, 4)), **Q, functions=FNS)
     assert not dense._small_kernels()
+
+
+def test_an_estimator_does_not_depend_on_its_batch(rng):
+    # Estimators 2..4 of a batch of 6 updated alone give the same numbers, bit for bit (a
+    # sharded fleet equals the unsharded one).
+    x, active = _scene(rng, 6, 5)
+    meas = _measurements(rng, x, active)
+    P = np.broadcast_to(P0, (6, 5, 4, 4))
+    full = CentralizedEKF(x, P, **Q, active=active, functions=FNS, form="information")
+    part = CentralizedEKF(x[2:5], P[2:5], **Q, active=active[2:5], functions=FNS, form="information")
+    sub = {}
+    for kind in ("gps", "alt", "radar"):
+        keep = (getattr(meas, kind + "_b") >= 2) & (getattr(meas, kind + "_b") < 5)
+        for f in [f for f in ("b", "agent", "i", "j", "y") if hasattr(meas, f"{kind}_{f}")]:
+            v = getattr(meas, f"{kind}_{f}")[keep]
+            sub[f"{kind}_{f}"] = v - 2 if f == "b" else v
+    a, b = full.update(meas), part.update(type(meas)(**sub))
+    np.testing.assert_array_equal(full.x[2:5], part.x)
+    np.testing.assert_array_equal(full._P[2:5], part._P)
+    np.testing.assert_array_equal(a.nis[2:5], b.nis)
 
 
 def test_threads_give_the_same_numbers(rng, monkeypatch):
