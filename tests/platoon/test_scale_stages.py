@@ -98,7 +98,11 @@ def _sums(result):
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_staged_loop_reproduces_the_monolithic_loop(case):
+def test_staged_loop_reproduces_the_monolithic_loop(case, monkeypatch):
+    # The estimator's batched numpy path, the arithmetic the reference numbers were made with
+    # (the compiled kernels of platoon.kernels round differently; tests/platoon/test_kernels.py
+    # holds them to this path).
+    monkeypatch.setattr("platoon.ekf._USE_KERNELS", False)
     name, overrides = CASES[case]
     cfg = load_scenario(name, overrides=overrides)
     monitors = monitors_for(cfg) if cfg.airspace is not None else ()
