@@ -239,6 +239,25 @@ def _spd_inverse(M, *, logdet=False, symmetric=True):
     return (out, ld) if logdet else out
 
 
+_KERNELS_IMPORTED: list = []
+
+
+def _kernels_available():
+    """Whether :mod:`platoon.kernels` imports (numba installed); else the numpy path, warned once."""
+    if not _KERNELS_IMPORTED:
+        try:
+            import platoon.kernels  # noqa: F401
+        except ImportError as e:
+            import warnings
+
+            warnings.warn(f"numba is not available ({e}); the estimator update runs in numpy (slower)",
+                          RuntimeWarning, stacklevel=3)
+            _KERNELS_IMPORTED.append(False)
+        else:
+            _KERNELS_IMPORTED.append(True)
+    return _KERNELS_IMPORTED[0]
+
+
 def _as_float_array(name, a, shape=None):
     try:
         a = np.array(a, dtype=float)
@@ -721,7 +740,8 @@ class _Base:
         """Whether this filter's update runs through :mod:`platoon.kernels` (small estimators)."""
         # Not by batch size: each estimator's numbers must not depend on the batch it is in
         # (a sharded fleet equals the unsharded one).
-        return self._kernels and _USE_KERNELS and self.N <= _DENSE_ROWS_MAX_STATES
+        return (self._kernels and _USE_KERNELS and self.N <= _DENSE_ROWS_MAX_STATES
+                and _kernels_available())
 
     def _lost_definiteness(self):
         w = np.linalg.eigvalsh(self._P).min(axis=1)

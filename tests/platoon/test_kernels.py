@@ -268,3 +268,13 @@ def test_threads_give_the_same_numbers(rng, monkeypatch):
     monkeypatch.setenv("PLATOON_KERNEL_THREADS", "two")
     with pytest.raises(ValueError, match="PLATOON_KERNEL_THREADS"):
         kernels.threads()
+
+
+def test_without_numba_the_numpy_path(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "platoon.kernels", None)  # import fails as without numba
+    monkeypatch.setattr(ekf_mod, "_KERNELS_IMPORTED", [])
+    f = CentralizedEKF(np.zeros((2, 2, 4)), np.broadcast_to(P0, (2, 2, 4, 4)), **Q, functions=FNS)
+    with pytest.warns(RuntimeWarning, match="numba is not available"):
+        assert not f._small_kernels()
