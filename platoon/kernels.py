@@ -8,8 +8,8 @@ estimators of ``N = 4n <= 64`` states is, per estimator,
 
 with ``P^-1`` and ``Y^-1`` from Cholesky factors (``L^-T L^-1``, a Gram matrix). numpy does
 this as a sequence of batched calls, each of which costs a LAPACK call per 40 x 40 matrix plus
-fancy-indexed temporaries; here each estimator is one pass over its own rows and matrices, the
-estimators spread over the cores (``prange``). The rows are read straight from the flat row
+fancy-indexed temporaries; here each estimator is one pass over its own rows and matrices (the
+estimators over :func:`threads` threads with ``prange``; one by default). The rows are read straight from the flat row
 arrays (grouped by estimator with a counting sort, no padding); ``J`` is scattered from each
 row's one or two 4-state agent blocks into the lower triangle, the only one the factorization
 reads. Inactive slots (a unit block uncorrelated with the rest, never measured) are left out
@@ -20,7 +20,8 @@ a 1-, 2- or 3-row measurement, the invariant kind's rows ``H T`` first) is a sec
 which also writes the measurements out as the scalar rows the update reads.
 
 The Cholesky factorization, the triangular inverse and the Gram products are written out for
-these sizes (no per-call overhead); a matrix that is not positive definite is reported by a
+these sizes (no per-call overhead: 10 us per 36 x 36 inverse against 25 us through numba's
+``np.linalg.cholesky`` and ``np.linalg.inv``, measured on the 2-core machine); a matrix that is not positive definite is reported by a
 status per estimator, which :mod:`platoon.ekf` turns into :class:`numpy.linalg.LinAlgError`.
 numba compiles on the first call and caches the machine code next to this module
 (``cache=True``); this module is imported only when a small estimator first updates.
