@@ -452,8 +452,8 @@ def threads():
 
     At most numba's pool (``NUMBA_NUM_THREADS``, default the number of cores). One thread by
     default: on a machine whose cores are busy with other processes, a parallel region waits
-    for its slowest thread, and the update of a fleet was measured 3.5x slower with 2 threads
-    than with 1 (load 2.7 on 2 cores); on an idle machine 2 threads are faster.
+    for its slowest thread: the update of a fleet was measured up to 3.5x slower with 2 threads
+    than with 1 (load 2.7 on 2 cores; not measured on an idle machine).
 
     Returns
     -------
