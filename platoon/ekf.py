@@ -45,6 +45,10 @@ quantile of its rows is not used (counted in :class:`UpdateInfo`). Two exact for
   ``log det S = log det R + log det P + log det (P^-1 + C^T R^-1 C)`` (determinant lemma), so
   the ``m x m`` innovation covariance is never factorized.
 
+For small estimators (at most :data:`_DENSE_ROWS_MAX_STATES` states) the information form and
+the marginal gate run as compiled loops per estimator (:mod:`platoon.kernels`, numba; the same equations); the batched numpy code
+stays beside them as their reference.
+
 Angle innovations (GPS heading, radar azimuth and elevation) are wrapped to (-pi, pi]. Radar
 rows whose estimated horizontal distance is below :data:`platoon.sensors.RADAR_MIN_RANGE_M`
 (where the bearing Jacobian is singular) or whose Jacobian is not finite are dropped and
@@ -74,6 +78,9 @@ __all__ = ["CentralizedEKF", "DenseEKF", "UpdateInfo", "CovarianceError", "FORMS
 #: ``C^T R^-1 C`` from a dense ``C`` (one batched product); larger ones scatter the rows'
 #: 4x4 outer products into their agents' blocks (cost linear in the rows).
 _DENSE_ROWS_MAX_STATES = 64
+#: Estimators of at most :data:`_DENSE_ROWS_MAX_STATES` states update through the compiled
+#: kernels of :mod:`platoon.kernels` (numba); false: the batched numpy reference.
+_USE_KERNELS = True
 
 #: Update forms: ``"auto"`` picks the information form when there are more rows than states.
 FORMS = ("auto", "covariance", "information")
@@ -241,6 +248,25 @@ def _spd_inverse_lapack(M, logdet, symmetric):
     return (out, ld) if logdet else out
 
 
+_KERNELS_IMPORTED: list = []
+
+
+def _kernels_available():
+    """Whether :mod:`platoon.kernels` imports (numba installed); else the numpy path, warned once."""
+    if not _KERNELS_IMPORTED:
+        try:
+            import platoon.kernels  # noqa: F401
+        except ImportError as e:
+            import warnings
+
+            warnings.warn(f"numba is not available ({e}); the estimator update runs in numpy (slower)",
+                          RuntimeWarning, stacklevel=3)
+            _KERNELS_IMPORTED.append(False)
+        else:
+            _KERNELS_IMPORTED.append(True)
+    return _KERNELS_IMPORTED[0]
+
+
 def _as_float_array(name, a, shape=None):
     try:
         a = np.array(a, dtype=float)
@@ -359,6 +385,10 @@ def _check_positive_semidefinite(P):
 
 class _Base:
     """Validation, state, prediction terms and measurement-row assembly shared by both filters."""
+
+    #: Small estimators update through :mod:`platoon.kernels` (:class:`CentralizedEKF`; the
+    #: dense reference keeps numpy).
+    _kernels = False
 
     def __init__(self, x0: ArrayLike, P0: ArrayLike, *, q_v: float, q_omega: float,
                  noise: SensorNoise | None = None, active: ArrayLike | None = None, functions=None,
@@ -647,6 +677,8 @@ class _Base:
         B = self.B
         T = self._retraction_jacobian() if self.kind == "invariant" and blocks else None
         P4 = self._P.reshape(B, self.n, 4, self.n, 4)
+        if self._small_kernels():
+            return self._gate_and_flatten_kernels(blocks, innovation, dropped_rows, dropped, T)
         gated, gated_rows, mnis, nis_k, dof_k = {}, {}, {}, {}, {}
         parts = []
         for kind in MEASUREMENT_KINDS:
@@ -657,19 +689,8 @@ class _Base:
             dof_k[kind] = np.zeros(B, np.intp)
         for kind, b, a1, a2, H1, H2, nu, var, valid in blocks:
             M, k, _ = H1.shape
-            if T is not None:
-                # Rows in the invariant error coordinates: dh/dx T(x_hat).
-                H1 = H1 @ T[b, a1]
-                if H2 is not None:
-                    H2 = H2 @ T[b, a2]
-            # Marginal innovation covariance of each measurement from its agents' blocks.
-            S = H1 @ P4[b, a1, :, a1] @ H1.transpose(0, 2, 1)
-            if H2 is not None:
-                C12 = H1 @ P4[b, a1, :, a2] @ H2.transpose(0, 2, 1)
-                S += C12 + C12.transpose(0, 2, 1) + H2 @ P4[b, a2, :, a2] @ H2.transpose(0, 2, 1)
-            S[:, np.arange(k), np.arange(k)] += var
             try:
-                nis = np.einsum("mi,mi->m", nu, np.linalg.solve(S, nu[..., None])[..., 0])
+                H1, H2, nis = self._marginal_gate_numpy(P4, T, b, a1, a2, H1, H2, nu, var)
             except np.linalg.LinAlgError:
                 raise self._lost_definiteness() from None
             nis = np.where(valid, nis, np.nan)
@@ -696,6 +717,62 @@ class _Base:
         b, a1, a2, H1, H2, nu, var, valid = cols
         return _Rows(b, a1, a2, H1, H2, nu, np.ascontiguousarray(var), valid, innovation,
                      dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
+
+    def _gate_and_flatten_kernels(self, blocks, innovation, dropped_rows, dropped, T):
+        """As :meth:`_gate_and_flatten`, the gate and the rows written by :func:`platoon.kernels.gate_rows`."""
+        from platoon.kernels import gate_rows
+
+        B = self.B
+        gated = {kind: np.zeros(B, np.intp) for kind in MEASUREMENT_KINDS}
+        gated_rows = {kind: np.zeros(0, bool) for kind in MEASUREMENT_KINDS}
+        mnis = {kind: np.zeros(0) for kind in MEASUREMENT_KINDS}
+        nis_k = {kind: np.zeros(B) for kind in MEASUREMENT_KINDS}
+        dof_k = {kind: np.zeros(B, np.intp) for kind in MEASUREMENT_KINDS}
+        m = sum(H1.shape[0] * H1.shape[1] for _, _, _, _, H1, *_ in blocks)
+        cols = (np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64), np.empty((m, 4)),
+                np.empty((m, 4)), np.empty(m), np.empty(m), np.empty(m, bool))
+        start = 0
+        for kind, b, a1, a2, H1, H2, nu, var, valid in blocks:
+            M, k, _ = H1.shape
+            out = tuple(c[start:start + M * k] for c in cols)
+            start += M * k
+            try:
+                nis, g = gate_rows(self._P, T, b, a1, a2, H1, H2, nu, var, valid,
+                                   self._gate_thresholds.get(k), out)
+            except np.linalg.LinAlgError:
+                raise self._lost_definiteness() from None
+            valid = valid & ~g
+            gated[kind] = np.bincount(b[g], minlength=B).astype(np.intp)
+            gated_rows[kind] = g
+            mnis[kind] = nis
+            nis_k[kind] = np.bincount(b[valid], weights=nis[valid], minlength=B)
+            dof_k[kind] = k * np.bincount(b[valid], minlength=B).astype(np.intp)
+        return _Rows(*cols, innovation, dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
+
+    @staticmethod
+    def _marginal_gate_numpy(P4, T, b, a1, a2, H1, H2, nu, var):
+        """Rows in the filter's coordinates and marginal NIS of one kind's measurements (numpy)."""
+        k = H1.shape[1]
+        if T is not None:
+            # Rows in the invariant error coordinates: dh/dx T(x_hat).
+            H1 = H1 @ T[b, a1]
+            if H2 is not None:
+                H2 = H2 @ T[b, a2]
+        # Marginal innovation covariance of each measurement from its agents' blocks.
+        S = H1 @ P4[b, a1, :, a1] @ H1.transpose(0, 2, 1)
+        if H2 is not None:
+            C12 = H1 @ P4[b, a1, :, a2] @ H2.transpose(0, 2, 1)
+            S += C12 + C12.transpose(0, 2, 1) + H2 @ P4[b, a2, :, a2] @ H2.transpose(0, 2, 1)
+        S[:, np.arange(k), np.arange(k)] += var
+        nis = np.einsum("mi,mi->m", nu, np.linalg.solve(S, nu[..., None])[..., 0])
+        return H1, H2, nis
+
+    def _small_kernels(self):
+        """Whether this filter's update runs through :mod:`platoon.kernels` (small estimators)."""
+        # Not by batch size: each estimator's numbers must not depend on the batch it is in
+        # (a sharded fleet equals the unsharded one).
+        return (self._kernels and _USE_KERNELS and self.N <= _DENSE_ROWS_MAX_STATES
+                and _kernels_available())
 
     def _lost_definiteness(self):
         w = _eigvalsh(self._P).min(axis=1)
@@ -832,6 +909,8 @@ class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (s
     kind, prediction : str
     gate_probability : float or None
     """
+
+    _kernels = True
 
     def predict(self, u: ArrayLike, dt: float, substeps: int = 10) -> None:
         """Propagate estimates and covariance over ``dt`` in ``substeps`` substeps.
@@ -1015,20 +1094,20 @@ class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (s
         dof = np.bincount(rows.b[rows.valid], minlength=B).astype(np.intp)
         if not rows.valid.any():
             return self._info(rows, np.zeros(B), dof, "none")
-        pad, m = self._padded(rows)
+        m = int(np.bincount(rows.b, minlength=B).max())
         form = self.form
         if form == "auto":
             form = "information" if m > N else "covariance"
         if form == "information":
             try:
-                nis, dx, ld = self._update_information(pad)
+                nis, dx, ld = self._update_information(rows)
             except np.linalg.LinAlgError:
                 if self.form == "information":
                     raise
                 form = "covariance"
         if form == "covariance":
             try:
-                nis, dx, ld = self._update_covariance(pad)
+                nis, dx, ld = self._update_covariance(self._padded(rows)[0])
             except np.linalg.LinAlgError:
                 raise self._lost_definiteness() from None
         self._correct(dx.reshape(B, self.n, 4))
@@ -1056,7 +1135,19 @@ class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (s
         self._P = 0.5 * (Pn + Pn.transpose(0, 2, 1))
         return nis, dx, logdet
 
-    def _update_information(self, r):
+    def _update_information(self, rows):
+        """The information form: the compiled kernels for small estimators, else numpy."""
+        if self._small_kernels():
+            from platoon.kernels import information_update
+
+            Pn, dx, nis, logdet = information_update(self._P, self.active, rows.b, rows.a1, rows.a2, rows.H1,
+                                                     rows.H2, rows.nu, rows.var, rows.valid)
+            self._P = Pn
+            return nis, dx, logdet
+        return self._update_information_numpy(self._padded(rows)[0])
+
+    def _update_information_numpy(self, r):
+        """The information form in batched numpy on padded rows (the reference of the kernels)."""
         B, N = self.B, self.N
         w = r["w"]
         wnu = w * r["nu"]
