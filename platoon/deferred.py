@@ -82,6 +82,9 @@ class DeferredEKF(CentralizedEKF):
         if dt == 0:
             return
         h = dt / substeps
+        if self.kind == "invariant":
+            self._predict_invariant(u, h, substeps)
+            return
         for _ in range(substeps):
             x_next, Phi, Qd, _ = self._substep_terms(self.x, u, h)
             if Phi is None:
@@ -98,3 +101,30 @@ class DeferredEKF(CentralizedEKF):
                 self._pending = (Phi_acc, Q_acc, count + 1)
             self.x = x_next
             self._p_prior = None
+
+    def _predict_invariant(self, u, h, substeps):
+        """The invariant kind's substeps: the estimates and ``Q_acc`` (a sum) in place.
+
+        The same numbers as the general loop of :meth:`predict` (``Qd`` masked, symmetrized
+        and summed by a compiled kernel, :mod:`platoon.fleet_kernels`, into a buffer reused
+        between reads).
+        """
+        from platoon.fleet_kernels import accumulate_invariant as acc_fn
+
+        B, n = self.B, self.n
+        act = self.active.reshape(B * n)
+        buf = getattr(self, "_q_acc_buf", None)
+        if buf is None:
+            buf = self._q_acc_buf = np.empty((B, n, 4, 4))
+        for _ in range(substeps):
+            x_next, _, qi, _ = self._exact_terms(self.x, u, h, False)
+            x_next = np.where(self.active[..., None], x_next.reshape(B, n, 4), self.x)
+            if self._pending is None:
+                acc_fn(qi, act, buf.reshape(B * n, 4, 4), True)
+                self._pending = (None, buf, 1)
+            else:
+                acc_fn(qi, act, buf.reshape(B * n, 4, 4), False)
+                self._pending = (None, buf, self._pending[2] + 1)
+            self.x = x_next
+            self._p_prior = None
+

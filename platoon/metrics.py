@@ -86,6 +86,12 @@ def path_errors(paths: Sequence[Path], positions: ArrayLike,
     groups = {}
     for b, path in enumerate(paths):
         groups.setdefault(id(path), (path, []))[1].append(b)
+    from platoon.paths import Straight
+
+    straight = [g for g in groups.values() if type(g[0]) is Straight]
+    if len(straight) > 1:  # a fleet of straight paths: all at once, no loop over platoons
+        _straight_errors(straight, p, np.asarray(active, bool), s, e, h)
+        groups = {k: g for k, g in groups.items() if type(g[0]) is not Straight}
     for path, bs in groups.values():
         bs = np.array(bs)
         sub = p[:, bs]  # (T, k, n, 2)
@@ -101,6 +107,31 @@ def path_errors(paths: Sequence[Path], positions: ArrayLike,
         tmp[mask] = path.heading(ss)
         h[:, bs] = tmp
     return s, e, h
+
+
+def _straight_errors(groups, p, active, s, e, h):
+    """:func:`path_errors` of many :class:`platoon.paths.Straight` groups in one pass.
+
+    The same arithmetic as :meth:`platoon.paths.Straight.project` (the arclength a matrix
+    product per path, the cross-track error elementwise), filled into ``s``, ``e``, ``h``.
+    """
+    from analysis.angles import wrap_angle
+
+    sb = np.concatenate([np.asarray(bs) for _, bs in groups])
+    sizes = [len(bs) for _, bs in groups]
+    start = np.repeat(np.stack([g[0].start for g in groups]), sizes, axis=0)  # (S, 2)
+    d = np.repeat(np.stack([g[0].direction for g in groups]), sizes, axis=0)
+    angle = np.repeat(wrap_angle(np.array([g[0].angle for g in groups])), sizes)
+    T, _, n, _ = p.shape
+    sub = p[:, sb]  # (T, S, n, 2)
+    mask = active[sb][None] & np.all(np.isfinite(sub), axis=-1)
+    w = sub - start[None, :, None, :]
+    ws = np.ascontiguousarray(w.transpose(1, 0, 2, 3)).reshape(len(sb), T * n, 2)
+    arc = np.matmul(ws, d[:, :, None])[..., 0].reshape(len(sb), T, n).transpose(1, 0, 2)
+    cross = d[None, :, None, 0] * w[..., 1] - d[None, :, None, 1] * w[..., 0]
+    s[:, sb] = np.where(mask, arc, np.nan)
+    e[:, sb] = np.where(mask, cross, np.nan)
+    h[:, sb] = np.where(mask, angle[None, :, None], np.nan)
 
 
 def path_frame_variance(var_px: ArrayLike, var_py: ArrayLike, cov_pxpy: ArrayLike,

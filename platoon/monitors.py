@@ -224,10 +224,11 @@ class SeparationMonitor:
         starts = np.flatnonzero(np.r_[True, g_sorted[1:] != g_sorted[:-1]]) if group.size else np.zeros(0, int)
         G = starts.size
         ends = np.r_[starts[1:], group.size].astype(int)
+        small = G <= self._MAX_BOX_GROUPS  # the broad phase's (G, G) tables only when used
         sel = {"active": active.copy(), "group": group, "index": index_of[active], "order": order,
                "starts": starts, "sizes": ends - starts,
-               "members": [order[a:b] for a, b in zip(starts, ends)],
-               "upper": np.triu(np.ones((G, G), dtype=bool), 1), "pairs": {}}
+               "members": [order[a:b] for a, b in zip(starts, ends)] if small else None,
+               "upper": np.triu(np.ones((G, G), dtype=bool), 1) if small else None, "pairs": {}}
         self._sel = sel
         return sel
 

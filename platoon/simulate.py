@@ -106,21 +106,59 @@ class KeyedNormals:
             u2 = (_mix(h ^ np.uint64(2)) >> np.uint64(11)).astype(float) * 2.0**-53
         return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
 
+    def rows(self, prefix, k1, k2, ncomp=0) -> np.ndarray:
+        """``normal(*prefix, k1[:, None], k2[:, None], arange(ncomp))`` without temporaries.
+
+        The same numbers bit for bit (the hash chain in a compiled kernel of
+        :mod:`platoon.fleet_kernels`, the Box-Muller transform in NumPy as in :meth:`normal`).
+
+        Parameters
+        ----------
+        prefix : tuple of int
+            Scalar leading keys (non-negative).
+        k1, k2 : array_like of int, shape (m,)
+            Per-row keys (non-negative).
+        ncomp : int
+            Number of trailing component keys ``0 .. ncomp - 1``; 0: none.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape ``(m, ncomp)``, or ``(m,)`` when ``ncomp`` is 0.
+        """
+        from platoon.fleet_kernels import keyed_uniforms
+
+        k1 = np.ascontiguousarray(k1, dtype=np.int64)
+        k2 = np.ascontiguousarray(k2, dtype=np.int64)
+        h0 = np.array(self.base, dtype=np.uint64)
+        with np.errstate(over="ignore"):
+            for a in prefix:
+                h0 = _mix(h0 ^ (np.uint64(a) * _GOLDEN + np.uint64(0x632BE59BD9B4E019)))
+        shape = (k1.shape[0], max(int(ncomp), 1))
+        u1, u2 = np.empty(shape), np.empty(shape)
+        keyed_uniforms(np.uint64(h0), k1, k2, int(ncomp), u1, u2)
+        np.log(u1, out=u1)
+        u1 *= -2.0
+        np.sqrt(u1, out=u1)
+        u2 *= 2.0 * np.pi
+        np.cos(u2, out=u2)
+        u1 *= u2
+        return u1 if ncomp else u1[:, 0]
+
 
 def _keyed_measurements(meas, keyed, upd, pid, noise):
     """``meas`` (drawn without noise) plus noise keyed by (update, platoon, agent or pair)."""
     from dataclasses import replace
 
+    # keyed.rows((tag, upd), k1, k2, c) = keyed.normal(tag, upd, k1[:, None], k2[:, None], arange(c))
     kw = {}
     if meas.gps_y.size:
-        kw["gps_y"] = meas.gps_y + keyed.normal(_GPS, upd, pid[meas.gps_b][:, None], meas.gps_agent[:, None],
-                                                np.arange(3)) * np.sqrt(noise.gps_var)
+        kw["gps_y"] = meas.gps_y + keyed.rows((_GPS, upd), pid[meas.gps_b], meas.gps_agent, 3) * np.sqrt(noise.gps_var)
     if meas.alt_y.size:
-        kw["alt_y"] = meas.alt_y + keyed.normal(_ALT, upd, pid[meas.alt_b], meas.alt_agent) * noise.altimeter_pa
+        kw["alt_y"] = meas.alt_y + keyed.rows((_ALT, upd), pid[meas.alt_b], meas.alt_agent) * noise.altimeter_pa
     if meas.radar_y.size:
         pair = meas.radar_i.astype(np.int64) * 4096 + meas.radar_j
-        kw["radar_y"] = meas.radar_y + keyed.normal(_RADAR, upd, pid[meas.radar_b][:, None], pair[:, None],
-                                                    np.arange(3)) * np.sqrt(noise.radar_var)
+        kw["radar_y"] = meas.radar_y + keyed.rows((_RADAR, upd), pid[meas.radar_b], pair, 3) * np.sqrt(noise.radar_var)
     return replace(meas, **kw) if kw else meas
 
 
@@ -647,6 +685,10 @@ class Simulation:
         # Global index of each platoon (a shard runs a subset), the key of its noise streams.
         self.pid = np.arange(B) if platoon_ids is None else np.asarray(platoon_ids, np.int64)
         self.keyed = KeyedNormals(seed) if config.random_streams == "platoon" else None
+        self._slot_pid = np.repeat(self.pid, config.max_agents)  # keys of every slot, (B n,)
+        self._slot_agent = np.tile(np.arange(config.max_agents), B)
+        if self.keyed is not None:
+            self.keyed.rows((0,), self._slot_pid[:1], self._slot_agent[:1])  # compile/load the kernel now
         self.groups = groups = _path_groups(config)
         paths = [None] * B
         for path, bs in groups:
@@ -692,6 +734,10 @@ class Simulation:
             self.ekf = _EstimatorBlocks(x_hat0.reshape(Be, ne, 4), P0, self.active_e, ESTIMATOR_BLOCK, **kw)
         else:
             self.ekf = DeferredEKF(x_hat0.reshape(Be, ne, 4), P0, active=self.active_e, **kw)
+        if ec.kind == "invariant" and ec.prediction == "exact":
+            from platoon.fleet_kernels import accumulate_invariant
+
+            accumulate_invariant(np.empty((0, 16)), np.empty(0, bool), np.empty((0, 4, 4)), True)  # load now
         self.upd_every = int(round(ec.update_interval_s / dt))
         self.substeps = max(1, math.ceil(ec.substeps * dt / ec.update_interval_s - 1e-9))
         self.n_upd = T // self.upd_every
@@ -830,8 +876,8 @@ class Simulation:
         if self.keyed is None:
             zeta = self.rng.standard_normal((B, n, 2)) * self.q_std
         else:
-            zeta = self.keyed.normal(_PROCESS, self.k, self.pid[:, None, None], np.arange(n)[None, :, None],
-                                     np.arange(2)) * self.q_std
+            # = keyed.normal(_PROCESS, k, pid[:, None, None], arange(n)[None, :, None], arange(2))
+            zeta = self.keyed.rows((_PROCESS, self.k), self._slot_pid, self._slot_agent, 2) * self.q_std
         X_buf, U_buf = self.X_buf, self.U_buf
         np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2), out=U_buf)
         U_buf[self.inactive_u] = 0.0

@@ -1,0 +1,75 @@
+"""Compiled kernels of the fleet stages (numba), the same arithmetic as their NumPy originals.
+
+Each kernel does, element by element and in the same order, what a NumPy expression of
+:mod:`platoon.simulate` or :mod:`platoon.deferred` does over whole arrays, without the
+temporaries: the results are bit for bit the NumPy ones (no fast-math, no reassociation;
+``tests/platoon/test_fleet_kernels.py`` compares them). This module imports numba; the
+modules that use it import it inside their functions, so ``import platoon`` stays light. The
+kernels are compiled on first use and cached on disk (``cache=True``).
+
+Kernels
+-------
+``keyed_uniforms(h0, k1, k2, ncomp, u1, u2)``
+    The two uniforms of :meth:`platoon.simulate.KeyedNormals.normal` for the keys
+    ``(prefix..., k1[i], k2[i], c)``, ``c < ncomp`` (``ncomp = 0``: no component key), ``h0``
+    the hash after the scalar prefix keys; written to ``u1``, ``u2`` of shape
+    ``(m, max(ncomp, 1))``.
+``accumulate_invariant(qi, active, acc, first)``
+    The invariant prediction's ``Q_acc <- Q_acc + 0.5 (Qd + Qd^T)`` (``Q_acc <- ...`` if
+    ``first``) with ``Qd = qi * active``, per slot: ``qi (m, 16)``, ``active (m,)``,
+    ``acc (m, 4, 4)``.
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["keyed_uniforms", "accumulate_invariant"]
+
+_G = np.uint64(0x9E3779B97F4A7C15)
+_C = np.uint64(0x632BE59BD9B4E019)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+_ONE, _TWO = np.uint64(1), np.uint64(2)
+_SCALE = 2.0**-53
+
+
+@numba.njit(cache=True, inline="always")
+def _mix(h):
+    # SplitMix64's finalizer (platoon.simulate._mix), wrapping uint64 arithmetic.
+    h = (h ^ (h >> _S30)) * _M1
+    h = (h ^ (h >> _S27)) * _M2
+    return h ^ (h >> _S31)
+
+
+@numba.njit(cache=True, nogil=True)
+def keyed_uniforms(h0, k1, k2, ncomp, u1, u2):  # pragma: no cover - compiled
+    """Uniforms of :meth:`platoon.simulate.KeyedNormals.normal` (module docstring)."""
+    m = k1.shape[0]
+    for i in range(m):
+        h = _mix(h0 ^ (np.uint64(k1[i]) * _G + _C))
+        h = _mix(h ^ (np.uint64(k2[i]) * _G + _C))
+        if ncomp == 0:
+            u1[i, 0] = (np.float64(_mix(h ^ _ONE) >> _S11) + 0.5) * _SCALE
+            u2[i, 0] = np.float64(_mix(h ^ _TWO) >> _S11) * _SCALE
+        else:
+            for c in range(ncomp):
+                hc = _mix(h ^ (np.uint64(c) * _G + _C))
+                u1[i, c] = (np.float64(_mix(hc ^ _ONE) >> _S11) + 0.5) * _SCALE
+                u2[i, c] = np.float64(_mix(hc ^ _TWO) >> _S11) * _SCALE
+
+
+@numba.njit(cache=True, nogil=True)
+def accumulate_invariant(qi, active, acc, first):  # pragma: no cover - compiled
+    """``Q_acc`` of the invariant prediction, in place (module docstring)."""
+    m = qi.shape[0]
+    for i in range(m):
+        w = 1.0 if active[i] else 0.0
+        for r in range(4):
+            for c in range(4):
+                s = 0.5 * (qi[i, 4 * r + c] * w + qi[i, 4 * c + r] * w)
+                if first:
+                    acc[i, r, c] = s
+                else:
+                    acc[i, r, c] = acc[i, r, c] + s
