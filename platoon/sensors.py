@@ -344,6 +344,7 @@ def simulate_measurements(
     radar_pairs: tuple | None = None,
     radar_kind: str = "3d",
     functions=None,
+    noise_free: bool = False,
 ) -> Measurements:
     """Noisy measurements of the true states (Eq. 5-7): model values plus Gaussian noise.
 
@@ -372,6 +373,9 @@ def simulate_measurements(
         (``Measurements.radar2d_*``).
     functions : platoon.loader.GeneratedFunctions, optional
         Default :func:`platoon.loader.load_functions`.
+    noise_free : bool
+        The model values only (angles wrapped): nothing drawn from ``rng``, no noise added
+        (the caller adds its own, as the keyed streams of :mod:`platoon.simulate` do).
 
     Returns
     -------
@@ -404,7 +408,8 @@ def simulate_measurements(
 
     gb, ga = np.nonzero(gps_mask & active)
     (gy,) = functions.gps(x_true[gb, ga]) if gb.size else (np.zeros((0, 3)),)
-    gy = gy + rng.standard_normal(gy.shape) * np.sqrt(noise.gps_var)
+    if not noise_free:
+        gy = gy + rng.standard_normal(gy.shape) * np.sqrt(noise.gps_var)
     gy[:, 2] = wrap_angle(gy[:, 2])
 
     if altimeter:
@@ -416,17 +421,20 @@ def simulate_measurements(
         ay = ay[:, 0]
     else:
         ay = np.zeros(0)
-    ay = ay + rng.standard_normal(ay.shape) * noise.altimeter_pa
+    if not noise_free:
+        ay = ay + rng.standard_normal(ay.shape) * noise.altimeter_pa
 
     kw = dict(gps_b=gb, gps_agent=ga, gps_y=gy, alt_b=ab, alt_agent=aa, alt_y=ay)
     if radar_kind == "3d":
         (ry,) = functions.radar(x_true[rb, ri], x_true[rb, rj]) if rb.size else (np.zeros((0, 3)),)
-        ry = ry + rng.standard_normal(ry.shape) * np.sqrt(noise.radar_var)
+        if not noise_free:
+            ry = ry + rng.standard_normal(ry.shape) * np.sqrt(noise.radar_var)
         ry[:, 1:] = wrap_angle(ry[:, 1:])
         kw.update(radar_b=rb, radar_i=ri, radar_j=rj, radar_y=ry)
     else:
         (ry,) = functions.radar2d(x_true[rb, ri], x_true[rb, rj]) if rb.size else (np.zeros((0, 2)),)
-        ry = ry + rng.standard_normal(ry.shape) * np.sqrt(noise.radar2d_var)
+        if not noise_free:
+            ry = ry + rng.standard_normal(ry.shape) * np.sqrt(noise.radar2d_var)
         ry[:, 1] = wrap_angle(ry[:, 1])
         kw.update(radar2d_b=rb, radar2d_i=ri, radar2d_j=rj, radar2d_y=ry)
     return Measurements(**kw)

@@ -162,13 +162,6 @@ def _keyed_measurements(meas, keyed, upd, pid, noise):
     return replace(meas, **kw) if kw else meas
 
 
-def _noiseless(noise):
-    """Sensor noise so small that adding it leaves every measurement unchanged."""
-    from dataclasses import fields, replace
-
-    return replace(noise, **{f.name: 1e-200 for f in fields(noise) if f.name not in ("rho_air", "g")})
-
-
 def _path_groups(config):
     """Distinct path objects and, for each, the platoons flying it (one path call per group)."""
     groups = {}
@@ -496,6 +489,7 @@ class _ChunkRecorder:
         self.parts = []  # in-memory chunks (folder None)
         self.n_chunks = 0
         self.next_sample = 0
+        _preload_writers()
         self._open()
 
     def _open(self):
@@ -572,6 +566,24 @@ class _ChunkRecorder:
         if self.buf is not None:
             self._flush()
         return None, sorted(self.collisions.values(), key=_collision_order)
+
+
+def _preload_writers():
+    """Import what the first chunk needs (xarray, netCDF4, dask) with the run's setup.
+
+    Otherwise about a second of imports lands in the first chunk's write, inside the loop
+    (xarray's netCDF writer looks for dask's scheduler, which imports distributed).
+    """
+    import importlib.util
+
+    import netCDF4  # noqa: F401
+    import xarray  # noqa: F401
+
+    from platoon import metrics  # noqa: F401
+
+    for name in ("dask.array", "distributed"):
+        if importlib.util.find_spec(name.split(".")[0]) is not None:
+            importlib.import_module(name)
 
 
 def _collision_order(c):
@@ -927,11 +939,11 @@ class Simulation:
             keep = np.linalg.norm(xe_true[pb, pi, :3] - xe_true[pb, pj, :3], axis=-1) > RADAR_MIN_RANGE_M
             pb, pi, pj = pb[keep], pi[keep], pj[keep]
         keyed = self.keyed is not None
+        # Keyed streams: the model values here (no draws), the keyed noise added below.
         meas = simulate_measurements(
-            xe_true, self.active_e, _noiseless(self.noise) if keyed else self.noise,
-            np.random.default_rng(0) if keyed else self.rng,
+            xe_true, self.active_e, self.noise, np.random.default_rng(0) if keyed else self.rng,
             gps_mask=(self.leader_mask & due).reshape(self.Be, self.ne),
-            altimeter=True, radar_pairs=(pb, pi, pj), functions=self.fns,
+            altimeter=True, radar_pairs=(pb, pi, pj), functions=self.fns, noise_free=keyed,
         )
         return _keyed_measurements(meas, self.keyed, self.upd, self.pid, self.noise) if keyed else meas
 
