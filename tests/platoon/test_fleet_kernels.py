@@ -1,0 +1,128 @@
+"""The fleet stages' fast paths give the numbers of the NumPy expressions they replace, bit for bit.
+
+Oracles: the NumPy originals (kept in the code or written out here): the keyed normals of
+:meth:`KeyedNormals.normal`, the invariant prediction's composed ``Q_acc``, the per-path
+:meth:`Straight.project`, the keyed measurements drawn with negligible noise first.
+"""
+from dataclasses import fields, replace
+
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+from platoon import metrics
+from platoon.deferred import DeferredEKF
+from platoon.fleet_kernels import accumulate_invariant
+from platoon.loader import load_functions
+from platoon.paths import Circle, Straight
+from platoon.sensors import SensorNoise, find_radar_pairs, simulate_measurements
+from platoon.simulate import KeyedNormals, _keyed_measurements
+
+
+@pytest.mark.parametrize("ncomp", [0, 2, 3])
+def test_keyed_rows_are_the_keyed_normals(rng, ncomp):
+    keyed = KeyedNormals(2**63 + 12345)
+    m = 5000
+    k1 = rng.integers(0, 2**40, m)
+    k2 = rng.integers(0, 5000, m)
+    got = keyed.rows((3, 987654321), k1, k2, ncomp)
+    if ncomp:
+        ref = keyed.normal(3, 987654321, k1[:, None], k2[:, None], np.arange(ncomp))
+    else:
+        ref = keyed.normal(3, 987654321, k1, k2)
+    assert got.shape == ref.shape
+    assert_array_equal(got, ref)
+    assert abs(got.mean()) < 5 / np.sqrt(got.size) and abs(got.std() - 1) < 0.05
+
+
+def test_accumulated_invariant_noise_is_the_numpy_sum(rng):
+    m = 301
+    active = rng.random(m) < 0.8
+    acc = np.empty((m, 4, 4))
+    ref = None
+    for step in range(4):
+        qi = rng.normal(size=(m, 16))
+        Qd = qi.reshape(m, 4, 4) * active[:, None, None]
+        Qd = 0.5 * (Qd + Qd.transpose(0, 2, 1))
+        ref = Qd if ref is None else ref + Qd
+        accumulate_invariant(qi, active, acc, step == 0)
+        assert_array_equal(acc, ref)
+
+
+def test_deferred_invariant_prediction_is_the_composed_sum(rng):
+    B, n = 4, 5
+    fns = load_functions()
+    x0 = np.zeros((B, n, 4))
+    x0[..., 0] = -40.0 * np.arange(n) + rng.normal(0, 3, (B, n))
+    x0[..., 1] = rng.normal(0, 5, (B, n))
+    x0[..., 2] = 300.0
+    x0[..., 3] = rng.normal(0, 0.3, (B, n))
+    active = np.ones((B, n), bool)
+    active[1, 3:] = False
+    P0 = np.broadcast_to(np.diag([1.0, 1.5, 0.8, 4e-4]), (B, n, 4, 4)).copy()
+    kw = dict(q_v=0.25, q_omega=4.2e-5, noise=SensorNoise(), active=active, functions=fns,
+              kind="invariant", prediction="exact", gate_probability="off")
+    ekf = DeferredEKF(x0, P0, **kw)
+    ref = DeferredEKF(x0, P0, **kw)
+    # The general composition (the loop of DeferredEKF.predict before the kernel), by hand.
+    x, Q = ref.x.copy(), None
+    for k in range(7):
+        u = np.stack([30 + rng.normal(0, 1, (B, n)), rng.normal(0, 0.02, (B, n))], axis=-1)
+        ekf.predict(u, 0.1, 2)
+        for _ in range(2):
+            x_next, Phi, Qd, _ = ref._substep_terms(x, u, 0.05)
+            assert Phi is None
+            Qd = 0.5 * (Qd + Qd.transpose(0, 1, 3, 2))
+            Q = Qd if Q is None else Q + Qd
+            x = x_next
+        assert_array_equal(ekf.x, x)
+        assert ekf.pending_substeps == 2 * (k + 1)
+    P = ref._P_now.copy()
+    P.reshape(B, -1)[:, ref._diag_idx] += Q.reshape(B, -1)
+    assert_array_equal(ekf._P, P)
+
+
+def test_fleet_of_straight_paths_projects_as_each_path(rng):
+    B, n, T = 40, 6, 5
+    paths = [Straight(rng.normal(size=2) * 1e4, rng.uniform(-4, 4), 18000.0) for _ in range(B)]
+    paths[3] = paths[8] = Straight((5.0, 6.0), 1.0)  # one path shared by two platoons
+    paths[10] = Circle((0.0, 0.0), 300.0)
+    p = rng.normal(size=(T, B, n, 2)) * 3e4
+    p[1, 4, 2] = np.nan
+    active = rng.random((B, n)) < 0.85
+    got = metrics.path_errors(paths, p, active)
+    ref = [np.full((T, B, n), np.nan) for _ in range(3)]
+    for b, path in enumerate(paths):
+        ok = active[b][None] & np.isfinite(p[:, b]).all(axis=-1)
+        s, e = path.project(p[:, b][ok])
+        for out, v in zip(ref, (s, e, path.heading(s))):
+            out[:, b][ok] = v
+    for g, r in zip(got, ref):
+        assert_array_equal(g, r)
+
+
+def test_noise_free_model_values_plus_keyed_noise_as_before(rng):
+    B, n = 6, 5
+    fns = load_functions()
+    x = np.zeros((B, n, 4))
+    x[..., 0] = -30.0 * np.arange(n) + rng.normal(0, 2, (B, n))
+    x[..., 1] = rng.normal(0, 5, (B, n))
+    x[..., 2] = 300.0  # one altitude: every radar elevation is exactly 0
+    x[..., 3] = rng.normal(0, 3, (B, n))
+    active = np.ones((B, n), bool)
+    active[2, 4] = False
+    gps = np.zeros((B, n), bool)
+    gps[:, 0] = True
+    pairs = find_radar_pairs(x, active, 105.0, "all")
+    noise = SensorNoise()
+    keyed, pid = KeyedNormals(11), np.arange(100, 100 + B)
+    kw = dict(gps_mask=gps, altimeter=True, radar_pairs=pairs, functions=fns)
+    # Before: the noise of the model values made negligible, then the keyed noise.
+    tiny = replace(noise, **{f.name: 1e-200 for f in fields(noise) if f.name not in ("rho_air", "g")})
+    old = simulate_measurements(x, active, tiny, np.random.default_rng(0), **kw)
+    new = simulate_measurements(x, active, noise, np.random.default_rng(0), noise_free=True, **kw)
+    assert (new.radar_y[:, 2] == 0).all() and new.radar_y.shape[0] > 0
+    a = _keyed_measurements(old, keyed, 7, pid, noise)
+    b = _keyed_measurements(new, keyed, 7, pid, noise)
+    for name in ("gps_y", "alt_y", "radar_y"):
+        assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
