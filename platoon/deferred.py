@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from platoon.ekf import CentralizedEKF, _block_transform
+from platoon.sensors import KERNEL_MIN_SIZE
 
 __all__ = ["DeferredEKF"]
 
@@ -82,7 +83,7 @@ class DeferredEKF(CentralizedEKF):
         if dt == 0:
             return
         h = dt / substeps
-        if self.kind == "invariant":
+        if self.kind == "invariant" and self.B * self.n >= KERNEL_MIN_SIZE:
             self._predict_invariant(u, h, substeps)
             return
         for _ in range(substeps):

@@ -73,3 +73,32 @@ def accumulate_invariant(qi, active, acc, first):  # pragma: no cover - compiled
                     acc[i, r, c] = s
                 else:
                     acc[i, r, c] = acc[i, r, c] + s
+
+
+_PI = np.pi
+_TWO_PI = 2.0 * np.pi
+
+
+@numba.njit(cache=True, nogil=True)
+def wrap_angles(a):  # pragma: no cover - compiled
+    """:func:`analysis.angles.wrap_angle` of a 2-D array, in place, bit for bit.
+
+    An angle inside (-pi, pi] stays as it is; any other becomes ``pi - mod(pi - a, 2 pi)``
+    with NumPy's floored ``mod`` (``fmod`` moved into ``[0, 2 pi)``), then ``+ 2 pi`` if at or
+    below ``-pi``. NaN stays NaN, an infinite angle gives NaN.
+    """
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            v = a[i, j]
+            if v > -_PI and v <= _PI:
+                continue
+            m = np.fmod(_PI - v, _TWO_PI)
+            if m != 0.0:
+                if m < 0.0:
+                    m += _TWO_PI
+            else:
+                m = 0.0
+            o = _PI - m
+            if o <= -_PI:
+                o = o + _TWO_PI
+            a[i, j] = o

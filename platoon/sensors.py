@@ -32,6 +32,8 @@ __all__ = [
     "simulate_measurements",
     "gps_due",
     "wrap_angle",
+    "wrap_in_place",
+    "KERNEL_MIN_SIZE",
 ]
 
 #: Radar pairing topologies (SPEC 2, "Radios").
@@ -106,6 +108,28 @@ class SensorNoise:
     def radar2d_var(self) -> np.ndarray:
         """Variances of planar ``[range, azimuth]`` (m^2, rad^2), shape (2,)."""
         return np.array([self.radar_range_m, self.radar_azimuth_rad]) ** 2
+
+
+#: Arrays of at least this many elements go through the compiled kernels of
+#: :mod:`platoon.fleet_kernels` (the same numbers; numba is imported on first use, so small
+#: runs never pay for it).
+KERNEL_MIN_SIZE = 2048
+
+
+def wrap_in_place(a: np.ndarray) -> None:
+    """``a[...] = wrap_angle(a)`` for a 2-D float array or view (compiled for large ones).
+
+    Parameters
+    ----------
+    a : numpy.ndarray, shape (m, k)
+        Angles (rad), overwritten with their wrap into (-pi, pi].
+    """
+    if a.size >= KERNEL_MIN_SIZE:
+        from platoon.fleet_kernels import wrap_angles
+
+        wrap_angles(a)
+    else:
+        a[...] = wrap_angle(a)
 
 
 def _ints(n=0):
@@ -410,7 +434,7 @@ def simulate_measurements(
     (gy,) = functions.gps(x_true[gb, ga]) if gb.size else (np.zeros((0, 3)),)
     if not noise_free:
         gy = gy + rng.standard_normal(gy.shape) * np.sqrt(noise.gps_var)
-    gy[:, 2] = wrap_angle(gy[:, 2])
+    wrap_in_place(gy[:, 2:])
 
     if altimeter:
         ab, aa = np.nonzero(active)
@@ -429,13 +453,13 @@ def simulate_measurements(
         (ry,) = functions.radar(x_true[rb, ri], x_true[rb, rj]) if rb.size else (np.zeros((0, 3)),)
         if not noise_free:
             ry = ry + rng.standard_normal(ry.shape) * np.sqrt(noise.radar_var)
-        ry[:, 1:] = wrap_angle(ry[:, 1:])
+        wrap_in_place(ry[:, 1:])
         kw.update(radar_b=rb, radar_i=ri, radar_j=rj, radar_y=ry)
     else:
         (ry,) = functions.radar2d(x_true[rb, ri], x_true[rb, rj]) if rb.size else (np.zeros((0, 2)),)
         if not noise_free:
             ry = ry + rng.standard_normal(ry.shape) * np.sqrt(noise.radar2d_var)
-        ry[:, 1] = wrap_angle(ry[:, 1])
+        wrap_in_place(ry[:, 1:])
         kw.update(radar2d_b=rb, radar2d_i=ri, radar2d_j=rj, radar2d_y=ry)
     return Measurements(**kw)
 

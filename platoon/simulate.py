@@ -47,6 +47,7 @@ import numpy as np
 from analysis.angles import wrap_angle
 from platoon.config import ScenarioConfig
 from platoon.guidance import Guidance, dynamic_separation
+from platoon.sensors import KERNEL_MIN_SIZE, wrap_in_place
 
 __all__ = ["simulate", "initial_states", "Simulation", "KeyedNormals"]
 
@@ -126,10 +127,14 @@ class KeyedNormals:
         numpy.ndarray
             Shape ``(m, ncomp)``, or ``(m,)`` when ``ncomp`` is 0.
         """
-        from platoon.fleet_kernels import keyed_uniforms
-
         k1 = np.ascontiguousarray(k1, dtype=np.int64)
         k2 = np.ascontiguousarray(k2, dtype=np.int64)
+        if k1.size * max(int(ncomp), 1) < KERNEL_MIN_SIZE:  # small: NumPy (numba not imported)
+            if ncomp:
+                return self.normal(*prefix, k1[:, None], k2[:, None], np.arange(ncomp))
+            return self.normal(*prefix, k1, k2)
+        from platoon.fleet_kernels import keyed_uniforms
+
         h0 = np.array(self.base, dtype=np.uint64)
         with np.errstate(over="ignore"):
             for a in prefix:
@@ -699,8 +704,17 @@ class Simulation:
         self.keyed = KeyedNormals(seed) if config.random_streams == "platoon" else None
         self._slot_pid = np.repeat(self.pid, config.max_agents)  # keys of every slot, (B n,)
         self._slot_agent = np.tile(np.arange(config.max_agents), B)
-        if self.keyed is not None:
-            self.keyed.rows((0,), self._slot_pid[:1], self._slot_agent[:1])  # compile/load the kernel now
+        if B * config.max_agents >= KERNEL_MIN_SIZE:  # load the compiled kernels with the setup
+            from platoon.fleet_kernels import accumulate_invariant, keyed_uniforms, wrap_angles
+
+            wrap_angles(np.zeros((1, 1)))
+            wrap_angles(np.zeros((1, 4))[:, 3:])
+            wrap_angles(np.zeros((1, 3))[:, 1:])
+            if self.keyed is not None:
+                keyed_uniforms(np.uint64(0), np.zeros(1, np.int64), np.zeros(1, np.int64), 2,
+                               np.empty((1, 2)), np.empty((1, 2)))
+            if ec.kind == "invariant" and ec.prediction == "exact":
+                accumulate_invariant(np.empty((0, 16)), np.empty(0, bool), np.empty((0, 4, 4)), True)
         self.groups = groups = _path_groups(config)
         paths = [None] * B
         for path, bs in groups:
@@ -746,10 +760,6 @@ class Simulation:
             self.ekf = _EstimatorBlocks(x_hat0.reshape(Be, ne, 4), P0, self.active_e, ESTIMATOR_BLOCK, **kw)
         else:
             self.ekf = DeferredEKF(x_hat0.reshape(Be, ne, 4), P0, active=self.active_e, **kw)
-        if ec.kind == "invariant" and ec.prediction == "exact":
-            from platoon.fleet_kernels import accumulate_invariant
-
-            accumulate_invariant(np.empty((0, 16)), np.empty(0, bool), np.empty((0, 4, 4)), True)  # load now
         self.upd_every = int(round(ec.update_interval_s / dt))
         self.substeps = max(1, math.ceil(ec.substeps * dt / ec.update_interval_s - 1e-9))
         self.n_upd = T // self.upd_every
@@ -903,7 +913,7 @@ class Simulation:
         else:
             x = X_buf + dt * self.K1
         x = x.reshape(B, n, 4)
-        x[..., 3] = wrap_angle(x[..., 3])
+        wrap_in_place(x.reshape(B * n, 4)[:, 3:])
         self.x = x
         self.v_now = cmd.v
         self.s_target = self.s_target + cmd.v_target * dt

@@ -15,14 +15,14 @@ from platoon.deferred import DeferredEKF
 from platoon.fleet_kernels import accumulate_invariant
 from platoon.loader import load_functions
 from platoon.paths import Circle, Straight
-from platoon.sensors import SensorNoise, find_radar_pairs, simulate_measurements
+from platoon.sensors import SensorNoise, find_radar_pairs, simulate_measurements, wrap_angle, wrap_in_place
 from platoon.simulate import KeyedNormals, _keyed_measurements
 
 
 @pytest.mark.parametrize("ncomp", [0, 2, 3])
-def test_keyed_rows_are_the_keyed_normals(rng, ncomp):
+@pytest.mark.parametrize("m", [5000, 7])
+def test_keyed_rows_are_the_keyed_normals(rng, ncomp, m):
     keyed = KeyedNormals(2**63 + 12345)
-    m = 5000
     k1 = rng.integers(0, 2**40, m)
     k2 = rng.integers(0, 5000, m)
     got = keyed.rows((3, 987654321), k1, k2, ncomp)
@@ -32,7 +32,22 @@ def test_keyed_rows_are_the_keyed_normals(rng, ncomp):
         ref = keyed.normal(3, 987654321, k1, k2)
     assert got.shape == ref.shape
     assert_array_equal(got, ref)
-    assert abs(got.mean()) < 5 / np.sqrt(got.size) and abs(got.std() - 1) < 0.05
+    if m > 100:
+        assert abs(got.mean()) < 5 / np.sqrt(got.size) and abs(got.std() - 1) < 0.05
+
+
+@pytest.mark.parametrize("size", [3000, 10])
+def test_wrap_in_place_is_wrap_angle(rng, size):
+    edge = [np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 2 * np.pi, -2 * np.pi, 0.0, -0.0, np.nan, np.inf,
+            -np.inf, 1e300, -1e300, 5e-324, np.nextafter(np.pi, 4), np.nextafter(-np.pi, -4)]
+    a = np.concatenate([edge, rng.normal(0, 10, size), rng.normal(0, 1e6, size),
+                        np.arange(-50, 50) * (np.pi / 2)])
+    m = np.stack([a, -a, a * 0.5], axis=1)
+    ref = wrap_angle(m[:, 1:])
+    wrap_in_place(m[:, 1:])
+    assert_array_equal(m[:, 1:], ref)
+    assert_array_equal(np.signbit(m[:, 1:]), np.signbit(ref))
+    assert_array_equal(m[:, 0], a)
 
 
 def test_accumulated_invariant_noise_is_the_numpy_sum(rng):
@@ -49,7 +64,9 @@ def test_accumulated_invariant_noise_is_the_numpy_sum(rng):
         assert_array_equal(acc, ref)
 
 
-def test_deferred_invariant_prediction_is_the_composed_sum(rng):
+@pytest.mark.parametrize("kernel", [True, False])
+def test_deferred_invariant_prediction_is_the_composed_sum(rng, monkeypatch, kernel):
+    monkeypatch.setattr("platoon.deferred.KERNEL_MIN_SIZE", 1 if kernel else 10**9)
     B, n = 4, 5
     fns = load_functions()
     x0 = np.zeros((B, n, 4))
