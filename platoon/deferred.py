@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from platoon.ekf import CentralizedEKF, _block_transform
+from platoon.parallel import MIN_ROWS, SplitPlan
 from platoon.sensors import KERNEL_MIN_SIZE
 
 __all__ = ["DeferredEKF"]
@@ -83,6 +84,8 @@ class DeferredEKF(CentralizedEKF):
         if dt == 0:
             return
         h = dt / substeps
+        if getattr(self, "_exact_work", None) is None and self.B * self.n >= MIN_ROWS:
+            self._exact_work = self._split_exact_work()
         if self.kind == "invariant" and self.B * self.n >= KERNEL_MIN_SIZE:
             self._predict_invariant(u, h, substeps)
             return
@@ -128,4 +131,14 @@ class DeferredEKF(CentralizedEKF):
                 self._pending = (None, buf, self._pending[2] + 1)
             self.x = x_next
             self._p_prior = None
+
+    def _split_exact_work(self):
+        """The buffers and plans of :meth:`platoon.ekf.CentralizedEKF._exact_terms`, with the
+        generated functions' rows split between threads (:class:`platoon.parallel.SplitPlan`)."""
+        Bn = self.B * self.n
+        X, U, H = np.empty((Bn, 4)), np.empty((Bn, 2)), np.empty(1)
+        fns = self.functions
+        return {"X": X, "U": U, "H": H,
+                "f": SplitPlan(fns.motion_exact, [X, U, H, self.q]),
+                "J": SplitPlan(fns.motion_exact_jacobian, [X, U, H, self.q])}
 

@@ -381,15 +381,17 @@ class _DownstreamChain:
         self.OM = np.zeros((B, 1))
         self.VT = np.zeros((B, 1))
         U = self.U
+        from platoon.parallel import SplitPlan  # rows split between threads for large fleets
+
         self.plans = [
-            guidance._guidance.plan([self.XT[i - 1], self.XT[i], U[i - 1, :, 0:1], self.P],
-                                    [U[i], self.LOS[i]])
+            SplitPlan(guidance._guidance, [self.XT[i - 1], self.XT[i], U[i - 1, :, 0:1], self.P],
+                      [U[i], self.LOS[i]])
             for i in range(1, n)
         ]
-        self.turn = guidance._turn_rate.plan([self.X_target, self.XT[0], U[0, :, 0:1],
-                                              guidance._gains], [self.OM])
-        self.up = guidance._speed_upstream.plan([self.X_target, self.XT[0], U[0, :, 0:1], self.P_up],
-                                                [self.VT])
+        self.turn = SplitPlan(guidance._turn_rate, [self.X_target, self.XT[0], U[0, :, 0:1],
+                                                    guidance._gains], [self.OM])
+        self.up = SplitPlan(guidance._speed_upstream, [self.X_target, self.XT[0], U[0, :, 0:1], self.P_up],
+                            [self.VT])
 
     def run(self, x, active, r_d, v_d, leader_target, x_target, omega_leader):
         g = self.g

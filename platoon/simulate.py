@@ -778,11 +778,13 @@ class Simulation:
         # Truth integration on fixed buffers (one plan per motion call).
         self.X_buf = np.empty((B * n, 4))
         self.U_buf = np.empty((B * n, 2))
-        self.motion1 = fns.motion.plan([self.X_buf, self.U_buf])
+        from platoon.parallel import SplitPlan
+
+        self.motion1 = SplitPlan(fns.motion, [self.X_buf, self.U_buf])
         (self.K1,) = self.motion1.outputs
         if self.midpoint:
             self.X_mid = np.empty((B * n, 4))
-            self.motion2 = fns.motion.plan([self.X_mid, self.U_buf])
+            self.motion2 = SplitPlan(fns.motion, [self.X_mid, self.U_buf])
             (self.K2,) = self.motion2.outputs
         self.inactive_u = ~np.broadcast_to(active[..., None], (B, n, 2)).reshape(B * n, 2)
 

@@ -143,3 +143,37 @@ def test_noise_free_model_values_plus_keyed_noise_as_before(rng):
     b = _keyed_measurements(new, keyed, 7, pid, noise)
     for name in ("gps_y", "alt_y", "radar_y"):
         assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
+
+
+@pytest.mark.parametrize("parts", [2, 3])
+def test_split_plan_writes_the_numbers_of_one_call(rng, monkeypatch, parts):
+    from platoon import parallel
+
+    monkeypatch.setattr(parallel, "MIN_ROWS", 8)
+    fns = load_functions()
+    n = 1001
+    wide = rng.normal(size=(n, 7))
+    X = wide[:, 1:5]  # strided rows
+    X[:, 3] *= 3.0
+    U = np.column_stack([30 + rng.normal(size=n), rng.normal(0, 0.05, n)])
+    H, q = np.array([0.1]), np.array([0.25, 4.2e-5])
+    one = fns.motion_exact.plan([X, U, H, q])()
+    split = parallel.SplitPlan(fns.motion_exact, [X, U, H, q], parts=parts)
+    assert split.parts == (parts if fns.source == "compiled" else 1)
+    for _ in range(2):  # the buffers are re-read on every call
+        got = split()
+        for g, r in zip(got, one):
+            assert_array_equal(g, r)
+        X += 1.0
+        one = fns.motion_exact.plan([X, U, H, q])()
+
+
+@pytest.mark.parametrize("value", ["0", "two", "-1"])
+def test_platoon_threads_must_be_a_positive_integer(monkeypatch, value):
+    from platoon import parallel
+
+    monkeypatch.setenv("PLATOON_THREADS", value)
+    with pytest.raises(ValueError, match="PLATOON_THREADS must be an integer >= 1"):
+        parallel.threads()
+    monkeypatch.setenv("PLATOON_THREADS", "3")
+    assert parallel.threads() == 3

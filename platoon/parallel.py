@@ -1,0 +1,125 @@
+"""The generated functions of a large fleet evaluated on every core, rows split between threads.
+
+A compiled batch wrapper (:mod:`platoon.loader`) is called through :mod:`ctypes`, which
+releases the GIL, and evaluates row after row with stack-allocated work space: two threads
+evaluating two halves of the rows run at once and write the very numbers one call writes (each
+row's arithmetic does not depend on the others). :class:`SplitPlan` is a
+:class:`platoon.loader.CallPlan` over fixed buffers whose rows are cut into :func:`threads`
+parts, the first evaluated by the calling thread, the others by a shared pool.
+
+Threads: ``PLATOON_THREADS`` (environment, an integer >= 1), default ``min(2, cores)``; 1
+turns the splitting off. Batches of fewer than :data:`MIN_ROWS` rows, and the serialized
+(uncompiled) functions, are evaluated in one call.
+"""
+from __future__ import annotations
+
+import os
+import threading
+
+import numpy as np
+
+__all__ = ["SplitPlan", "threads", "MIN_ROWS"]
+
+#: Batches of fewer rows are evaluated in one call (a thread hand-off costs tens of us).
+MIN_ROWS = 2048
+
+_POOL = None
+_LOCK = threading.Lock()
+
+
+def threads() -> int:
+    """Threads the generated functions of a large batch are split over.
+
+    Returns
+    -------
+    int
+        ``PLATOON_THREADS`` if set (>= 1), else ``min(2, os.cpu_count())``.
+    """
+    value = os.environ.get("PLATOON_THREADS", "")
+    if value.strip():
+        try:
+            k = int(value)
+        except ValueError:
+            raise ValueError(f"PLATOON_THREADS must be an integer >= 1, got {value!r}") from None
+        if k < 1:
+            raise ValueError(f"PLATOON_THREADS must be an integer >= 1, got {value!r}")
+        return k
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def _pool(k):
+    global _POOL
+    with _LOCK:
+        if _POOL is None or _POOL._max_workers < k:
+            from concurrent.futures import ThreadPoolExecutor
+
+            _POOL = ThreadPoolExecutor(max_workers=k, thread_name_prefix="platoon-rows")
+        return _POOL
+
+
+class SplitPlan:
+    """A call plan whose rows are evaluated in parts by several threads (module docstring).
+
+    Parameters
+    ----------
+    function : platoon.loader.BatchFunction
+    inputs : sequence of numpy.ndarray
+        As :meth:`platoon.loader.BatchFunction.plan`: ``(n, size)`` (rows may be strided) or
+        ``(size,)`` broadcast.
+    outputs : sequence of numpy.ndarray, optional
+        C-contiguous ``(n, rows)`` / ``(n, rows, cols)`` buffers; default allocated.
+    parts : int, optional
+        Number of parts (default :func:`threads`; 1 for small or serialized batches).
+
+    Attributes
+    ----------
+    n : int
+        Batch size.
+    inputs, outputs : tuple of numpy.ndarray
+        The bound buffers, as :class:`platoon.loader.CallPlan`.
+    """
+
+    def __init__(self, function, inputs, outputs=None, parts=None):
+        from platoon.loader import CallPlan
+
+        whole = CallPlan(function, inputs, outputs)  # validates the buffers, allocates outputs
+        self.n, self.inputs, self.outputs = whole.n, whole.inputs, whole.outputs
+        k = threads() if parts is None else int(parts)
+        if function.source != "compiled" or self.n < MIN_ROWS:
+            k = 1
+        k = max(1, min(k, self.n // (MIN_ROWS // 2) if self.n >= MIN_ROWS else 1))
+        if k == 1:
+            self._plans = (whole,)
+            return
+        edges = np.linspace(0, self.n, k + 1).round().astype(int)
+        self._plans = tuple(
+            CallPlan(function, [a[lo:hi] if a.ndim == 2 else a for a in self.inputs],
+                     [o[lo:hi] for o in self.outputs])
+            for lo, hi in zip(edges[:-1], edges[1:])
+        )
+        self._pool = _pool(k - 1)
+
+    @property
+    def parts(self) -> int:
+        """Number of parts the rows are evaluated in."""
+        return len(self._plans)
+
+    def __call__(self) -> tuple:
+        """Evaluate every part on the current content of the input buffers.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            :attr:`outputs`.
+        """
+        plans = self._plans
+        if len(plans) == 1:
+            plans[0]()
+            return self.outputs
+        futures = [self._pool.submit(p) for p in plans[1:]]
+        try:
+            plans[0]()
+        finally:
+            for f in futures:
+                f.result()  # re-raises a part's error
+        return self.outputs
