@@ -110,26 +110,33 @@ class DeferredEKF(CentralizedEKF):
         """The invariant kind's substeps: the estimates and ``Q_acc`` (a sum) in place.
 
         The same numbers as the general loop of :meth:`predict` (``Qd`` masked, symmetrized
-        and summed by a compiled kernel, :mod:`platoon.fleet_kernels`, into a buffer reused
-        between reads).
+        and summed, and the estimates of the inactive slots kept, by a compiled kernel of
+        :mod:`platoon.fleet_kernels` on parts of the rows in parallel threads, into a buffer
+        reused between reads).
         """
-        from platoon.fleet_kernels import accumulate_invariant as acc_fn
+        from platoon.fleet_kernels import invariant_substep
+        from platoon.parallel import for_row_parts
 
         B, n = self.B, self.n
         act = self.active.reshape(B * n)
         buf = getattr(self, "_q_acc_buf", None)
         if buf is None:
             buf = self._q_acc_buf = np.empty((B, n, 4, 4))
+        acc = buf.reshape(B * n, 4, 4)
         for _ in range(substeps):
             x_next, _, qi, _ = self._exact_terms(self.x, u, h, False)
-            x_next = np.where(self.active[..., None], x_next.reshape(B, n, 4), self.x)
-            if self._pending is None:
-                acc_fn(qi, act, buf.reshape(B * n, 4, 4), True)
-                self._pending = (None, buf, 1)
-            else:
-                acc_fn(qi, act, buf.reshape(B * n, 4, 4), False)
-                self._pending = (None, buf, self._pending[2] + 1)
-            self.x = x_next
+            x = self.x.reshape(B * n, 4)
+            out = np.empty((B, n, 4))
+            out2 = out.reshape(B * n, 4)
+            first = self._pending is None
+
+            def work(lo, hi, x_next=x_next, x=x, qi=qi, out2=out2, first=first):
+                invariant_substep(x_next[lo:hi], x[lo:hi], qi[lo:hi], act[lo:hi], out2[lo:hi],
+                                  acc[lo:hi], first)
+
+            for_row_parts(B * n, work)
+            self._pending = (None, buf, 1 if first else self._pending[2] + 1)
+            self.x = out
             self._p_prior = None
 
     def _split_exact_work(self):

@@ -14,17 +14,20 @@ Kernels
     ``(prefix..., k1[i], k2[i], c)``, ``c < ncomp`` (``ncomp = 0``: no component key), ``h0``
     the hash after the scalar prefix keys; written to ``u1``, ``u2`` of shape
     ``(m, max(ncomp, 1))``.
-``accumulate_invariant(qi, active, acc, first)``
-    The invariant prediction's ``Q_acc <- Q_acc + 0.5 (Qd + Qd^T)`` (``Q_acc <- ...`` if
-    ``first``) with ``Qd = qi * active``, per slot: ``qi (m, 16)``, ``active (m,)``,
-    ``acc (m, 4, 4)``.
+``invariant_substep(x_next, x, qi, active, x_out, acc, first)``
+    One substep of the invariant prediction per slot: the estimates
+    ``x_out = where(active, x_next, x)`` and ``Q_acc <- Q_acc + 0.5 (Qd + Qd^T)``
+    (``Q_acc <- ...`` if ``first``) with ``Qd = qi * active``; ``x_next``, ``x``, ``x_out``
+    (m, 4), ``qi (m, 16)``, ``active (m,)``, ``acc (m, 4, 4)``.
+``wrap_angles(a)``
+    :func:`analysis.angles.wrap_angle` of a 2-D array, in place.
 """
 from __future__ import annotations
 
 import numba
 import numpy as np
 
-__all__ = ["keyed_uniforms", "accumulate_invariant"]
+__all__ = ["keyed_uniforms", "invariant_substep", "wrap_angles"]
 
 _G = np.uint64(0x9E3779B97F4A7C15)
 _C = np.uint64(0x632BE59BD9B4E019)
@@ -61,11 +64,14 @@ def keyed_uniforms(h0, k1, k2, ncomp, u1, u2):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def accumulate_invariant(qi, active, acc, first):  # pragma: no cover - compiled
-    """``Q_acc`` of the invariant prediction, in place (module docstring)."""
+def invariant_substep(x_next, x, qi, active, x_out, acc, first):  # pragma: no cover - compiled
+    """One substep of the invariant prediction, in place (module docstring)."""
     m = qi.shape[0]
     for i in range(m):
-        w = 1.0 if active[i] else 0.0
+        a = active[i]
+        for k in range(4):
+            x_out[i, k] = x_next[i, k] if a else x[i, k]
+        w = 1.0 if a else 0.0
         for r in range(4):
             for c in range(4):
                 s = 0.5 * (qi[i, 4 * r + c] * w + qi[i, 4 * c + r] * w)

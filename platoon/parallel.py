@@ -5,7 +5,9 @@ releases the GIL, and evaluates row after row with stack-allocated work space: t
 evaluating two halves of the rows run at once and write the very numbers one call writes (each
 row's arithmetic does not depend on the others). :class:`SplitPlan` is a
 :class:`platoon.loader.CallPlan` over fixed buffers whose rows are cut into :func:`threads`
-parts, the first evaluated by the calling thread, the others by a shared pool.
+parts, the first evaluated by the calling thread, the others by a shared pool;
+:func:`for_row_parts` does the same for any row-wise work that releases the GIL (the compiled
+kernels of :mod:`platoon.fleet_kernels`, NumPy's ufuncs on large arrays).
 
 Threads: ``PLATOON_THREADS`` (environment, an integer >= 1), default ``min(2, cores)``; 1
 turns the splitting off. Batches of fewer than :data:`MIN_ROWS` rows, and the serialized
@@ -18,7 +20,7 @@ import threading
 
 import numpy as np
 
-__all__ = ["SplitPlan", "threads", "MIN_ROWS"]
+__all__ = ["SplitPlan", "for_row_parts", "threads", "MIN_ROWS"]
 
 #: Batches of fewer rows are evaluated in one call (a thread hand-off costs tens of us).
 MIN_ROWS = 2048
@@ -57,6 +59,43 @@ def _pool(k):
         return _POOL
 
 
+def _parts(n, k=None):
+    """Row bounds ``[(lo, hi), ...]`` of ``n`` rows cut into at most ``k`` parts (default
+    :func:`threads`) of at least ``MIN_ROWS // 2`` rows; one part below :data:`MIN_ROWS`."""
+    k = threads() if k is None else int(k)
+    if n < MIN_ROWS:
+        k = 1
+    k = max(1, min(k, n // max(1, MIN_ROWS // 2)))
+    edges = np.linspace(0, n, k + 1).round().astype(int)
+    return list(zip(edges[:-1].tolist(), edges[1:].tolist()))
+
+
+def for_row_parts(n: int, work) -> None:
+    """Call ``work(lo, hi)`` on parts of ``range(n)``, in parallel threads (module docstring).
+
+    ``work`` must release the GIL to gain anything (compiled ``nogil`` kernels, NumPy ufuncs
+    on large arrays) and must write only rows ``lo:hi`` of its outputs.
+
+    Parameters
+    ----------
+    n : int
+        Number of rows.
+    work : callable
+        ``work(lo, hi)``.
+    """
+    parts = _parts(n)
+    if len(parts) == 1:
+        work(0, n)
+        return
+    pool = _pool(len(parts) - 1)
+    futures = [pool.submit(work, lo, hi) for lo, hi in parts[1:]]
+    try:
+        work(*parts[0])
+    finally:
+        for f in futures:
+            f.result()
+
+
 class SplitPlan:
     """A call plan whose rows are evaluated in parts by several threads (module docstring).
 
@@ -84,20 +123,16 @@ class SplitPlan:
 
         whole = CallPlan(function, inputs, outputs)  # validates the buffers, allocates outputs
         self.n, self.inputs, self.outputs = whole.n, whole.inputs, whole.outputs
-        k = threads() if parts is None else int(parts)
-        if function.source != "compiled" or self.n < MIN_ROWS:
-            k = 1
-        k = max(1, min(k, self.n // (MIN_ROWS // 2) if self.n >= MIN_ROWS else 1))
-        if k == 1:
+        parts = _parts(self.n, parts) if function.source == "compiled" else [(0, self.n)]
+        if len(parts) == 1:
             self._plans = (whole,)
             return
-        edges = np.linspace(0, self.n, k + 1).round().astype(int)
         self._plans = tuple(
             CallPlan(function, [a[lo:hi] if a.ndim == 2 else a for a in self.inputs],
                      [o[lo:hi] for o in self.outputs])
-            for lo, hi in zip(edges[:-1], edges[1:])
+            for lo, hi in parts
         )
-        self._pool = _pool(k - 1)
+        self._pool = _pool(len(parts) - 1)
 
     @property
     def parts(self) -> int:

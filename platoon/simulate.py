@@ -134,20 +134,27 @@ class KeyedNormals:
                 return self.normal(*prefix, k1[:, None], k2[:, None], np.arange(ncomp))
             return self.normal(*prefix, k1, k2)
         from platoon.fleet_kernels import keyed_uniforms
+        from platoon.parallel import for_row_parts
 
         h0 = np.array(self.base, dtype=np.uint64)
         with np.errstate(over="ignore"):
             for a in prefix:
                 h0 = _mix(h0 ^ (np.uint64(a) * _GOLDEN + np.uint64(0x632BE59BD9B4E019)))
-        shape = (k1.shape[0], max(int(ncomp), 1))
-        u1, u2 = np.empty(shape), np.empty(shape)
-        keyed_uniforms(np.uint64(h0), k1, k2, int(ncomp), u1, u2)
-        np.log(u1, out=u1)
-        u1 *= -2.0
-        np.sqrt(u1, out=u1)
-        u2 *= 2.0 * np.pi
-        np.cos(u2, out=u2)
-        u1 *= u2
+        h0 = np.uint64(h0)
+        m, nc = k1.shape[0], int(ncomp)
+        u1, u2 = np.empty((m, max(nc, 1))), np.empty((m, max(nc, 1)))
+
+        def work(lo, hi):  # rows lo:hi (the kernel and the ufuncs release the GIL)
+            a, b = u1[lo:hi], u2[lo:hi]
+            keyed_uniforms(h0, k1[lo:hi], k2[lo:hi], nc, a, b)
+            np.log(a, out=a)
+            a *= -2.0
+            np.sqrt(a, out=a)
+            b *= 2.0 * np.pi
+            np.cos(b, out=b)
+            a *= b
+
+        for_row_parts(m, work)
         return u1 if ncomp else u1[:, 0]
 
 
@@ -705,7 +712,7 @@ class Simulation:
         self._slot_pid = np.repeat(self.pid, config.max_agents)  # keys of every slot, (B n,)
         self._slot_agent = np.tile(np.arange(config.max_agents), B)
         if B * config.max_agents >= KERNEL_MIN_SIZE:  # load the compiled kernels with the setup
-            from platoon.fleet_kernels import accumulate_invariant, keyed_uniforms, wrap_angles
+            from platoon.fleet_kernels import invariant_substep, keyed_uniforms, wrap_angles
 
             wrap_angles(np.zeros((1, 1)))
             wrap_angles(np.zeros((1, 4))[:, 3:])
@@ -714,7 +721,8 @@ class Simulation:
                 keyed_uniforms(np.uint64(0), np.zeros(1, np.int64), np.zeros(1, np.int64), 2,
                                np.empty((1, 2)), np.empty((1, 2)))
             if ec.kind == "invariant" and ec.prediction == "exact":
-                accumulate_invariant(np.empty((0, 16)), np.empty(0, bool), np.empty((0, 4, 4)), True)
+                z4 = np.empty((0, 4))
+                invariant_substep(z4, z4, np.empty((0, 16)), np.empty(0, bool), z4, np.empty((0, 4, 4)), True)
         self.groups = groups = _path_groups(config)
         paths = [None] * B
         for path, bs in groups:

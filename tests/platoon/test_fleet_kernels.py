@@ -12,7 +12,7 @@ from numpy.testing import assert_array_equal
 
 from platoon import metrics
 from platoon.deferred import DeferredEKF
-from platoon.fleet_kernels import accumulate_invariant
+from platoon.fleet_kernels import invariant_substep
 from platoon.loader import load_functions
 from platoon.paths import Circle, Straight
 from platoon.sensors import SensorNoise, find_radar_pairs, simulate_measurements, wrap_angle, wrap_in_place
@@ -50,18 +50,20 @@ def test_wrap_in_place_is_wrap_angle(rng, size):
     assert_array_equal(m[:, 0], a)
 
 
-def test_accumulated_invariant_noise_is_the_numpy_sum(rng):
+def test_invariant_substep_is_the_numpy_where_and_sum(rng):
     m = 301
     active = rng.random(m) < 0.8
     acc = np.empty((m, 4, 4))
     ref = None
     for step in range(4):
         qi = rng.normal(size=(m, 16))
+        x, x_next, out = rng.normal(size=(m, 4)), rng.normal(size=(m, 4)), np.empty((m, 4))
         Qd = qi.reshape(m, 4, 4) * active[:, None, None]
         Qd = 0.5 * (Qd + Qd.transpose(0, 2, 1))
         ref = Qd if ref is None else ref + Qd
-        accumulate_invariant(qi, active, acc, step == 0)
+        invariant_substep(x_next, x, qi, active, out, acc, step == 0)
         assert_array_equal(acc, ref)
+        assert_array_equal(out, np.where(active[:, None], x_next, x))
 
 
 @pytest.mark.parametrize("kernel", [True, False])
