@@ -108,3 +108,46 @@ def wrap_angles(a):  # pragma: no cover - compiled
             if o <= -_PI:
                 o = o + _TWO_PI
             a[i, j] = o
+
+
+@numba.njit(cache=True, nogil=True)
+def fleet_pairs(xt, active, collision, t0, sep, min_sep, first):  # pragma: no cover - compiled
+    """Separations, smallest pair distance and first collisions of recorded states, in place.
+
+    The arithmetic of :func:`platoon.simulate._finish_records` (3-D distances to the
+    predecessor ``sqrt((dx^2 + dy^2) + dz^2)``, NumPy's ``norm``; between the pairs
+    ``sqrt((dx^2 + dz^2) + dy^2)``, the order of NumPy's ``einsum`` over three components):
+    ``xt (T, B, n, 4)`` true states, ``active (B, n)``;
+    writes ``sep[t, b, i]`` (distance to slot ``i - 1``, ``i >= 1``; NaN if inactive),
+    ``min_sep[t, b]`` (smallest distance over the active pairs ``i < j``; NaN if none or not
+    finite) and, for each pair ``p`` (``numpy.triu_indices`` order) without one yet
+    (``first[b, p] < 0``), the first ``t0 + t`` at which its distance is below ``collision``.
+    """
+    T, B, n = xt.shape[0], xt.shape[1], xt.shape[2]
+    for t in range(T):
+        for b in range(B):
+            for i in range(1, n):
+                if active[b, i]:
+                    dx = xt[t, b, i, 0] - xt[t, b, i - 1, 0]
+                    dy = xt[t, b, i, 1] - xt[t, b, i - 1, 1]
+                    dz = xt[t, b, i, 2] - xt[t, b, i - 1, 2]
+                    sep[t, b, i] = np.sqrt((dx * dx + dy * dy) + dz * dz)
+                else:
+                    sep[t, b, i] = np.nan
+            m = np.inf
+            p = 0
+            for i in range(n - 1):
+                for j in range(i + 1, n):
+                    if active[b, i] and active[b, j]:
+                        dx = xt[t, b, i, 0] - xt[t, b, j, 0]
+                        dy = xt[t, b, i, 1] - xt[t, b, j, 1]
+                        dz = xt[t, b, i, 2] - xt[t, b, j, 2]
+                        d = np.sqrt((dx * dx + dz * dz) + dy * dy)
+                        if d != d or m != m:
+                            m = np.nan
+                        elif d < m:
+                            m = d
+                        if d < collision and first[b, p] < 0:
+                            first[b, p] = t0 + t
+                    p += 1
+            min_sep[t, b] = m if np.isfinite(m) else np.nan

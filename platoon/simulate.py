@@ -360,6 +360,12 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
         vx, vy, cxy = cov[sl, 0], cov[sl, 1], cov[sl, 2]
         # e^T P_xy^-1 e with the inverse of the symmetric 2x2 block in closed form.
         nees[sl] = (vy * ex * ex - 2.0 * cxy * ex * ey + vx * ey * ey) / (vx * vy - cxy * cxy)
+        if n > 1 and xt.size >= 4 * KERNEL_MIN_SIZE:  # a fleet: one compiled pass, same numbers
+            from platoon.fleet_kernels import fleet_pairs
+
+            fleet_pairs(np.ascontiguousarray(xt), active, float(collision_distance), t0, sep[sl],
+                        min_sep[sl], first)
+            continue
         d_prev = np.linalg.norm(xt[:, :, 1:, :3] - xt[:, :, :-1, :3], axis=-1)
         sep[sl, :, 1:] = np.where(active[:, 1:], d_prev, np.nan)
         if n > 1:
@@ -368,7 +374,10 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
             for i in range(n - 1):  # pairs (i, i+1..n-1): the order of triu_indices
                 diff[:, :, p0:p0 + n - 1 - i] = xt[:, :, i:i + 1, :3] - xt[:, :, i + 1:, :3]
                 p0 += n - 1 - i
-            dist = np.sqrt(np.einsum("tbpi,tbpi->tbp", diff, diff))
+            # (dx^2 + dz^2) + dy^2: the order in which the einsum this replaces summed the
+            # three components, written out so that the kernel of fleets sums them alike.
+            dist = np.sqrt((diff[..., 0] * diff[..., 0] + diff[..., 2] * diff[..., 2])
+                           + diff[..., 1] * diff[..., 1])
             dist = np.where(pair_active, dist, np.inf)
             mins = dist.min(axis=2)
             min_sep[sl] = np.where(np.isfinite(mins), mins, np.nan)
@@ -712,9 +721,11 @@ class Simulation:
         self._slot_pid = np.repeat(self.pid, config.max_agents)  # keys of every slot, (B n,)
         self._slot_agent = np.tile(np.arange(config.max_agents), B)
         if B * config.max_agents >= KERNEL_MIN_SIZE:  # load the compiled kernels with the setup
-            from platoon.fleet_kernels import invariant_substep, keyed_uniforms, wrap_angles
+            from platoon.fleet_kernels import fleet_pairs, invariant_substep, keyed_uniforms, wrap_angles
 
             wrap_angles(np.zeros((1, 1)))
+            fleet_pairs(np.zeros((1, 1, 2, 4)), np.ones((1, 2), bool), 1.0, 0, np.zeros((1, 1, 2)),
+                        np.zeros((1, 1)), np.zeros((1, 1), np.int64))
             wrap_angles(np.zeros((1, 4))[:, 3:])
             wrap_angles(np.zeros((1, 3))[:, 1:])
             if self.keyed is not None:

@@ -179,3 +179,33 @@ def test_platoon_threads_must_be_a_positive_integer(monkeypatch, value):
         parallel.threads()
     monkeypatch.setenv("PLATOON_THREADS", "3")
     assert parallel.threads() == 3
+
+
+def test_fleet_pairs_finish_the_records_as_numpy(rng, monkeypatch):
+    import platoon.simulate as sim
+
+    T, B, n = 7, 30, 6
+    x = np.zeros((T, B, n, 4))
+    x[..., 0] = -40.0 * np.arange(n) + rng.normal(0, 15, (T, B, n))
+    x[..., 1] = rng.normal(0, 3, (T, B, n))
+    x[..., 2] = 300.0 + rng.normal(0, 1, (T, B, n))
+    x[3:, 4, 2] = x[3:, 4, 1] + 0.5  # agents 1 and 2 of platoon 4 collide from t = 3
+    x[1, 5, 3, 0] = np.nan
+    active = rng.random((B, n)) < 0.9
+    active[4, :3] = True
+    cov = np.abs(rng.normal(1, 0.1, (T, B, 3 * n)))
+    cov[:, :, 2 * n:] = 0.01
+
+    def run(size):
+        monkeypatch.setattr(sim, "KERNEL_MIN_SIZE", size)
+        rec = {"x_true": x.copy(), "x_est": x + rng.normal(0, 1, x.shape) * 0, "x_target": np.zeros((T, B, 4)),
+               "v_cmd": np.ones((T, B, n)), "omega_cmd": np.zeros((T, B, n))}
+        collisions = sim._finish_records(rec, cov.copy(), active, np.ones(B, bool), 1.0, 0.1)
+        return rec, collisions
+
+    got, c_got = run(1)
+    ref, c_ref = run(10**9)
+    assert c_got == c_ref and any(c["platoon"] == 4 and c["agents"] == [1, 2] for c in c_ref)
+    for name in ("separation", "min_separation", "nees_xy"):
+        assert_array_equal(got[name], ref[name], err_msg=name)
+    assert np.isnan(ref["min_separation"][1, 5]) and np.isfinite(ref["min_separation"][0]).all()
