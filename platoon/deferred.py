@@ -54,7 +54,12 @@ class DeferredEKF(CentralizedEKF):
         Phi, Q, _ = self._pending
         self._pending = None
         P = self._P_now
-        P = P.copy() if Phi is None else _block_transform(P, Phi)
+        if Phi is None and self.kind == "invariant" and P.flags.c_contiguous:
+            # In place: the invariant kind's public P is always a new array (the push-forward),
+            # and the filter's own P is never shared (every update makes a new one).
+            pass
+        else:
+            P = P.copy() if Phi is None else _block_transform(P, Phi)
         P.reshape(self.B, -1)[:, self._diag_idx] += Q.reshape(self.B, -1)
         if Phi is None:
             # Identity transition (invariant), symmetric Q_d: P stays exactly symmetric, as in
