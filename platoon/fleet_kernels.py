@@ -21,13 +21,17 @@ Kernels
     (m, 4), ``qi (m, 16)``, ``active (m,)``, ``acc (m, 4, 4)``.
 ``wrap_angles(a)``
     :func:`analysis.angles.wrap_angle` of a 2-D array, in place.
+``noisy_inputs(u, z, q, inactive, out)``, ``step_states(x, k, h, out, wrap)``
+    The truth stage's ``u + z q`` (zero on inactive slots) and ``x + k h`` (heading wrapped).
+``fleet_pairs(xt, active, collision, t0, sep, min_sep, first)``
+    The records' separations, smallest pair distances and first collisions.
 """
 from __future__ import annotations
 
 import numba
 import numpy as np
 
-__all__ = ["keyed_uniforms", "invariant_substep", "wrap_angles"]
+__all__ = ["keyed_uniforms", "invariant_substep", "wrap_angles", "noisy_inputs", "step_states", "fleet_pairs"]
 
 _G = np.uint64(0x9E3779B97F4A7C15)
 _C = np.uint64(0x632BE59BD9B4E019)
@@ -85,29 +89,49 @@ _PI = np.pi
 _TWO_PI = 2.0 * np.pi
 
 
+@numba.njit(cache=True, inline="always")
+def _wrap(v):
+    # analysis.angles.wrap_angle of one angle: inside (-pi, pi] as it is, else
+    # pi - mod(pi - v, 2 pi) with NumPy's floored mod (fmod moved into [0, 2 pi)), + 2 pi at
+    # or below -pi. NaN stays NaN, an infinite angle gives NaN.
+    if v > -_PI and v <= _PI:
+        return v
+    m = np.fmod(_PI - v, _TWO_PI)
+    if m != 0.0:
+        if m < 0.0:
+            m += _TWO_PI
+    else:
+        m = 0.0
+    o = _PI - m
+    if o <= -_PI:
+        o = o + _TWO_PI
+    return o
+
+
 @numba.njit(cache=True, nogil=True)
 def wrap_angles(a):  # pragma: no cover - compiled
-    """:func:`analysis.angles.wrap_angle` of a 2-D array, in place, bit for bit.
-
-    An angle inside (-pi, pi] stays as it is; any other becomes ``pi - mod(pi - a, 2 pi)``
-    with NumPy's floored ``mod`` (``fmod`` moved into ``[0, 2 pi)``), then ``+ 2 pi`` if at or
-    below ``-pi``. NaN stays NaN, an infinite angle gives NaN.
-    """
+    """:func:`analysis.angles.wrap_angle` of a 2-D array, in place, bit for bit."""
     for i in range(a.shape[0]):
         for j in range(a.shape[1]):
-            v = a[i, j]
-            if v > -_PI and v <= _PI:
-                continue
-            m = np.fmod(_PI - v, _TWO_PI)
-            if m != 0.0:
-                if m < 0.0:
-                    m += _TWO_PI
-            else:
-                m = 0.0
-            o = _PI - m
-            if o <= -_PI:
-                o = o + _TWO_PI
-            a[i, j] = o
+            a[i, j] = _wrap(a[i, j])
+
+
+@numba.njit(cache=True, nogil=True)
+def noisy_inputs(u, z, q, inactive, out):  # pragma: no cover - compiled
+    """``out = u + z * q`` per row, 0 on the inactive rows: ``u``, ``z``, ``out`` (m, 2)."""
+    for i in range(u.shape[0]):
+        for k in range(2):
+            out[i, k] = 0.0 if inactive[i] else u[i, k] + z[i, k] * q[k]
+
+
+@numba.njit(cache=True, nogil=True)
+def step_states(x, k, h, out, wrap):  # pragma: no cover - compiled
+    """``out = x + k * h`` (m, 4), the heading (column 3) wrapped if ``wrap``."""
+    for i in range(x.shape[0]):
+        for c in range(4):
+            out[i, c] = x[i, c] + k[i, c] * h
+        if wrap:
+            out[i, 3] = _wrap(out[i, 3])
 
 
 @numba.njit(cache=True, nogil=True)

@@ -721,9 +721,12 @@ class Simulation:
         self._slot_pid = np.repeat(self.pid, config.max_agents)  # keys of every slot, (B n,)
         self._slot_agent = np.tile(np.arange(config.max_agents), B)
         if B * config.max_agents >= KERNEL_MIN_SIZE:  # load the compiled kernels with the setup
-            from platoon.fleet_kernels import fleet_pairs, invariant_substep, keyed_uniforms, wrap_angles
+            from platoon.fleet_kernels import (fleet_pairs, invariant_substep, keyed_uniforms, noisy_inputs,
+                                               step_states, wrap_angles)
 
             wrap_angles(np.zeros((1, 1)))
+            noisy_inputs(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(2), np.zeros((1, 2), bool)[:, 0], np.zeros((1, 2)))
+            step_states(np.zeros((1, 4)), np.zeros((1, 4)), 0.1, np.zeros((1, 4)), True)
             fleet_pairs(np.zeros((1, 1, 2, 4)), np.ones((1, 2), bool), 1.0, 0, np.zeros((1, 1, 2)),
                         np.zeros((1, 1)), np.zeros((1, 1), np.int64))
             wrap_angles(np.zeros((1, 4))[:, 3:])
@@ -916,25 +919,36 @@ class Simulation:
         """
         B, n, dt = self.B, self.n, self.dt
         u = np.stack([cmd.v, cmd.omega], axis=-1)
-        if self.keyed is None:
-            zeta = self.rng.standard_normal((B, n, 2)) * self.q_std
+        if self.keyed is None:  # standard normals; zeta = these * q_std
+            zeta = self.rng.standard_normal((B, n, 2))
         else:
             # = keyed.normal(_PROCESS, k, pid[:, None, None], arange(n)[None, :, None], arange(2))
-            zeta = self.keyed.rows((_PROCESS, self.k), self._slot_pid, self._slot_agent, 2) * self.q_std
+            zeta = self.keyed.rows((_PROCESS, self.k), self._slot_pid, self._slot_agent, 2)
         X_buf, U_buf = self.X_buf, self.U_buf
-        np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2), out=U_buf)
-        U_buf[self.inactive_u] = 0.0
         np.copyto(X_buf, self.x.reshape(B * n, 4))
-        self.motion1()
-        if self.midpoint:
-            np.multiply(self.K1, 0.5 * dt, out=self.X_mid)
-            self.X_mid += X_buf
-            self.motion2()
-            x = X_buf + dt * self.K2
+        if B * n >= KERNEL_MIN_SIZE:  # a fleet: the same arithmetic in compiled passes
+            from platoon.fleet_kernels import noisy_inputs, step_states
+
+            noisy_inputs(u.reshape(B * n, 2), zeta.reshape(B * n, 2), self.q_std, self.inactive_u[:, 0], U_buf)
+            self.motion1()
+            x = np.empty((B, n, 4))
+            if self.midpoint:
+                step_states(X_buf, self.K1, 0.5 * dt, self.X_mid, False)
+                self.motion2()
+            step_states(X_buf, self.K2 if self.midpoint else self.K1, dt, x.reshape(B * n, 4), True)
         else:
-            x = X_buf + dt * self.K1
-        x = x.reshape(B, n, 4)
-        wrap_in_place(x.reshape(B * n, 4)[:, 3:])
+            np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2) * self.q_std, out=U_buf)
+            U_buf[self.inactive_u] = 0.0
+            self.motion1()
+            if self.midpoint:
+                np.multiply(self.K1, 0.5 * dt, out=self.X_mid)
+                self.X_mid += X_buf
+                self.motion2()
+                x = X_buf + dt * self.K2
+            else:
+                x = X_buf + dt * self.K1
+            x = x.reshape(B, n, 4)
+            wrap_in_place(x.reshape(B * n, 4)[:, 3:])
         self.x = x
         self.v_now = cmd.v
         self.s_target = self.s_target + cmd.v_target * dt
