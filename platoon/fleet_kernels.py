@@ -25,13 +25,15 @@ Kernels
     The truth stage's ``u + z q`` (zero on inactive slots) and ``x + k h`` (heading wrapped).
 ``fleet_pairs(xt, active, collision, t0, sep, min_sep, first)``
     The records' separations, smallest pair distances and first collisions.
+``nees_xy_fleet(xt, xe, cov, active, nees)``
+    The records' x-y NEES, and whether an active x-y covariance is not positive definite.
 """
 from __future__ import annotations
 
 import numba
 import numpy as np
 
-__all__ = ["keyed_uniforms", "invariant_substep", "wrap_angles", "noisy_inputs", "step_states", "fleet_pairs"]
+__all__ = ["keyed_uniforms", "invariant_substep", "wrap_angles", "noisy_inputs", "step_states", "fleet_pairs", "nees_xy_fleet"]
 
 _G = np.uint64(0x9E3779B97F4A7C15)
 _C = np.uint64(0x632BE59BD9B4E019)
@@ -175,3 +177,27 @@ def fleet_pairs(xt, active, collision, t0, sep, min_sep, first):  # pragma: no c
                             first[b, p] = t0 + t
                     p += 1
             min_sep[t, b] = m if np.isfinite(m) else np.nan
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")  # x / 0 gives inf or NaN, as NumPy
+def nees_xy_fleet(xt, xe, cov, active, nees):  # pragma: no cover - compiled
+    """The records' x-y NEES, in place; returns whether an active slot's x-y covariance is
+    not positive definite.
+
+    ``xt``, ``xe`` (T, B, n, 4) true and estimated states, ``cov`` (T, 3, B, n) the entries
+    ``[var px, var py, cov px-py]``, ``active (B, n)``; ``nees[t, b, i] = (vy ex ex - 2 cxy ex
+    ey + vx ey ey) / (vx vy - cxy cxy)`` in the order of :func:`platoon.simulate._finish_records`.
+    """
+    bad = False
+    T, B, n = xt.shape[0], xt.shape[1], xt.shape[2]
+    for t in range(T):
+        for b in range(B):
+            for i in range(n):
+                vx, vy, cxy = cov[t, 0, b, i], cov[t, 1, b, i], cov[t, 2, b, i]
+                ex = xt[t, b, i, 0] - xe[t, b, i, 0]
+                ey = xt[t, b, i, 1] - xe[t, b, i, 1]
+                det = vx * vy - cxy * cxy
+                nees[t, b, i] = (vy * ex * ex - 2.0 * cxy * ex * ey + vx * ey * ey) / det
+                if active[b, i] and not (vx > 0 and vy > 0 and det > 0):
+                    bad = True
+    return bad

@@ -342,11 +342,18 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
     x_true, x_est = rec["x_true"], rec["x_est"]
     cov = cov_rec.reshape(T1, 3, B, n) if cov_rec.shape[1] == 1 else cov_rec.reshape(T1, B, 3, n).transpose(0, 2, 1, 3)
     inactive = ~active
-    _check_positive_definite(cov, active, times)
+    nees = np.empty((T1, B, n))
+    fleet = x_true.size >= 4 * KERNEL_MIN_SIZE
+    if fleet:  # NEES and the definiteness check in one compiled pass (same numbers)
+        from platoon.fleet_kernels import nees_xy_fleet
+
+        if nees_xy_fleet(x_true, x_est, cov, active, nees):
+            _check_positive_definite(cov, active, times)  # raises, with the message
+    else:
+        _check_positive_definite(cov, active, times)
     var_px = np.where(active, cov[:, 0], np.nan)
     var_py = np.where(active, cov[:, 1], np.nan)
     cov_xy = np.where(active, cov[:, 2], np.nan)
-    nees = np.empty((T1, B, n))
     sep = np.full((T1, B, n), np.nan)
     min_sep = np.full((T1, B), np.nan)
     iu = np.triu_indices(n, 1)
@@ -355,12 +362,13 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
     for t0 in range(0, T1, chunk):
         sl = slice(t0, min(T1, t0 + chunk))
         xt = x_true[sl]
-        ex = xt[..., 0] - x_est[sl, ..., 0]
-        ey = xt[..., 1] - x_est[sl, ..., 1]
-        vx, vy, cxy = cov[sl, 0], cov[sl, 1], cov[sl, 2]
-        # e^T P_xy^-1 e with the inverse of the symmetric 2x2 block in closed form.
-        nees[sl] = (vy * ex * ex - 2.0 * cxy * ex * ey + vx * ey * ey) / (vx * vy - cxy * cxy)
-        if n > 1 and xt.size >= 4 * KERNEL_MIN_SIZE:  # a fleet: one compiled pass, same numbers
+        if not fleet:
+            ex = xt[..., 0] - x_est[sl, ..., 0]
+            ey = xt[..., 1] - x_est[sl, ..., 1]
+            vx, vy, cxy = cov[sl, 0], cov[sl, 1], cov[sl, 2]
+            # e^T P_xy^-1 e with the inverse of the symmetric 2x2 block in closed form.
+            nees[sl] = (vy * ex * ex - 2.0 * cxy * ex * ey + vx * ey * ey) / (vx * vy - cxy * cxy)
+        if n > 1 and fleet:  # one compiled pass, same numbers
             from platoon.fleet_kernels import fleet_pairs
 
             fleet_pairs(np.ascontiguousarray(xt), active, float(collision_distance), t0, sep[sl],
@@ -721,14 +729,16 @@ class Simulation:
         self._slot_pid = np.repeat(self.pid, config.max_agents)  # keys of every slot, (B n,)
         self._slot_agent = np.tile(np.arange(config.max_agents), B)
         if B * config.max_agents >= KERNEL_MIN_SIZE:  # load the compiled kernels with the setup
-            from platoon.fleet_kernels import (fleet_pairs, invariant_substep, keyed_uniforms, noisy_inputs,
-                                               step_states, wrap_angles)
+            from platoon.fleet_kernels import (fleet_pairs, invariant_substep, keyed_uniforms, nees_xy_fleet,
+                                               noisy_inputs, step_states, wrap_angles)
 
             wrap_angles(np.zeros((1, 1)))
             noisy_inputs(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(2), np.zeros((1, 2), bool)[:, 0], np.zeros((1, 2)))
             step_states(np.zeros((1, 4)), np.zeros((1, 4)), 0.1, np.zeros((1, 4)), True)
             fleet_pairs(np.zeros((1, 1, 2, 4)), np.ones((1, 2), bool), 1.0, 0, np.zeros((1, 1, 2)),
                         np.zeros((1, 1)), np.zeros((1, 1), np.int64))
+            nees_xy_fleet(np.zeros((1, 1, 1, 4)), np.zeros((1, 1, 1, 4)),
+                          np.ones((1, 1, 3, 1)).transpose(0, 2, 1, 3), np.ones((1, 1), bool), np.zeros((1, 1, 1)))
             wrap_angles(np.zeros((1, 4))[:, 3:])
             wrap_angles(np.zeros((1, 3))[:, 1:])
             if self.keyed is not None:

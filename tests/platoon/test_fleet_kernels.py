@@ -195,6 +195,9 @@ def test_fleet_pairs_finish_the_records_as_numpy(rng, monkeypatch):
     active[4, :3] = True
     cov = np.abs(rng.normal(1, 0.1, (T, B, 3 * n)))
     cov[:, :, 2 * n:] = 0.01
+    cov[2, 7, :n] = 0.0  # singular x-y blocks (NEES inf/NaN) on platoon 7's slots at t = 2
+    cov[2, 7, 2 * n:] = 0.0
+    active[7] = False
 
     def run(size):
         monkeypatch.setattr(sim, "KERNEL_MIN_SIZE", size)
@@ -208,4 +211,21 @@ def test_fleet_pairs_finish_the_records_as_numpy(rng, monkeypatch):
     assert c_got == c_ref and any(c["platoon"] == 4 and c["agents"] == [1, 2] for c in c_ref)
     for name in ("separation", "min_separation", "nees_xy"):
         assert_array_equal(got[name], ref[name], err_msg=name)
-    assert np.isnan(ref["min_separation"][1, 5]) and np.isfinite(ref["min_separation"][0]).all()
+    assert np.isnan(ref["min_separation"][1, 5]) and np.isfinite(np.delete(ref["min_separation"][0], 7)).all()
+
+
+@pytest.mark.parametrize("size", [1, 10**9])
+def test_finish_records_refuses_a_covariance_not_positive_definite(rng, monkeypatch, size):
+    import platoon.simulate as sim
+    from platoon.ekf import CovarianceError
+
+    monkeypatch.setattr(sim, "KERNEL_MIN_SIZE", size)
+    T, B, n = 3, 4, 3
+    x = rng.normal(0, 100, (T, B, n, 4))
+    cov = np.ones((T, B, 3 * n))
+    cov[:, :, 2 * n:] = 0.0
+    cov[1, 2, 2 * n + 1] = 1.5  # |cov px-py| > sqrt(var px var py): not positive definite
+    rec = {"x_true": x, "x_est": x.copy(), "x_target": np.zeros((T, B, 4)),
+           "v_cmd": np.ones((T, B, n)), "omega_cmd": np.zeros((T, B, n))}
+    with pytest.raises(CovarianceError, match=r"t = 0.1 s \(estimator 2, slot 1"):
+        sim._finish_records(rec, cov, np.ones((B, n), bool), np.ones(B, bool), 1.0, 0.1)
