@@ -732,15 +732,14 @@ class Simulation:
             from platoon.fleet_kernels import (fleet_pairs, invariant_substep, keyed_uniforms, nees_xy_fleet,
                                                noisy_inputs, step_states, wrap_angles)
 
-            wrap_angles(np.zeros((1, 1)))
-            noisy_inputs(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(2), np.zeros((1, 2), bool)[:, 0], np.zeros((1, 2)))
+            wrap_angles(np.zeros((2, 1)))
+            noisy_inputs(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(2), np.zeros((2, 2), bool)[:, 0], np.zeros((2, 2)))
             step_states(np.zeros((1, 4)), np.zeros((1, 4)), 0.1, np.zeros((1, 4)), True)
             fleet_pairs(np.zeros((1, 1, 2, 4)), np.ones((1, 2), bool), 1.0, 0, np.zeros((1, 1, 2)),
                         np.zeros((1, 1)), np.zeros((1, 1), np.int64))
-            nees_xy_fleet(np.zeros((1, 1, 1, 4)), np.zeros((1, 1, 1, 4)),
-                          np.ones((1, 1, 3, 1)).transpose(0, 2, 1, 3), np.ones((1, 1), bool), np.zeros((1, 1, 1)))
-            wrap_angles(np.zeros((1, 4))[:, 3:])
-            wrap_angles(np.zeros((1, 3))[:, 1:])
+            nees_xy_fleet(np.zeros((1, 2, 2, 4)), np.zeros((1, 2, 2, 4)),
+                          np.ones((1, 2, 3, 2)).transpose(0, 2, 1, 3), np.ones((2, 2), bool), np.zeros((1, 2, 2)))
+            wrap_angles(np.zeros((2, 4))[:, 3:])
             if self.keyed is not None:
                 keyed_uniforms(np.uint64(0), np.zeros(1, np.int64), np.zeros(1, np.int64), 2,
                                np.empty((1, 2)), np.empty((1, 2)))
