@@ -27,13 +27,16 @@ Kernels
     The records' separations, smallest pair distances and first collisions.
 ``nees_xy_fleet(xt, xe, cov, active, nees)``
     The records' x-y NEES, and whether an active x-y covariance is not positive definite.
+``straight_offsets(...)``, ``straight_arcs(...)``
+    The elementwise parts of :func:`platoon.metrics.path_errors` on straight paths.
 """
 from __future__ import annotations
 
 import numba
 import numpy as np
 
-__all__ = ["keyed_uniforms", "invariant_substep", "wrap_angles", "noisy_inputs", "step_states", "fleet_pairs", "nees_xy_fleet"]
+__all__ = ["keyed_uniforms", "invariant_substep", "wrap_angles", "noisy_inputs", "step_states", "fleet_pairs", "nees_xy_fleet",
+           "straight_offsets", "straight_arcs"]
 
 _G = np.uint64(0x9E3779B97F4A7C15)
 _C = np.uint64(0x632BE59BD9B4E019)
@@ -201,3 +204,44 @@ def nees_xy_fleet(xt, xe, cov, active, nees):  # pragma: no cover - compiled
                 if active[b, i] and not (vx > 0 and vy > 0 and det > 0):
                     bad = True
     return bad
+
+
+@numba.njit(cache=True, nogil=True)
+def straight_offsets(p, sb, start, d, angle, active, ws, e, h):  # pragma: no cover - compiled
+    """The elementwise part of :func:`platoon.metrics.path_errors` on straight paths.
+
+    ``p (T, B, n, 2)`` positions; for platoon ``sb[q]`` on the line from ``start[q]`` along
+    ``d[q]`` (heading ``angle[q]``): ``ws[q, t n + i] = p - start`` (the rows of the arclength's
+    matrix product), the cross-track error ``e = d0 w1 - d1 w0`` and the heading ``h``, NaN
+    where the slot is inactive or its position not finite.
+    """
+    T, n = p.shape[0], p.shape[2]
+    for q in range(sb.shape[0]):
+        b = sb[q]
+        for t in range(T):
+            for i in range(n):
+                px, py = p[t, b, i, 0], p[t, b, i, 1]
+                w0 = px - start[q, 0]
+                w1 = py - start[q, 1]
+                ws[q, t * n + i, 0] = w0
+                ws[q, t * n + i, 1] = w1
+                if active[b, i] and np.isfinite(px) and np.isfinite(py):
+                    e[t, b, i] = d[q, 0] * w1 - d[q, 1] * w0
+                    h[t, b, i] = angle[q]
+                else:
+                    e[t, b, i] = np.nan
+                    h[t, b, i] = np.nan
+
+
+@numba.njit(cache=True, nogil=True)
+def straight_arcs(arc, p, sb, active, s):  # pragma: no cover - compiled
+    """``s[t, sb[q], i] = arc[q, t n + i]`` where the slot is active and finite, else NaN."""
+    T, n = p.shape[0], p.shape[2]
+    for q in range(sb.shape[0]):
+        b = sb[q]
+        for t in range(T):
+            for i in range(n):
+                if active[b, i] and np.isfinite(p[t, b, i, 0]) and np.isfinite(p[t, b, i, 1]):
+                    s[t, b, i] = arc[q, t * n + i]
+                else:
+                    s[t, b, i] = np.nan

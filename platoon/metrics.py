@@ -123,6 +123,16 @@ def _straight_errors(groups, p, active, s, e, h):
     d = np.repeat(np.stack([g[0].direction for g in groups]), sizes, axis=0)
     angle = np.repeat(wrap_angle(np.array([g[0].angle for g in groups])), sizes)
     T, _, n, _ = p.shape
+    from platoon.sensors import KERNEL_MIN_SIZE
+
+    if p.size >= 2 * KERNEL_MIN_SIZE:  # compiled passes around the same matrix product
+        from platoon.fleet_kernels import straight_arcs, straight_offsets
+
+        pc = np.ascontiguousarray(p)
+        ws = np.empty((len(sb), T * n, 2))
+        straight_offsets(pc, sb, start, d, angle, active, ws, e, h)
+        straight_arcs(np.matmul(ws, d[:, :, None])[..., 0], pc, sb, active, s)
+        return
     sub = p[:, sb]  # (T, S, n, 2)
     mask = active[sb][None] & np.all(np.isfinite(sub), axis=-1)
     w = sub - start[None, :, None, :]

@@ -730,13 +730,18 @@ class Simulation:
         self._slot_agent = np.tile(np.arange(config.max_agents), B)
         if B * config.max_agents >= KERNEL_MIN_SIZE:  # load the compiled kernels with the setup
             from platoon.fleet_kernels import (fleet_pairs, invariant_substep, keyed_uniforms, nees_xy_fleet,
-                                               noisy_inputs, step_states, wrap_angles)
+                                               noisy_inputs, step_states, straight_arcs, straight_offsets,
+                                               wrap_angles)
 
             wrap_angles(np.zeros((2, 1)))
             noisy_inputs(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(2), np.zeros((2, 2), bool)[:, 0], np.zeros((2, 2)))
             step_states(np.zeros((1, 4)), np.zeros((1, 4)), 0.1, np.zeros((1, 4)), True)
             fleet_pairs(np.zeros((1, 1, 2, 4)), np.ones((1, 2), bool), 1.0, 0, np.zeros((1, 1, 2)),
                         np.zeros((1, 1)), np.zeros((1, 1), np.int64))
+            z3, i1, b2 = np.zeros((1, 2, 2)), np.zeros(1, np.int64), np.ones((2, 2), bool)
+            straight_offsets(np.zeros((1, 2, 2, 2)), i1, np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(1), b2,
+                             np.zeros((1, 2, 2)), z3, z3)
+            straight_arcs(np.zeros((1, 4, 1))[..., 0], np.zeros((1, 2, 2, 2)), i1, b2, z3)
             nees_xy_fleet(np.zeros((1, 2, 2, 4)), np.zeros((1, 2, 2, 4)),
                           np.ones((1, 2, 3, 2)).transpose(0, 2, 1, 3), np.ones((2, 2), bool), np.zeros((1, 2, 2)))
             wrap_angles(np.zeros((2, 4))[:, 3:])

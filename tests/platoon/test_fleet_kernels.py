@@ -101,7 +101,9 @@ def test_deferred_invariant_prediction_is_the_composed_sum(rng, monkeypatch, ker
     assert_array_equal(ekf._P, P)
 
 
-def test_fleet_of_straight_paths_projects_as_each_path(rng):
+@pytest.mark.parametrize("kernel", [True, False])
+def test_fleet_of_straight_paths_projects_as_each_path(rng, monkeypatch, kernel):
+    monkeypatch.setattr("platoon.sensors.KERNEL_MIN_SIZE", 1 if kernel else 10**9)
     B, n, T = 40, 6, 5
     paths = [Straight(rng.normal(size=2) * 1e4, rng.uniform(-4, 4), 18000.0) for _ in range(B)]
     paths[3] = paths[8] = Straight((5.0, 6.0), 1.0)  # one path shared by two platoons
