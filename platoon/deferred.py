@@ -15,6 +15,13 @@ The result is the same discrete model
 (equal in exact arithmetic, equal to rounding in floating point); read every step it is the
 per-step prediction bit for bit. Eq. 2's Euler prediction is not a product of transitions: with
 ``prediction = "euler"`` every predict is applied at once, as in the base class.
+
+The invariant kind's ``Q_acc`` is added to the diagonal blocks of its own ``P`` in place when
+read (its public ``P`` is always a new array). For a large batch (at least
+:data:`platoon.sensors.KERNEL_MIN_SIZE` slots) its substep (estimates and ``Q_acc``) is one
+compiled pass (:func:`platoon.fleet_kernels.invariant_substep`, the same numbers), and the
+generated ``motion_exact`` runs on row parts in parallel threads
+(:class:`platoon.parallel.SplitPlan`).
 """
 from __future__ import annotations
 

@@ -33,6 +33,14 @@ fleets. The monitors run every ``recording.monitor_interval_s``; the recorder ke
 ``recording.interval_s`` and, with ``stream_to`` (or an interval above ``dt_s``), completes and
 writes the records chunk by chunk (one chunk in memory). Collisions and ``min_separation`` are
 found at the recorded samples.
+
+A fleet of at least :data:`platoon.sensors.KERNEL_MIN_SIZE` slots runs the per-agent
+arithmetic of the stages around the estimator update (keyed normals, the truth's inputs and
+state updates, the angle wraps, the invariant prediction's sums, the records' NEES,
+separations and path errors) in the compiled kernels of :mod:`platoon.fleet_kernels`, which
+give the NumPy expressions' numbers bit for bit and are loaded with the setup; the generated
+functions' rows are split between threads (:mod:`platoon.parallel`). Smaller runs never
+import numba.
 """
 from __future__ import annotations
 
