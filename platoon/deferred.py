@@ -152,8 +152,10 @@ class DeferredEKF(CentralizedEKF):
             self._p_prior = None
 
     def _split_exact_work(self):
-        """The buffers and plans of :meth:`platoon.ekf.CentralizedEKF._exact_terms`, with the
-        generated functions' rows split between threads (:class:`platoon.parallel.SplitPlan`)."""
+        """The work of :meth:`platoon.ekf.CentralizedEKF._exact_terms`, rows split in threads.
+
+        The same buffers and keys, with :class:`platoon.parallel.SplitPlan` for the plans.
+        """
         Bn = self.B * self.n
         X, U, H = np.empty((Bn, 4)), np.empty((Bn, 2)), np.empty(1)
         fns = self.functions

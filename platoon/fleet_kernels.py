@@ -29,14 +29,16 @@ Kernels
     The records' x-y NEES, and whether an active x-y covariance is not positive definite.
 ``straight_offsets(...)``, ``straight_arcs(...)``
     The elementwise parts of :func:`platoon.metrics.path_errors` on straight paths.
+
+:func:`load` compiles or loads them all for the layouts the simulation uses.
 """
 from __future__ import annotations
 
 import numba
 import numpy as np
 
-__all__ = ["keyed_uniforms", "invariant_substep", "wrap_angles", "noisy_inputs", "step_states", "fleet_pairs", "nees_xy_fleet",
-           "straight_offsets", "straight_arcs"]
+__all__ = ["keyed_uniforms", "invariant_substep", "wrap_angles", "noisy_inputs", "step_states",
+           "fleet_pairs", "nees_xy_fleet", "straight_offsets", "straight_arcs", "load"]
 
 _G = np.uint64(0x9E3779B97F4A7C15)
 _C = np.uint64(0x632BE59BD9B4E019)
@@ -184,8 +186,7 @@ def fleet_pairs(xt, active, collision, t0, sep, min_sep, first):  # pragma: no c
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")  # x / 0 gives inf or NaN, as NumPy
 def nees_xy_fleet(xt, xe, cov, active, nees):  # pragma: no cover - compiled
-    """The records' x-y NEES, in place; returns whether an active slot's x-y covariance is
-    not positive definite.
+    """The records' x-y NEES, in place; whether an active x-y covariance is not definite.
 
     ``xt``, ``xe`` (T, B, n, 4) true and estimated states, ``cov`` (T, 3, B, n) the entries
     ``[var px, var py, cov px-py]``, ``active (B, n)``; ``nees[t, b, i] = (vy ex ex - 2 cxy ex
@@ -245,3 +246,25 @@ def straight_arcs(arc, p, sb, active, s):  # pragma: no cover - compiled
                     s[t, b, i] = arc[q, t * n + i]
                 else:
                     s[t, b, i] = np.nan
+
+
+def load() -> None:
+    """Compile or load every kernel for the array layouts the simulation passes.
+
+    Called by :class:`platoon.simulate.Simulation` with the setup of a fleet, so that no
+    compilation or cache load happens inside the loop (the first kernel call of a process
+    also initializes numba's runtime, about half a second).
+    """
+    z = np.zeros
+    b2, i1, z3, z4 = np.ones((2, 2), bool), z(1, np.int64), z((1, 2, 2)), z((2, 4))
+    keyed_uniforms(np.uint64(0), z(1, np.int64), z(1, np.int64), 2, z((1, 2)), z((1, 2)))
+    invariant_substep(z4, z4, z((2, 16)), z(2, bool), z4, z((2, 4, 4)), True)
+    wrap_angles(z((2, 1)))
+    wrap_angles(z((2, 4))[:, 3:])  # a column of a wider array
+    noisy_inputs(z((2, 2)), z((2, 2)), z(2), z((2, 2), bool)[:, 0], z((2, 2)))
+    step_states(z4, z4, 0.1, z4, True)
+    fleet_pairs(z((1, 1, 2, 4)), b2[:1], 1.0, 0, z((1, 1, 2)), z((1, 1)), z((1, 1), np.int64))
+    nees_xy_fleet(z((1, 2, 2, 4)), z((1, 2, 2, 4)), np.ones((1, 2, 3, 2)).transpose(0, 2, 1, 3), b2, z3)
+    straight_offsets(z((1, 2, 2, 2)), i1, z((1, 2)), z((1, 2)), z(1), b2, z((1, 2, 2)), z3, z3)
+    straight_arcs(z((1, 4, 1))[..., 0], z((1, 2, 2, 2)), i1, b2, z3)
+

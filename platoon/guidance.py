@@ -390,8 +390,8 @@ class _DownstreamChain:
         ]
         self.turn = SplitPlan(guidance._turn_rate, [self.X_target, self.XT[0], U[0, :, 0:1],
                                                     guidance._gains], [self.OM])
-        self.up = SplitPlan(guidance._speed_upstream, [self.X_target, self.XT[0], U[0, :, 0:1], self.P_up],
-                            [self.VT])
+        self.up = SplitPlan(guidance._speed_upstream,
+                            [self.X_target, self.XT[0], U[0, :, 0:1], self.P_up], [self.VT])
 
     def run(self, x, active, r_d, v_d, leader_target, x_target, omega_leader):
         g = self.g

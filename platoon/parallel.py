@@ -60,8 +60,11 @@ def _pool(k):
 
 
 def _parts(n, k=None):
-    """Row bounds ``[(lo, hi), ...]`` of ``n`` rows cut into at most ``k`` parts (default
-    :func:`threads`) of at least ``MIN_ROWS // 2`` rows; one part below :data:`MIN_ROWS`."""
+    """Row bounds ``[(lo, hi), ...]`` of ``n`` rows in at most ``k`` parts.
+
+    Default ``k`` :func:`threads`; parts of at least ``MIN_ROWS // 2`` rows; one part below
+    :data:`MIN_ROWS`.
+    """
     k = threads() if k is None else int(k)
     if n < MIN_ROWS:
         k = 1

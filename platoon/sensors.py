@@ -432,8 +432,7 @@ def simulate_measurements(
 
     gb, ga = np.nonzero(gps_mask & active)
     (gy,) = functions.gps(x_true[gb, ga]) if gb.size else (np.zeros((0, 3)),)
-    if not noise_free:
-        gy = gy + rng.standard_normal(gy.shape) * np.sqrt(noise.gps_var)
+    gy = _noisy(gy, np.sqrt(noise.gps_var), rng, noise_free)
     wrap_in_place(gy[:, 2:])
 
     if altimeter:
@@ -445,23 +444,25 @@ def simulate_measurements(
         ay = ay[:, 0]
     else:
         ay = np.zeros(0)
-    if not noise_free:
-        ay = ay + rng.standard_normal(ay.shape) * noise.altimeter_pa
+    ay = _noisy(ay, noise.altimeter_pa, rng, noise_free)
 
     kw = dict(gps_b=gb, gps_agent=ga, gps_y=gy, alt_b=ab, alt_agent=aa, alt_y=ay)
     if radar_kind == "3d":
         (ry,) = functions.radar(x_true[rb, ri], x_true[rb, rj]) if rb.size else (np.zeros((0, 3)),)
-        if not noise_free:
-            ry = ry + rng.standard_normal(ry.shape) * np.sqrt(noise.radar_var)
+        ry = _noisy(ry, np.sqrt(noise.radar_var), rng, noise_free)
         wrap_in_place(ry[:, 1:])
         kw.update(radar_b=rb, radar_i=ri, radar_j=rj, radar_y=ry)
     else:
         (ry,) = functions.radar2d(x_true[rb, ri], x_true[rb, rj]) if rb.size else (np.zeros((0, 2)),)
-        if not noise_free:
-            ry = ry + rng.standard_normal(ry.shape) * np.sqrt(noise.radar2d_var)
+        ry = _noisy(ry, np.sqrt(noise.radar2d_var), rng, noise_free)
         wrap_in_place(ry[:, 1:])
         kw.update(radar2d_b=rb, radar2d_i=ri, radar2d_j=rj, radar2d_y=ry)
     return Measurements(**kw)
+
+
+def _noisy(y, std, rng, noise_free):
+    """``y`` plus Gaussian noise of standard deviation ``std`` from ``rng`` (noise-free: ``y``)."""
+    return y if noise_free else y + rng.standard_normal(y.shape) * std
 
 
 def _check_radar_pairs(radar_pairs, active):

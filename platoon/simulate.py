@@ -170,15 +170,18 @@ def _keyed_measurements(meas, keyed, upd, pid, noise):
     """``meas`` (drawn without noise) plus noise keyed by (update, platoon, agent or pair)."""
     from dataclasses import replace
 
-    # keyed.rows((tag, upd), k1, k2, c) = keyed.normal(tag, upd, k1[:, None], k2[:, None], arange(c))
+    # keyed.rows((tag, upd), k1, k2, c) is keyed.normal(tag, upd, k1[:, None], k2[:, None], arange(c))
     kw = {}
     if meas.gps_y.size:
-        kw["gps_y"] = meas.gps_y + keyed.rows((_GPS, upd), pid[meas.gps_b], meas.gps_agent, 3) * np.sqrt(noise.gps_var)
+        z = keyed.rows((_GPS, upd), pid[meas.gps_b], meas.gps_agent, 3)
+        kw["gps_y"] = meas.gps_y + z * np.sqrt(noise.gps_var)
     if meas.alt_y.size:
-        kw["alt_y"] = meas.alt_y + keyed.rows((_ALT, upd), pid[meas.alt_b], meas.alt_agent) * noise.altimeter_pa
+        z = keyed.rows((_ALT, upd), pid[meas.alt_b], meas.alt_agent)
+        kw["alt_y"] = meas.alt_y + z * noise.altimeter_pa
     if meas.radar_y.size:
         pair = meas.radar_i.astype(np.int64) * 4096 + meas.radar_j
-        kw["radar_y"] = meas.radar_y + keyed.rows((_RADAR, upd), pid[meas.radar_b], pair, 3) * np.sqrt(noise.radar_var)
+        z = keyed.rows((_RADAR, upd), pid[meas.radar_b], pair, 3)
+        kw["radar_y"] = meas.radar_y + z * np.sqrt(noise.radar_var)
     return replace(meas, **kw) if kw else meas
 
 
@@ -736,29 +739,10 @@ class Simulation:
         self.keyed = KeyedNormals(seed) if config.random_streams == "platoon" else None
         self._slot_pid = np.repeat(self.pid, config.max_agents)  # keys of every slot, (B n,)
         self._slot_agent = np.tile(np.arange(config.max_agents), B)
-        if B * config.max_agents >= KERNEL_MIN_SIZE:  # load the compiled kernels with the setup
-            from platoon.fleet_kernels import (fleet_pairs, invariant_substep, keyed_uniforms, nees_xy_fleet,
-                                               noisy_inputs, step_states, straight_arcs, straight_offsets,
-                                               wrap_angles)
+        if B * config.max_agents >= KERNEL_MIN_SIZE:  # the compiled kernels, loaded with the setup
+            from platoon.fleet_kernels import load
 
-            wrap_angles(np.zeros((2, 1)))
-            noisy_inputs(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(2), np.zeros((2, 2), bool)[:, 0], np.zeros((2, 2)))
-            step_states(np.zeros((1, 4)), np.zeros((1, 4)), 0.1, np.zeros((1, 4)), True)
-            fleet_pairs(np.zeros((1, 1, 2, 4)), np.ones((1, 2), bool), 1.0, 0, np.zeros((1, 1, 2)),
-                        np.zeros((1, 1)), np.zeros((1, 1), np.int64))
-            z3, i1, b2 = np.zeros((1, 2, 2)), np.zeros(1, np.int64), np.ones((2, 2), bool)
-            straight_offsets(np.zeros((1, 2, 2, 2)), i1, np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(1), b2,
-                             np.zeros((1, 2, 2)), z3, z3)
-            straight_arcs(np.zeros((1, 4, 1))[..., 0], np.zeros((1, 2, 2, 2)), i1, b2, z3)
-            nees_xy_fleet(np.zeros((1, 2, 2, 4)), np.zeros((1, 2, 2, 4)),
-                          np.ones((1, 2, 3, 2)).transpose(0, 2, 1, 3), np.ones((2, 2), bool), np.zeros((1, 2, 2)))
-            wrap_angles(np.zeros((2, 4))[:, 3:])
-            if self.keyed is not None:
-                keyed_uniforms(np.uint64(0), np.zeros(1, np.int64), np.zeros(1, np.int64), 2,
-                               np.empty((1, 2)), np.empty((1, 2)))
-            if ec.kind == "invariant" and ec.prediction == "exact":
-                z4 = np.empty((0, 4))
-                invariant_substep(z4, z4, np.empty((0, 16)), np.empty(0, bool), z4, np.empty((0, 4, 4)), True)
+            load()
         self.groups = groups = _path_groups(config)
         paths = [None] * B
         for path, bs in groups:
@@ -951,7 +935,8 @@ class Simulation:
         if B * n >= KERNEL_MIN_SIZE:  # a fleet: the same arithmetic in compiled passes
             from platoon.fleet_kernels import noisy_inputs, step_states
 
-            noisy_inputs(u.reshape(B * n, 2), zeta.reshape(B * n, 2), self.q_std, self.inactive_u[:, 0], U_buf)
+            noisy_inputs(u.reshape(B * n, 2), zeta.reshape(B * n, 2), self.q_std, self.inactive_u[:, 0],
+                         U_buf)
             self.motion1()
             x = np.empty((B, n, 4))
             if self.midpoint:

@@ -15,7 +15,13 @@ from platoon.deferred import DeferredEKF
 from platoon.fleet_kernels import invariant_substep
 from platoon.loader import load_functions
 from platoon.paths import Circle, Straight
-from platoon.sensors import SensorNoise, find_radar_pairs, simulate_measurements, wrap_angle, wrap_in_place
+from platoon.sensors import (
+    SensorNoise,
+    find_radar_pairs,
+    simulate_measurements,
+    wrap_angle,
+    wrap_in_place,
+)
 from platoon.simulate import KeyedNormals, _keyed_measurements
 
 
