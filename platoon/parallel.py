@@ -9,9 +9,12 @@ parts, the first evaluated by the calling thread, the others by a shared pool;
 :func:`for_row_parts` does the same for any row-wise work that releases the GIL (the compiled
 kernels of :mod:`platoon.fleet_kernels`, NumPy's ufuncs on large arrays).
 
-Threads: ``PLATOON_THREADS`` (environment, an integer >= 1), default ``min(2, cores)``; 1
-turns the splitting off. Batches of fewer than :data:`MIN_ROWS` rows, and the serialized
-(uncompiled) functions, are evaluated in one call.
+Threads: ``PLATOON_THREADS`` (environment, an integer >= 1; 1 turns the splitting off). By
+default ``min(2, cores)`` when the machine has a core to spare (1-minute load average at most
+``cores - 0.5`` when a plan is built), else 1: on a machine whose cores are all busy with other
+jobs a second thread only adds hand-offs (measured: about 10 % slower at 10^5 agents with
+both cores busy). Batches of fewer than :data:`MIN_ROWS` rows, and the serialized
+(uncompiled) functions, are evaluated in one call. The numbers never depend on the threads.
 """
 from __future__ import annotations
 
@@ -35,7 +38,8 @@ def threads() -> int:
     Returns
     -------
     int
-        ``PLATOON_THREADS`` if set (>= 1), else ``min(2, os.cpu_count())``.
+        ``PLATOON_THREADS`` if set (>= 1), else ``min(2, os.cpu_count())`` when the 1-minute
+        load average leaves a core free (module docstring), else 1.
     """
     value = os.environ.get("PLATOON_THREADS", "")
     if value.strip():
@@ -46,7 +50,12 @@ def threads() -> int:
         if k < 1:
             raise ValueError(f"PLATOON_THREADS must be an integer >= 1, got {value!r}")
         return k
-    return max(1, min(2, os.cpu_count() or 1))
+    cores = os.cpu_count() or 1
+    try:
+        busy = os.getloadavg()[0] > cores - 0.5
+    except OSError:  # no load average on this platform
+        busy = False
+    return 1 if busy else max(1, min(2, cores))
 
 
 def _pool(k):
