@@ -125,7 +125,7 @@ def _straight_errors(groups, p, active, s, e, h):
     T, _, n, _ = p.shape
     from platoon.sensors import KERNEL_MIN_SIZE
 
-    if p.size >= 2 * KERNEL_MIN_SIZE:  # compiled passes around the same matrix product
+    if p.shape[1] * n >= KERNEL_MIN_SIZE:  # a fleet: compiled passes around the same product
         from platoon.fleet_kernels import straight_arcs, straight_offsets
 
         pc = np.ascontiguousarray(p)

@@ -354,7 +354,7 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
     cov = cov_rec.reshape(T1, 3, B, n) if cov_rec.shape[1] == 1 else cov_rec.reshape(T1, B, 3, n).transpose(0, 2, 1, 3)
     inactive = ~active
     nees = np.empty((T1, B, n))
-    fleet = x_true.size >= 4 * KERNEL_MIN_SIZE
+    fleet = B * n >= KERNEL_MIN_SIZE  # slots, not samples: small runs never import numba
     if fleet:  # NEES and the definiteness check in one compiled pass (same numbers)
         from platoon.fleet_kernels import nees_xy_fleet
 

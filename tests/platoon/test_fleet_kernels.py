@@ -215,7 +215,7 @@ def test_fleet_pairs_finish_the_records_as_numpy(rng, monkeypatch):
         return rec, collisions
 
     got, c_got = run(1)
-    ref, c_ref = run(10**9)
+    ref, c_ref = run(10**9)  # (KERNEL_MIN_SIZE compares with the B n slots)
     assert c_got == c_ref and any(c["platoon"] == 4 and c["agents"] == [1, 2] for c in c_ref)
     for name in ("separation", "min_separation", "nees_xy"):
         assert_array_equal(got[name], ref[name], err_msg=name)
