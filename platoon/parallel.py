@@ -32,6 +32,16 @@ _POOL = None
 _LOCK = threading.Lock()
 
 
+def _forget_pool():
+    # A forked child inherits the pool object but not its threads: it makes its own.
+    global _POOL, _LOCK
+    _POOL, _LOCK = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
 def threads() -> int:
     """Threads the generated functions of a large batch are split over.
 

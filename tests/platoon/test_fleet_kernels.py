@@ -250,3 +250,24 @@ def test_threads_default_to_one_when_every_core_is_busy(monkeypatch):
     assert parallel.threads() == 1
     monkeypatch.setattr(os, "getloadavg", lambda: (0.7, 1.0, 1.0))
     assert parallel.threads() == 2
+
+
+def test_row_parts_run_in_a_forked_child(monkeypatch):
+    import multiprocessing as mp
+
+    from platoon import parallel
+
+    monkeypatch.setattr(parallel, "MIN_ROWS", 4)
+    monkeypatch.setenv("PLATOON_THREADS", "2")
+    out = np.zeros(100)
+
+    def work(lo, hi):
+        out[lo:hi] = np.arange(lo, hi)
+
+    parallel.for_row_parts(100, work)  # the parent's pool exists now
+    assert_array_equal(out, np.arange(100))
+    ctx = mp.get_context("fork")
+    p = ctx.Process(target=parallel.for_row_parts, args=(100, work))
+    p.start()
+    p.join(30)
+    assert p.exitcode == 0
