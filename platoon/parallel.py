@@ -9,12 +9,12 @@ parts, the first evaluated by the calling thread, the others by a shared pool;
 :func:`for_row_parts` does the same for any row-wise work that releases the GIL (the compiled
 kernels of :mod:`platoon.fleet_kernels`, NumPy's ufuncs on large arrays).
 
-Threads: ``PLATOON_THREADS`` (environment, an integer >= 1; 1 turns the splitting off). By
-default ``min(2, cores)`` when the machine has a core to spare (1-minute load average at most
-``cores - 0.5`` when a plan is built), else 1: on a machine whose cores are all busy with other
-jobs a second thread only adds hand-offs (measured: about 10 % slower at 10^5 agents with
-both cores busy). Batches of fewer than :data:`MIN_ROWS` rows, and the serialized
-(uncompiled) functions, are evaluated in one call. The numbers never depend on the threads.
+Threads: ``PLATOON_THREADS`` (environment, an integer >= 1), default 1 (no splitting). On the
+shared 2-core machine of the measurements the other jobs kept both cores busy and two threads
+were 10-20 % slower in ``predict`` at 10^5 agents (``docs/scale-profile.md``); on a machine
+with a core really free, ``PLATOON_THREADS=2`` runs the generated functions on both. Batches
+of fewer than :data:`MIN_ROWS` rows, and the serialized (uncompiled) functions, are evaluated
+in one call. The numbers never depend on the threads.
 """
 from __future__ import annotations
 
@@ -48,24 +48,18 @@ def threads() -> int:
     Returns
     -------
     int
-        ``PLATOON_THREADS`` if set (>= 1), else ``min(2, os.cpu_count())`` when the 1-minute
-        load average leaves a core free (module docstring), else 1.
+        ``PLATOON_THREADS`` if set (an integer >= 1), else 1.
     """
     value = os.environ.get("PLATOON_THREADS", "")
-    if value.strip():
-        try:
-            k = int(value)
-        except ValueError:
-            raise ValueError(f"PLATOON_THREADS must be an integer >= 1, got {value!r}") from None
-        if k < 1:
-            raise ValueError(f"PLATOON_THREADS must be an integer >= 1, got {value!r}")
-        return k
-    cores = os.cpu_count() or 1
+    if not value.strip():
+        return 1
     try:
-        busy = os.getloadavg()[0] > cores - 0.5
-    except OSError:  # no load average on this platform
-        busy = False
-    return 1 if busy else max(1, min(2, cores))
+        k = int(value)
+    except ValueError:
+        raise ValueError(f"PLATOON_THREADS must be an integer >= 1, got {value!r}") from None
+    if k < 1:
+        raise ValueError(f"PLATOON_THREADS must be an integer >= 1, got {value!r}")
+    return k
 
 
 def _pool(k):

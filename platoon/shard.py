@@ -17,7 +17,6 @@ an order that depends on the batch, and the estimate feeds back into the flight)
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from pathlib import Path
 
@@ -149,8 +148,6 @@ class ShardActor:
                                                grace_s=30.0))
         if stream_to is not None:
             Path(stream_to).mkdir(parents=True, exist_ok=True)
-        # One worker process per core: no row-splitting threads on top (platoon.parallel).
-        os.environ.setdefault("PLATOON_THREADS", "1")
         self.ids = ids
         self.monitors = monitors
         self.sim = Simulation(sub, seed=seed, monitors=tuple(monitors), functions=load_functions(),

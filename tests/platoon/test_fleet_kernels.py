@@ -239,17 +239,12 @@ def test_finish_records_refuses_a_covariance_not_positive_definite(rng, monkeypa
         sim._finish_records(rec, cov, np.ones((B, n), bool), np.ones(B, bool), 1.0, 0.1)
 
 
-def test_threads_default_to_one_when_every_core_is_busy(monkeypatch):
-    import os
-
+def test_threads_default_to_one(monkeypatch):
     from platoon import parallel
 
     monkeypatch.delenv("PLATOON_THREADS", raising=False)
-    monkeypatch.setattr(os, "cpu_count", lambda: 2)
-    monkeypatch.setattr(os, "getloadavg", lambda: (1.9, 1.0, 1.0))
     assert parallel.threads() == 1
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.7, 1.0, 1.0))
-    assert parallel.threads() == 2
+    assert parallel._parts(10**6) == [(0, 10**6)]
 
 
 def test_row_parts_run_in_a_forked_child(monkeypatch):
