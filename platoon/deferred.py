@@ -15,12 +15,21 @@ The result is the same discrete model
 (equal in exact arithmetic, equal to rounding in floating point); read every step it is the
 per-step prediction bit for bit. Eq. 2's Euler prediction is not a product of transitions: with
 ``prediction = "euler"`` every predict is applied at once, as in the base class.
+
+The invariant kind's ``Q_acc`` is added to the diagonal blocks of its own ``P`` in place when
+read (its public ``P`` is always a new array). For a large batch (at least
+:data:`platoon.sensors.KERNEL_MIN_SIZE` slots) its substep (estimates and ``Q_acc``) is one
+compiled pass (:func:`platoon.fleet_kernels.invariant_substep`, the same numbers), and the
+generated ``motion_exact`` runs on row parts in parallel threads
+(:class:`platoon.parallel.SplitPlan`).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from platoon.ekf import CentralizedEKF, _block_transform
+from platoon.parallel import MIN_ROWS, SplitPlan
+from platoon.sensors import KERNEL_MIN_SIZE
 
 __all__ = ["DeferredEKF"]
 
@@ -52,7 +61,12 @@ class DeferredEKF(CentralizedEKF):
         Phi, Q, _ = self._pending
         self._pending = None
         P = self._P_now
-        P = P.copy() if Phi is None else _block_transform(P, Phi)
+        if Phi is None and self.kind == "invariant" and P.flags.c_contiguous:
+            # In place: the invariant kind's public P is always a new array (the push-forward),
+            # and the filter's own P is never shared (every update makes a new one).
+            pass
+        else:
+            P = P.copy() if Phi is None else _block_transform(P, Phi)
         P.reshape(self.B, -1)[:, self._diag_idx] += Q.reshape(self.B, -1)
         if Phi is None:
             # Identity transition (invariant), symmetric Q_d: P stays exactly symmetric, as in
@@ -82,6 +96,11 @@ class DeferredEKF(CentralizedEKF):
         if dt == 0:
             return
         h = dt / substeps
+        if getattr(self, "_exact_work", None) is None and self.B * self.n >= MIN_ROWS:
+            self._exact_work = self._split_exact_work()
+        if self.kind == "invariant" and self.B * self.n >= KERNEL_MIN_SIZE:
+            self._predict_invariant(u, h, substeps)
+            return
         for _ in range(substeps):
             x_next, Phi, Qd, _ = self._substep_terms(self.x, u, h)
             if Phi is None:
@@ -98,3 +117,49 @@ class DeferredEKF(CentralizedEKF):
                 self._pending = (Phi_acc, Q_acc, count + 1)
             self.x = x_next
             self._p_prior = None
+
+    def _predict_invariant(self, u, h, substeps):
+        """The invariant kind's substeps: the estimates and ``Q_acc`` (a sum) in place.
+
+        The same numbers as the general loop of :meth:`predict` (``Qd`` masked, symmetrized
+        and summed, and the estimates of the inactive slots kept, by a compiled kernel of
+        :mod:`platoon.fleet_kernels` on parts of the rows in parallel threads, into a buffer
+        reused between reads).
+        """
+        from platoon.fleet_kernels import invariant_substep
+        from platoon.parallel import for_row_parts
+
+        B, n = self.B, self.n
+        act = self.active.reshape(B * n)
+        buf = getattr(self, "_q_acc_buf", None)
+        if buf is None:
+            buf = self._q_acc_buf = np.empty((B, n, 4, 4))
+        acc = buf.reshape(B * n, 4, 4)
+        for _ in range(substeps):
+            x_next, _, qi, _ = self._exact_terms(self.x, u, h, False)
+            x = self.x.reshape(B * n, 4)
+            out = np.empty((B, n, 4))
+            out2 = out.reshape(B * n, 4)
+            first = self._pending is None
+
+            def work(lo, hi, x_next=x_next, x=x, qi=qi, out2=out2, first=first):
+                invariant_substep(x_next[lo:hi], x[lo:hi], qi[lo:hi], act[lo:hi], out2[lo:hi],
+                                  acc[lo:hi], first)
+
+            for_row_parts(B * n, work)
+            self._pending = (None, buf, 1 if first else self._pending[2] + 1)
+            self.x = out
+            self._p_prior = None
+
+    def _split_exact_work(self):
+        """The work of :meth:`platoon.ekf.CentralizedEKF._exact_terms`, rows split in threads.
+
+        The same buffers and keys, with :class:`platoon.parallel.SplitPlan` for the plans.
+        """
+        Bn = self.B * self.n
+        X, U, H = np.empty((Bn, 4)), np.empty((Bn, 2)), np.empty(1)
+        fns = self.functions
+        return {"X": X, "U": U, "H": H,
+                "f": SplitPlan(fns.motion_exact, [X, U, H, self.q]),
+                "J": SplitPlan(fns.motion_exact_jacobian, [X, U, H, self.q])}
+

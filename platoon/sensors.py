@@ -32,6 +32,8 @@ __all__ = [
     "simulate_measurements",
     "gps_due",
     "wrap_angle",
+    "wrap_in_place",
+    "KERNEL_MIN_SIZE",
 ]
 
 #: Radar pairing topologies (SPEC 2, "Radios").
@@ -106,6 +108,28 @@ class SensorNoise:
     def radar2d_var(self) -> np.ndarray:
         """Variances of planar ``[range, azimuth]`` (m^2, rad^2), shape (2,)."""
         return np.array([self.radar_range_m, self.radar_azimuth_rad]) ** 2
+
+
+#: Arrays of at least this many elements go through the compiled kernels of
+#: :mod:`platoon.fleet_kernels` (the same numbers; numba is imported on first use, so small
+#: runs never pay for it).
+KERNEL_MIN_SIZE = 2048
+
+
+def wrap_in_place(a: np.ndarray) -> None:
+    """``a[...] = wrap_angle(a)`` for a 2-D float array or view (compiled for large ones).
+
+    Parameters
+    ----------
+    a : numpy.ndarray, shape (m, k)
+        Angles (rad), overwritten with their wrap into (-pi, pi].
+    """
+    if a.size >= KERNEL_MIN_SIZE:
+        from platoon.fleet_kernels import wrap_angles
+
+        wrap_angles(a)
+    else:
+        a[...] = wrap_angle(a)
 
 
 def _ints(n=0):
@@ -344,6 +368,7 @@ def simulate_measurements(
     radar_pairs: tuple | None = None,
     radar_kind: str = "3d",
     functions=None,
+    noise_free: bool = False,
 ) -> Measurements:
     """Noisy measurements of the true states (Eq. 5-7): model values plus Gaussian noise.
 
@@ -372,6 +397,9 @@ def simulate_measurements(
         (``Measurements.radar2d_*``).
     functions : platoon.loader.GeneratedFunctions, optional
         Default :func:`platoon.loader.load_functions`.
+    noise_free : bool
+        The model values only (angles wrapped): nothing drawn from ``rng``, no noise added
+        (the caller adds its own, as the keyed streams of :mod:`platoon.simulate` do).
 
     Returns
     -------
@@ -404,8 +432,8 @@ def simulate_measurements(
 
     gb, ga = np.nonzero(gps_mask & active)
     (gy,) = functions.gps(x_true[gb, ga]) if gb.size else (np.zeros((0, 3)),)
-    gy = gy + rng.standard_normal(gy.shape) * np.sqrt(noise.gps_var)
-    gy[:, 2] = wrap_angle(gy[:, 2])
+    gy = _noisy(gy, np.sqrt(noise.gps_var), rng, noise_free)
+    wrap_in_place(gy[:, 2:])
 
     if altimeter:
         ab, aa = np.nonzero(active)
@@ -416,20 +444,25 @@ def simulate_measurements(
         ay = ay[:, 0]
     else:
         ay = np.zeros(0)
-    ay = ay + rng.standard_normal(ay.shape) * noise.altimeter_pa
+    ay = _noisy(ay, noise.altimeter_pa, rng, noise_free)
 
     kw = dict(gps_b=gb, gps_agent=ga, gps_y=gy, alt_b=ab, alt_agent=aa, alt_y=ay)
     if radar_kind == "3d":
         (ry,) = functions.radar(x_true[rb, ri], x_true[rb, rj]) if rb.size else (np.zeros((0, 3)),)
-        ry = ry + rng.standard_normal(ry.shape) * np.sqrt(noise.radar_var)
-        ry[:, 1:] = wrap_angle(ry[:, 1:])
+        ry = _noisy(ry, np.sqrt(noise.radar_var), rng, noise_free)
+        wrap_in_place(ry[:, 1:])
         kw.update(radar_b=rb, radar_i=ri, radar_j=rj, radar_y=ry)
     else:
         (ry,) = functions.radar2d(x_true[rb, ri], x_true[rb, rj]) if rb.size else (np.zeros((0, 2)),)
-        ry = ry + rng.standard_normal(ry.shape) * np.sqrt(noise.radar2d_var)
-        ry[:, 1] = wrap_angle(ry[:, 1])
+        ry = _noisy(ry, np.sqrt(noise.radar2d_var), rng, noise_free)
+        wrap_in_place(ry[:, 1:])
         kw.update(radar2d_b=rb, radar2d_i=ri, radar2d_j=rj, radar2d_y=ry)
     return Measurements(**kw)
+
+
+def _noisy(y, std, rng, noise_free):
+    """``y`` plus Gaussian noise of standard deviation ``std`` from ``rng`` (noise-free: ``y``)."""
+    return y if noise_free else y + rng.standard_normal(y.shape) * std
 
 
 def _check_radar_pairs(radar_pairs, active):

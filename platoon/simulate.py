@@ -33,6 +33,14 @@ fleets. The monitors run every ``recording.monitor_interval_s``; the recorder ke
 ``recording.interval_s`` and, with ``stream_to`` (or an interval above ``dt_s``), completes and
 writes the records chunk by chunk (one chunk in memory). Collisions and ``min_separation`` are
 found at the recorded samples.
+
+A fleet of at least :data:`platoon.sensors.KERNEL_MIN_SIZE` slots runs the per-agent
+arithmetic of the stages around the estimator update (keyed normals, the truth's inputs and
+state updates, the angle wraps, the invariant prediction's sums, the records' NEES,
+separations and path errors) in the compiled kernels of :mod:`platoon.fleet_kernels`, which
+give the NumPy expressions' numbers bit for bit and are loaded with the setup; the generated
+functions' rows are split between threads (:mod:`platoon.parallel`). Smaller runs never
+import numba.
 """
 from __future__ import annotations
 
@@ -47,6 +55,7 @@ import numpy as np
 from analysis.angles import wrap_angle
 from platoon.config import ScenarioConfig
 from platoon.guidance import Guidance, dynamic_separation
+from platoon.sensors import KERNEL_MIN_SIZE, wrap_in_place
 
 __all__ = ["simulate", "initial_states", "Simulation", "KeyedNormals"]
 
@@ -106,29 +115,74 @@ class KeyedNormals:
             u2 = (_mix(h ^ np.uint64(2)) >> np.uint64(11)).astype(float) * 2.0**-53
         return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
 
+    def rows(self, prefix, k1, k2, ncomp=0) -> np.ndarray:
+        """``normal(*prefix, k1[:, None], k2[:, None], arange(ncomp))`` without temporaries.
+
+        The same numbers bit for bit (the hash chain in a compiled kernel of
+        :mod:`platoon.fleet_kernels`, the Box-Muller transform in NumPy as in :meth:`normal`).
+
+        Parameters
+        ----------
+        prefix : tuple of int
+            Scalar leading keys (non-negative).
+        k1, k2 : array_like of int, shape (m,)
+            Per-row keys (non-negative).
+        ncomp : int
+            Number of trailing component keys ``0 .. ncomp - 1``; 0: none.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape ``(m, ncomp)``, or ``(m,)`` when ``ncomp`` is 0.
+        """
+        k1 = np.ascontiguousarray(k1, dtype=np.int64)
+        k2 = np.ascontiguousarray(k2, dtype=np.int64)
+        if k1.size * max(int(ncomp), 1) < KERNEL_MIN_SIZE:  # small: NumPy (numba not imported)
+            if ncomp:
+                return self.normal(*prefix, k1[:, None], k2[:, None], np.arange(ncomp))
+            return self.normal(*prefix, k1, k2)
+        from platoon.fleet_kernels import keyed_uniforms
+        from platoon.parallel import for_row_parts
+
+        h0 = np.array(self.base, dtype=np.uint64)
+        with np.errstate(over="ignore"):
+            for a in prefix:
+                h0 = _mix(h0 ^ (np.uint64(a) * _GOLDEN + np.uint64(0x632BE59BD9B4E019)))
+        h0 = np.uint64(h0)
+        m, nc = k1.shape[0], int(ncomp)
+        u1, u2 = np.empty((m, max(nc, 1))), np.empty((m, max(nc, 1)))
+
+        def work(lo, hi):  # rows lo:hi (the kernel and the ufuncs release the GIL)
+            a, b = u1[lo:hi], u2[lo:hi]
+            keyed_uniforms(h0, k1[lo:hi], k2[lo:hi], nc, a, b)
+            np.log(a, out=a)
+            a *= -2.0
+            np.sqrt(a, out=a)
+            b *= 2.0 * np.pi
+            np.cos(b, out=b)
+            a *= b
+
+        for_row_parts(m, work)
+        return u1 if ncomp else u1[:, 0]
+
 
 def _keyed_measurements(meas, keyed, upd, pid, noise):
     """``meas`` (drawn without noise) plus noise keyed by (update, platoon, agent or pair)."""
     from dataclasses import replace
 
+    # keyed.rows((tag, upd), k1, k2, c) is keyed.normal(tag, upd, k1[:, None], k2[:, None], arange(c))
     kw = {}
     if meas.gps_y.size:
-        kw["gps_y"] = meas.gps_y + keyed.normal(_GPS, upd, pid[meas.gps_b][:, None], meas.gps_agent[:, None],
-                                                np.arange(3)) * np.sqrt(noise.gps_var)
+        z = keyed.rows((_GPS, upd), pid[meas.gps_b], meas.gps_agent, 3)
+        kw["gps_y"] = meas.gps_y + z * np.sqrt(noise.gps_var)
     if meas.alt_y.size:
-        kw["alt_y"] = meas.alt_y + keyed.normal(_ALT, upd, pid[meas.alt_b], meas.alt_agent) * noise.altimeter_pa
+        z = keyed.rows((_ALT, upd), pid[meas.alt_b], meas.alt_agent)
+        kw["alt_y"] = meas.alt_y + z * noise.altimeter_pa
     if meas.radar_y.size:
         pair = meas.radar_i.astype(np.int64) * 4096 + meas.radar_j
-        kw["radar_y"] = meas.radar_y + keyed.normal(_RADAR, upd, pid[meas.radar_b][:, None], pair[:, None],
-                                                    np.arange(3)) * np.sqrt(noise.radar_var)
+        z = keyed.rows((_RADAR, upd), pid[meas.radar_b], pair, 3)
+        kw["radar_y"] = meas.radar_y + z * np.sqrt(noise.radar_var)
     return replace(meas, **kw) if kw else meas
-
-
-def _noiseless(noise):
-    """Sensor noise so small that adding it leaves every measurement unchanged."""
-    from dataclasses import fields, replace
-
-    return replace(noise, **{f.name: 1e-200 for f in fields(noise) if f.name not in ("rho_air", "g")})
 
 
 def _path_groups(config):
@@ -299,11 +353,18 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
     x_true, x_est = rec["x_true"], rec["x_est"]
     cov = cov_rec.reshape(T1, 3, B, n) if cov_rec.shape[1] == 1 else cov_rec.reshape(T1, B, 3, n).transpose(0, 2, 1, 3)
     inactive = ~active
-    _check_positive_definite(cov, active, times)
+    nees = np.empty((T1, B, n))
+    fleet = B * n >= KERNEL_MIN_SIZE  # slots, not samples: small runs never import numba
+    if fleet:  # NEES and the definiteness check in one compiled pass (same numbers)
+        from platoon.fleet_kernels import nees_xy_fleet
+
+        if nees_xy_fleet(x_true, x_est, cov, active, nees):
+            _check_positive_definite(cov, active, times)  # raises, with the message
+    else:
+        _check_positive_definite(cov, active, times)
     var_px = np.where(active, cov[:, 0], np.nan)
     var_py = np.where(active, cov[:, 1], np.nan)
     cov_xy = np.where(active, cov[:, 2], np.nan)
-    nees = np.empty((T1, B, n))
     sep = np.full((T1, B, n), np.nan)
     min_sep = np.full((T1, B), np.nan)
     iu = np.triu_indices(n, 1)
@@ -312,11 +373,18 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
     for t0 in range(0, T1, chunk):
         sl = slice(t0, min(T1, t0 + chunk))
         xt = x_true[sl]
-        ex = xt[..., 0] - x_est[sl, ..., 0]
-        ey = xt[..., 1] - x_est[sl, ..., 1]
-        vx, vy, cxy = cov[sl, 0], cov[sl, 1], cov[sl, 2]
-        # e^T P_xy^-1 e with the inverse of the symmetric 2x2 block in closed form.
-        nees[sl] = (vy * ex * ex - 2.0 * cxy * ex * ey + vx * ey * ey) / (vx * vy - cxy * cxy)
+        if not fleet:
+            ex = xt[..., 0] - x_est[sl, ..., 0]
+            ey = xt[..., 1] - x_est[sl, ..., 1]
+            vx, vy, cxy = cov[sl, 0], cov[sl, 1], cov[sl, 2]
+            # e^T P_xy^-1 e with the inverse of the symmetric 2x2 block in closed form.
+            nees[sl] = (vy * ex * ex - 2.0 * cxy * ex * ey + vx * ey * ey) / (vx * vy - cxy * cxy)
+        if n > 1 and fleet:  # one compiled pass, same numbers
+            from platoon.fleet_kernels import fleet_pairs
+
+            fleet_pairs(np.ascontiguousarray(xt), active, float(collision_distance), t0, sep[sl],
+                        min_sep[sl], first)
+            continue
         d_prev = np.linalg.norm(xt[:, :, 1:, :3] - xt[:, :, :-1, :3], axis=-1)
         sep[sl, :, 1:] = np.where(active[:, 1:], d_prev, np.nan)
         if n > 1:
@@ -325,7 +393,10 @@ def _finish_records(rec, cov_rec, active, leader_target, collision_distance, dt,
             for i in range(n - 1):  # pairs (i, i+1..n-1): the order of triu_indices
                 diff[:, :, p0:p0 + n - 1 - i] = xt[:, :, i:i + 1, :3] - xt[:, :, i + 1:, :3]
                 p0 += n - 1 - i
-            dist = np.sqrt(np.einsum("tbpi,tbpi->tbp", diff, diff))
+            # (dx^2 + dz^2) + dy^2: the order in which the einsum this replaces summed the
+            # three components, written out so that the kernel of fleets sums them alike.
+            dist = np.sqrt((diff[..., 0] * diff[..., 0] + diff[..., 2] * diff[..., 2])
+                           + diff[..., 1] * diff[..., 1])
             dist = np.where(pair_active, dist, np.inf)
             mins = dist.min(axis=2)
             min_sep[sl] = np.where(np.isfinite(mins), mins, np.nan)
@@ -458,6 +529,7 @@ class _ChunkRecorder:
         self.parts = []  # in-memory chunks (folder None)
         self.n_chunks = 0
         self.next_sample = 0
+        _preload_writers()
         self._open()
 
     def _open(self):
@@ -534,6 +606,24 @@ class _ChunkRecorder:
         if self.buf is not None:
             self._flush()
         return None, sorted(self.collisions.values(), key=_collision_order)
+
+
+def _preload_writers():
+    """Import what the first chunk needs (xarray, netCDF4, dask) with the run's setup.
+
+    Otherwise about a second of imports lands in the first chunk's write, inside the loop
+    (xarray's netCDF writer looks for dask's scheduler, which imports distributed).
+    """
+    import importlib.util
+
+    import netCDF4  # noqa: F401
+    import xarray  # noqa: F401
+
+    from platoon import metrics  # noqa: F401
+
+    for name in ("dask.array", "distributed"):
+        if importlib.util.find_spec(name.split(".")[0]) is not None:
+            importlib.import_module(name)
 
 
 def _collision_order(c):
@@ -651,6 +741,12 @@ class Simulation:
         # Global index of each platoon (a shard runs a subset), the key of its noise streams.
         self.pid = np.arange(B) if platoon_ids is None else np.asarray(platoon_ids, np.int64)
         self.keyed = KeyedNormals(seed) if config.random_streams == "platoon" else None
+        self._slot_pid = np.repeat(self.pid, config.max_agents)  # keys of every slot, (B n,)
+        self._slot_agent = np.tile(np.arange(config.max_agents), B)
+        if B * config.max_agents >= KERNEL_MIN_SIZE:  # the compiled kernels, loaded with the setup
+            from platoon.fleet_kernels import load
+
+            load()
         self.groups = groups = _path_groups(config)
         paths = [None] * B
         for path, bs in groups:
@@ -714,11 +810,13 @@ class Simulation:
         # Truth integration on fixed buffers (one plan per motion call).
         self.X_buf = np.empty((B * n, 4))
         self.U_buf = np.empty((B * n, 2))
-        self.motion1 = fns.motion.plan([self.X_buf, self.U_buf])
+        from platoon.parallel import SplitPlan
+
+        self.motion1 = SplitPlan(fns.motion, [self.X_buf, self.U_buf])
         (self.K1,) = self.motion1.outputs
         if self.midpoint:
             self.X_mid = np.empty((B * n, 4))
-            self.motion2 = fns.motion.plan([self.X_mid, self.U_buf])
+            self.motion2 = SplitPlan(fns.motion, [self.X_mid, self.U_buf])
             (self.K2,) = self.motion2.outputs
         self.inactive_u = ~np.broadcast_to(active[..., None], (B, n, 2)).reshape(B * n, 2)
 
@@ -831,25 +929,37 @@ class Simulation:
         """
         B, n, dt = self.B, self.n, self.dt
         u = np.stack([cmd.v, cmd.omega], axis=-1)
-        if self.keyed is None:
-            zeta = self.rng.standard_normal((B, n, 2)) * self.q_std
+        if self.keyed is None:  # standard normals; zeta = these * q_std
+            zeta = self.rng.standard_normal((B, n, 2))
         else:
-            zeta = self.keyed.normal(_PROCESS, self.k, self.pid[:, None, None], np.arange(n)[None, :, None],
-                                     np.arange(2)) * self.q_std
+            # = keyed.normal(_PROCESS, k, pid[:, None, None], arange(n)[None, :, None], arange(2))
+            zeta = self.keyed.rows((_PROCESS, self.k), self._slot_pid, self._slot_agent, 2)
         X_buf, U_buf = self.X_buf, self.U_buf
-        np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2), out=U_buf)
-        U_buf[self.inactive_u] = 0.0
         np.copyto(X_buf, self.x.reshape(B * n, 4))
-        self.motion1()
-        if self.midpoint:
-            np.multiply(self.K1, 0.5 * dt, out=self.X_mid)
-            self.X_mid += X_buf
-            self.motion2()
-            x = X_buf + dt * self.K2
+        if B * n >= KERNEL_MIN_SIZE:  # a fleet: the same arithmetic in compiled passes
+            from platoon.fleet_kernels import noisy_inputs, step_states
+
+            noisy_inputs(u.reshape(B * n, 2), zeta.reshape(B * n, 2), self.q_std, self.inactive_u[:, 0],
+                         U_buf)
+            self.motion1()
+            x = np.empty((B, n, 4))
+            if self.midpoint:
+                step_states(X_buf, self.K1, 0.5 * dt, self.X_mid, False)
+                self.motion2()
+            step_states(X_buf, self.K2 if self.midpoint else self.K1, dt, x.reshape(B * n, 4), True)
         else:
-            x = X_buf + dt * self.K1
-        x = x.reshape(B, n, 4)
-        x[..., 3] = wrap_angle(x[..., 3])
+            np.add(u.reshape(B * n, 2), zeta.reshape(B * n, 2) * self.q_std, out=U_buf)
+            U_buf[self.inactive_u] = 0.0
+            self.motion1()
+            if self.midpoint:
+                np.multiply(self.K1, 0.5 * dt, out=self.X_mid)
+                self.X_mid += X_buf
+                self.motion2()
+                x = X_buf + dt * self.K2
+            else:
+                x = X_buf + dt * self.K1
+            x = x.reshape(B, n, 4)
+            wrap_in_place(x.reshape(B * n, 4)[:, 3:])
         self.x = x
         self.v_now = cmd.v
         self.s_target = self.s_target + cmd.v_target * dt
@@ -885,11 +995,11 @@ class Simulation:
             keep = np.linalg.norm(xe_true[pb, pi, :3] - xe_true[pb, pj, :3], axis=-1) > RADAR_MIN_RANGE_M
             pb, pi, pj = pb[keep], pi[keep], pj[keep]
         keyed = self.keyed is not None
+        # Keyed streams: the model values here (no draws), the keyed noise added below.
         meas = simulate_measurements(
-            xe_true, self.active_e, _noiseless(self.noise) if keyed else self.noise,
-            np.random.default_rng(0) if keyed else self.rng,
+            xe_true, self.active_e, self.noise, np.random.default_rng(0) if keyed else self.rng,
             gps_mask=(self.leader_mask & due).reshape(self.Be, self.ne),
-            altimeter=True, radar_pairs=(pb, pi, pj), functions=self.fns,
+            altimeter=True, radar_pairs=(pb, pi, pj), functions=self.fns, noise_free=keyed,
         )
         return _keyed_measurements(meas, self.keyed, self.upd, self.pid, self.noise) if keyed else meas
 
