@@ -225,8 +225,12 @@ def _spd_inverse(M, *, logdet=False, symmetric=True):
     return (out, ld) if logdet else out
 
 
-def _spd_inverse_lapack(M, logdet, symmetric):
-    """The LAPACK ``potrf``/``potri`` branch of :func:`_spd_inverse`, one matrix at a time."""
+def _spd_inverse_lapack(M, logdet, symmetric, lower=False):
+    """The LAPACK ``potrf``/``potri`` branch of :func:`_spd_inverse`, one matrix at a time.
+
+    Reads the upper triangle of each ``M`` (the lower one with ``lower``); without
+    ``symmetric`` only that triangle of the result is valid.
+    """
     from scipy.linalg import lapack
 
     B, k, _ = M.shape
@@ -234,15 +238,15 @@ def _spd_inverse_lapack(M, logdet, symmetric):
     ld = np.empty(B)
     upper = _upper_mask(k)
     for b in range(B):
-        c, info = lapack.dpotrf(M[b], lower=False, clean=False)
+        c, info = lapack.dpotrf(M[b], lower=lower, clean=False)
         if info != 0:
             raise np.linalg.LinAlgError(f"matrix {b} is not positive definite (potrf info {info})")
         ld[b] = 2.0 * np.log(np.diagonal(c)).sum()
-        inv, info = lapack.dpotri(c, lower=False)
+        inv, info = lapack.dpotri(c, lower=lower)
         if info != 0:
             raise np.linalg.LinAlgError(f"matrix {b} is singular (potri info {info})")
         if symmetric:
-            np.copyto(out[b], np.where(upper, inv, inv.T))
+            np.copyto(out[b], np.where(upper, inv.T, inv) if lower else np.where(upper, inv, inv.T))
         else:
             out[b] = inv
     return (out, ld) if logdet else out
@@ -677,7 +681,7 @@ class _Base:
         B = self.B
         T = self._retraction_jacobian() if self.kind == "invariant" and blocks else None
         P4 = self._P.reshape(B, self.n, 4, self.n, 4)
-        if self._small_kernels():
+        if self._gate_kernels():
             return self._gate_and_flatten_kernels(blocks, innovation, dropped_rows, dropped, T)
         gated, gated_rows, mnis, nis_k, dof_k = {}, {}, {}, {}, {}
         parts = []
@@ -773,6 +777,13 @@ class _Base:
         # (a sharded fleet equals the unsharded one).
         return (self._kernels and _USE_KERNELS and self.N <= _DENSE_ROWS_MAX_STATES
                 and _kernels_available())
+
+    def _gate_kernels(self):
+        """Whether the gate runs through :func:`platoon.kernels.gate_rows`.
+
+        Any size: its work is per measurement, on the blocks of the one or two slots each touches.
+        """
+        return self._kernels and _USE_KERNELS and _kernels_available()
 
     def _lost_definiteness(self):
         w = _eigvalsh(self._P).min(axis=1)
@@ -1144,7 +1155,31 @@ class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (s
                                                      rows.H2, rows.nu, rows.var, rows.valid)
             self._P = Pn
             return nis, dx, logdet
+        if self._gate_kernels() and self.B <= 64:
+            return self._update_information_large(rows)
         return self._update_information_numpy(self._padded(rows)[0])
+
+    def _update_information_large(self, rows):
+        """The information form of large estimators: rows scattered by a compiled kernel, LAPACK.
+
+        ``J`` and ``g`` from :func:`platoon.kernels.rows_information` (lower triangle); ``P^-1``
+        and ``(P^-1 + J)^-1`` by ``potrf``/``potri`` on lower triangles
+        (:func:`_spd_inverse_lapack`), symmetrized once at the end. Same math as
+        :meth:`_update_information_numpy`.
+        """
+        from platoon.kernels import rows_information
+
+        B, N = self.B, self.N
+        J, g, wnn, ld_R = rows_information(N, rows.b, rows.a1, rows.a2, rows.H1, rows.H2, rows.nu,
+                                           rows.var, rows.valid, B)
+        with scipy_lapack_single_thread():
+            Y, ld_P = _spd_inverse_lapack(self._P, True, False, lower=True)
+            Y += J  # lower triangles: P^-1 + C^T R^-1 C
+            Pn, ld_Y = _spd_inverse_lapack(Y, True, True, lower=True)
+        dx = np.einsum("bij,bj->bi", Pn, g)
+        nis = wnn - np.einsum("bi,bi->b", g, dx)
+        self._P = Pn
+        return nis, dx, ld_R + ld_P + ld_Y
 
     def _update_information_numpy(self, r):
         """The information form in batched numpy on padded rows (the reference of the kernels)."""

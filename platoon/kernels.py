@@ -183,6 +183,52 @@ def _add_rows(rows, pos, a1, a2, H1, H2, nu, var, valid, Y, g):
 
 
 @nb.njit(cache=True, fastmath=_FM, error_model="numpy")
+def _rows_information(N, start, order, a1, a2, H1, H2, nu, var, valid):
+    """Per estimator: lower triangle of ``J = C^T R^-1 C``, ``g``, ``nu^T R^-1 nu``, ``log det R``.
+
+    Shapes (B, N, N), (B, N), (B,), (B,); rows used only.
+    """
+    B = start.size - 1
+    J = np.zeros((B, N, N))
+    g = np.zeros((B, N))
+    wnn = np.zeros(B)
+    ld_R = np.zeros(B)
+    pos = np.arange(N // 4) * 4
+    for e in range(B):
+        wnn[e], ld_R[e] = _add_rows(order[start[e]:start[e + 1]], pos, a1, a2, H1, H2, nu, var, valid,
+                                    J[e], g[e])
+    return J, g, wnn, ld_R
+
+
+def rows_information(N, b, a1, a2, H1, H2, nu, var, valid, B):
+    """``C^T R^-1 C`` (lower triangle), ``C^T R^-1 nu``, ``nu^T R^-1 nu``, ``log det R`` of the rows.
+
+    The sums of each row's 4x4 (or 8x8, two slots) outer products into the blocks of its
+    slots, for estimators too large for :func:`information_update` (which does this itself).
+
+    Parameters
+    ----------
+    N : int
+        States per estimator (4 per slot).
+    b, a1, a2, H1, H2, nu, var, valid : numpy.ndarray
+        The flat rows, as in :func:`information_update`.
+    B : int
+        Number of estimators.
+
+    Returns
+    -------
+    J : numpy.ndarray, shape (B, N, N)
+        Lower triangle of the information of the rows (upper triangle zero).
+    g : numpy.ndarray, shape (B, N)
+    wnn, logdet_R : numpy.ndarray, shape (B,)
+    """
+    c = np.ascontiguousarray
+    start, order = _group(c(b, np.int64), B)
+    return _rows_information(int(N), start, order, c(a1, np.int64), c(a2, np.int64), c(H1, float),
+                             c(H2, float), c(nu, float), c(var, float), c(valid, np.bool_))
+
+
+@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
 def _spd_inverse_lower(A, K, work, out):
     """Add the lower triangle of ``A^-1`` to ``out``; returns ``log det A``.
 

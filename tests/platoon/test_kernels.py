@@ -55,12 +55,15 @@ def _filters(x0, active, kind, prediction, form="information"):
 
 @pytest.mark.parametrize("prediction", ["exact", "euler"])
 @pytest.mark.parametrize("kind", ["ekf", "oc-ekf", "invariant"])
-@pytest.mark.parametrize("B, n", [(1, 6), (300, 5)])
+@pytest.mark.parametrize("B, n", [(1, 6), (300, 5), (2, 18)])
 def test_kernels_match_numpy_path_and_dense(rng, kind, prediction, B, n):
+    # (2, 18): 72 states, above the small-estimator kernels: the compiled gate and row
+    # scatter with LAPACK (CentralizedEKF._update_information_large).
     x, active = _scene(rng, B, n)
     x0 = x + rng.normal(0, 1, x.shape) * [2, 2, 1, 0.03] * active[..., None]
     fast, ref, dense = _filters(x0, active, kind, prediction)
-    assert fast._small_kernels() and not ref._small_kernels()
+    assert fast._small_kernels() is (4 * n <= ekf_mod._DENSE_ROWS_MAX_STATES)
+    assert fast._gate_kernels() and not ref._gate_kernels() and not ref._small_kernels()
     u = np.zeros((B, n, 2))
     u[..., 0], u[..., 1] = 30.0, 0.03
     for step in range(3):
