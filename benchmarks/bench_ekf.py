@@ -38,7 +38,8 @@ radar ``all`` within 105 m, an altimeter per agent, leader GPS: about 100 rows f
 the information form), through the compiled kernels of :mod:`platoon.kernels` against the
 batched numpy path (``_update_information_numpy`` and the numpy marginal gate, the strongest
 simple thing a user would write). Agreement (x and P, relative to the largest entry) is checked
-before any time is printed. Informational target: 5x.
+before any time is printed. No target (informational): the target of this work is the
+real-time factor of `bench_scale.py`.
 """
 from __future__ import annotations
 
@@ -368,7 +369,7 @@ def bench_update(B, args, fns, log):
     res = harness.compare(
         f"EKF update, B={B} platoons of 9: numpy path / kernels", lambda f: f.update(meas),
         lambda f: f.update(meas), setup_toolkit=fresh(True), setup_reference=fresh(False),
-        labels=("kernels", "numpy"), target=5.0, repeats=args.repeats, warmup=args.warmup, note=desc)
+        labels=("kernels", "numpy"), target=None, repeats=args.repeats, warmup=args.warmup, note=desc)
     return res, ok
 
 
