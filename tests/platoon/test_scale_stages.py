@@ -107,8 +107,14 @@ def test_staged_loop_reproduces_the_monolithic_loop(case, monkeypatch):
     cfg = load_scenario(name, overrides=overrides)
     monitors = monitors_for(cfg) if cfg.airspace is not None else ()
     got = _sums(simulate(cfg, monitors=monitors))
+    # The fleet-wide filter (432 states) inverts through LAPACK on one thread beside NumPy's
+    # OpenBLAS pool (platoon.lapack_pool); the references were made with two: a blocked
+    # factorization's rounding depends on its thread split (measured: 4e-12 relative on the
+    # variance sums, 3e-10 absolute on the x-y covariance sum, a sum of terms of both signs and
+    # of the variances' size: absolute 1e-9 there).
+    tol = dict(rtol=2e-11, atol=1e-9) if case == "fleet-scope" else dict(rtol=1e-12, atol=1e-12)
     for var, (s, s2) in REFERENCE[case].items():
-        assert_allclose(got[var], (s, s2), rtol=1e-12, atol=1e-12, err_msg=f"{case} {var}")
+        assert_allclose(got[var], (s, s2), **tol, err_msg=f"{case} {var}")
 
 
 def test_estimators_in_blocks_give_the_numbers_of_one_batch(monkeypatch):
