@@ -28,8 +28,6 @@ numba compiles on the first call and caches the machine code next to this module
 """
 from __future__ import annotations
 
-import os
-
 import numba as nb
 import numpy as np
 
@@ -505,14 +503,9 @@ def threads():
     -------
     int
     """
-    raw = os.environ.get("PLATOON_KERNEL_THREADS", "1")
-    try:
-        want = int(raw)
-    except ValueError:
-        raise ValueError(f"PLATOON_KERNEL_THREADS must be an integer >= 1, got {raw!r}") from None
-    if want < 1:
-        raise ValueError(f"PLATOON_KERNEL_THREADS must be an integer >= 1, got {raw!r}")
-    return min(want, nb.config.NUMBA_NUM_THREADS)
+    from platoon.parallel import env_threads
+
+    return min(env_threads("PLATOON_KERNEL_THREADS"), nb.config.NUMBA_NUM_THREADS)
 
 
 def _threads_for(count, minimum, kernel, *args):

@@ -42,6 +42,35 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_forget_pool)
 
 
+def env_threads(name: str) -> int:
+    """A thread count from the environment variable ``name``: an integer >= 1, default 1.
+
+    Parameters
+    ----------
+    name : str
+        ``"PLATOON_THREADS"`` or ``"PLATOON_KERNEL_THREADS"``.
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    ValueError
+        If the variable is set to anything but an integer >= 1 (one line).
+    """
+    value = os.environ.get(name, "")
+    if not value.strip():
+        return 1
+    try:
+        k = int(value)
+    except ValueError:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}") from None
+    if k < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return k
+
+
 def threads() -> int:
     """Threads the generated functions of a large batch are split over.
 
@@ -50,16 +79,19 @@ def threads() -> int:
     int
         ``PLATOON_THREADS`` if set (an integer >= 1), else 1.
     """
-    value = os.environ.get("PLATOON_THREADS", "")
-    if not value.strip():
-        return 1
-    try:
-        k = int(value)
-    except ValueError:
-        raise ValueError(f"PLATOON_THREADS must be an integer >= 1, got {value!r}") from None
-    if k < 1:
-        raise ValueError(f"PLATOON_THREADS must be an integer >= 1, got {value!r}")
-    return k
+    return env_threads("PLATOON_THREADS")
+
+
+def check_thread_environment() -> None:
+    """Refuse a bad ``PLATOON_THREADS`` or ``PLATOON_KERNEL_THREADS`` before any work starts.
+
+    Raises
+    ------
+    ValueError
+        From :func:`env_threads`.
+    """
+    for name in ("PLATOON_THREADS", "PLATOON_KERNEL_THREADS"):
+        env_threads(name)
 
 
 def _pool(k):

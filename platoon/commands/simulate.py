@@ -59,7 +59,9 @@ def run(args) -> int:
     from platoon.commands import show_progress
     from platoon.config import load_scenario, parse_overrides
     from platoon.memory import check_memory
+    from platoon.parallel import check_thread_environment
 
+    check_thread_environment()
     if args.seed is not None:
         check_seed(args.seed, "--seed")
     if args.workers is not None and (args.workers < 1):

@@ -51,3 +51,14 @@ def test_in_process_errors(tmp_path, capsys):
     assert "unknown scenario" in capsys.readouterr().err
     assert main(["simulate", "figure8", "--set", "novalue", "--out", str(tmp_path)]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["PLATOON_THREADS", "PLATOON_KERNEL_THREADS"])
+@pytest.mark.parametrize("value", ["0", "-2", "two"])
+def test_bad_thread_variable_one_line_nothing_written(tmp_path, capsys, monkeypatch, name, value):
+    monkeypatch.setenv(name, value)
+    out = tmp_path / "run"
+    assert main(["simulate", "figure8", "--set", "duration_s=1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"platoon: error: {name} must be an integer >= 1, got {value!r}"]
+    assert not out.exists()
