@@ -120,6 +120,16 @@ def _file_sha(path: pathlib.Path) -> str:
 # Recording a run
 # ---------------------------------------------------------------------------------------------
 
+def _machine_file(path: str) -> bool:
+    """Whether ``path`` is a file of this machine, not of the repository.
+
+    numba's and Python's caches (``__pycache__``) and the editable install's metadata
+    (``*.egg-info``): a fresh clone has none of them.
+    """
+    parts = pathlib.PurePath(path).parts
+    return "__pycache__" in parts or any(x.endswith(".egg-info") for x in parts)
+
+
 class _Recorder:
     """Functions of the packages called, and repository files opened, while active."""
 
@@ -137,7 +147,8 @@ class _Recorder:
     def audit(self, event, args):
         if event == "open" and self.active and args and isinstance(args[0], (str, os.PathLike)):
             p = os.path.abspath(os.fspath(args[0]))
-            if p.startswith(str(ROOT) + os.sep) and not p.endswith((".py", ".pyc")):
+            if p.startswith(str(ROOT) + os.sep) and not p.endswith((".py", ".pyc")) \
+                    and not _machine_file(p):
                 self.files.add(p)
 
     active = False

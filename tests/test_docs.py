@@ -202,3 +202,10 @@ def test_claims_page_shows_every_claim_and_figure(site):
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_provenance_ignores_machine_files():
+    mf = _load("make_figures")
+    assert mf._machine_file("/r/platoon/__pycache__/kernels._gate_rows-454.py311.nbi")
+    assert mf._machine_file("/r/platoon_toolkit.egg-info/entry_points.txt")
+    assert not mf._machine_file("/r/platoon/scenarios/metro.toml")
