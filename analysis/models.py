@@ -142,24 +142,41 @@ _GL_WEIGHTS = (0.05061426814518853, 0.11119051722668721, 0.15685332293894344, 0.
                0.18134189168918083, 0.15685332293894344, 0.11119051722668721, 0.05061426814518853)
 
 
-def _arc(ops, a):
-    """``S(a) = sin(a)/a`` and ``C(a) = (1 - cos a)/a``, Taylor series below |a| < 0.1."""
+def _divide(x, k):
+    return x / k
+
+
+def _times_reciprocal(x, k):
+    return x * (1.0 / k)
+
+
+def _arc(ops, a, fast=False):
+    """``S(a) = sin(a)/a`` and ``C(a) = (1 - cos a)/a``, Taylor series below |a| < 0.1.
+
+    ``fast``: the series' divisions by constants as products with their rounded reciprocals
+    (the same values to rounding of the series' small corrections), and below the switch the
+    closed form, computed and discarded, at ``2**-30`` instead of 1, where ``sin`` and ``cos``
+    return at once (the same values: that branch is not selected).
+    """
+    d = _times_reciprocal if fast else _divide
     a2 = a * a
-    s_series = 1 - a2 / 6 * (1 - a2 / 20 * (1 - a2 / 42 * (1 - a2 / 72)))
-    c_series = a / 2 * (1 - a2 / 12 * (1 - a2 / 30 * (1 - a2 / 56 * (1 - a2 / 90))))
+    s_series = 1 - d(a2, 6) * (1 - d(a2, 20) * (1 - d(a2, 42) * (1 - d(a2, 72))))
+    c_series = d(a, 2) * (1 - d(a2, 12) * (1 - d(a2, 30) * (1 - d(a2, 56) * (1 - d(a2, 90)))))
     small = ops.fabs(a) < ARC_TAYLOR_BELOW
-    safe = ops.if_else(small, 1 + 0 * a, a)  # the closed form never divides by a small a
+    # The closed form never divides by a small a.
+    safe = ops.if_else(small, (2.0**-30 if fast else 1) + 0 * a, a)
     return (ops.if_else(small, s_series, ops.sin(safe) / safe),
             ops.if_else(small, c_series, (1 - ops.cos(safe)) / safe))
 
 
-def _displacement(ops, psi, v, omega, t):
+def _displacement(ops, psi, v, omega, t, cs=None, fast=False):
     """Displacement ``[dx, dy]`` along Eq. 4 over ``t`` for constant ``v``, ``omega``.
 
-    ``[dx, dy] = v t R(psi) [S(a), C(a)]`` with ``a = omega t``: the exact arc.
+    ``[dx, dy] = v t R(psi) [S(a), C(a)]`` with ``a = omega t``: the exact arc. ``cs``:
+    ``(cos psi, sin psi)`` if already built; ``fast``: see :func:`_arc`.
     """
-    S, C = _arc(ops, omega * t)
-    c, s = ops.cos(psi), ops.sin(psi)
+    S, C = _arc(ops, omega * t, fast)
+    c, s = (ops.cos(psi), ops.sin(psi)) if cs is None else cs
     return v * t * (c * S - s * C), v * t * (s * S + c * C)
 
 
@@ -167,17 +184,38 @@ def _motion_exact(ops, x, u, h, q):
     # Eq. 4 integrated in closed form over a substep h for constant (v, omega), and the
     # discretized process noise Q_d = int_0^h Phi(h, s) G(s) diag(q) G(s)^T Phi(h, s)^T ds along
     # the exact arc (8-point Gauss-Legendre in s; G = df/du, the noise enters added to u).
+    return _exact_substep(ops, x, u, h, q, with_qd=True, fast=False)
+
+
+def _motion_exact_invariant(ops, x, u, h, q):
+    # motion_exact's x_next and qd_invariant alone (the invariant kind's prediction, the hot
+    # path of a fleet), with the same expressions. Cheaper only where the values cannot change:
+    # no qd; the nodes' series with reciprocals and their unused closed form at a tiny
+    # placeholder (_arc, fast). Not by angle addition of the heading at the nodes (two trig
+    # calls fewer each): that moves the small q_v terms by an ulp, which flips the rounding of
+    # their sums with the large q_omega |p|^2 terms now and then, and the push-forward to state
+    # coordinates (T Q T^T) amplifies such a flip by |p|^2 (measured: 1e-11 relative on a run's
+    # variance sums).
+    return _exact_substep(ops, x, u, h, q, with_qd=False, fast=True)
+
+
+def _exact_substep(ops, x, u, h, q, with_qd, fast):
+    """``[x_next, qd, qd_invariant]`` (``with_qd``) or ``[x_next, qd_invariant]`` of a substep.
+
+    ``fast``: the quadrature nodes' arcs by :func:`_arc`'s ``fast`` form.
+    """
     px, py, pz, psi = x
     v, omega = u
     (h,) = h
     q_v, q_omega = q
-    dx, dy = _displacement(ops, psi, v, omega, h)
+    cs = (ops.cos(psi), ops.sin(psi))
+    dx, dy = _displacement(ops, psi, v, omega, h, cs)
     x_next = [px + dx, py + dy, pz, psi + omega * h]
     qd = [0 * h] * 16
     qi = [0 * h] * 16
     for node, weight in zip(_GL_NODES, _GL_WEIGHTS):
         s = node * h
-        sx, sy = _displacement(ops, psi, v, omega, s)
+        sx, sy = _displacement(ops, psi, v, omega, s, cs, fast)
         psi_s = psi + omega * s
         # Columns of Phi(h, s) G(s): the speed noise moves along the heading at s; a turn-rate
         # impulse at s rotates the rest of the arc, x(h) - x(s), about x(s) (d/dpsi of
@@ -189,11 +227,12 @@ def _motion_exact(ops, x, u, h, q):
         i_w = [py + sy, -(px + sx), 0, 1]
         for r in range(4):
             for c in range(4):
-                qd[4 * r + c] = qd[4 * r + c] + weight * h * (
-                    q_v * g_v[r] * g_v[c] + q_omega * g_w[r] * g_w[c])
+                if with_qd:
+                    qd[4 * r + c] = qd[4 * r + c] + weight * h * (
+                        q_v * g_v[r] * g_v[c] + q_omega * g_w[r] * g_w[c])
                 qi[4 * r + c] = qi[4 * r + c] + weight * h * (
                     q_v * g_v[r] * g_v[c] + q_omega * i_w[r] * i_w[c])
-    return [x_next, qd, qi]
+    return [x_next, qd, qi] if with_qd else [x_next, qi]
 
 
 def _se2_retract(ops, x, d):
@@ -339,6 +378,12 @@ def _registry() -> dict:
             "discretized process noise (row-major 4x4) for q = [q_v (m^2/s), q_omega (rad^2/s)]; "
             "qd_invariant: the same in right-invariant SE(2) error coordinates.",
             wrt=("x", "u"),
+        ),
+        "motion_exact_invariant": ModelDef(
+            "motion_exact_invariant", (("x", 4), ("u", 2), ("h", 1), ("q", 2)),
+            (("x_next", 4), ("qd_invariant", 16)), _motion_exact_invariant,
+            "motion_exact's x_next and qd_invariant alone (the right-invariant EKF's prediction; "
+            "equal to motion_exact's to rounding, faster).",
         ),
         "se2_retract": ModelDef(
             "se2_retract", (("x", 4), ("d", 4)), (("x_new", 4),), _se2_retract,

@@ -13,7 +13,7 @@ form (cancellation-free quadratic roots; repeated roots and the degenerate ``K_T
 exact), written in place into the output.
 
 Fast path (:func:`stability_map`), sine law (Eq. 10), turning flight. The grid is cut into
-cache-sized tiles (:data:`CHUNK` points) that are evaluated by a thread pool (numpy releases the
+L2-sized tiles (:data:`CHUNK` points) that are evaluated by a thread pool (numpy releases the
 GIL in its loops). Inside a tile every parameter keeps its natural broadcast shape: a grid axis
 is an ``(n, 1)`` or ``(1, m)`` array, a fixed parameter a Python float, so nothing that depends
 on the parameters alone (the equilibrium polynomial's coefficients, ``w``, ``v / r_d``) is ever
@@ -86,8 +86,11 @@ __all__ = ["stability_map", "stability_map_reference", "equilibrium_map", "spect
 GRID_NAMES = ("k_target", "k_attacker", "v", "r_d", "omega")
 _UNITS = {"k_target": "1", "k_attacker": "1", "v": "m/s", "r_d": "m", "omega": "rad/s"}
 
-#: Points per tile of the fast path: keeps the temporaries in cache.
-CHUNK = 1 << 14
+#: Points per tile of the fast path. Large enough that numpy's loops, which release the GIL,
+#: dominate the Python dispatch between them (tiles of 2^14 points ran no faster on two threads
+#: than on one: 83 vs 83 ms for a 10^6-point map at omega = 3 deg/s; 2^16: 63 ms), and small
+#: enough that a tile's temporaries stay in the 4 MiB L2.
+CHUNK = 1 << 16
 #: Worker threads of the fast path (``None``: ``os.cpu_count()``); 1 disables the pool.
 THREADS = None
 #: Relative Newton step below which the equilibrium separation counts as converged.

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -65,7 +66,7 @@ def _child(agents, duration):
     from platoon.config import load_scenario
     from platoon.loader import load_functions
     from platoon.monitors import monitors_for
-    from platoon.simulate import Simulation
+    from platoon.simulate import OVERLAP_MIN_SLOTS, Simulation
 
     fns = load_functions()
     platoons = max(1, math.ceil(agents / 9))
@@ -113,7 +114,8 @@ def _child(agents, duration):
     movement = time.perf_counter() - t2
     return {"agents": n, "platoons": cfg.n_platoons, "duration_s": duration, "steps": T,
             "setup_s": setup, "wall_s": wall, "stages_s": spent, "peak_rss_bytes": peak,
-            "movement_s": movement, "streamed": cfg.streamed, "rss_trace_bytes": trace}
+            "movement_s": movement, "streamed": cfg.streamed, "rss_trace_bytes": trace,
+            "overlap": sim.B * sim.n >= OVERLAP_MIN_SLOTS and os.cpu_count() > 1}
 
 
 def _rss_now():
@@ -197,7 +199,8 @@ def run(args, log=print):
         note = (f"{n} agents ({m['platoons']} platoons), {duration:g} s simulated, "
                 f"{'streamed' if m['streamed'] else 'in memory'}: wall {wall / duration:.3f} s per "
                 f"simulated s, {1e6 * wall / (n * steps):.2f} us per agent-step, peak RSS "
-                f"{rss:.2f} GiB, setup {m['setup_s']:.1f} s (not timed); stages: {shares}; "
+                f"{rss:.2f} GiB, setup {m['setup_s']:.1f} s (not timed); stages: {shares}"
+                f"{' (predict on a second thread beside truth and measurements)' if m.get('overlap') else ''}; "
                 f"movement-only numpy {1e6 * m['movement_s'] / (n * steps):.3f} us per agent-step, "
                 f"toolkit / movement {wall / m['movement_s']:.0f}x")
         a, b, slope = memory_growth(m.get("rss_trace_bytes", []), duration)

@@ -63,6 +63,7 @@ textbook Joseph form, a reference for tests and benchmarks.
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -293,6 +294,11 @@ def _block_transform(P, T):
     return np.matmul(T, TP.transpose(0, 2, 1).reshape(B, n, 4, N)).reshape(B, N, N)
 
 
+def _all_active(active, b, a):
+    """``active[b, a].all()``, the numpy twin of :func:`platoon.kernels.all_active`."""
+    return bool(active[b, a].all())
+
+
 def _check_gate(gate_probability):
     if isinstance(gate_probability, str) and gate_probability == "off":
         return None
@@ -323,6 +329,9 @@ class _Rows:
     measurement_nis: dict
     nis_by_kind: dict
     dof_by_kind: dict
+    #: The buffers of the kernel path the rows and the generated functions' values are slices
+    #: of, recycled by the next update (:meth:`_Base._scratch`).
+    buffers: dict | None = None
 
 
 def _initial_state(x0, P0):
@@ -393,6 +402,10 @@ class _Base:
     #: Small estimators update through :mod:`platoon.kernels` (:class:`CentralizedEKF`; the
     #: dense reference keeps numpy).
     _kernels = False
+    #: Buffers of the last update, reused by the next (:meth:`_scratch`), and those of the
+    #: update under way.
+    _spare = None
+    _in_use = None
 
     def __init__(self, x0: ArrayLike, P0: ArrayLike, *, q_v: float, q_omega: float,
                  noise: SensorNoise | None = None, active: ArrayLike | None = None, functions=None,
@@ -557,11 +570,31 @@ class _Base:
             A = A * m4
         return x_next, A, self._process_block(G, h), True
 
+    def _exact_function(self):
+        """The generated function of an exact substep.
+
+        ``motion_exact_invariant`` (``x_next``, ``qd_invariant`` alone, faster) for the invariant
+        kind, else ``motion_exact`` (``x_next``, ``qd``, ``qd_invariant``).
+        """
+        fns = self.functions
+        return fns.motion_exact_invariant if self.kind == "invariant" else fns.motion_exact
+
+    def _exact_outputs(self, outputs):
+        """``(x_next, qd, qi)`` from the outputs of :meth:`_exact_function` (``qd`` None if absent)."""
+        if self.kind == "invariant":
+            x_next, qi = outputs
+            return x_next, None, qi
+        return tuple(outputs)
+
     def _exact_terms(self, x, u, h, jacobian):
-        """Generated ``motion_exact`` (and its Jacobian in x if asked) at ``x``, ``u``, ``h``."""
+        """Generated ``motion_exact`` (and its Jacobian in x if asked) at ``x``, ``u``, ``h``.
+
+        Returns ``(x_next, qd, qi, Phi)``; ``qd`` is None for the invariant kind (see
+        :meth:`_exact_function`), ``Phi`` None unless ``jacobian``.
+        """
         B, n = self.B, self.n
         X, U, hh = x.reshape(B * n, 4), u.reshape(B * n, 2), np.array([h])
-        x_next, qd, qi = self.functions.motion_exact(X, U, hh, self.q)
+        x_next, qd, qi = self._exact_outputs(self._exact_function()(X, U, hh, self.q))
         Phi = self.functions.motion_exact_jacobian(X, U, hh, self.q)[0] if jacobian else None
         return x_next, qd, qi, Phi
 
@@ -579,6 +612,9 @@ class _Base:
     def _check_indices(self, meas):
         """Estimator and slot indices of every measurement in range, on active slots, i != j."""
         B, n = self.B, self.n
+        active = _all_active
+        if self._gate_kernels():
+            from platoon.kernels import all_active as active
 
         def check(kind, b, *agents):
             if b.size == 0:
@@ -588,7 +624,7 @@ class _Base:
             for a in agents:
                 if a.min() < 0 or a.max() >= n:
                     raise ValueError(f"Measurements of kind {kind} touch slot {a.max()} outside [0, {n})")
-                if not self.active[b, a].all():
+                if not active(self.active, b, a):
                     raise ValueError(f"Measurements of kind {kind} touch an inactive slot")
 
         check("gps", meas.gps_b, meas.gps_agent)
@@ -607,82 +643,144 @@ class _Base:
             raise TypeError(f"meas must be a Measurements, got {type(meas).__name__}")
         self._check_indices(meas)
         self._check_values(meas)
-        B, fns, noise, x = self.B, self.functions, self.noise, self.x
-        blocks = []  # (kind, b, a1, a2, H1 (M,k,4), H2 (M,k,4) or None, nu (M,k), var (k,), valid)
-        innovation, dropped_rows = {}, {}
-        dropped = np.zeros(B, dtype=np.intp)
+        kernels = self._gate_kernels()
+        self._in_use = {} if kernels else None  # the buffers this update writes (_scratch)
+        predicted, innovation, dropped_rows = self._predicted(meas)
+        if kernels:
+            rows = self._gate_and_flatten_kernels(predicted, innovation, dropped_rows)
+            rows.buffers, self._in_use = self._in_use, None
+        else:
+            rows = self._gate_and_flatten(*self._innovations(predicted, innovation, dropped_rows))
+        rows.innovation = {kind: rows.innovation[kind] for kind in MEASUREMENT_KINDS}
+        rows.dropped_rows = {kind: rows.dropped_rows[kind] for kind in MEASUREMENT_KINDS[2:]}
+        return rows
 
+    def _predicted(self, meas):
+        """The generated measurement functions and Jacobians at the estimate, per kind measured.
+
+        Returns ``(predicted, innovation, dropped_rows)``: a list of ``(kind, b, a1, a2, H1
+        (M,k,4), H2 (M,k,4) or None, y (M,k), y_hat (M,k), var (k,), angles (k,) bool, pair)``
+        (``pair = (x_i, x_j, H_j)`` for the kinds whose rows are checked, else None), and the
+        per-kind defaults of the kinds not measured.
+        """
+        fns, noise, x = self.functions, self.noise, self.x
+        gather, evaluate = self._gather_slots, self._evaluate
+        predicted = []
+        innovation, dropped_rows = {}, {}
         # GPS (Eq. 5)
         b, a = meas.gps_b, meas.gps_agent
         if b.size:
-            xa = x[b, a]
-            (yh,) = fns.gps(xa)
-            (H,) = fns.gps_jacobian(xa)
-            nu = meas.gps_y - yh
-            nu[:, 2] = wrap_angle(nu[:, 2])
-            blocks.append(("gps", b, a, a, H, None, nu, noise.gps_var, np.ones(b.size, bool)))
-            innovation["gps"] = nu
+            xa = gather(x, b, a, "gps")
+            (yh,) = evaluate(fns.gps, (xa,), "gps")
+            (H,) = evaluate(fns.gps_jacobian, (xa,), "gps_jacobian")
+            predicted.append(("gps", b, a, a, H, None, meas.gps_y, yh, noise.gps_var,
+                              np.array([False, False, True]), None))
         else:
             innovation["gps"] = np.zeros((0, 3))
         # Altimeter (Eq. 6)
         b, a = meas.alt_b, meas.alt_agent
         if b.size:
-            xa = x[b, a]
+            xa = gather(x, b, a, "alt")
             c = noise.altimeter_constants
-            (yh,) = fns.altimeter(xa, c)
-            (H,) = fns.altimeter_jacobian(xa, c)
-            nu = meas.alt_y[:, None] - yh
-            blocks.append(("alt", b, a, a, H, None, nu, np.array([noise.altimeter_var]),
-                           np.ones(b.size, bool)))
-            innovation["alt"] = nu[:, 0]
+            (yh,) = evaluate(fns.altimeter, (xa, c), "alt")
+            (H,) = evaluate(fns.altimeter_jacobian, (xa, c), "alt_jacobian")
+            predicted.append(("alt", b, a, a, H, None, meas.alt_y[:, None], yh, np.array([noise.altimeter_var]),
+                              np.array([False]), None))
         else:
             innovation["alt"] = np.zeros(0)
         # Radar (Eq. 7), planar radar and landmarks (SPEC 8)
-        for kind, fname, var, ang in (("radar", "radar", noise.radar_var, slice(1, 3)),
-                                      ("radar2d", "radar2d", noise.radar2d_var, slice(1, 2)),
-                                      ("landmark", "radar2d", noise.radar2d_var, slice(1, 2))):
-            k = len(var)
+        for kind, fname, var, ang in (("radar", "radar", noise.radar_var, [False, True, True]),
+                                      ("radar2d", "radar2d", noise.radar2d_var, [False, True]),
+                                      ("landmark", "radar2d", noise.radar2d_var, [False, True])):
             b = getattr(meas, kind + "_b")
+            if b.size == 0:
+                innovation[kind] = np.zeros((0, len(var)))
+                dropped_rows[kind] = np.zeros(0, bool)
+                continue
             i = getattr(meas, kind + "_i")
+            xi = gather(x, b, i, kind + "_i")
             if kind == "landmark":
                 j = i
-                xi = x[b, i]
                 xj = np.zeros((b.size, 4))
                 xj[:, :2] = meas.landmark_pos
             else:
                 j = getattr(meas, kind + "_j")
-                xi, xj = x[b, i], x[b, j]
-            y = getattr(meas, kind + "_y")
-            if b.size == 0:
-                innovation[kind] = np.zeros((0, k))
-                dropped_rows[kind] = np.zeros(0, bool)
-                continue
-            (yh,) = getattr(fns, fname)(xi, xj)
-            Hi, Hj = getattr(fns, fname + "_jacobian")(xi, xj)
-            horizontal = np.hypot(xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1])
-            valid = (horizontal >= RADAR_MIN_RANGE_M) & np.isfinite(Hi).all(axis=(1, 2)) \
-                & np.isfinite(Hj).all(axis=(1, 2)) & np.isfinite(yh).all(axis=1)
+                xj = gather(x, b, j, kind + "_j")
+            (yh,) = evaluate(getattr(fns, fname), (xi, xj), kind)
+            Hi, Hj = evaluate(getattr(fns, fname + "_jacobian"), (xi, xj), kind + "_jacobian")
+            predicted.append((kind, b, i, j, Hi, None if kind == "landmark" else Hj, getattr(meas, kind + "_y"), yh,
+                              var, np.array(ang), (xi, xj, Hj)))
+        return predicted, innovation, dropped_rows
+
+    def _scratch(self, key, M, columns):
+        """Arrays ``(M,) + shape`` of ``columns ((shape, dtype), ...)``, recycled if possible.
+
+        From the buffers of the last update (:meth:`_info`); new ones with 1/8 to spare
+        otherwise (the next updates' rows, radar pairs in range, vary a little). A fleet's rows
+        are about 200 MB an update, whose fresh pages cost more than the gate writing them.
+        """
+        bufs = self._spare.pop(key, None) if self._spare else None
+        if bufs is None or bufs[0].shape[0] < M:
+            bufs = tuple(np.empty((M + M // 8,) + tuple(shape), dtype) for shape, dtype in columns)
+        self._in_use[key] = bufs
+        return tuple(a[:M] for a in bufs)
+
+    def _gather_slots(self, x, b, a, key):
+        """``x[b, a]`` (M, 4): compiled into a recycled buffer on the kernel path."""
+        if self._in_use is None:
+            return x[b, a]
+        from platoon.kernels import gather_slots
+
+        (out,) = self._scratch("x_" + key, b.size, (((4,), float),))
+        return gather_slots(x, b, a, out)
+
+    def _evaluate(self, fn, inputs, key):
+        """``fn(*inputs)``: into recycled buffers on the kernel path with compiled functions."""
+        if self._in_use is None or getattr(self.functions, "source", None) != "compiled":
+            return fn(*inputs)
+        M = max(a.shape[0] for a in inputs if a.ndim == 2)
+        outs = self._scratch(key, M, [(((r,) if c == 1 else (r, c)), float) for r, c in fn.output_shapes])
+        return fn.plan(inputs, outs)()
+
+    def _innovations(self, predicted, innovation, dropped_rows):
+        """Innovations (angles wrapped) and the radar check of :meth:`_predicted`'s kinds (numpy).
+
+        Rows whose horizontal distance is below :data:`platoon.sensors.RADAR_MIN_RANGE_M` or
+        whose Jacobian or prediction is not finite are dropped: zero rows and innovation, not
+        valid, NaN in the innovation shown.
+        """
+        B = self.B
+        blocks = []  # (kind, b, a1, a2, H1 (M,k,4), H2 (M,k,4) or None, nu (M,k), var (k,), valid)
+        dropped = np.zeros(B, dtype=np.intp)
+        for kind, b, a1, a2, H1, H2, y, yh, var, angles, pair in predicted:
             nu = y - yh
-            nu[:, ang] = wrap_angle(nu[:, ang])
-            bad = ~valid
-            if bad.any():
-                nu[bad] = 0.0
-                Hi[bad] = 0.0
-                Hj[bad] = 0.0
-                dropped += np.bincount(b[bad], minlength=B)
-            blocks.append((kind, b, i, j, Hi, None if kind == "landmark" else Hj, nu, var, valid))
-            shown = nu.copy()
-            shown[bad] = np.nan
-            innovation[kind] = shown
-            dropped_rows[kind] = bad
-        return self._gate_and_flatten(blocks, innovation, dropped_rows, dropped)
+            if angles.any():
+                nu[:, angles] = wrap_angle(nu[:, angles])
+            valid = np.ones(b.size, bool)
+            if pair is None:
+                innovation[kind] = nu if kind == "gps" else nu[:, 0]
+            else:
+                xi, xj, Hj = pair
+                horizontal = np.hypot(xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1])
+                valid = (horizontal >= RADAR_MIN_RANGE_M) & np.isfinite(H1).all(axis=(1, 2)) \
+                    & np.isfinite(Hj).all(axis=(1, 2)) & np.isfinite(yh).all(axis=1)
+                bad = ~valid
+                if bad.any():
+                    nu[bad] = 0.0
+                    H1[bad] = 0.0
+                    Hj[bad] = 0.0
+                    dropped += np.bincount(b[bad], minlength=B)
+                shown = nu.copy()
+                shown[bad] = np.nan
+                innovation[kind] = shown
+                dropped_rows[kind] = bad
+            blocks.append((kind, b, a1, a2, H1, H2, nu, var, valid))
+        return blocks, innovation, dropped_rows, dropped
 
     def _gate_and_flatten(self, blocks, innovation, dropped_rows, dropped):
         B = self.B
         T = self._retraction_jacobian() if self.kind == "invariant" and blocks else None
         P4 = self._P.reshape(B, self.n, 4, self.n, 4)
-        if self._gate_kernels():
-            return self._gate_and_flatten_kernels(blocks, innovation, dropped_rows, dropped, T)
         gated, gated_rows, mnis, nis_k, dof_k = {}, {}, {}, {}, {}
         parts = []
         for kind in MEASUREMENT_KINDS:
@@ -722,35 +820,47 @@ class _Base:
         return _Rows(b, a1, a2, H1, H2, nu, np.ascontiguousarray(var), valid, innovation,
                      dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
 
-    def _gate_and_flatten_kernels(self, blocks, innovation, dropped_rows, dropped, T):
-        """As :meth:`_gate_and_flatten`, the gate and the rows written by :func:`platoon.kernels.gate_rows`."""
-        from platoon.kernels import gate_rows
+    def _gate_and_flatten_kernels(self, predicted, innovation, dropped_rows):
+        """:meth:`_innovations` and :meth:`_gate_and_flatten` in one compiled pass per kind.
+
+        :func:`platoon.kernels.gate_measurements` forms the innovations, checks the radar
+        rows, gates and writes the rows; the same numbers as the numpy path.
+        """
+        from platoon.kernels import gate_measurements
 
         B = self.B
+        T = self._retraction_jacobian() if self.kind == "invariant" and predicted else None
+        dropped = np.zeros(B, dtype=np.intp)
         gated = {kind: np.zeros(B, np.intp) for kind in MEASUREMENT_KINDS}
         gated_rows = {kind: np.zeros(0, bool) for kind in MEASUREMENT_KINDS}
         mnis = {kind: np.zeros(0) for kind in MEASUREMENT_KINDS}
         nis_k = {kind: np.zeros(B) for kind in MEASUREMENT_KINDS}
         dof_k = {kind: np.zeros(B, np.intp) for kind in MEASUREMENT_KINDS}
-        m = sum(H1.shape[0] * H1.shape[1] for _, _, _, _, H1, *_ in blocks)
-        cols = (np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m, np.int64), np.empty((m, 4)),
-                np.empty((m, 4)), np.empty(m), np.empty(m), np.empty(m, bool))
+        m = sum(H1.shape[0] * H1.shape[1] for _, _, _, _, H1, *_ in predicted)
+        cols = self._scratch("rows", m, [((), np.int64)] * 3 + [((4,), float)] * 2 + [((), float)] * 2
+                             + [((), bool)])
         start = 0
-        for kind, b, a1, a2, H1, H2, nu, var, valid in blocks:
+        P = self._P
+        for kind, b, a1, a2, H1, H2, y, yh, var, angles, pair in predicted:
             M, k, _ = H1.shape
             out = tuple(c[start:start + M * k] for c in cols)
             start += M * k
             try:
-                nis, g = gate_rows(self._P, T, b, a1, a2, H1, H2, nu, var, valid,
-                                   self._gate_thresholds.get(k), out)
+                r = gate_measurements(P, T, b, a1, a2, H1, H2, y, yh, var, self._gate_thresholds.get(k), out,
+                                      angles=angles, pair=pair, min_range=RADAR_MIN_RANGE_M)
             except np.linalg.LinAlgError:
                 raise self._lost_definiteness() from None
-            valid = valid & ~g
-            gated[kind] = np.bincount(b[g], minlength=B).astype(np.intp)
-            gated_rows[kind] = g
-            mnis[kind] = nis
-            nis_k[kind] = np.bincount(b[valid], weights=nis[valid], minlength=B)
-            dof_k[kind] = k * np.bincount(b[valid], minlength=B).astype(np.intp)
+            gated[kind] = r.gated_count
+            gated_rows[kind] = r.gated
+            mnis[kind] = r.nis
+            nis_k[kind] = r.nis_sum
+            dof_k[kind] = k * r.used
+            if pair is None:
+                innovation[kind] = r.innovation if kind == "gps" else r.innovation[:, 0]
+            else:
+                innovation[kind] = r.innovation
+                dropped_rows[kind] = r.dropped
+                dropped += r.dropped_count
         return _Rows(*cols, innovation, dropped_rows, dropped, gated, gated_rows, mnis, nis_k, dof_k)
 
     @staticmethod
@@ -794,7 +904,12 @@ class _Base:
             "large heading variance: use prediction = 'exact' or more substeps")
 
     def _info(self, rows, nis, dof, form, logdet_S=None):
-        """The :class:`UpdateInfo` of an update (``logdet_S`` (B,) of the rows used)."""
+        """The :class:`UpdateInfo` of an update (``logdet_S`` (B,) of the rows used).
+
+        The update is over: the buffers its rows and predictions were written to are kept for
+        the next one (:meth:`_scratch`).
+        """
+        self._spare = rows.buffers
         if logdet_S is None:
             loglik = np.zeros(self.B)
         else:
@@ -979,13 +1094,13 @@ class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (s
             fns = self.functions
             w = self._exact_work = {
                 "X": X, "U": U, "H": H,
-                "f": fns.motion_exact.plan([X, U, H, self.q]),
+                "f": self._exact_function().plan([X, U, H, self.q]),
                 "J": fns.motion_exact_jacobian.plan([X, U, H, self.q]),
             }
         np.copyto(w["X"], x.reshape(w["X"].shape))
         np.copyto(w["U"], u.reshape(w["U"].shape))
         w["H"][0] = h
-        x_next, qd, qi = w["f"]()
+        x_next, qd, qi = self._exact_outputs(w["f"]())
         Phi = w["J"]()[0] if jacobian else None
         return x_next, qd, qi, Phi
 
@@ -1151,9 +1266,18 @@ class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (s
         if self._small_kernels():
             from platoon.kernels import information_update
 
-            Pn, dx, nis, logdet = information_update(self._P, self.active, rows.b, rows.a1, rows.a2, rows.H1,
-                                                     rows.H2, rows.nu, rows.var, rows.valid)
+            prior = self._P
+            spare, self._spare_P = getattr(self, "_spare_P", None), None
+            if spare is not None and (spare.shape != prior.shape or spare is prior):
+                spare = None
+            Pn, dx, nis, logdet = information_update(prior, self.active, rows.b, rows.a1, rows.a2, rows.H1,
+                                                     rows.H2, rows.nu, rows.var, rows.valid, out=spare)
             self._P = Pn
+            # The prior's memory is the next update's output buffer when nothing else holds it
+            # (a new array of this size costs its page faults: 30 ms at 11,112 platoons of 10):
+            # referenced here and by getrefcount's argument only.
+            if sys.getrefcount(prior) == 2:
+                self._spare_P = prior
             return nis, dx, logdet
         if self._gate_kernels() and self.B <= 64:
             return self._update_information_large(rows)

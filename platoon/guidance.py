@@ -19,12 +19,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
+from platoon.sensors import KERNEL_MIN_SIZE
+
 if TYPE_CHECKING:
     from platoon.config import GuidanceConfig, LimitsConfig
     from platoon.loader import GeneratedFunctions
 
 __all__ = ["dynamic_separation", "Guidance", "GuidanceCommands"]
-
 def dynamic_separation(P: ArrayLike, r_d_min: float, r_d_max: float, P_min: float,
                        P_max: float) -> np.ndarray:
     """Dynamic desired separation (Eq. 12, Algorithm 1 lines 2-4), clipped to its bounds.
@@ -281,10 +282,6 @@ class Guidance:
             ``v``, ``omega`` (B, n); ``v_target`` (B,): the virtual target's speed (Eq. 9).
         """
         B, n, _ = x.shape
-        v = np.zeros((B, n))
-        omega = np.zeros((B, n))
-        if override is None:
-            override = np.full((B, n), np.nan)
         r_d = _per_platoon(r_d, float, B)
         v_d = _per_platoon(v_d, float, B)
         leader_target = _per_platoon(leader_target, bool, B)
@@ -292,14 +289,18 @@ class Guidance:
             omega_leader = np.zeros(B)
         if x_target is None:
             x_target = x[:, 0] + np.array([1.0, 0.0, 0.0, 0.0])
-        n_active = active.sum(axis=1)
 
-        has_override = not np.isnan(override).all()
+        has_override = override is not None and not np.isnan(override).all()
         limited = self.accel_limit is not None and v_now is not None
         if self.velocity == "downstream" and not has_override and not limited:
             fast = self._chain(B, n).run(x, active, r_d, v_d, leader_target, x_target, omega_leader)
             if fast is not None:
                 return fast
+        v = np.zeros((B, n))
+        omega = np.zeros((B, n))
+        if override is None:
+            override = np.full((B, n), np.nan)
+        n_active = active.sum(axis=1)
 
         def finish(i, vi):
             return self._finish(i, vi, override=override if has_override else None,
@@ -361,7 +362,9 @@ class _DownstreamChain:
     :meth:`Guidance.commands` (one ``guidance`` call per agent index, batched over the B
     platoons, then ``turn_rate`` and ``speed_upstream`` for the leaders' virtual targets), but
     bound once to preallocated buffers (:class:`platoon.loader.CallPlan`): the follower ``i``
-    reads its predecessor's speed straight from the output of the call for ``i - 1``. The
+    reads its predecessor's speed straight from the output of the call for ``i - 1``. A fleet
+    (at least :data:`platoon.sensors.KERNEL_MIN_SIZE` slots) fills and reads the buffers in the
+    compiled passes of :mod:`platoon.fleet_kernels` (the same numbers). The
     per-index clean-ups of the general path (non-finite speeds, speeds outside
     ``[0, v_max]``) are checked once at the end over the active slots; when any would have
     acted, :meth:`run` returns None and the general path computes the step. Valid without
@@ -393,10 +396,61 @@ class _DownstreamChain:
         self.up = SplitPlan(guidance._speed_upstream,
                             [self.X_target, self.XT[0], U[0, :, 0:1], self.P_up], [self.VT])
 
+    def _fleet_rows(self, active):
+        """The platoons in the chain's rows (longest first) and the plans of each index.
+
+        Each plan covers the rows that have an agent at its index; cached for one ``active``.
+        """
+        cached = getattr(self, "_rows", None)
+        if cached is not None and np.array_equal(cached[0], active):
+            return cached[1], cached[2]
+        from platoon.parallel import SplitPlan
+
+        g, U = self.g, self.U
+        n_active = np.asarray(active).sum(axis=1)
+        perm = np.argsort(-n_active, kind="stable").astype(np.int64)
+        plans = []
+        for i in range(1, self.n):
+            m = int((n_active > i).sum())
+            if m:
+                plans.append(SplitPlan(g._guidance, [self.XT[i - 1, :m], self.XT[i, :m], U[i - 1, :m, 0:1],
+                                                     self.P[:m]], [U[i, :m], self.LOS[i, :m]]))
+        self._rows = (np.array(active, bool), perm, plans)
+        return perm, plans
+
+    def _run_fleet(self, x, active, r_d, v_d, leader_target, x_target, omega_leader):
+        # The chain's rows ordered by platoon length, so that each agent index evaluates only
+        # the platoons with an agent there; the copies and clean-ups in compiled passes.
+        from platoon.fleet_kernels import agent_major, chain_commands
+
+        g, U, v_max = self.g, self.U, self.g.v_max
+        perm, plans = self._fleet_rows(active)
+        agent_major(np.ascontiguousarray(x, dtype=float), perm, self.XT)
+        np.take(np.asarray(x_target, dtype=float), perm, axis=0, out=self.X_target)
+        r = np.asarray(r_d, dtype=float)[perm]
+        self.P[:, 0] = r
+        self.P_up[:, 0] = r
+        np.minimum(np.asarray(v_d, dtype=float)[perm], v_max, out=U[0, :, 0])
+        for plan in plans:
+            plan()
+        self.turn()
+        self.up()
+        v, omega = np.empty((self.B, self.n)), np.empty((self.B, self.n))
+        limit = np.inf if g.turn_rate_limit is None else float(g.turn_rate_limit)
+        if not chain_commands(U, self.OM[:, 0], np.ascontiguousarray(leader_target),
+                              np.ascontiguousarray(omega_leader, dtype=float), np.ascontiguousarray(active),
+                              v_max, limit, perm, v, omega):
+            return None
+        v_target = np.empty(self.B)
+        v_target[perm] = self.VT[:, 0]
+        return GuidanceCommands(v, omega, _finite_speed(v_target, v_max))
+
     def run(self, x, active, r_d, v_d, leader_target, x_target, omega_leader):
         g = self.g
         v_max = g.v_max
         XT, U = self.XT, self.U
+        if self.B * self.n >= KERNEL_MIN_SIZE:
+            return self._run_fleet(x, active, r_d, v_d, leader_target, x_target, omega_leader)
         np.copyto(XT, x.transpose(1, 0, 2))
         np.copyto(self.X_target, x_target)
         self.P[:, 0] = r_d

@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from platoon.airspace import CHECKS, ConformanceCheck, ZoneArrays
+from platoon.sensors import KERNEL_MIN_SIZE
 
 if TYPE_CHECKING:
     from platoon.config import ScenarioConfig
@@ -133,9 +134,10 @@ class SeparationMonitor:
 
     A loss is a pair of agents of *different* platoons closer than ``lateral_m`` horizontally
     *and* closer than ``vertical_m`` vertically. Candidate pairs come from a k-d tree over the
-    horizontal positions (``cKDTree.query_pairs`` with ``r = lateral_m``), then the vertical
-    filter: the cost grows with the number of close pairs, never with the square of the number
-    of agents.
+    horizontal positions (``cKDTree.query_pairs`` with ``r = lateral_m``; for a fleet of at
+    least :data:`platoon.sensors.KERNEL_MIN_SIZE` agents a grid of ``lateral_m`` cells in a
+    compiled pass), then the vertical filter: the cost grows with the number of close pairs,
+    never with the square of the number of agents.
 
     Parameters
     ----------
@@ -196,7 +198,9 @@ class SeparationMonitor:
         keys, values = [], []
         if len(p) > 1:
             pairs = self._cached_candidates(p, sel)
-            if pairs is None:  # many close platoons: the k-d tree over all agents
+            if pairs is None and len(p) >= KERNEL_MIN_SIZE:  # a fleet: a grid, in a compiled pass
+                pairs = self._grid_candidates(p, group)
+            elif pairs is None:  # many close platoons: the k-d tree over all agents
                 pairs = cKDTree(p[:, :2]).query_pairs(self.lateral_m, output_type="ndarray")
                 pairs = (pairs[:, 0], pairs[:, 1])
             if len(pairs[0]):
@@ -212,6 +216,24 @@ class SeparationMonitor:
                     keys = [tuple(sorted(pair)) for pair in zip(a, b)]
                     values = lat.tolist()
         self._tracker.update(t, keys, values)
+
+    def _grid_candidates(self, p, group):
+        """Pairs of different platoons within ``lateral_m`` and under ``vertical_m``: a grid.
+
+        Cells a little wider than ``lateral_m`` (the slack of :meth:`_candidates`), so that
+        every pair closer than it is in neighbouring cells; the vertical test and the platoons
+        are the caller's, exactly. A superset of the losses, as the k-d tree's pairs are.
+        """
+        from platoon.fleet_kernels import grid_cells, grid_pairs
+
+        q = np.ascontiguousarray(p[:, :3], dtype=float)
+        with np.errstate(invalid="ignore"):
+            scale = float(np.nanmax(np.abs(q[:, :2]))) if np.isfinite(q[:, :2]).any() else 0.0
+        cell = self.lateral_m * (1.0 + 1e-9) + 1e-9 * (1.0 + scale)
+        keys, width = grid_cells(q, cell)
+        order = np.argsort(keys)
+        return grid_pairs(q, np.ascontiguousarray(group, dtype=np.int64), order, keys[order], width, cell,
+                          self.vertical_m)
 
     def _selection(self, active, platoon_of, index_of):
         """Platoon and index of the active agents, and their grouping by platoon (cached)."""

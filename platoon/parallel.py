@@ -18,12 +18,13 @@ in one call. The numbers never depend on the threads.
 """
 from __future__ import annotations
 
+import functools
 import os
 import threading
 
 import numpy as np
 
-__all__ = ["SplitPlan", "for_row_parts", "threads", "MIN_ROWS"]
+__all__ = ["SplitPlan", "for_row_parts", "threads", "cores", "MIN_ROWS"]
 
 #: Batches of fewer rows are evaluated in one call (a thread hand-off costs tens of us).
 MIN_ROWS = 2048
@@ -42,13 +43,28 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_forget_pool)
 
 
-def env_threads(name: str) -> int:
-    """A thread count from the environment variable ``name``: an integer >= 1, default 1.
+def cores() -> int:
+    """Number of cores this process may run on (its CPU affinity; ``os.cpu_count()`` elsewhere).
+
+    Returns
+    -------
+    int
+    """
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def env_threads(name: str, default: int = 1) -> int:
+    """A thread count from the environment variable ``name``: an integer >= 1, else ``default``.
 
     Parameters
     ----------
     name : str
         ``"PLATOON_THREADS"`` or ``"PLATOON_KERNEL_THREADS"``.
+    default : int
+        The count when the variable is not set (or empty).
 
     Returns
     -------
@@ -61,7 +77,7 @@ def env_threads(name: str) -> int:
     """
     value = os.environ.get(name, "")
     if not value.strip():
-        return 1
+        return default
     try:
         k = int(value)
     except ValueError:
@@ -83,15 +99,20 @@ def threads() -> int:
 
 
 def check_thread_environment() -> None:
-    """Refuse a bad ``PLATOON_THREADS`` or ``PLATOON_KERNEL_THREADS`` before any work starts.
+    """Refuse a bad ``PLATOON_THREADS``, ``PLATOON_KERNEL_THREADS`` or ``PLATOON_NATIVE`` early.
+
+    Called before any work starts.
 
     Raises
     ------
     ValueError
-        From :func:`env_threads`.
+        From :func:`env_threads`, or ``PLATOON_NATIVE`` not 0 or 1.
     """
     for name in ("PLATOON_THREADS", "PLATOON_KERNEL_THREADS"):
         env_threads(name)
+    from platoon.native import _enabled
+
+    _enabled()
 
 
 def _pool(k):
@@ -111,11 +132,17 @@ def _parts(n, k=None):
     :data:`MIN_ROWS`.
     """
     k = threads() if k is None else int(k)
-    if n < MIN_ROWS:
+    return list(_bounds(int(n), k, MIN_ROWS))
+
+
+@functools.lru_cache(maxsize=256)
+def _bounds(n, k, min_rows):
+    # Cached: called on every kernel pass of every estimator block (np.linspace costs tens of us).
+    if n < min_rows:
         k = 1
-    k = max(1, min(k, n // max(1, MIN_ROWS // 2)))
+    k = max(1, min(k, n // max(1, min_rows // 2)))
     edges = np.linspace(0, n, k + 1).round().astype(int)
-    return list(zip(edges[:-1].tolist(), edges[1:].tolist()))
+    return tuple(zip(edges[:-1].tolist(), edges[1:].tolist()))
 
 
 def for_row_parts(n: int, work) -> None:

@@ -115,6 +115,13 @@ class SensorNoise:
 #: runs never pay for it).
 KERNEL_MIN_SIZE = 2048
 
+#: ``topology = "all"`` over estimators of at most this many slots (and a fleet of at least
+#: :data:`KERNEL_MIN_SIZE` slots) tests every slot pair in a compiled pass instead of the k-d
+#: tree (the same pairs: the tree's test, squared distances of the same shifted coordinates,
+#: on every pair; the tree skips the test for node pairs wholly in range, which can differ
+#: only for a pair at the range to the last bit).
+SLOT_PAIRS_MAX_SLOTS = 32
+
 
 def wrap_in_place(a: np.ndarray) -> None:
     """``a[...] = wrap_angle(a)`` for a 2-D float array or view (compiled for large ones).
@@ -218,7 +225,7 @@ class Measurements:
                     )
                 if not np.issubdtype(a.dtype, np.integer):
                     raise TypeError(f"Measurements.{name} must be integers, got dtype {a.dtype}")
-                setattr(self, name, a.astype(np.intp))
+                setattr(self, name, a.astype(np.intp, copy=False))
         lp = np.asarray(self.landmark_pos, dtype=float).reshape(-1, 2)
         if lp.shape[0] != self.landmark_y.shape[0]:
             raise ValueError(
@@ -286,7 +293,8 @@ def find_radar_pairs(x: ArrayLike, active: ArrayLike, sensing_range_m: float, to
         ``"predecessor"``: the follower in slot ``i`` observes its predecessor ``i - 1`` (the
         follower's radar looks forward, and its estimate is the one the guidance law needs);
         ``"predecessor_successor"``: both directions of each consecutive pair;
-        ``"all"``: every ordered pair within range, found with ``scipy.spatial.cKDTree``.
+        ``"all"``: every ordered pair within range, found with ``scipy.spatial.cKDTree`` (or,
+        for many estimators of few slots, by testing every slot pair of each).
     platoon_of_slot : array_like of int, shape (n,) or (B, n), optional
         Platoon label of each slot, for an estimator holding several platoons (a fleet-wide
         filter): consecutive slots are predecessor and follower only within one platoon.
@@ -323,6 +331,14 @@ def find_radar_pairs(x: ArrayLike, active: ArrayLike, sensing_range_m: float, to
     if B == 0 or n < 2:
         return empty
     pos = x[..., :3]
+    if topology == "all" and B * n >= KERNEL_MIN_SIZE and n <= SLOT_PAIRS_MAX_SLOTS:
+        # Many small estimators (one per platoon): every slot pair of each, in one compiled
+        # pass, already in (b, i, j) order.
+        from platoon.fleet_kernels import slot_pairs_within
+
+        b, i, j = slot_pairs_within(np.ascontiguousarray(x), np.ascontiguousarray(active),
+                                    float(sensing_range_m))
+        return b.astype(np.intp, copy=False), i.astype(np.intp, copy=False), j.astype(np.intp, copy=False)
     if topology == "all":
         from scipy.spatial import cKDTree
 
@@ -429,7 +445,17 @@ def simulate_measurements(
         from platoon.loader import load_functions
 
         functions = load_functions()
+    return _measure(x_true, active, noise, rng, gps_mask, altimeter, (rb, ri, rj), None, radar_kind,
+                    functions, noise_free)
 
+
+def _measure(x_true, active, noise, rng, gps_mask, altimeter, pairs, pair_states, radar_kind, functions,
+             noise_free):
+    """:func:`simulate_measurements` on checked inputs.
+
+    ``pair_states``: ``(x_true[rb, ri], x_true[rb, rj])`` if already gathered, else None.
+    """
+    rb, ri, rj = pairs
     gb, ga = np.nonzero(gps_mask & active)
     (gy,) = functions.gps(x_true[gb, ga]) if gb.size else (np.zeros((0, 3)),)
     gy = _noisy(gy, np.sqrt(noise.gps_var), rng, noise_free)
@@ -447,13 +473,15 @@ def simulate_measurements(
     ay = _noisy(ay, noise.altimeter_pa, rng, noise_free)
 
     kw = dict(gps_b=gb, gps_agent=ga, gps_y=gy, alt_b=ab, alt_agent=aa, alt_y=ay)
+    if rb.size:
+        xi, xj = pair_states if pair_states is not None else (x_true[rb, ri], x_true[rb, rj])
     if radar_kind == "3d":
-        (ry,) = functions.radar(x_true[rb, ri], x_true[rb, rj]) if rb.size else (np.zeros((0, 3)),)
+        (ry,) = functions.radar(xi, xj) if rb.size else (np.zeros((0, 3)),)
         ry = _noisy(ry, np.sqrt(noise.radar_var), rng, noise_free)
         wrap_in_place(ry[:, 1:])
         kw.update(radar_b=rb, radar_i=ri, radar_j=rj, radar_y=ry)
     else:
-        (ry,) = functions.radar2d(x_true[rb, ri], x_true[rb, rj]) if rb.size else (np.zeros((0, 2)),)
+        (ry,) = functions.radar2d(xi, xj) if rb.size else (np.zeros((0, 2)),)
         ry = _noisy(ry, np.sqrt(noise.radar2d_var), rng, noise_free)
         wrap_in_place(ry[:, 1:])
         kw.update(radar2d_b=rb, radar2d_i=ri, radar2d_j=rj, radar2d_y=ry)

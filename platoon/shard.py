@@ -17,6 +17,7 @@ an order that depends on the batch, and the estimate feeds back into the flight)
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from pathlib import Path
 
@@ -58,7 +59,8 @@ def connect(*, workers=None, scheduler=None):
     Parameters
     ----------
     workers : int, optional
-        Local worker processes (one thread each).
+        Local worker processes (one Dask thread each; their compiled kernels share the cores:
+        ``PLATOON_KERNEL_THREADS`` = cores // workers unless set).
     scheduler : str, optional
         Address of a running scheduler (``tcp://host:8786``).
 
@@ -79,8 +81,14 @@ def connect(*, workers=None, scheduler=None):
         except (OSError, TimeoutError) as exc:
             raise ValueError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there "
                              f"({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    # Each worker's compiled kernels get its share of the cores (platoon.kernels.threads
+    # defaults to all of them), unless the user set the count.
+    from platoon.parallel import cores
+
+    env = {} if os.environ.get("PLATOON_KERNEL_THREADS", "").strip() else {
+        "PLATOON_KERNEL_THREADS": str(max(1, cores() // workers))}
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+                           dashboard_address=None, env=env)
     return Client(cluster)
 
 

@@ -28,7 +28,7 @@ Stages and scale
 :class:`Simulation` holds the fleet as arrays and :meth:`Simulation.step` names the stages of a
 step (separation, guidance, truth, predict, measurements, correct, monitor, record), each over
 whole arrays. The estimator is a :class:`platoon.deferred.DeferredEKF` (the exact prediction's
-covariance propagated once per read), in blocks of :data:`ESTIMATOR_BLOCK` filters for large
+covariance propagated once per read), in blocks (:func:`_estimator_block`) of filters for large
 fleets. The monitors run every ``recording.monitor_interval_s``; the recorder keeps every
 ``recording.interval_s`` and, with ``stream_to`` (or an interval above ``dt_s``), completes and
 writes the records chunk by chunk (one chunk in memory). Collisions and ``min_separation`` are
@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -144,11 +145,7 @@ class KeyedNormals:
         from platoon.fleet_kernels import keyed_uniforms
         from platoon.parallel import for_row_parts
 
-        h0 = np.array(self.base, dtype=np.uint64)
-        with np.errstate(over="ignore"):
-            for a in prefix:
-                h0 = _mix(h0 ^ (np.uint64(a) * _GOLDEN + np.uint64(0x632BE59BD9B4E019)))
-        h0 = np.uint64(h0)
+        h0 = self._prefix_hash(prefix)
         m, nc = k1.shape[0], int(ncomp)
         u1, u2 = np.empty((m, max(nc, 1))), np.empty((m, max(nc, 1)))
 
@@ -165,24 +162,91 @@ class KeyedNormals:
         for_row_parts(m, work)
         return u1 if ncomp else u1[:, 0]
 
+    def add_rows(self, prefix, k1, k2, ncomp, y, scale, out, rows=None) -> None:
+        """``out[rows] = y[rows] + rows(prefix, k1, k2, ncomp) * scale``, without temporaries.
+
+        The numbers of that NumPy expression bit for bit (for a fleet the hash, the products
+        and the sum in compiled passes, the logarithm and cosine in NumPy as in :meth:`normal`).
+
+        Parameters
+        ----------
+        prefix : tuple of int
+            Scalar leading keys (non-negative).
+        k1, k2 : array_like of int, shape (m,)
+            Per-row keys (non-negative).
+        ncomp : int
+            Number of trailing component keys; 0: none.
+        y, out : numpy.ndarray, shape (M, ncomp) or (M,) when ``ncomp`` is 0
+            Values the noise is added to, and where the sums go (C-contiguous; may be the
+            same array).
+        scale : float or array_like, shape (ncomp,)
+            Standard deviation of each component.
+        rows : numpy.ndarray of int, shape (m,), optional
+            The rows of ``y`` and ``out`` the keys draw for (default all, ``M = m``).
+        """
+        k1 = np.ascontiguousarray(k1, dtype=np.int64)
+        k2 = np.ascontiguousarray(k2, dtype=np.int64)
+        m, nc = k1.shape[0], int(ncomp)
+        if m * max(nc, 1) < KERNEL_MIN_SIZE:
+            z = self.rows(prefix, k1, k2, nc)
+            if rows is None:
+                np.add(y, z * scale, out=out)
+            else:
+                out[rows] = y[rows] + z * scale
+            return
+        from platoon.fleet_kernels import gauss_add, keyed_uniforms
+        from platoon.parallel import for_row_parts
+
+        if not (y.flags.c_contiguous and out.flags.c_contiguous and y.dtype == out.dtype == np.float64):
+            raise ValueError(f"y and out must be C-contiguous float64 arrays, got {y.dtype} "
+                             f"{y.strides} and {out.dtype} {out.strides}")
+        h0 = self._prefix_hash(prefix)
+        k = max(nc, 1)
+        scale = np.ascontiguousarray(np.broadcast_to(np.asarray(scale, float), (k,)))
+        y2, out2 = y.reshape(y.shape[0], k), out.reshape(out.shape[0], k)
+        none = np.zeros(0, np.int64)
+        if rows is not None:
+            rows = np.ascontiguousarray(rows, dtype=np.int64)
+        a, b = np.empty((m, k)), np.empty((m, k))
+
+        def work(lo, hi):
+            ap, bp = a[lo:hi], b[lo:hi]
+            keyed_uniforms(h0, k1[lo:hi], k2[lo:hi], nc, ap, bp, True)
+            np.log(ap, out=ap)
+            np.cos(bp, out=bp)
+            if rows is None:
+                gauss_add(ap, bp, scale, y2[lo:hi], none, out2[lo:hi])
+            else:
+                gauss_add(ap, bp, scale, y2, rows[lo:hi], out2)
+
+        for_row_parts(m, work)
+
+    def _prefix_hash(self, prefix):
+        """The hash after the scalar leading keys (uint64)."""
+        h0 = np.array(self.base, dtype=np.uint64)
+        with np.errstate(over="ignore"):
+            for a in prefix:
+                h0 = _mix(h0 ^ (np.uint64(a) * _GOLDEN + np.uint64(0x632BE59BD9B4E019)))
+        return np.uint64(h0)
+
 
 def _keyed_measurements(meas, keyed, upd, pid, noise):
-    """``meas`` (drawn without noise) plus noise keyed by (update, platoon, agent or pair)."""
-    from dataclasses import replace
+    """``meas`` (drawn without noise) plus noise keyed by (update, platoon, agent or pair), in place.
 
-    # keyed.rows((tag, upd), k1, k2, c) is keyed.normal(tag, upd, k1[:, None], k2[:, None], arange(c))
-    kw = {}
+    ``keyed.add_rows((tag, upd), k1, k2, c, y, s, y)`` is
+    ``y + keyed.normal(tag, upd, k1[:, None], k2[:, None], arange(c)) * s``.
+    """
     if meas.gps_y.size:
-        z = keyed.rows((_GPS, upd), pid[meas.gps_b], meas.gps_agent, 3)
-        kw["gps_y"] = meas.gps_y + z * np.sqrt(noise.gps_var)
+        y = meas.gps_y = np.ascontiguousarray(meas.gps_y)
+        keyed.add_rows((_GPS, upd), pid[meas.gps_b], meas.gps_agent, 3, y, np.sqrt(noise.gps_var), y)
     if meas.alt_y.size:
-        z = keyed.rows((_ALT, upd), pid[meas.alt_b], meas.alt_agent)
-        kw["alt_y"] = meas.alt_y + z * noise.altimeter_pa
+        y = meas.alt_y = np.ascontiguousarray(meas.alt_y)
+        keyed.add_rows((_ALT, upd), pid[meas.alt_b], meas.alt_agent, 0, y, noise.altimeter_pa, y)
     if meas.radar_y.size:
+        y = meas.radar_y = np.ascontiguousarray(meas.radar_y)
         pair = meas.radar_i.astype(np.int64) * 4096 + meas.radar_j
-        z = keyed.rows((_RADAR, upd), pid[meas.radar_b], pair, 3)
-        kw["radar_y"] = meas.radar_y + z * np.sqrt(noise.radar_var)
-    return replace(meas, **kw) if kw else meas
+        keyed.add_rows((_RADAR, upd), pid[meas.radar_b], pair, 3, y, np.sqrt(noise.radar_var), y)
+    return meas
 
 
 def _path_groups(config):
@@ -267,11 +331,14 @@ class _Events:
         self.override = np.full((B, n), np.nan)
 
     def apply(self, t, eps):
+        """The overrides (B, n) (m/s, NaN where none) at time ``t``; None before any event."""
+        if not self.events:
+            return None
         while self.k < len(self.events) and self.events[self.k].t_s <= t + eps:
             e = self.events[self.k]
             self.override[e.platoon, e.agent] = {"stop": 0.0, "speed": e.value_mps, "resume": np.nan}[e.action]
             self.k += 1
-        return self.override
+        return self.override if self.k else None
 
 
 class _PathBatch:
@@ -469,7 +536,10 @@ class _MemoryRecorder:
         """Step ``k``'s true and estimated states, covariance entries, target and r_d."""
         rec = self.rec
         rec["x_true"][k] = x
-        rec["x_est"][k] = ekf.x.reshape(self.B, self.n, 4)
+        if hasattr(ekf, "x_into"):  # blocks: concatenated straight into the record
+            ekf.x_into(rec["x_est"][k].reshape(self.Be, self.ne, 4))
+        else:
+            rec["x_est"][k] = ekf.x.reshape(self.B, self.n, 4)
         self.cov[k] = ekf.xy_covariance().transpose(0, 2, 1).reshape(self.Be, 3 * self.ne)
         rec["r_d"][k] = r_d
         rec["x_target"][k] = x_target
@@ -507,8 +577,10 @@ class _ChunkRecorder:
     (:func:`platoon.results.build_dataset`), folded into the summary
     (:class:`platoon.results.SummaryAccumulator`) and either written to ``folder`` as
     ``chunk-NNNNNN.nc`` (netCDF, unlimited ``time``, written whole and renamed into place: a
-    killed run keeps every finished chunk readable) or kept in memory. Memory holds one chunk.
-    Collisions and ``min_separation`` are checked at the recorded samples.
+    killed run keeps every finished chunk readable) or kept in memory. Memory holds one chunk
+    (a streamed run: two, the one filling and the one its writer thread completes and writes
+    meanwhile; :meth:`finish` waits for it). Collisions and ``min_separation`` are checked at
+    the recorded samples.
     """
 
     def __init__(self, sim, *, every, chunk, folder, attrs):
@@ -530,6 +602,12 @@ class _ChunkRecorder:
         self.n_chunks = 0
         self.next_sample = 0
         _preload_writers()
+        # A streamed run completes and writes each finished chunk in one writer thread while
+        # the next fills (the kernels, NumPy and netCDF release the GIL): the second core's
+        # work. The chunks are completed in order, so the numbers are the same.
+        self._writer = self._pending = None
+        if folder is not None:
+            self._writer = _one_thread("platoon-chunks")
         self._open()
 
     def _open(self):
@@ -567,26 +645,41 @@ class _ChunkRecorder:
         self.upd_rows.append(row)
 
     def _flush(self):
+        """Hand the chunk being filled to the writer (or complete it here), and forget it."""
+        job = (self.buf, self.upd_rows, dict(self.local), self.n_chunks)
+        self.buf = None
+        self.n_chunks += 1
+        if self._writer is not None and self._writer[1] != os.getpid():  # a forked child: no thread
+            self._writer = self._pending = None
+        if self._writer is None:
+            self._complete(*job)
+            return
+        if self._pending is not None:  # at most one chunk in flight: memory holds two
+            self._pending.result()  # re-raises what the writer raised
+        self._pending = self._writer[0].submit(self._complete, *job)
+
+    def _complete(self, buf, rows, local, index):
+        """Complete, summarize and store chunk ``index`` (the chunks in order)."""
         from platoon.results import build_dataset
 
         sim = self.sim
-        rec, rows = self.buf.rec, self.upd_rows
+        rec = buf.rec
         for name in list(rec):
             if rec[name].shape[:1] == (0,) or name == "gps":  # the per-update records
                 if rows:
                     rec[name] = np.stack([np.asarray(r[name]) for r in rows])
                 else:
                     rec[name] = np.zeros((0,) + rec[name].shape[1:], rec[name].dtype)
-        steps = np.array(sorted(self.local, key=self.local.get))
+        steps = np.array(sorted(local, key=local.get))
         times = steps * sim.dt
-        collisions = _finish_records(rec, self.buf.cov, sim.active, sim.leader_target,
+        collisions = _finish_records(rec, buf.cov, sim.active, sim.leader_target,
                                      sim.config.collision_distance_m, sim.dt, times=times)
         for c in collisions:
             key = (c["platoon"], *c["agents"])
             if key not in self.collisions:
                 self.collisions[key] = c
         upd_times = (np.array([r["j"] for r in rows], float) + 1) * sim.upd_every * sim.dt
-        attrs = dict(self.attrs, chunk=self.n_chunks,
+        attrs = dict(self.attrs, chunk=index,
                      collisions=json.dumps(sorted(self.collisions.values(), key=_collision_order)))
         ds = build_dataset(sim.config, rec, time_s=times, update_time_s=upd_times, paths=sim.paths,
                            active=sim.active, attrs=attrs)
@@ -596,16 +689,29 @@ class _ChunkRecorder:
         else:
             from analysis.files import atomic_path
 
-            with atomic_path(self.folder / f"chunk-{self.n_chunks:06d}.nc") as tmp:
+            with atomic_path(self.folder / f"chunk-{index:06d}.nc") as tmp:
                 ds.to_netcdf(tmp, engine="netcdf4", unlimited_dims=["time"])
-        self.n_chunks += 1
-        self.buf = None
 
     def finish(self, active, leader_target, collision_distance, dt):
-        """Write the last chunk; returns ``(None, collisions)``."""
-        if self.buf is not None:
-            self._flush()
+        """Write the last chunk, wait for the writer; returns ``(None, collisions)``."""
+        try:
+            if self.buf is not None:
+                self._flush()
+            if self._pending is not None:
+                self._pending.result()
+        finally:
+            self._pending = None
+            if self._writer is not None and self._writer[1] == os.getpid():
+                self._writer[0].shutdown(wait=True)
+            self._writer = None
         return None, sorted(self.collisions.values(), key=_collision_order)
+
+
+def _one_thread(name):
+    """A one-thread executor and the process it belongs to (a forked child makes its own)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix=name), os.getpid()
 
 
 def _preload_writers():
@@ -657,6 +763,10 @@ class _EstimatorBlocks:
     def x(self):
         return np.concatenate([e.x for e in self.blocks])
 
+    def x_into(self, out):
+        """The estimates ``x`` written into ``out (B, n, 4)``."""
+        np.concatenate([e.x for e in self.blocks], out=out)
+
     def xy_covariance(self):
         return np.concatenate([e.xy_covariance() for e in self.blocks])
 
@@ -673,12 +783,22 @@ class _EstimatorBlocks:
 
         names = [f.name for f in fields(meas)]
         kinds = [n[:-2] for n in names if n.endswith("_b")]
+        # Rows sorted by estimator (as the stages make them): each block's rows are a slice.
+        cuts = {}
+        for kind in kinds:
+            rows = getattr(meas, kind + "_b")
+            if rows.size < 2 or bool((rows[1:] >= rows[:-1]).all()):
+                cuts[kind] = np.searchsorted(rows, self.edges)
         infos = []
-        for e, a, b in zip(self.blocks, self.edges[:-1], self.edges[1:]):
+        for q, (e, a, b) in enumerate(zip(self.blocks, self.edges[:-1], self.edges[1:])):
             kw = {}
             for kind in kinds:
-                rows = getattr(meas, kind + "_b")
-                sel = (rows >= a) & (rows < b)
+                cut = cuts.get(kind)
+                if cut is not None:
+                    sel = slice(cut[q], cut[q + 1])
+                else:
+                    rows = getattr(meas, kind + "_b")
+                    sel = (rows >= a) & (rows < b)
                 for n in names:
                     if n.startswith(kind + "_"):
                         v = getattr(meas, n)[sel]
@@ -695,8 +815,42 @@ class _EstimatorBlocks:
 
 
 #: Estimators per block of :class:`_EstimatorBlocks` (fleets of more than twice as many are
-#: split).
-ESTIMATOR_BLOCK = 256
+#: split); None: :func:`_estimator_block` decides.
+ESTIMATOR_BLOCK = None
+#: Block of the batched numpy path (the rows' dense temporaries stay cache-sized).
+NUMPY_ESTIMATOR_BLOCK = 256
+
+
+def _estimator_block(states):
+    """Estimators per block for filters of ``states`` states (:data:`ESTIMATOR_BLOCK` if set).
+
+    The compiled small-estimator kernels (:mod:`platoon.kernels`) work estimator by estimator
+    with no fleet-sized temporaries, so the whole fleet is one batch there (measured at 11,112
+    platoons of 10: 0.92-0.95 s per simulated second in one batch against 1.00-1.03 s in blocks
+    of 256, the same numbers); the numpy path keeps :data:`NUMPY_ESTIMATOR_BLOCK`.
+    """
+    if ESTIMATOR_BLOCK is not None:
+        return ESTIMATOR_BLOCK
+    from platoon import ekf as _ekf
+
+    compiled = _ekf._USE_KERNELS and states <= _ekf._DENSE_ROWS_MAX_STATES and _ekf._kernels_available()
+    return sys.maxsize if compiled else NUMPY_ESTIMATOR_BLOCK
+
+
+#: Fleets of at least this many slots predict on a second thread while the truth advances.
+OVERLAP_MIN_SLOTS = 4096
+
+
+def _cores():
+    """Cores this process may run on (:func:`platoon.parallel.cores`)."""
+    from platoon.parallel import cores
+
+    return cores()
+
+
+def _inputs(cmd):
+    """The commanded inputs ``[v, omega]`` of every slot, (B, n, 2) (m/s, rad/s)."""
+    return np.stack([cmd.v, cmd.omega], axis=-1)
 
 
 class Simulation:
@@ -788,8 +942,9 @@ class Simulation:
         P0 = np.broadcast_to(np.diag(std0**2), (Be, ne, 4, 4)).copy()
         kw = dict(q_v=ec.q_v_m2ps, q_omega=ec.q_omega_rad2ps, noise=self.noise, functions=fns,
                   kind=ec.kind, prediction=ec.prediction, gate_probability=ec.gate_probability)
-        if Be > 2 * ESTIMATOR_BLOCK:
-            self.ekf = _EstimatorBlocks(x_hat0.reshape(Be, ne, 4), P0, self.active_e, ESTIMATOR_BLOCK, **kw)
+        block = _estimator_block(4 * ne)
+        if Be > 2 * block:
+            self.ekf = _EstimatorBlocks(x_hat0.reshape(Be, ne, 4), P0, self.active_e, block, **kw)
         else:
             self.ekf = DeferredEKF(x_hat0.reshape(Be, ne, 4), P0, active=self.active_e, **kw)
         self.upd_every = int(round(ec.update_interval_s / dt))
@@ -805,11 +960,16 @@ class Simulation:
         self.feedback_truth = ec.feedback == "truth"
         self.dynamic = g.separation == "dynamic"
         self.active3 = active[..., None]
+        self._x_ctrl = None  # the controller's states of a fleet (a buffer reused every step)
         self.eps = 1e-9 * dt
 
         # Truth integration on fixed buffers (one plan per motion call).
         self.X_buf = np.empty((B * n, 4))
-        self.U_buf = np.empty((B * n, 2))
+        self.U_buf = np.zeros((B * n, 2))
+        self._act = np.flatnonzero(active)  # the active slots' rows of the flat buffers, their keys
+        self._inact = np.flatnonzero(~active)
+        self._act_pid, self._act_agent = self._slot_pid[self._act], self._slot_agent[self._act]
+        self._helper = self._noise_ahead = None  # the thread drawing the next step's noise
         from platoon.parallel import SplitPlan
 
         self.motion1 = SplitPlan(fns.motion, [self.X_buf, self.U_buf])
@@ -847,10 +1007,25 @@ class Simulation:
         if self.dynamic:
             self.separation()
         cmd = self.guidance(t)
-        u = self.truth(cmd)
-        self.predict(u)
-        if self.update_due():
-            self.correct(self.measurements())
+        if self._overlap is not None:
+            # The estimator's prediction reads only the commands, the truth and the sensors only
+            # the true states: the prediction runs on a second thread meanwhile (compiled,
+            # GIL-free work on both).
+            pending = self._overlap.submit(self.predict, _inputs(cmd))
+            try:
+                self.truth(cmd)
+                meas = self.measurements() if self.update_due() else None
+                assist = getattr(self.ekf, "assist", None)
+                if assist is not None:  # then the rest of the prediction's chunks, shared
+                    assist()
+            finally:
+                pending.result()
+            if meas is not None:
+                self.correct(meas)
+        else:
+            self.predict(self.truth(cmd))
+            if self.update_due():
+                self.correct(self.measurements())
         self.monitor()
         self.k += 1
         self.record()
@@ -897,8 +1072,22 @@ class Simulation:
         platoon.guidance.GuidanceCommands
         """
         x = self.x
-        x_ctrl = x if self.feedback_truth else self.ekf.x.reshape(self.B, self.n, 4)
-        x_ctrl = np.where(self.active3, x_ctrl, x)
+        if self.B * self.n >= KERNEL_MIN_SIZE:  # the where on a fixed buffer: the few inactive rows
+            if self._x_ctrl is None:
+                self._x_ctrl = np.empty((self.B, self.n, 4))
+            x_ctrl = self._x_ctrl
+            if self.feedback_truth:
+                np.copyto(x_ctrl, x)
+            else:
+                if hasattr(self.ekf, "x_into"):
+                    self.ekf.x_into(x_ctrl.reshape(self.Be, self.ne, 4))
+                else:
+                    np.copyto(x_ctrl.reshape(self.Be, self.ne, 4), self.ekf.x)
+                flat = x_ctrl.reshape(self.B * self.n, 4)
+                flat[self._inact] = x.reshape(self.B * self.n, 4)[self._inact]
+        else:
+            x_ctrl = x if self.feedback_truth else self.ekf.x.reshape(self.B, self.n, 4)
+            x_ctrl = np.where(self.active3, x_ctrl, x)
         kappa = self.target.curvature(self.s_flown)
         omega_leader = np.where(self.omega_from_path, self.v_d * kappa, self.omega_const)
         if self.has_sine:
@@ -914,6 +1103,21 @@ class Simulation:
         self.recorder.commands(self.k, cmd)
         return cmd
 
+    @property
+    def _overlap(self):
+        """The one-thread pool that runs ``predict`` beside ``truth`` (see :meth:`step`), or None.
+
+        Fleets of at least :data:`OVERLAP_MIN_SLOTS` slots on a machine with more than one
+        core; a pool of its own (``predict`` itself may wait on :mod:`platoon.parallel`'s), made
+        again in a forked child (which inherits the pool but not its thread).
+        """
+        pool = self.__dict__.get("_overlap_pool")
+        if pool is None or (pool is not False and pool[1] != os.getpid()):
+            big = self.B * self.n >= OVERLAP_MIN_SLOTS and _cores() > 1
+            pool = _one_thread("platoon-predict") if big else False
+            self.__dict__["_overlap_pool"] = pool
+        return pool[0] if pool else None
+
     def truth(self, cmd):
         """Eq. 4 over one step (midpoint or Euler) with the commands plus ``zeta``.
 
@@ -928,20 +1132,34 @@ class Simulation:
             The commanded inputs ``[v, omega]`` (m/s, rad/s), without the noise.
         """
         B, n, dt = self.B, self.n, self.dt
-        u = np.stack([cmd.v, cmd.omega], axis=-1)
-        if self.keyed is None:  # standard normals; zeta = these * q_std
+        u = _inputs(cmd)
+        X_buf, U_buf = self.X_buf, self.U_buf
+        fleet = B * n >= KERNEL_MIN_SIZE
+        if fleet:  # the motion plan bound to this step's states (no copy into X_buf)
+            from platoon.parallel import SplitPlan
+
+            X_buf = np.ascontiguousarray(self.x.reshape(B * n, 4), dtype=float)
+            motion1 = SplitPlan(self.fns.motion, [X_buf, U_buf], [self.K1])
+        else:
+            np.copyto(X_buf, self.x.reshape(B * n, 4))
+            motion1 = self.motion1
+        if self.keyed is not None and fleet:
+            from platoon.fleet_kernels import noisy_rows
+
+            # U = u + zeta q_std on the active slots (the inactive rows of U_buf stay 0)
+            noisy_rows(u.reshape(B * n, 2), self._process_noise(self.k), self.q_std, self._act, U_buf)
+            zeta = None
+        elif self.keyed is None:  # standard normals; zeta = these * q_std
             zeta = self.rng.standard_normal((B, n, 2))
         else:
-            # = keyed.normal(_PROCESS, k, pid[:, None, None], arange(n)[None, :, None], arange(2))
             zeta = self.keyed.rows((_PROCESS, self.k), self._slot_pid, self._slot_agent, 2)
-        X_buf, U_buf = self.X_buf, self.U_buf
-        np.copyto(X_buf, self.x.reshape(B * n, 4))
-        if B * n >= KERNEL_MIN_SIZE:  # a fleet: the same arithmetic in compiled passes
+        if fleet:  # the same arithmetic in compiled passes
             from platoon.fleet_kernels import noisy_inputs, step_states
 
-            noisy_inputs(u.reshape(B * n, 2), zeta.reshape(B * n, 2), self.q_std, self.inactive_u[:, 0],
-                         U_buf)
-            self.motion1()
+            if zeta is not None:
+                noisy_inputs(u.reshape(B * n, 2), zeta.reshape(B * n, 2), self.q_std,
+                             self.inactive_u[:, 0], U_buf)
+            motion1()
             x = np.empty((B, n, 4))
             if self.midpoint:
                 step_states(X_buf, self.K1, 0.5 * dt, self.X_mid, False)
@@ -967,6 +1185,26 @@ class Simulation:
         self.x_target = self.target_states(self.s_target)
         return u
 
+    def _process_noise(self, k):
+        """Step ``k``'s keyed process noise of the active slots (m, 2), standard normals.
+
+        ``keyed.normal(_PROCESS, k, pid[:, None, None], arange(n)[None, :, None], arange(2))``
+        at the active slots. The draws depend on the keys only, never on the state: step
+        ``k + 1``'s are drawn in a helper thread while the rest of step ``k`` runs (the hash
+        kernel and the ufuncs release the GIL), the same numbers.
+        """
+        ahead, self._noise_ahead = self._noise_ahead, None
+        if ahead is not None and ahead[0] == k and self._helper[1] == os.getpid():
+            z = ahead[1].result()
+        else:
+            z = self.keyed.rows((_PROCESS, k), self._act_pid, self._act_agent, 2)
+        if k + 1 < self.T:
+            if self._helper is None or self._helper[1] != os.getpid():  # none yet, or a forked child
+                self._helper = _one_thread("platoon-noise")
+            self._noise_ahead = (k + 1, self._helper[0].submit(
+                self.keyed.rows, (_PROCESS, k + 1), self._act_pid, self._act_agent, 2))
+        return z
+
     def predict(self, u) -> None:
         """The estimator's prediction over the step.
 
@@ -983,7 +1221,7 @@ class Simulation:
 
     def measurements(self):
         """GPS (leaders, when due), altimeters and radar pairs in range at the end of the step."""
-        from platoon.sensors import find_radar_pairs, gps_due, simulate_measurements
+        from platoon.sensors import _measure, find_radar_pairs, gps_due
 
         sc, ec = self.config.sensors, self.config.estimator
         t1 = (self.k + 1) * self.dt
@@ -991,16 +1229,23 @@ class Simulation:
         xe_true = self.x.reshape(self.Be, self.ne, 4)
         pb, pi, pj = find_radar_pairs(xe_true, self.active_e, sc.sensing_range_m, self.topology,
                                       platoon_of_slot=self.slot_platoon)
-        if pb.size:
+        states = None
+        if pb.size and self.B * self.n >= KERNEL_MIN_SIZE:  # gathered and checked in one pass
+            from platoon.fleet_kernels import pair_rows
+
+            xi, xj = np.empty((pb.size, 4)), np.empty((pb.size, 4))
+            keep, kept = pair_rows(xe_true, pb, pi, pj, RADAR_MIN_RANGE_M, xi, xj)
+            if kept < pb.size:
+                pb, pi, pj, xi, xj = pb[keep], pi[keep], pj[keep], xi[keep], xj[keep]
+            states = (xi, xj)
+        elif pb.size:
             keep = np.linalg.norm(xe_true[pb, pi, :3] - xe_true[pb, pj, :3], axis=-1) > RADAR_MIN_RANGE_M
             pb, pi, pj = pb[keep], pi[keep], pj[keep]
         keyed = self.keyed is not None
         # Keyed streams: the model values here (no draws), the keyed noise added below.
-        meas = simulate_measurements(
-            xe_true, self.active_e, self.noise, np.random.default_rng(0) if keyed else self.rng,
-            gps_mask=(self.leader_mask & due).reshape(self.Be, self.ne),
-            altimeter=True, radar_pairs=(pb, pi, pj), functions=self.fns, noise_free=keyed,
-        )
+        meas = _measure(xe_true, self.active_e, self.noise, np.random.default_rng(0) if keyed else self.rng,
+                        (self.leader_mask & due).reshape(self.Be, self.ne), True, (pb, pi, pj), states,
+                        "3d", self.fns, keyed)
         return _keyed_measurements(meas, self.keyed, self.upd, self.pid, self.noise) if keyed else meas
 
     def correct(self, meas) -> None:
@@ -1032,6 +1277,13 @@ class Simulation:
 
     def finish(self):
         """Complete the records: the final r_d, NEES, separations and collisions."""
+        pool = self.__dict__.pop("_overlap_pool", None)
+        if pool and pool[1] == os.getpid():
+            pool[0].shutdown(wait=True)
+        if self._helper is not None:
+            if self._helper[1] == os.getpid():
+                self._helper[0].shutdown(wait=True)
+            self._helper = self._noise_ahead = None
         if self.dynamic:
             self.recorder.r_d(self.T, self._dynamic_r_d())
         return self.recorder.finish(self.active, self.leader_target,

@@ -62,3 +62,12 @@ def test_bad_thread_variable_one_line_nothing_written(tmp_path, capsys, monkeypa
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"platoon: error: {name} must be an integer >= 1, got {value!r}"]
     assert not out.exists()
+
+
+def test_bad_native_variable_one_line_nothing_written(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PLATOON_NATIVE", "on")
+    out = tmp_path / "run"
+    assert main(["simulate", "figure8", "--set", "duration_s=1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["platoon: error: PLATOON_NATIVE must be 0 or 1, got 'on'"]
+    assert not out.exists()

@@ -8,11 +8,12 @@ from dataclasses import fields, replace
 
 import numpy as np
 import pytest
-from numpy.testing import assert_array_equal
+from numpy.testing import assert_allclose, assert_array_equal
 
 from platoon import metrics
 from platoon.deferred import DeferredEKF
-from platoon.fleet_kernels import invariant_substep
+from platoon.ekf import _block_diag_index
+from platoon.fleet_kernels import add_diagonal_blocks, invariant_idle, invariant_rows, take_rows
 from platoon.loader import load_functions
 from platoon.paths import Circle, Straight
 from platoon.sensors import (
@@ -56,25 +57,55 @@ def test_wrap_in_place_is_wrap_angle(rng, size):
     assert_array_equal(m[:, 0], a)
 
 
-def test_invariant_substep_is_the_numpy_where_and_sum(rng):
+def test_invariant_rows_and_idle_are_the_numpy_where_and_sum(rng):
     m = 301
     active = rng.random(m) < 0.8
-    acc = np.empty((m, 4, 4))
+    rows, idle = np.flatnonzero(active), np.flatnonzero(~active)
+    acc, out = np.full((m, 4, 4), np.nan), np.full((m, 4), np.nan)
     ref = None
     for step in range(4):
         qi = rng.normal(size=(m, 16))
-        x, x_next, out = rng.normal(size=(m, 4)), rng.normal(size=(m, 4)), np.empty((m, 4))
+        x, x_next = rng.normal(size=(m, 4)), rng.normal(size=(m, 4))
         Qd = qi.reshape(m, 4, 4) * active[:, None, None]
         Qd = 0.5 * (Qd + Qd.transpose(0, 2, 1))
         ref = Qd if ref is None else ref + Qd
-        invariant_substep(x_next, x, qi, active, out, acc, step == 0)
+        # The active rows in two calls (as two chunks), their values compacted.
+        for part in (rows[:7], rows[7:]):
+            invariant_rows(x_next[part], qi[part], part, out, acc, step == 0)
+        invariant_idle(x, idle, out, acc, step == 0)
         assert_array_equal(acc, ref)
         assert_array_equal(out, np.where(active[:, None], x_next, x))
 
 
-@pytest.mark.parametrize("kernel", [True, False])
-def test_deferred_invariant_prediction_is_the_composed_sum(rng, monkeypatch, kernel):
+def test_take_rows_is_numpy_take(rng):
+    src = rng.normal(size=(50, 4))
+    rows = np.sort(rng.choice(50, 20, replace=False))
+    dst = np.empty((20, 4))
+    take_rows(src, rows, dst)
+    assert_array_equal(dst, np.take(src, rows, axis=0))
+
+
+def test_add_diagonal_blocks_is_the_fancy_indexed_addition(rng):
+    B, n = 7, 5
+    P = rng.normal(size=(B, 4 * n, 4 * n))
+    Q = rng.normal(size=(B, n, 4, 4))
+    before = P.copy()
+    ref = P.copy()
+    ref.reshape(B, -1)[:, _block_diag_index(n).ravel()] += Q.reshape(B, -1)
+    add_diagonal_blocks(P, Q)
+    assert_array_equal(P, ref)
+    changed = P != before
+    assert changed.sum() == B * n * 16  # the diagonal blocks, nothing else
+
+
+@pytest.mark.parametrize("kernel, chunk, threads", [(True, None, 1), (True, 3, 1), (True, 3, 2),
+                                                    (False, None, 1)])
+def test_deferred_invariant_prediction_is_the_composed_sum(rng, monkeypatch, kernel, chunk, threads):
     monkeypatch.setattr("platoon.deferred.KERNEL_MIN_SIZE", 1 if kernel else 10**9)
+    if chunk is not None:  # several chunks (and a short last one) per part, parts on threads
+        monkeypatch.setattr("platoon.deferred.CHUNK_ROWS", chunk)
+        monkeypatch.setattr("platoon.parallel.MIN_ROWS", 8)
+        monkeypatch.setenv("PLATOON_THREADS", str(threads))
     B, n = 4, 5
     fns = load_functions()
     x0 = np.zeros((B, n, 4))
@@ -266,3 +297,188 @@ def test_row_parts_run_in_a_forked_child(monkeypatch):
     p.start()
     p.join(30)
     assert p.exitcode == 0
+
+
+def _trail_fleet(rng, B, n, spacing=40.0):
+    """Platoons in trail (agents ``spacing`` m apart, jittered), some slots inactive, two coincident."""
+    x = np.zeros((B, n, 4))
+    x[..., 0] = 1000.0 * rng.integers(0, 30, (B, 1)) - spacing * np.arange(n) + rng.normal(0, 15, (B, n))
+    x[..., 1] = 1000.0 * rng.integers(0, 30, (B, 1)) + rng.normal(0, 15, (B, n))
+    x[..., 2] = 150.0 * rng.integers(1, 4, (B, 1)) + rng.normal(0, 20, (B, n))
+    x[..., 3] = rng.uniform(-np.pi, np.pi, (B, n))
+    active = np.ones((B, n), bool)
+    sizes = rng.integers(n - 3, n + 1, B)
+    active[np.arange(n)[None, :] >= sizes[:, None]] = False
+    x[3, 1, :3] = x[3, 0, :3]  # a collision: a pair at distance 0
+    return x, active
+
+
+def test_slot_pairs_are_the_kd_tree_pairs(rng, monkeypatch):
+    from platoon import sensors
+
+    x, active = _trail_fleet(rng, 300, 10)
+    x[7, :2, :3] = [[1000.0, 2000.0, 300.0], [1105.0, 2000.0, 300.0]]  # exactly at the range: a pair
+    x[8, :2, :3] = [[1000.0, 2000.0, 300.0], [1000.0, 2000.0, 405.00000000001]]  # just beyond
+    got = find_radar_pairs(x, active, 105.0, "all")
+    pairs = set(zip(*(a.tolist() for a in got)))
+    assert {(7, 0, 1), (7, 1, 0)} <= pairs and (8, 0, 1) not in pairs
+    monkeypatch.setattr(sensors, "SLOT_PAIRS_MAX_SLOTS", 0)  # the k-d tree
+    ref = find_radar_pairs(x, active, 105.0, "all")
+    assert got[0].size > 3000
+    for g, r in zip(got, ref):
+        assert g.dtype == r.dtype
+        assert_array_equal(g, r)
+
+
+def test_pair_rows_gather_and_keep_as_numpy(rng):
+    from platoon.fleet_kernels import pair_rows
+
+    x, active = _trail_fleet(rng, 300, 10)
+    pb, pi, pj = find_radar_pairs(x, active, 105.0, "all")
+    xi, xj = np.empty((pb.size, 4)), np.empty((pb.size, 4))
+    keep, kept = pair_rows(x, pb, pi, pj, 1e-3, xi, xj)
+    assert_array_equal(xi, x[pb, pi])
+    assert_array_equal(xj, x[pb, pj])
+    ref = np.linalg.norm(x[pb, pi, :3] - x[pb, pj, :3], axis=-1) > 1e-3
+    assert_array_equal(keep, ref)
+    assert kept == ref.sum() == pb.size - 2  # the coincident pair, both ways
+
+
+@pytest.mark.parametrize("ncomp", [0, 2, 3])
+@pytest.mark.parametrize("m", [5000, 9])
+@pytest.mark.parametrize("subset", [False, True])
+def test_add_rows_is_y_plus_keyed_rows_times_scale(rng, ncomp, m, subset):
+    keyed = KeyedNormals(99)
+    M = 2 * m if subset else m
+    rows = np.sort(rng.choice(M, m, replace=False)) if subset else None
+    k1, k2 = rng.integers(0, 2**40, m), rng.integers(0, 5000, m)
+    shape = (M, ncomp) if ncomp else (M,)
+    y = rng.normal(0, 100, shape)
+    scale = rng.uniform(0.1, 3, ncomp) if ncomp else 2.5
+    z = keyed.rows((4, 77), k1, k2, ncomp) * scale
+    ref = y.copy()
+    if subset:
+        ref[rows] = y[rows] + z
+    else:
+        ref = y + z
+    out = np.full(shape, -1.0) if subset else np.empty(shape)
+    if subset:
+        out[...] = y
+    keyed.add_rows((4, 77), k1, k2, ncomp, y, scale, out, rows=rows)
+    assert_array_equal(out, ref)
+    keyed.add_rows((4, 77), k1, k2, ncomp, y, scale, y, rows=rows)  # in place
+    assert_array_equal(y, ref)
+
+
+def test_agent_major_is_the_permuted_transpose(rng):
+    from platoon.fleet_kernels import agent_major
+
+    out = rng.normal(size=(50, 7, 4))
+    t = np.empty((7, 50, 4))
+    perm = rng.permutation(50)
+    agent_major(out, perm, t)
+    assert_array_equal(t, out[perm].transpose(1, 0, 2))
+
+
+@pytest.mark.parametrize("limit", [None, 0.05])
+def test_fleet_guidance_commands_are_the_numpy_ones(rng, monkeypatch, limit):
+    # The chain's compiled passes against its NumPy path (same generated functions), with
+    # inactive slots, leaders on targets and on direct turn rates, a turn-rate limit.
+    from platoon import guidance
+    from platoon.guidance import Guidance
+
+    fns = load_functions()
+    x, active = _trail_fleet(rng, 300, 10)
+    x[3, 1, :3] += 5.0  # no coincident agents here (that case leaves the fast path)
+    B = x.shape[0]
+    kw = dict(r_d=rng.uniform(40, 60, B), v_d=rng.uniform(20, 30, B),
+              leader_target=rng.random(B) < 0.5,
+              x_target=x[:, 0] + np.array([60.0, 5.0, 0.0, 0.1]), omega_leader=rng.normal(0, 0.02, B))
+    law = Guidance(fns, turn_rate_limit=limit, v_max=1e3)
+    got = law.commands(x, active, **kw)
+    assert law._chain(B, x.shape[1]).run(x, active, kw["r_d"], kw["v_d"], kw["leader_target"],
+                                         kw["x_target"], kw["omega_leader"]) is not None
+    monkeypatch.setattr(guidance, "KERNEL_MIN_SIZE", 10**9)
+    ref = Guidance(fns, turn_rate_limit=limit, v_max=1e3).commands(x, active, **kw)
+    for name in ("v", "omega", "v_target"):
+        assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+    assert (got.omega[~active] == 0).all() and np.abs(got.omega[active]).max() > 0
+
+
+def _metro_steps(fns, steps, **over):
+    from platoon.config import load_scenario
+    from platoon.monitors import monitors_for
+    from platoon.simulate import Simulation
+
+    cfg = load_scenario("metro", {"airspace.platoons": 250, "duration_s": 3.0, **over})  # 2,250 slots
+    sim = Simulation(cfg, seed=cfg.seed, monitors=monitors_for(cfg), functions=fns)
+    for _ in range(steps):
+        sim.step()
+    return sim
+
+
+def test_fleet_stages_step_as_the_numpy_stages(monkeypatch):
+    # A metro fleet through an update and a monitor check: the compiled passes and helper
+    # threads of guidance, truth, measurements, monitor and record against the NumPy
+    # expressions (the estimator's own passes in both runs).
+    from platoon import guidance, monitors, sensors, simulate
+
+    fns = load_functions()
+    fast = _metro_steps(fns, 11)
+    for mod in (simulate, sensors, guidance, monitors):
+        monkeypatch.setattr(mod, "KERNEL_MIN_SIZE", 10**9)
+    ref = _metro_steps(fns, 11)
+    assert fast._helper is not None and ref._helper is None  # the noise was drawn ahead
+    assert_array_equal(fast.x, ref.x)
+    assert_array_equal(fast.ekf.x, ref.ekf.x)
+    assert_array_equal(fast.ekf.xy_covariance(), ref.ekf.xy_covariance())
+    assert [m.report() for m in fast.monitors] == [m.report() for m in ref.monitors]
+
+
+def test_fleet_run_goes_on_in_a_forked_child():
+    import multiprocessing as mp
+
+    fns = load_functions()
+    sim = _metro_steps(fns, 3)  # the helper thread is drawing step 3's noise now
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+
+    def child():
+        sim.step()
+        send.send(sim.x)
+
+    p = ctx.Process(target=child)
+    p.start()
+    got = recv.recv() if recv.poll(60) else None
+    p.join(30)
+    assert p.exitcode == 0 and got is not None
+    sim.step()
+    assert_array_equal(got, sim.x)
+
+
+def test_estimator_blocks_take_their_rows_as_one_filter(monkeypatch):
+    # Blocks of 64 filters (their rows cut from the sorted measurements) against one batch of
+    # all 250: the same per-platoon filters, to the rounding of the batched sums.
+    from platoon import simulate
+
+    fns = load_functions()
+    one = _metro_steps(fns, 10)
+    monkeypatch.setattr(simulate, "ESTIMATOR_BLOCK", 64)
+    blocks = _metro_steps(fns, 10)
+    assert len(blocks.ekf.blocks) == 4 and not hasattr(one.ekf, "blocks")
+    rc = blocks.recorder  # the sample after the update, written by the blocks
+    assert_array_equal(rc.buf.rec["x_est"][rc.local[10]], blocks.ekf.x.reshape(blocks.x.shape))
+    assert_allclose(blocks.ekf.x, one.ekf.x, rtol=1e-12, atol=1e-9)
+    assert_allclose(blocks.ekf.xy_covariance(), one.ekf.xy_covariance(), rtol=1e-10, atol=1e-12)
+def test_diagonal_blocks_added_as_numpy(rng):
+    # The deferred prediction's Q_acc added to the covariance's diagonal blocks: the fancy-indexed
+    # NumPy addition, bit for bit.
+    from platoon.ekf import _block_diag_index
+    from platoon.fleet_kernels import add_diagonal_blocks
+
+    B, n = 5, 3
+    P, Q = rng.normal(size=(B, 4 * n, 4 * n)), rng.normal(size=(B, n, 4, 4))
+    want = P.copy()
+    want.reshape(B, -1)[:, _block_diag_index(n).ravel()] += Q.reshape(B, -1)
+    add_diagonal_blocks(P, Q)
+    assert_array_equal(P, want)

@@ -6,7 +6,7 @@ from numpy.testing import assert_allclose
 from platoon import ekf as ekf_mod
 from platoon.ekf import CentralizedEKF, CovarianceError, DenseEKF
 from platoon.loader import load_functions
-from platoon.sensors import SensorNoise, find_radar_pairs, simulate_measurements
+from platoon.sensors import Measurements, SensorNoise, find_radar_pairs, simulate_measurements
 
 FNS = load_functions()
 Q = dict(q_v=0.25, q_omega=0.0065**2)
@@ -126,7 +126,20 @@ def test_information_update_against_closed_form(rng):
     H2[a2 == a1] = 0.0
     nu, var = rng.normal(size=m), rng.uniform(0.5, 2.0, m)
     valid = rng.uniform(size=m) > 0.2
-    Pn, dx, nis, logdet = information_update(P, active, b, a1, a2, H1, H2, nu, var, valid)
+    rows = (b, a1, a2, H1, H2, nu, var, valid)
+    Pn, dx, nis, logdet = information_update(P, active, *rows)
+    assert_closed_form(P, rows, (Pn, dx, nis, logdet))
+    assert_allclose(Pn, Pn.transpose(0, 2, 1), rtol=0, atol=0)
+
+
+def assert_closed_form(P, rows, got):
+    """The update of every estimator against the covariance form on dense matrices.
+
+    ``P - K S K^T``, ``K nu``, ``nu^T S^-1 nu`` and ``log det S`` with ``S = C P C^T + R``, at 1e-9.
+    """
+    b, a1, a2, H1, H2, nu, var, valid = rows
+    Pn, dx, nis, logdet = got
+    B, N = P.shape[:2]
     for e in range(B):
         r = np.flatnonzero((b == e) & valid)
         C = np.zeros((r.size, N))
@@ -139,7 +152,6 @@ def test_information_update_against_closed_form(rng):
         assert_allclose(dx[e], K @ nu[r], rtol=1e-9, atol=1e-11)
         assert_allclose(nis[e], nu[r] @ np.linalg.solve(S, nu[r]), rtol=1e-9, atol=1e-11)
         assert_allclose(logdet[e], np.linalg.slogdet(S)[1], rtol=1e-9, atol=1e-11)
-    assert_allclose(Pn, Pn.transpose(0, 2, 1), rtol=0, atol=0)
 
 
 def test_not_positive_definite_raises_as_numpy(rng):
@@ -281,3 +293,185 @@ def test_without_numba_the_numpy_path(monkeypatch):
     f = CentralizedEKF(np.zeros((2, 2, 4)), np.broadcast_to(P0, (2, 2, 4, 4)), **Q, functions=FNS)
     with pytest.warns(RuntimeWarning, match="numba is not available"):
         assert not f._small_kernels()
+
+
+def _gate_oracle(P, T, b, a1, a2, H1, H2, y, yh, var, angles, pair, min_range, threshold):
+    """Dense per-measurement reference of gate_measurements: C = [H1 T_i, H2 T_j], S = C P C^T + R."""
+    from analysis.angles import wrap_angle
+
+    M, k, _ = H1.shape
+    N = P.shape[1]
+    nu = y - yh
+    nu[:, angles] = wrap_angle(nu[:, angles])
+    fine = np.ones(M, bool)
+    if pair is not None:
+        xi, xj, Hc = pair
+        fine = (np.hypot(xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1]) >= min_range) & np.isfinite(H1).all(axis=(1, 2)) \
+            & np.isfinite(Hc).all(axis=(1, 2)) & np.isfinite(yh).all(axis=1)
+    shown = np.where(fine[:, None], nu, np.nan)
+    nu[~fine] = 0.0
+    G1, G2, nis = np.zeros((M, k, 4)), np.zeros((M, k, 4)), np.empty(M)
+    for r in range(M):
+        C = np.zeros((k, N))
+        if fine[r]:
+            G1[r] = H1[r] if T is None else H1[r] @ T[b[r], a1[r]]
+            C[:, 4 * a1[r]:4 * a1[r] + 4] = G1[r]
+            if H2 is not None:
+                G2[r] = H2[r] if T is None else H2[r] @ T[b[r], a2[r]]
+                C[:, 4 * a2[r]:4 * a2[r] + 4] += G2[r]
+        S = C @ P[b[r]] @ C.T + np.diag(var)
+        nis[r] = nu[r] @ np.linalg.solve(S, nu[r])
+    nis = np.where(fine, nis, np.nan)
+    gated = fine & ~(nis <= threshold) if threshold is not None else np.zeros(M, bool)
+    return nu, shown, fine, G1, G2, nis, gated
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+@pytest.mark.parametrize("two", [True, False])
+@pytest.mark.parametrize("invariant", [True, False])
+@pytest.mark.parametrize("gate", [True, False])
+def test_gate_measurements_against_dense(rng, k, two, invariant, gate):
+    # Innovations with wrapped angles, dropped measurements (too close, a NaN Jacobian, an
+    # infinite prediction, a NaN Jacobian of the unused second slot), the gate, the rows and the
+    # per-estimator counts against a dense computation per measurement.
+    from platoon.kernels import gate_measurements
+
+    B, n, M = 6, 4, 80
+    P = _spd(rng, B, 4 * n)
+    T = rng.normal(size=(B, n, 4, 4)) if invariant else None
+    b = np.sort(rng.integers(0, B, M))
+    a1 = rng.integers(0, n, M)
+    a2 = (a1 + 1 + rng.integers(0, n - 1, M)) % n
+    H1, Hj = rng.normal(size=(M, k, 4)), rng.normal(size=(M, k, 4))
+    var = rng.uniform(0.05, 2.0, k)
+    angles = np.arange(k) >= 1
+    yh = rng.normal(size=(M, k))
+    y = yh + rng.normal(size=(M, k)) * np.sqrt(var) * 2
+    y[::4, angles] += 2 * np.pi * rng.integers(-3, 4, (len(y[::4]), angles.sum()))  # angles to wrap
+    y[1::4, angles] = np.pi  # on the edge: pi stays pi
+    xi, xj = rng.normal(0, 50, (M, 4)), rng.normal(0, 50, (M, 4))
+    xj[3, :2] = xi[3, :2] + 1e-4  # closer than min_range
+    H1[5, 0, 2] = np.nan
+    yh[7, -1] = np.inf
+    Hj[9, k - 1, 0] = np.nan  # the other slot's (or a landmark's) Jacobian
+    H2 = Hj if two else None
+    threshold = 0.5 * k if gate else None
+    pair = (xi, xj, Hj)
+    want_nu, want_shown, fine, G1, G2, want_nis, want_gated = _gate_oracle(
+        P, T, b, a1, a2, H1.copy(), H2, y, yh, var, angles, pair, 1e-3, threshold)
+    assert not fine[[3, 5, 7, 9]].any() and fine.sum() == M - 4
+    out = _row_arrays(M * k)
+    got = gate_measurements(P, T, b, a1, a2, H1, H2, y, yh, var, threshold, out, angles=angles, pair=pair,
+                            min_range=1e-3)
+    np.testing.assert_array_equal(got.dropped, ~fine)
+    np.testing.assert_array_equal(got.gated, want_gated)
+    assert_allclose(got.nis, want_nis, rtol=1e-10, atol=1e-12)
+    assert_allclose(got.innovation, want_shown, rtol=0, atol=0)
+    if gate:
+        assert want_gated.any() and (fine & ~want_gated).any()
+    used = fine & ~want_gated
+    rb, ra1, ra2, rH1, rH2, rnu, rvar, rvalid = out
+    for col, want in ((rb, b), (ra1, a1), (ra2, a2), (rvalid, used)):
+        np.testing.assert_array_equal(col, np.repeat(want, k))
+    assert_allclose(rH1, G1.reshape(-1, 4), rtol=1e-12, atol=1e-14)
+    assert_allclose(rH2, G2.reshape(-1, 4), rtol=1e-12, atol=1e-14)
+    assert_allclose(rnu, want_nu.ravel(), rtol=0, atol=0)
+    assert_allclose(rvar, np.tile(var, M), rtol=0, atol=0)
+    np.testing.assert_array_equal(got.used, np.bincount(b[used], minlength=B))
+    np.testing.assert_array_equal(got.gated_count, np.bincount(b[want_gated], minlength=B))
+    np.testing.assert_array_equal(got.dropped_count, np.bincount(b[~fine], minlength=B))
+    assert_allclose(got.nis_sum, np.bincount(b[used], weights=want_nis[used], minlength=B), rtol=1e-10, atol=1e-12)
+    # Without the check nothing is dropped and the innovation is y - y_hat, wrapped.
+    finite = fine | np.isin(np.arange(M), [3])
+    sel = np.flatnonzero(finite)
+    plain = gate_measurements(P, T, b[sel], a1[sel], a2[sel], H1[sel], None if H2 is None else H2[sel], y[sel],
+                              yh[sel], var, None, _row_arrays(sel.size * k), angles=angles)
+    assert not plain.dropped.any() and not plain.gated.any()
+    from analysis.angles import wrap_angle
+
+    nu = y[sel] - yh[sel]
+    nu[:, angles] = wrap_angle(nu[:, angles])
+    assert_allclose(plain.innovation, nu, rtol=0, atol=0)
+    assert (np.abs(plain.innovation[:, angles]) <= np.pi).all()
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_gate_singular_and_indefinite_S(rng, k):
+    # An exactly singular S raises as numpy.linalg.solve does; an indefinite but regular S (a
+    # covariance that lost its definiteness) gives the NIS of the elimination, as numpy.
+    from platoon.kernels import gate_rows
+
+    B, n, M = 2, 2, 6
+    H1 = np.zeros((M, k, 4))
+    H1[:, :, 0] = 1.0  # every row the same: rank one
+    nu = rng.normal(size=(M, k))
+    P = np.broadcast_to(np.eye(4 * n), (B, 4 * n, 4 * n)).copy()
+    b, a = np.zeros(M, np.int64), np.zeros(M, np.int64)
+    valid = np.ones(M, bool)
+    if k > 1:
+        with pytest.raises(np.linalg.LinAlgError, match="measurement 0 is singular"):
+            gate_rows(P, None, b, a, a, H1, None, nu, np.zeros(k), valid, None, _row_arrays(M * k))
+    P[0, 0, 0] = -1.0  # S = -1 on the first row's diagonal, and - 1 + var
+    for var in (np.full(k, 1.0), np.full(k, 0.5)):
+        if k == 1 and var[0] == 1.0:
+            with pytest.raises(np.linalg.LinAlgError, match="singular"):
+                gate_rows(P, None, b, a, a, H1, None, nu, var, valid, None, _row_arrays(M * k))
+            continue
+        nis, _ = gate_rows(P, None, b, a, a, H1, None, nu, var, valid, None, _row_arrays(M * k))
+        S = -np.ones((k, k)) + np.diag(var)
+        assert_allclose(nis, np.einsum("mi,mi->m", nu, np.linalg.solve(S, nu.T).T), rtol=1e-12, atol=1e-12)
+
+
+def test_row_buffers_recycled_only_after_an_update(rng):
+    # The compiled gate writes an update's rows into the buffers of the previous update: what an
+    # update returned, and rows taken outside an update, are not touched by the next updates.
+    x, active = _scene(rng, 4, 5)
+    f = CentralizedEKF(x, np.broadcast_to(P0, (4, 5, 4, 4)), **Q, active=active, functions=FNS)
+    meas = [_measurements(rng, x, active, bad_gps=False) for _ in range(3)]
+    rows = f._rows(meas[0])
+    kept = [np.copy(getattr(rows, c)) for c in ("b", "H1", "nu", "valid")]
+    info = f.update(meas[0])
+    assert f._spare is not None and f._spare is not rows.buffers
+    spare = dict(f._spare)
+    assert {"rows", "x_radar_i", "radar_jacobian"} <= spare.keys()
+    seen = {k: np.copy(v) for k, v in info.innovation.items()}
+    nis = {k: np.copy(v) for k, v in info.measurement_nis.items()}
+    for m in meas[1:]:
+        f.update(m)
+    for key in ("rows", "x_radar_i", "radar_jacobian"):
+        assert f._spare[key][0] is spare[key][0]  # reused, not reallocated
+    for c, want in zip(("b", "H1", "nu", "valid"), kept):
+        np.testing.assert_array_equal(getattr(rows, c), want)
+    for k in seen:
+        np.testing.assert_array_equal(info.innovation[k], seen[k])
+        np.testing.assert_array_equal(info.measurement_nis[k], nis[k])
+
+
+def test_gather_and_active_as_numpy(rng):
+    from platoon.kernels import all_active, gather_slots
+
+    x = rng.normal(size=(7, 5, 4))
+    active = rng.uniform(size=(7, 5)) > 0.3
+    b, a = rng.integers(0, 7, 50), rng.integers(0, 5, 50)
+    np.testing.assert_array_equal(gather_slots(x, b, a), x[b, a])
+    assert all_active(active, b, a) is bool(active[b, a].all()) is False
+    on = active[b, a]
+    assert all_active(active, b[on], a[on]) is True
+    assert gather_slots(x, b[:0], a[:0]).shape == (0, 4) and all_active(active, b[:0], a[:0])
+
+
+@pytest.mark.parametrize("use_kernels", [True, False])
+def test_measurement_indices_checked_on_both_paths(rng, monkeypatch, use_kernels):
+    monkeypatch.setattr(ekf_mod, "_USE_KERNELS", use_kernels)
+    x, active = _scene(rng, 3, 4)  # slot 3 of estimator 0 inactive
+    f = CentralizedEKF(x, np.broadcast_to(P0, (3, 4, 4, 4)), **Q, active=active, functions=FNS)
+    assert f._gate_kernels() is use_kernels
+    one = np.ones(1, np.int64)
+    bad = {
+        "inactive slot": Measurements(radar_b=0 * one, radar_i=0 * one, radar_j=3 * one, radar_y=np.ones((1, 3))),
+        r"alt_b must be in \[0, 3\)": Measurements(alt_b=3 * one, alt_agent=0 * one, alt_y=np.ones(1)),
+        r"slot 4 outside \[0, 4\)": Measurements(alt_b=0 * one, alt_agent=4 * one, alt_y=np.ones(1)),
+    }
+    for message, meas in bad.items():
+        with pytest.raises(ValueError, match=message):
+            f.update(meas)

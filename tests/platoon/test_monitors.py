@@ -225,3 +225,30 @@ def test_conformance_check_matches_per_call_function(rng):
     assert got["heading"][0].any() and got["altitude"][0].any()
     with pytest.raises(ValueError, match=r"x must have shape \(15, 4\)"):
         check(x[:3])
+
+
+@pytest.mark.parametrize("dz", [150.0, 149.999, 0.0])
+def test_separation_grid_of_a_fleet_equals_kd_tree(rng, monkeypatch, dz):
+    # A fleet (>= KERNEL_MIN_SIZE agents) on a lattice of exactly 50 m (pairs at the lateral
+    # minimum: no loss) with jittered agents (losses), the platoons alternating dz in
+    # altitude: the grid reports what the k-d tree reports.
+    import platoon.monitors as M
+
+    B, n = 300, 8
+    x = np.zeros((B, n, 4))
+    lattice = 50.0 * np.arange(B * n)
+    x[..., 0] = (lattice % 2000.0).reshape(B, n)
+    x[..., 1] = (50.0 * (lattice // 2000.0)).reshape(B, n)
+    x[::2, :, :2] += rng.normal(0, 8.0, (B // 2 + B % 2, n, 2))
+    x[..., 2] = 300.0 + dz * (np.arange(B) % 2)[:, None]
+    active = np.ones((B, n), bool)
+    active[::7, 5:] = False
+    reports = []
+    for size in (M.KERNEL_MIN_SIZE, 10**9):
+        monkeypatch.setattr(M, "KERNEL_MIN_SIZE", size)
+        mon = SeparationMonitor()
+        for k in range(3):
+            mon.step(0.1 * k, x + 3.0 * k, active)
+        reports.append((mon.report(), mon.min_lateral_m))
+    assert reports[0][0]["losses"] > 0
+    assert reports[0] == reports[1]

@@ -111,3 +111,19 @@ def test_streamed_shards_equal_unsharded_to_rounding(client, tmp_path):
     rb = [[r["rmse_x_m"], r["rmse_y_m"], r["nees_xy_mean"]] for r in b["agents"]]
     assert [(r["platoon"], r["index"]) for r in a["agents"]] == [(r["platoon"], r["index"]) for r in b["agents"]]
     assert_allclose(rb, ra, rtol=1e-6, atol=1e-9)
+
+
+def test_local_workers_share_the_cores_for_their_kernels(monkeypatch):
+    # platoon.kernels.threads() defaults to every core: each of N local workers gets cores // N.
+    from platoon.parallel import cores
+    from platoon.shard import connect
+
+    monkeypatch.delenv("PLATOON_KERNEL_THREADS", raising=False)
+    client = connect(workers=2)
+    try:
+        got = client.run(lambda: __import__("os").environ.get("PLATOON_KERNEL_THREADS"))
+    finally:
+        cluster = client.cluster
+        client.close()
+        cluster.close()
+    assert sorted(got.values()) == [str(max(1, cores() // 2))] * 2

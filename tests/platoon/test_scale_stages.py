@@ -126,3 +126,62 @@ def test_estimators_in_blocks_give_the_numbers_of_one_batch(monkeypatch):
     blocks = simulate(cfg).dataset
     for name in ("x_true", "x_est", "variance_px", "nees_xy", "nis", "nis_dof", "gated_radar", "loglik"):
         assert_allclose(blocks[name].values, one[name].values, rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+def test_prediction_beside_the_truth_gives_the_same_numbers(monkeypatch):
+    # Fleets predict on a second thread while the truth advances (Simulation._overlap): the
+    # two stages share no state, so the records are those of the serial loop, bit for bit.
+    import platoon.simulate as S
+
+    cfg = load_scenario("metro", overrides={"airspace.platoons": 12, "duration_s": 3.0})
+    monkeypatch.setattr(S, "OVERLAP_MIN_SLOTS", 10**9)
+    serial = simulate(cfg).dataset
+    monkeypatch.setattr(S, "OVERLAP_MIN_SLOTS", 1)
+    monkeypatch.setattr(S, "_cores", lambda: 2)
+    import threading
+
+    threads, predict = set(), S.Simulation.predict
+
+    def spy(self, u):
+        threads.add(threading.current_thread().name)
+        return predict(self, u)
+
+    monkeypatch.setattr(S.Simulation, "predict", spy)
+    overlapped = simulate(cfg).dataset
+    assert threads and all(t.startswith("platoon-predict") for t in threads)
+    for name in ("x_true", "x_est", "variance_px", "nees_xy", "nis", "loglik"):
+        np.testing.assert_array_equal(overlapped[name].values, serial[name].values, err_msg=name)
+
+
+def test_prediction_chunks_shared_with_the_main_thread(monkeypatch):
+    # The fleet's invariant prediction in chunks taken from a counter by its own thread and by
+    # the main thread once the truth and the measurements are done: the serial numbers.
+    import threading
+
+    import platoon.deferred as D
+    import platoon.simulate as S
+
+    monkeypatch.setattr(D, "CHUNK_ROWS", 8)
+    monkeypatch.setattr(D, "KERNEL_MIN_SIZE", 1)  # the fleet path at 12 platoons
+    cfg = load_scenario("metro", overrides={"airspace.platoons": 12, "duration_s": 3.0})
+    monkeypatch.setattr(S, "OVERLAP_MIN_SLOTS", 10**9)
+    serial = simulate(cfg).dataset
+    monkeypatch.setattr(S, "OVERLAP_MIN_SLOTS", 1)
+    monkeypatch.setattr(S, "_cores", lambda: 2)
+    ran = {}
+    chunk_plans = D.DeferredEKF._shared_chunks
+
+    def counted(self, w, m, chunk):
+        def spy(*a):
+            name = threading.current_thread().name
+            ran[name] = ran.get(name, 0) + 1
+            if name.startswith("platoon-predict"):
+                threading.Event().wait(0.001)  # leave chunks to the main thread
+            return chunk(*a)
+        return chunk_plans(self, w, m, spy)
+
+    monkeypatch.setattr(D.DeferredEKF, "_shared_chunks", counted)
+    shared = simulate(cfg).dataset
+    assert ran.get("MainThread", 0) > 0 and any(k.startswith("platoon-predict") for k in ran)
+    for name in ("x_true", "x_est", "variance_px", "nees_xy", "nis", "loglik"):
+        np.testing.assert_array_equal(shared[name].values, serial[name].values, err_msg=name)
