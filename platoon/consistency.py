@@ -375,6 +375,8 @@ def _run_all(args: dict, workers, scheduler, processes, progress) -> dict:
             return out
         from distributed import Client, LocalCluster, as_completed
 
+        from platoon.parallel import close_dask
+
         cluster = None
         if scheduler is None:
             cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=processes,
@@ -393,9 +395,7 @@ def _run_all(args: dict, workers, scheduler, processes, progress) -> dict:
                 if bar is not None:
                     bar.update(1)
         finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            close_dask(client, cluster)
         return out
     finally:
         if bar is not None:

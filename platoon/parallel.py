@@ -24,7 +24,7 @@ import threading
 
 import numpy as np
 
-__all__ = ["SplitPlan", "for_row_parts", "threads", "cores", "MIN_ROWS"]
+__all__ = ["SplitPlan", "for_row_parts", "threads", "cores", "close_dask", "MIN_ROWS"]
 
 #: Batches of fewer rows are evaluated in one call (a thread hand-off costs tens of us).
 MIN_ROWS = 2048
@@ -113,6 +113,36 @@ def check_thread_environment() -> None:
     from platoon.native import _enabled
 
     _enabled()
+
+
+def _quiet_worker_logs():
+    """On a worker: its shutdown messages off (run just before the cluster closes)."""
+    import logging
+
+    for name in ("distributed.worker", "distributed.core", "distributed.nanny", "distributed.comm"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
+def close_dask(client, cluster=None) -> None:
+    """Close a Dask ``client`` and, when given, the local ``cluster`` started for it.
+
+    The local workers' shutdown logging is turned off first: a heartbeat in flight while the
+    scheduler closes otherwise prints an ERROR with a traceback after a run that succeeded.
+    The workers of a scheduler the user runs (``cluster`` is None) are left as they are.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    cluster : distributed.LocalCluster, optional
+    """
+    if cluster is not None:
+        try:
+            client.run(_quiet_worker_logs)
+        except Exception:  # noqa: BLE001 - a worker already gone: nothing to quiet
+            pass
+    client.close()
+    if cluster is not None:
+        cluster.close()
 
 
 def _pool(k):

@@ -88,7 +88,7 @@ def connect(*, workers=None, scheduler=None):
     env = {} if os.environ.get("PLATOON_KERNEL_THREADS", "").strip() else {
         "PLATOON_KERNEL_THREADS": str(max(1, cores() // workers))}
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, env=env)
+                           dashboard_address=":0", env=env)  # any free port: never a clash
     return Client(cluster)
 
 
@@ -226,7 +226,8 @@ class ShardActor:
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 2**30
         return {"acc": acc, "ids": self.ids, "collisions": collisions,
                 "reports": [m.report() for m in self.monitors], "attrs": getattr(rc, "attrs", None),
-                "peak_rss_gib": float(peak)}
+                "peak_rss_gib": float(peak), "chunks": int(getattr(rc, "n_chunks", 0)),
+                "samples": len(getattr(rc, "steps", ()))}
 
 
 def _merge_accumulators(parts, active):
@@ -370,4 +371,8 @@ def simulate_sharded(config, client, *, workers: int, seed=None, stream_to=None)
         "border_agents_exchanged": int(exchanged), "monitor_interval_s": every * cfg.dt_s,
         "peak_rss_gib": [round(p["peak_rss_gib"], 3) for p in parts],
     }
+    if stream_to is not None:  # as the unsharded run's, with one chunk folder per shard
+        summary["recording"] = {"interval_s": cfg.recording_every * cfg.dt_s,
+                                "chunks": [p["chunks"] for p in parts], "samples": parts[0]["samples"],
+                                "folder": str(stream_to)}
     return summary

@@ -769,6 +769,8 @@ def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progres
                total):
     from distributed import Client, LocalCluster, as_completed
 
+    from platoon.parallel import close_dask
+
     cluster = None
     if scheduler is None:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
@@ -817,9 +819,7 @@ def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progres
     finally:
         if bar is not None:
             bar.close()
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        close_dask(client, cluster)
     return computed, failed_now
 
 

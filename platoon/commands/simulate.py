@@ -105,6 +105,7 @@ def run(args) -> int:
 def _run_sharded(args, config) -> int:
     """``--workers`` / ``--scheduler``: the run sharded by region (:mod:`platoon.shard`)."""
     from analysis.files import write_text_atomic
+    from platoon.parallel import close_dask
     from platoon.shard import check_sharding, connect, simulate_sharded
 
     client = connect(scheduler=args.scheduler) if args.scheduler else None
@@ -123,10 +124,7 @@ def _run_sharded(args, config) -> int:
         summary = simulate_sharded(config, client, workers=workers, seed=args.seed, stream_to=chunks)
     finally:
         if client is not None:
-            cluster = getattr(client, "cluster", None)
-            client.close()
-            if cluster is not None and args.scheduler is None:
-                cluster.close()
+            close_dask(client, None if args.scheduler else getattr(client, "cluster", None))
     written = "summary.json, result.chunks/shard-*/" if config.streamed else "summary.json"
     return _report(out, summary, args.json, lambda: (
         f"wrote {out}/ ({written}); {summary['n_agents']} agents on "

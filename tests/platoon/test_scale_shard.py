@@ -105,6 +105,8 @@ def test_streamed_shards_equal_unsharded_to_rounding(client, tmp_path):
     assert sorted(p.name for p in (tmp_path / "sharded").iterdir()) == ["shard-00", "shard-01"]
     for key in ("n_agents", "collisions", "nis_dof_mean", "gated_rows"):
         assert a[key] == b[key], key
+    assert set(a) - {"sharding"} == set(b) - {"sharding"}  # the same keys, recording included
+    assert b["recording"]["chunks"] == [1, 1] and b["recording"]["samples"] == a["recording"]["samples"]
     assert_allclose([b["min_separation_m"], b["nis_mean"]], [a["min_separation_m"], a["nis_mean"]],
                     rtol=1e-6, atol=0)
     ra = [[r["rmse_x_m"], r["rmse_y_m"], r["nees_xy_mean"]] for r in a["agents"]]
