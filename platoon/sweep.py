@@ -774,7 +774,7 @@ def _run_cases(spec, todo, parts, stored, scheduler, workers, processes, progres
     cluster = None
     if scheduler is None:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                               dashboard_address=None, silence_logs=40)
+                               dashboard_address=":0", silence_logs=40)
         client = Client(cluster)
     else:
         try:
