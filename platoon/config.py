@@ -1357,6 +1357,7 @@ class MetroSpec(AirspaceSpec):
 
     def __post_init__(self):
         _choice(self, "type", ("metro",))
+        _integer(self, "platoons", low=1)  # before the capacity check counts with it
         for key in ("area_m", "lane_spacing_m", "trail_spacing_m", "path_length_m", "margin_m"):
             _number(self, key, low=0, unit="m")
         _integer(self, "tiles", low=1, high=100)

@@ -74,6 +74,14 @@ def test_refusals():
         check_sharding(load_scenario("metro"), 0)
 
 
+@pytest.mark.parametrize("scenario", ["metro", "layers", "zones"])
+@pytest.mark.parametrize("count", [0, -3, 2.5, float("nan"), 1e3, "x", True])
+def test_platoon_counts_that_are_not_positive_integers_are_refused(scenario, count):
+    # the metro layout's capacity check counts with the value: it is checked first
+    with pytest.raises(ValueError, match=r"'airspace\.platoons'.*an integer >= 1"):
+        load_scenario(scenario, {"airspace.platoons": count})
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--workers", "0"], "--workers must be an integer >= 1"),
     (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),
