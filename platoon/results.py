@@ -518,13 +518,29 @@ def open_chunks(folder):
     -------
     xarray.Dataset
         Loaded into memory.
+
+    Raises
+    ------
+    ValueError
+        No chunk in ``folder`` (a sharded run's folder holds one per shard), or a chunk file
+        that does not read (one line naming it).
     """
     import xarray as xr
 
     files = chunk_files(folder)
     if not files:
-        raise ValueError(f"{str(folder)!r} holds no finished chunk (chunk-*.nc)")
-    parts = [xr.load_dataset(f, engine="netcdf4") for f in files]
+        shards = sorted(p.name for p in Path(folder).glob("shard-*") if p.is_dir())
+        hint = (f"; a sharded run's folder: open each shard's ({shards[0]} .. {shards[-1]})"
+                if shards else "")
+        raise ValueError(f"{str(folder)!r} holds no finished chunk (chunk-*.nc){hint}")
+    parts = []
+    for f in files:
+        try:
+            parts.append(xr.load_dataset(f, engine="netcdf4"))
+        except (OSError, ValueError) as exc:  # written whole and renamed: damaged afterwards
+            raise ValueError(f"{f.name} in {str(folder)!r} is damaged or not a chunk file "
+                             f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
+                             "move it aside to read the others") from None
     first = parts[0]
     upd = [k for k in first.data_vars if "update_time" in first[k].dims]
     timed = [k for k in first.data_vars if "time" in first[k].dims]

@@ -45,6 +45,20 @@ def test_streamed_chunks_read_back_equal_to_in_memory(tmp_path):
     assert [m["monitor"] for m in b["monitors"]] == ["SeparationMonitor", "ConformanceMonitor"]
 
 
+def test_damaged_chunk_and_sharded_folder_are_one_line_errors(tmp_path):
+    _run(dict(SMALL, **{"recording.chunk_s": 1.5}), stream_to=tmp_path / "run")
+    files = chunk_files(tmp_path / "run")
+    data = files[1].read_bytes()
+    files[1].write_bytes(data[: len(data) // 2])  # damaged after it was written
+    with pytest.raises(ValueError, match=r"chunk-000001\.nc .* is damaged or not a chunk file") as exc:
+        open_chunks(tmp_path / "run")
+    assert "\n" not in str(exc.value)
+    (tmp_path / "sharded" / "shard-00").mkdir(parents=True)
+    (tmp_path / "sharded" / "shard-01").mkdir()
+    with pytest.raises(ValueError, match=r"no finished chunk .*sharded run.*shard-00 \.\. shard-01"):
+        open_chunks(tmp_path / "sharded")
+
+
 def test_recording_interval_samples_the_every_step_run():
     every_step = _run(SMALL).dataset
     sampled = _run(dict(SMALL, **{"recording.interval_s": 1.0})).dataset
