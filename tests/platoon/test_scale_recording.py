@@ -46,6 +46,7 @@ def test_streamed_chunks_read_back_equal_to_in_memory(tmp_path):
 
 
 def test_damaged_chunk_and_sharded_folder_are_one_line_errors(tmp_path):
+    (tmp_path / "run").mkdir()
     _run(dict(SMALL, **{"recording.chunk_s": 1.5}), stream_to=tmp_path / "run")
     files = chunk_files(tmp_path / "run")
     data = files[1].read_bytes()
