@@ -321,15 +321,7 @@ def _halley_from_one(c, shape):
     numpy.ndarray, shape ``shape``
         ``1 + step`` (dimensionless).
     """
-    n = len(c) - 1
-    groups = {}  # terms of one broadcast shape are summed at that shape (cheap)
-    for j, cj in enumerate(c):
-        k = n - j
-        g = groups.setdefault(np.shape(cj), [0.0, 0.0, 0.0])
-        g[0] = g[0] + cj
-        g[1] = g[1] + k * cj
-        g[2] = g[2] + (k * (k - 1) // 2) * cj
-    parts = sorted(groups.values(), key=lambda g: np.size(g[0]))
+    parts = map_kernels.taylor_parts(c)  # per broadcast shape, at that shape (cheap)
     T = []
     for i in range(3):
         t = parts[0][i]
@@ -390,16 +382,17 @@ def _newton_from_one(c, shape, iters=10, extra=40, block_iters=5):
         # step is Halley's from u = 1, in closed form from the Taylor coefficients there
         # (sums of the coefficients in their broadcast shapes, no Horner pass); Newton's
         # where Halley's correction factor 1 / (1 - L) is far from 1 (|L| > 1/2).
-        u = _halley_from_one(c, shape) if iters > 0 else np.ones(shape)
         nb = min(iters, block_iters)
-        if nb <= 1:
-            st[...] = np.inf  # the convergence test needs a plain step
-        if nb > 1 and _kernels_on():
-            st = map_kernels.newton_steps(c, u, nb - 1)
-        for _ in range(nb - 1 if not _kernels_on() else 0):
-            _horner_into(c, u, p, dp)
-            np.divide(p, dp, out=st)
-            u -= st
+        if iters > 0 and _kernels_on():  # Halley and Newton steps in one compiled pass
+            u, st = map_kernels.halley_newton(c, shape, nb - 1)
+        else:
+            u = _halley_from_one(c, shape) if iters > 0 else np.ones(shape)
+            if nb <= 1:
+                st[...] = np.inf  # the convergence test needs a plain step
+            for _ in range(nb - 1):
+                _horner_into(c, u, p, dp)
+                np.divide(p, dp, out=st)
+                u -= st
         np.abs(st, out=st)
         np.multiply(u, _NEWTON_TOL, out=lim)
         conv = st <= lim  # also requires u > 0; NaN compares False
@@ -457,6 +450,8 @@ def _certify_closest(c, r):
     """
     # deflated coefficients q_0..q_{n-1} (q_0 keeps its broadcast shape), then the in-place
     # Taylor shift: afterwards q[m - 1 - k] is the coefficient T_k of t^k
+    if len(c) > 2 and _kernels_on():
+        return map_kernels.certify_closest(c, r)
     q = [np.asarray(c[0], dtype=float)]
     for cj in c[1:-1]:
         q.append(q[-1] * r + cj)
@@ -993,10 +988,12 @@ def _full(x, shape):
     return np.array(np.broadcast_to(x, shape))
 
 
-def _sine_block_state(d, u, w, kt, ka):
+def _sine_block_state(d, u, w, kt, ka, validity=True):
     """Sines of the equilibrium angles at separation ``u`` (``w != 0``) and validity.
 
     In broadcast form; the better conditioned formula per point (see ``_Derivation.sines``).
+    ``validity=False``: the validity (``u > 0``, sines within ``1 + 1e-12``) is not formed
+    (``None``; :func:`analysis.map_kernels.sine_finish` forms it).
     """
     shape = u.shape
     den = _full(d._singular(u, w, kt, ka), shape)
@@ -1006,14 +1003,17 @@ def _sine_block_state(d, u, w, kt, ka):
         s1 = _full(d._s1_eq(u, w, s2), shape)
     else:  # pragma: no cover - not for these models
         s1, s2 = (_full(s, shape) for s in d._s_sine(u, w, kt, ka))
-    np.abs(den, out=den)
     # linear solve loses (|K_T| u + |K_A|) / den digits, the geometric form (1 + w^2) / |w|
-    loss = np.abs(kt) * u
-    loss += np.abs(ka)
-    loss *= np.abs(w)
-    den *= 1.0 + w * w
-    geo = den < loss
-    geo |= ~np.isfinite(s2)  # s1 follows from s2
+    if _kernels_on():
+        geo = map_kernels.sine_geo_test(den, s2, u, kt, ka, w)
+    else:
+        np.abs(den, out=den)
+        loss = np.abs(kt) * u
+        loss += np.abs(ka)
+        loss *= np.abs(w)
+        den *= 1.0 + w * w
+        geo = den < loss
+        geo |= ~np.isfinite(s2)  # s1 follows from s2
     ig = np.flatnonzero(geo.reshape(-1))
     if ig.size:
         ub = u.reshape(-1)[ig]
@@ -1021,6 +1021,8 @@ def _sine_block_state(d, u, w, kt, ka):
         g1, g2 = (_bcast(x, ub.shape) for x in d._geo(ub, wb))
         s1.reshape(-1)[ig] = g1
         s2.reshape(-1)[ig] = g2
+    if not validity:
+        return s1, s2, None
     valid = u > 0
     valid &= np.abs(s1) <= 1 + 1e-12
     valid &= np.abs(s2) <= 1 + 1e-12
@@ -1144,18 +1146,27 @@ def _sine_tile(model, P, shape, full, direct=False):
             # the downstream cubic's unconverged points go straight to the fallback; the upstream
             # quintic first gets damped steps (its fallback is companion eigenvalues)
             u, conv = _newton_from_one(c, shape, extra=0 if len(c) == 4 else 40)
-            s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
-            ok = _certify_closest(c, u)
-            ok &= conv
-            ok &= valid
-            bad = np.flatnonzero(~ok.reshape(-1))
         need_c1 = full or kern is None or kern[2]
         need_angles = full or kern is None or kern[1]
-        if need_c1 or need_angles:
-            np.clip(s1, -1.0, 1.0, out=s1)
-        np.clip(s2, -1.0, 1.0, out=s2)
-        C1 = np.sqrt((1.0 - s1) * (1.0 + s1)) if need_c1 else None  # forward branch: cos >= 0
-        C2 = np.sqrt((1.0 - s2) * (1.0 + s2))
+        if not direct and _kernels_on():
+            # validity, clipping and cosines in one compiled pass
+            s1, s2, _ = _sine_block_state(d, u, w, kt, ka, validity=False)
+            ok = _certify_closest(c, u)
+            C1, C2 = map_kernels.sine_finish(u, conv, ok, s1, s2, need_c1 or need_angles)
+            C1 = C1 if need_c1 else None
+        else:
+            if not direct:
+                s1, s2, valid = _sine_block_state(d, u, w, kt, ka)
+                ok = _certify_closest(c, u)
+                ok &= conv
+                ok &= valid
+            if need_c1 or need_angles:
+                np.clip(s1, -1.0, 1.0, out=s1)
+            np.clip(s2, -1.0, 1.0, out=s2)
+            C1 = np.sqrt((1.0 - s1) * (1.0 + s1)) if need_c1 else None  # forward branch: cos >= 0
+            C2 = np.sqrt((1.0 - s2) * (1.0 + s2))
+        if not direct:
+            bad = np.flatnonzero(~ok.reshape(-1))
         l1 = np.arcsin(s1) if need_angles else None
         l2 = np.arcsin(s2) if need_angles else None
         scale = v / r_d
