@@ -110,31 +110,64 @@ def _build_newton(numba, fill_rows):
 
 
 def _build_abscissa(numba):
+    # Two passes around numpy's vectorized cbrt, arccos and cos (the reference's functions;
+    # numba's np.cbrt and the scalar libm calls cost ten times more): prep forms per point the
+    # argument X of the transcendental (cbrt's for Cardano's branch, arccos' clipped argument
+    # for the trigonometric one, `one` tells which); finish recomputes the cheap algebra and
+    # combines it with the transcendental's value Y.
     @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def abscissa(a2, a1, a0, near_tol, top, near):  # pragma: no cover - compiled
+    def depressed(b2, b1, b0):  # pragma: no cover - compiled
+        sh = b2 * (1.0 / 3.0)
+        p = b1 - b2 * sh
+        q = sh * sh
+        q *= 2.0
+        q -= b1
+        q *= sh
+        q += b0
+        d = q * 0.5
+        d *= d
+        t = p * (1.0 / 3.0)
+        t3 = t * t
+        t3 *= t
+        d += t3
+        return sh, p, q, d
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def trig_arg(p, q):  # pragma: no cover - compiled
+        mm = max(p * (-1.0 / 3.0), 0.0)
+        mm = math.sqrt(mm) * 2.0
+        if mm == 0:
+            arg = 0.0
+        else:
+            arg = q / (p * mm) * 3.0
+        if arg < -1.0:
+            arg = -1.0
+        elif arg > 1.0:
+            arg = 1.0
+        return mm, arg  # NaN stays NaN (np.clip keeps it)
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def prep(a2, a1, a0, x, one):  # pragma: no cover - compiled
+        n, m = x.shape
+        for i in range(n):
+            for j in range(m):
+                sh, p, q, d = depressed(a2[i, j], a1[i, j], a0[i, j])
+                if d > 0:
+                    one[i, j] = True
+                    x[i, j] = math.sqrt(d) + 0.5 * abs(q)
+                else:
+                    one[i, j] = False
+                    x[i, j] = trig_arg(p, q)[1]
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def finish(a2, a1, a0, one, y, near_tol, top, near):  # pragma: no cover - compiled
+        # y: cbrt(x) where one, cos(arccos(x) / 3) elsewhere
         n, m = top.shape
         for i in range(n):
             for j in range(m):
-                b2 = a2[i, j]
-                b1 = a1[i, j]
-                b0 = a0[i, j]
-                sh = b2 * (1.0 / 3.0)
-                p = b1 - b2 * sh
-                q = sh * sh
-                q *= 2.0
-                q -= b1
-                q *= sh
-                q += b0
-                d = q * 0.5
-                d *= d
-                t = p * (1.0 / 3.0)
-                t3 = t * t
-                t3 *= t
-                d += t3
-                if d > 0:
-                    A = math.sqrt(d) + 0.5 * abs(q)
-                    A = np.cbrt(A)
-                    A = -math.copysign(A, q)
+                sh, p, q, d = depressed(a2[i, j], a1[i, j], a0[i, j])
+                if one[i, j]:
+                    A = -math.copysign(y[i, j], q)
                     B = p / A
                     B *= -1.0 / 3.0
                     y0 = A + B
@@ -143,26 +176,15 @@ def _build_abscissa(numba):
                     lim = (A * A + B * B + sh * sh) * (3.0 * near_tol)
                     near[i, j] = gap <= lim
                 else:
-                    mm = max(p * (-1.0 / 3.0), 0.0)
-                    mm = math.sqrt(mm) * 2.0
-                    if mm == 0:
-                        arg = 0.0
-                    else:
-                        arg = q / (p * mm) * 3.0
-                    if arg < -1.0:
-                        arg = -1.0
-                    elif arg > 1.0:
-                        arg = 1.0
-                    elif arg != arg:  # NaN stays NaN (np.clip keeps it)
-                        pass
+                    mm, arg = trig_arg(p, q)
                     m2 = mm * mm
                     gap = (arg + 1.0) * m2
                     lim = (m2 + sh * sh) * (18.0 * near_tol)
                     near[i, j] = gap <= lim
-                    tp = math.cos(math.acos(arg) * (1.0 / 3.0)) * mm
+                    tp = y[i, j] * mm
                 top[i, j] = tp - sh
 
-    return abscissa
+    return prep, finish
 
 
 def _build_certify(numba, fill_rows):
@@ -256,6 +278,7 @@ def _compiled():
     kernels = {"newton": _build_newton(numba, fill_rows), "certify": _build_certify(numba, fill_rows),
                "geo_test": _build_geo_test(numba), "finish": _build_finish(numba),
                "abscissa": _build_abscissa(numba)}
+    kernels["abscissa_prep"], kernels["abscissa_finish"] = kernels.pop("abscissa")
     _KERNELS.update(kernels)
     return _KERNELS
 
@@ -489,9 +512,20 @@ def cubic_abscissa(a2, a1, a0, near_tol):
     """
     shape = np.broadcast_shapes(np.shape(a2), np.shape(a1), np.shape(a0))
     sh2 = _points2d(shape)
-    args = [np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape)).reshape(sh2)
-            for a in (a2, a1, a0)]
+    args = _views((a2, a1, a0), shape)
+    k = _compiled()
+    x = np.empty(sh2)
+    one = np.empty(sh2, dtype=np.bool_)
+    k["abscissa_prep"](*args, x, one)
+    xf, of = x.reshape(-1), one.reshape(-1)
+    y = np.cbrt(x)  # vectorized: cheaper on every point than a selection
+    i3 = np.flatnonzero(~of)
+    if i3.size:
+        t = np.arccos(xf[i3])
+        t *= 1.0 / 3.0
+        np.cos(t, out=t)
+        y.reshape(-1)[i3] = t
     top = np.empty(sh2)
     near = np.empty(sh2, dtype=np.bool_)
-    _compiled()["abscissa"](*args, float(near_tol), top, near)
+    k["abscissa_finish"](*args, one, y, float(near_tol), top, near)
     return top.reshape(shape), near.reshape(shape)

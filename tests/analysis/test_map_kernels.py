@@ -51,8 +51,17 @@ def test_cubic_abscissa_kernel_equals_expressions(rng):
     a0 = np.concatenate([a0, cpx[:, 2], [0.0, 1.0, 1.0]])
     top_ref, near_ref = sm._cubic_abscissa_numpy(a2, a1, a0)
     top, near = map_kernels.cubic_abscissa(a2, a1, a0, sm._NEAR)
-    assert_allclose(top, top_ref, rtol=1e-12, atol=1e-12, equal_nan=True)
+    # the same operations, numpy's cbrt, arccos and cos: bit for bit
+    np.testing.assert_array_equal(top, top_ref)
     assert np.array_equal(near, near_ref)
+    for shape in ((31, 129), (4000,)):  # 2-d tiles, broadcast coefficients
+        n = int(np.prod(shape))
+        b2 = np.broadcast_to(a2[: shape[0]].reshape((-1,) + (1,) * (len(shape) - 1)), shape)
+        b1, b0 = a1[:n].reshape(shape), a0[n: 2 * n].reshape(shape)
+        ref = sm._cubic_abscissa_numpy(b2, b1, b0)
+        got = map_kernels.cubic_abscissa(b2[..., :1] if len(shape) > 1 else b2, b1, b0, sm._NEAR)
+        np.testing.assert_array_equal(got[0], ref[0])
+        np.testing.assert_array_equal(got[1], ref[1])
     # The public result on the random cubics (simple, well-separated roots) against
     # companion eigenvalues (multiple roots are held to the reference in
     # test_stability_degenerate.py).
@@ -72,8 +81,7 @@ def test_map_identical_with_and_without_kernels(monkeypatch):
         ref = sm.stability_map(model, grid, **kw).values
         monkeypatch.setattr(sm, "USE_KERNELS", True)
         new = sm.stability_map(model, grid, **kw).values
-        assert np.array_equal(np.isnan(new), np.isnan(ref))
-        assert_allclose(new, ref, rtol=0, atol=1e-12 * 30.0 / 50.0, equal_nan=True)
+        np.testing.assert_array_equal(new, ref)  # the same operations: bit for bit
 
 
 def _adversarial_coeffs(rng, degree, shape):
@@ -209,10 +217,7 @@ def test_sine_tile_identical_with_and_without_kernels(monkeypatch, velocity, ful
         ref = sm._sine_tile(model, P, shape, full)
         monkeypatch.setattr(sm, "USE_KERNELS", True)
         got = sm._sine_tile(model, P, shape, full)
-        # the equilibria, validity and deferred points bit for bit; the abscissa to rounding
-        # (the cubic abscissa kernel's own tolerance, test_cubic_abscissa_kernel_equals_expressions)
-        np.testing.assert_array_equal(np.isnan(got[0]), np.isnan(ref[0]))
-        assert_allclose(got[0], ref[0], rtol=1e-12, atol=1e-12 * 30.0 / 50.0, equal_nan=True)
+        np.testing.assert_array_equal(got[0], ref[0])  # bit for bit, NaN where deferred
         assert got[3] == ref[3]
         np.testing.assert_array_equal(got[4], ref[4])
         if full:
