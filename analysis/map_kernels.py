@@ -332,6 +332,8 @@ def newton_steps(c, u, steps):
     numpy.ndarray, shape of ``u``
         ``|last step|`` of each point.
     """
+    if not (u.flags.c_contiguous and u.flags.writeable and u.dtype == np.float64):
+        raise ValueError("u must be a writable C-contiguous float64 array (updated in place)")
     shape = u.shape
     sh2 = _points2d(shape)
     st = np.empty(sh2)

@@ -13,8 +13,9 @@ form (cancellation-free quadratic roots; repeated roots and the degenerate ``K_T
 exact), written in place into the output.
 
 Fast path (:func:`stability_map`), sine law (Eq. 10), turning flight. The grid is cut into
-L2-sized tiles (:data:`CHUNK` points) that are evaluated by a thread pool (numpy releases the
-GIL in its loops). Inside a tile every parameter keeps its natural broadcast shape: a grid axis
+L2-sized tiles (:data:`CHUNK` points) that are evaluated by a thread pool (the compiled
+kernels of :mod:`analysis.map_kernels`, which do the per-point work of steps 1, 2 and 4, and
+numpy's loops release the GIL). Inside a tile every parameter keeps its natural broadcast shape: a grid axis
 is an ``(n, 1)`` or ``(1, m)`` array, a fixed parameter a Python float, so nothing that depends
 on the parameters alone (the equilibrium polynomial's coefficients, ``w``, ``v / r_d``) is ever
 built at full size. Per tile:
@@ -95,8 +96,9 @@ CHUNK = 1 << 16
 THREADS = None
 #: Relative Newton step below which the equilibrium separation counts as converged.
 _NEWTON_TOL = 1e-14
-#: Compiled per-point kernels (:mod:`analysis.map_kernels`) for the Newton steps and the cubic
-#: abscissa; False runs the array expressions (the kernels' reference in the tests).
+#: Compiled per-point kernels (:mod:`analysis.map_kernels`) for the Halley and Newton steps, the
+#: certificate, the sines' formula choice and validity, the cosines and the cubic abscissa;
+#: False runs the array expressions (the kernels' reference in the tests, equal bit for bit).
 USE_KERNELS = True
 #: Squared relative root distance below which the characteristic cubic counts as near a
 #: multiple root (then :func:`cubic_roots` with cluster merging decides, on those points only).
