@@ -15,7 +15,11 @@ without estimation does, one vectorized update per step), so that ``toolkit / mo
 cost of guidance, sensing, estimation and monitoring as a ratio.
 
     python benchmarks/bench_scale.py [--sizes 1000 10000 100000] [--duration 20] [--quick]
-        [--json] [--huge]
+        [--repeats 5] [--json] [--huge]
+
+Each size runs ``--repeats`` times (the sizes in turn, each run a fresh child process, after
+``--warmup`` short runs of at most 2 s): the real-time factor is that of the median wall time,
+its range over the rounds; the peak memory the largest of the rounds.
 
 ``--huge`` adds 10^6 agents (``airspace.platoons = 111112``) sharded over ``--workers``
 (default 2) local Dask workers (:mod:`platoon.shard`): wall time, RTF and the peak resident
@@ -26,6 +30,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -156,10 +161,11 @@ def _child_huge(workers, duration):
     from distributed import Client, LocalCluster
 
     from platoon.config import load_scenario
+    from platoon.parallel import close_dask
     from platoon.shard import simulate_sharded
 
     cfg = load_scenario("metro", {"airspace.platoons": 111112, "duration_s": duration})
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                            memory_limit=0)
     client = Client(cluster)
     try:
@@ -173,10 +179,36 @@ def _child_huge(workers, duration):
             return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
         peaks = list(client.run(peak).values())
     finally:
-        client.close()
-        cluster.close()
+        close_dask(client, cluster)
     return {"agents": summary["n_agents"], "wall_s": wall, "worker_peak_rss_bytes": peaks,
             "duration_s": duration}
+
+
+def _run_child(agents, duration):
+    proc = subprocess.run([sys.executable, __file__, "--one", str(agents), "--duration", str(duration)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{agents} agents: child failed: {proc.stderr.strip()[-400:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _describe(m, duration):
+    """The note of one child's measurements (the median round's)."""
+    wall, steps, n = m["wall_s"], m["steps"], m["agents"]
+    shares = ", ".join(f"{k} {100 * v / wall:.0f}%" for k, v in
+                       sorted(m["stages_s"].items(), key=lambda kv: -kv[1]) if v > 0)
+    note = (f"{n} agents ({m['platoons']} platoons), {duration:g} s simulated, "
+            f"{'streamed' if m['streamed'] else 'in memory'}: wall {wall / duration:.3f} s per "
+            f"simulated s, {1e6 * wall / (n * steps):.2f} us per agent-step, peak RSS "
+            f"{m['peak_rss_bytes'] / 2**30:.2f} GiB, setup {m['setup_s']:.1f} s (not timed); stages: {shares}"
+            f"{' (predict on a second thread beside truth and measurements)' if m.get('overlap') else ''}; "
+            f"movement-only numpy {1e6 * m['movement_s'] / (n * steps):.3f} us per agent-step, "
+            f"toolkit / movement {wall / m['movement_s']:.0f}x")
+    a, b, slope = memory_growth(m.get("rss_trace_bytes", []), duration)
+    if a == a:
+        note += (f"; resident memory {a:.2f} GiB at 10 % of the run, {b:.2f} GiB at the end "
+                 f"({slope * 1024:+.1f} MiB per simulated minute)")
+    return note
 
 
 def run(args, log=print):
@@ -184,40 +216,38 @@ def run(args, log=print):
     duration = harness.pick(args.duration, 20.0, 5.0, args)
     if duration <= 0 or any(s < 1 for s in sizes):
         raise ValueError(f"--duration must be > 0 and --sizes >= 1, got {duration} and {sizes}")
+    # Warm-up rounds are short runs (compiled caches, generated functions on disk); the timed
+    # rounds go through the sizes in turn, each a fresh child process.
+    for _ in range(args.warmup):
+        for agents in sizes:
+            _run_child(agents, min(duration, 2.0))
+    runs = {agents: [] for agents in sizes}
+    for r in range(args.repeats):
+        for agents in sizes:
+            m = _run_child(agents, duration)
+            runs[agents].append(m)
+            log(f"   round {r + 1}/{args.repeats}: {m['agents']} agents, real-time factor "
+                f"{duration / m['wall_s']:.2f}")
     results = []
     for agents in sizes:
-        proc = subprocess.run([sys.executable, __file__, "--one", str(agents), "--duration", str(duration)],
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"{agents} agents: child failed: {proc.stderr.strip()[-400:]}")
-        m = json.loads(proc.stdout.strip().splitlines()[-1])
-        wall, steps, n = m["wall_s"], m["steps"], m["agents"]
+        ms = sorted(runs[agents], key=lambda m: m["wall_s"])
+        med = ms[(len(ms) - 1) // 2]  # the median round (the lower one of an even count)
+        walls = [m["wall_s"] for m in ms]
+        wall = float(statistics.median(walls))
         rtf = duration / wall
-        rss = m["peak_rss_bytes"] / 2**30
-        shares = ", ".join(f"{k} {100 * v / wall:.0f}%" for k, v in
-                           sorted(m["stages_s"].items(), key=lambda kv: -kv[1]) if v > 0)
-        note = (f"{n} agents ({m['platoons']} platoons), {duration:g} s simulated, "
-                f"{'streamed' if m['streamed'] else 'in memory'}: wall {wall / duration:.3f} s per "
-                f"simulated s, {1e6 * wall / (n * steps):.2f} us per agent-step, peak RSS "
-                f"{rss:.2f} GiB, setup {m['setup_s']:.1f} s (not timed); stages: {shares}"
-                f"{' (predict on a second thread beside truth and measurements)' if m.get('overlap') else ''}; "
-                f"movement-only numpy {1e6 * m['movement_s'] / (n * steps):.3f} us per agent-step, "
-                f"toolkit / movement {wall / m['movement_s']:.0f}x")
-        a, b, slope = memory_growth(m.get("rss_trace_bytes", []), duration)
-        if a == a:
-            note += (f"; resident memory {a:.2f} GiB at 10 % of the run, {b:.2f} GiB at the end "
-                     f"({slope * 1024:+.1f} MiB per simulated minute)")
+        n = med["agents"]
         big = n >= 100000
-        r = harness.Result(name=f"metro {n} agents: real-time factor", target=RTF_TARGET if big else None,
-                           sense=">=", value=rtf, spread=(rtf, rtf), unit="sim s/s",
-                           medians={"simulate": wall}, spreads={"simulate": (wall, wall)}, repeats=1,
-                           note=note)
-        log(r.line())
-        results.append(r)
+        results.append(harness.Result(
+            name=f"metro {n} agents: real-time factor", target=RTF_TARGET if big else None,
+            sense=">=", value=rtf, spread=(duration / walls[-1], duration / walls[0]), unit="sim s/s",
+            medians={"simulate": wall}, spreads={"simulate": (walls[0], walls[-1])},
+            repeats=len(walls), note=_describe(med, duration)))
         if big:
+            peaks = [m["peak_rss_bytes"] / 2**30 for m in ms]
             results.append(harness.Result(
                 name=f"metro {n} agents: peak resident memory", target=RSS_TARGET_GIB, sense="<=",
-                value=rss, spread=(rss, rss), unit="GiB", repeats=1))
+                value=max(peaks), spread=(min(peaks), max(peaks)), unit="GiB", repeats=len(peaks),
+                note="the largest over the rounds"))
     if args.huge:
         proc = subprocess.run([sys.executable, __file__, "--one-huge", str(args.workers), "--duration",
                                str(duration)], capture_output=True, text=True)
