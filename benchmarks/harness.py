@@ -2,7 +2,8 @@
 
 :func:`compare` times two callables alternately (toolkit, reference, toolkit, reference, ...)
 over ``repeats`` rounds after ``warmup`` untimed rounds, so that a change of machine load
-affects both alike, and returns a :class:`Result`: the median and the spread (min-max) of each
+affects both alike (each call preceded by :func:`settle`, so that neither pays for the BLAS
+threads the other left spinning), and returns a :class:`Result`: the median and the spread (min-max) of each
 one's wall time and of their per-round ratio, with the target the ratio is held to.
 :func:`environment` describes what the timings depend on: the BLAS library and its thread
 count (threadpoolctl), the toolkit's own thread pool, the CPU count, the load average and the
@@ -118,8 +119,33 @@ def fmt_value(v, unit):
     return f"{v:.3g} {unit}"
 
 
+#: Seconds of busy waiting before each timed call (:func:`settle`); 0 turns it off.
+SETTLE_S = 0.15
+
+
+def settle(seconds=None):
+    """Busy-wait ``seconds`` (default :data:`SETTLE_S`) so that BLAS workers left spinning go idle.
+
+    After a call, an OpenBLAS pool's worker threads spin for about 0.1 s (its default
+    ``THREAD_TIMEOUT``, 2^28 cycles) before they sleep. Timed right after, the next callable
+    shares the cores with them: measured here, a 108-agent toolkit EKF update took 11-12 ms
+    after a filterpy step with this wait, and 11-28 ms (a quarter of the calls about 23 ms)
+    without. Busy, not asleep, so that the core stays at speed (after a 0.2 s sleep the same
+    update took 14-17 ms). The same wait precedes every timed call of every callable, so it
+    favours neither; it is not timed. ``time.monotonic`` is the clock (the tests replace
+    ``perf_counter``).
+    """
+    seconds = SETTLE_S if seconds is None else seconds
+    if seconds <= 0:
+        return
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        pass
+
+
 def _time(fn, setup):
     arg = setup() if setup is not None else None
+    settle()
     t0 = time.perf_counter()
     fn() if setup is None else fn(arg)
     return time.perf_counter() - t0

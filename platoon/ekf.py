@@ -226,29 +226,44 @@ def _spd_inverse(M, *, logdet=False, symmetric=True):
     return (out, ld) if logdet else out
 
 
-def _spd_inverse_lapack(M, logdet, symmetric, lower=False):
+def _spd_inverse_lapack(M, logdet, symmetric, lower=False, overwrite=False):
     """The LAPACK ``potrf``/``potri`` branch of :func:`_spd_inverse`, one matrix at a time.
 
     Reads the upper triangle of each ``M`` (the lower one with ``lower``); without
-    ``symmetric`` only that triangle of the result is valid.
+    ``symmetric`` only that triangle of the result is valid. ``overwrite``: ``M`` may be
+    destroyed (a temporary of the caller's).
+
+    A C-contiguous matrix goes to LAPACK as its transpose, a Fortran-contiguous view of the same
+    memory whose other triangle holds the same entries, so that neither call copies its input
+    (the wrappers copy any array that is not Fortran-ordered) and the result comes back
+    C-ordered.
     """
     from scipy.linalg import lapack
 
     B, k, _ = M.shape
-    out = np.empty_like(M)
+    out = None
     ld = np.empty(B)
     upper = _upper_mask(k)
     for b in range(B):
-        c, info = lapack.dpotrf(M[b], lower=lower, clean=False)
+        A = M[b]
+        flip = A.flags.c_contiguous and not A.flags.f_contiguous
+        lo = (not lower) if flip else lower
+        c, info = lapack.dpotrf(A.T if flip else A, lower=lo, clean=False, overwrite_a=overwrite)
         if info != 0:
             raise np.linalg.LinAlgError(f"matrix {b} is not positive definite (potrf info {info})")
         ld[b] = 2.0 * np.log(np.diagonal(c)).sum()
-        inv, info = lapack.dpotri(c, lower=lower)
+        inv, info = lapack.dpotri(c, lower=lo, overwrite_c=True)
         if info != 0:
             raise np.linalg.LinAlgError(f"matrix {b} is singular (potri info {info})")
+        if flip:
+            inv = inv.T  # back in M's orientation, its valid triangle the one read from M
         if symmetric:
-            np.copyto(out[b], np.where(upper, inv.T, inv) if lower else np.where(upper, inv, inv.T))
+            inv = np.where(upper, inv.T, inv) if lower else np.where(upper, inv, inv.T)
+        if B == 1 and inv.flags.c_contiguous:  # one matrix (a platoon's or the fleet's): no copy
+            out = inv[None]
         else:
+            if out is None:
+                out = np.empty(M.shape)  # C-ordered whatever the input's order
             out[b] = inv
     return (out, ld) if logdet else out
 
@@ -1299,7 +1314,7 @@ class CentralizedEKF(_Base):  # noqa: D101 - docstring assembled into __doc__ (s
         with scipy_lapack_single_thread():
             Y, ld_P = _spd_inverse_lapack(self._P, True, False, lower=True)
             Y += J  # lower triangles: P^-1 + C^T R^-1 C
-            Pn, ld_Y = _spd_inverse_lapack(Y, True, True, lower=True)
+            Pn, ld_Y = _spd_inverse_lapack(Y, True, True, lower=True, overwrite=True)
         dx = np.einsum("bij,bj->bi", Pn, g)
         nis = wnn - np.einsum("bi,bi->b", g, dx)
         self._P = Pn

@@ -6,6 +6,7 @@ the timed callables set, and ``run_all.py --tiny`` only has to run and print its
 import inspect
 import json
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -38,7 +39,19 @@ class FakeClock:
 def clock(monkeypatch):
     c = FakeClock()
     monkeypatch.setattr(harness.time, "perf_counter", c)
+    monkeypatch.setattr(harness, "SETTLE_S", 0.0)
     return c
+
+
+def test_settle_busy_waits_on_the_monotonic_clock(monkeypatch):
+    # its own clock: the fake perf_counter of the other tests never advances by itself
+    monkeypatch.setattr(harness.time, "perf_counter", lambda: 0.0)
+    t = time.monotonic()
+    harness.settle(0.05)
+    assert time.monotonic() - t >= 0.05
+    t = time.monotonic()
+    harness.settle(0.0)
+    assert time.monotonic() - t < 0.05
 
 
 def test_compare_interleaves_and_takes_the_median_ratio(clock):

@@ -282,3 +282,33 @@ def test_spd_inverse_log_determinant_and_upper_triangle(rng, k, B):
     iu = np.triu_indices(k)
     ref = np.linalg.inv(M)
     assert_allclose(inv[:, iu[0], iu[1]], ref[:, iu[0], iu[1]], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("lower", [False, True])
+@pytest.mark.parametrize("order", ["C", "F"])
+@pytest.mark.parametrize("overwrite", [False, True])
+@pytest.mark.parametrize("B", [1, 3])
+def test_spd_inverse_lapack_reads_one_triangle_of_either_memory_order(rng, lower, order, overwrite, B):
+    # C-ordered matrices go to LAPACK as Fortran views of their transposes (other triangle):
+    # the garbage in the triangle not read must not matter, in either memory order.
+    from platoon.ekf import _spd_inverse_lapack
+
+    k = 52
+    A = rng.normal(size=(B, k, k))
+    M = A @ A.transpose(0, 2, 1) + k * np.eye(k)
+    ref = np.linalg.inv(M)
+    keep = np.tril(np.ones((k, k), bool)) if lower else np.triu(np.ones((k, k), bool))
+    G = np.where(keep, M, 1e300)  # the other triangle garbage
+    G = np.asarray(G, order=order) if order == "C" else np.stack([np.asfortranarray(g) for g in G])
+    before = G.copy()
+    for symmetric in (False, True):
+        inv, ld = _spd_inverse_lapack(G if not overwrite else G.copy(), True, symmetric, lower=lower,
+                                      overwrite=overwrite)
+        assert inv.flags.c_contiguous
+        assert_allclose(ld, np.linalg.slogdet(M)[1], rtol=1e-12)
+        if symmetric:
+            assert_allclose(inv, ref, rtol=1e-9, atol=1e-12)
+            assert np.array_equal(inv, inv.transpose(0, 2, 1))
+        else:
+            assert_allclose(inv[:, keep], ref[:, keep], rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(G, before)  # the input is left alone without overwrite

@@ -111,8 +111,10 @@ def test_staged_loop_reproduces_the_monolithic_loop(case, monkeypatch):
     # OpenBLAS pool (platoon.lapack_pool); the references were made with two: a blocked
     # factorization's rounding depends on its thread split (measured: 4e-12 relative on the
     # variance sums, 3e-10 absolute on the x-y covariance sum, a sum of terms of both signs and
-    # of the variances' size: absolute 1e-9 there).
-    tol = dict(rtol=2e-11, atol=1e-9) if case == "fleet-scope" else dict(rtol=1e-12, atol=1e-12)
+    # of the variances' size: absolute 1e-9 there), and on the triangle LAPACK factors (the
+    # matrices go to it as Fortran views of their transposes, no copy: 6e-11 relative on the sum
+    # of squared NEES, whose 2x2 inverses amplify the variances' rounding).
+    tol = dict(rtol=1e-10, atol=1e-9) if case == "fleet-scope" else dict(rtol=1e-12, atol=1e-12)
     for var, (s, s2) in REFERENCE[case].items():
         assert_allclose(got[var], (s, s2), **tol, err_msg=f"{case} {var}")
 
