@@ -489,14 +489,21 @@ def main_for(description, add_args, run, argv=None):
     Returns
     -------
     int
-        0 when every agreement check passed, else 1 (targets are informational).
+        0 when every agreement check passed, else 1 (targets are informational); 2 for a bad
+        argument (a ``ValueError`` of ``run``, printed as one line).
     """
-    args = parse(make_parser(description, add_args), argv)
+    parser = make_parser(description, add_args)
+    args = parse(parser, argv)
     log = (lambda *a, **k: None) if args.json else print
     with blas_limit(args.blas_threads):
         env = environment()
         log(format_environment(env))
-        results, ok = run(args, log)
+        try:
+            results, ok = run(args, log)
+        except ValueError as exc:  # the scripts check their arguments first: one line, exit 2
+            msg = str(exc).splitlines()[0] if str(exc) else repr(exc)
+            print(f"{parser.prog}: error: {msg}", file=sys.stderr)
+            return 2
     env["loadavg_after"] = loadavg()
     if args.json:
         print(json.dumps({"environment": env, "results": [r.to_dict() for r in results],

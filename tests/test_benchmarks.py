@@ -206,3 +206,12 @@ def test_bench_scale_memory_growth_from_the_trace():
     a, b, slope = bench_scale.memory_growth(climb, 600.0)
     assert abs(slope - (b - a) / ((600 - 1 - 59) / 60.0)) < 1e-12 and 0.095 < slope < 0.105
     assert all(v != v for v in bench_scale.memory_growth([gib], 1.0))
+
+
+def test_a_bad_argument_is_one_line_and_exit_2(capsys):
+    def run(args, log):
+        raise ValueError("--n must be >= 1, got 0\nsecond line")
+
+    assert harness.main_for("x", lambda ap: None, run, ["--repeats", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [err[0]] and err[0].endswith("error: --n must be >= 1, got 0")
