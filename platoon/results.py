@@ -194,7 +194,7 @@ def run_attrs(config, *, seed, functions_key) -> dict:
     }
 
 
-def build_dataset(config, rec, *, time_s, update_time_s, paths, active, attrs):
+def build_dataset(config, rec, *, time_s, update_time_s, paths, active, attrs, platoon_ids=None):
     """The labelled dataset of completed records (a whole run, or one chunk of a streamed one).
 
     Parameters
@@ -211,6 +211,9 @@ def build_dataset(config, rec, *, time_s, update_time_s, paths, active, attrs):
     active : numpy.ndarray of bool, shape (B, n)
     attrs : dict
         Dataset attributes (:func:`run_attrs` plus the run's own).
+    platoon_ids : numpy.ndarray of int, shape (B,), optional
+        The platoons' indices in the whole fleet (a shard's), for the ``platoon`` coordinate
+        (and ``estimator``, one per platoon); default ``0 .. B - 1``.
 
     Returns
     -------
@@ -221,6 +224,7 @@ def build_dataset(config, rec, *, time_s, update_time_s, paths, active, attrs):
     from platoon import metrics
 
     B, n = active.shape
+    pid = np.arange(B) if platoon_ids is None else np.asarray(platoon_ids, np.int64)
     s, cross, heading = metrics.path_errors(paths, rec["x_true"][..., :2], active)
     along_var, cross_var = metrics.path_frame_variance(
         rec["variance_px"], rec["variance_py"], rec["covariance_pxpy"], heading)
@@ -268,12 +272,12 @@ def build_dataset(config, rec, *, time_s, update_time_s, paths, active, attrs):
         },
         coords={
             "time": ("time", np.asarray(time_s, float), {"units": "s"}),
-            "platoon": np.arange(B),
+            "platoon": pid,
             "agent": np.arange(n),
             "state": ["px", "py", "pz", "psi"],
             "update_time": ("update_time", np.asarray(update_time_s, float), {"units": "s"}),
-            "estimator": np.arange(rec["nis"].shape[1]),
-            "platoon_name": ("platoon", [p.name or f"platoon {b}" for b, p in enumerate(config.platoons)]),
+            "estimator": pid if rec["nis"].shape[1] == B else np.arange(rec["nis"].shape[1]),
+            "platoon_name": ("platoon", [p.name or f"platoon {pid[b]}" for b, p in enumerate(config.platoons)]),
         },
         attrs=dict(attrs),
     )
@@ -522,16 +526,19 @@ def open_chunks(folder):
     Raises
     ------
     ValueError
-        No chunk in ``folder`` (a sharded run's folder holds one per shard), or a chunk file
-        that does not read (one line naming it).
+        No chunk in ``folder`` (nor in every ``shard-*`` folder of a sharded run's, whose shards
+        are joined into one dataset by platoon), or a chunk file that does not read (one line
+        naming it).
     """
     import xarray as xr
 
     files = chunk_files(folder)
     if not files:
-        shards = sorted(p.name for p in Path(folder).glob("shard-*") if p.is_dir())
-        hint = (f"; a sharded run's folder: open each shard's ({shards[0]} .. {shards[-1]})"
-                if shards else "")
+        shards = sorted(p for p in Path(folder).glob("shard-*") if p.is_dir())
+        if shards and all(chunk_files(p) for p in shards):
+            return _join_shards([open_chunks(p) for p in shards])
+        hint = (f"; a sharded run's folder, with no chunk in "
+                f"{', '.join(p.name for p in shards if not chunk_files(p))}" if shards else "")
         raise ValueError(f"{str(folder)!r} holds no finished chunk (chunk-*.nc){hint}")
     parts = []
     for f in files:
@@ -551,6 +558,40 @@ def open_chunks(folder):
     b = xr.concat([p[upd] for p in parts], dim="update_time", **kw)
     ds = xr.merge([a, b, parts[-1][static]], combine_attrs="override", compat="override", join="outer")
     ds.attrs = dict(parts[-1].attrs)
+    return ds
+
+
+def _join_shards(parts):
+    """One dataset of a sharded run's shards (each :func:`open_chunks` of its folder).
+
+    The shards' ``platoon`` (and per-platoon ``estimator``) coordinates are the platoons'
+    indices in the whole fleet: the variables along them are concatenated and sorted by them,
+    the others (times, GPS fixes) taken from the first shard. Shards with fewer agent slots are
+    padded (``active`` 0, NaN elsewhere), and their times cut to the shortest (a killed run's
+    shards may hold different numbers of chunks).
+    """
+    import xarray as xr
+
+    n = max(p.sizes["agent"] for p in parts)
+    T = min(p.sizes["time"] for p in parts)
+    U = min(p.sizes["update_time"] for p in parts)
+    parts = [p.isel(time=slice(0, T), update_time=slice(0, U)) for p in parts]
+    parts = [p if p.sizes["agent"] == n else p.reindex(agent=np.arange(n), fill_value={"active": 0})
+             for p in parts]
+    first = parts[0]
+    along_p = [k for k in first.data_vars if "platoon" in first[k].dims]
+    along_e = [k for k in first.data_vars if "estimator" in first[k].dims and k not in along_p]
+    rest = [k for k in first.data_vars if k not in along_p and k not in along_e]
+    kw = dict(data_vars="minimal", coords="minimal", compat="override", join="override",
+              combine_attrs="override")
+    a = xr.concat([p[along_p] for p in parts], dim="platoon", **kw).sortby("platoon")
+    b = xr.concat([p[along_e] for p in parts], dim="estimator", **kw).sortby("estimator")
+    ds = xr.merge([a, b, first[rest]], combine_attrs="override", compat="override", join="outer")
+    ds.attrs = dict(parts[-1].attrs)
+    ds.attrs["n_agents"] = int(sum(int(p.attrs.get("n_agents", 0)) for p in parts))
+    ds.attrs["shards"] = len(parts)
+    collisions = [c for p in parts for c in json.loads(p.attrs.get("collisions", "[]"))]
+    ds.attrs["collisions"] = json.dumps(sorted(collisions, key=lambda c: (c["t_s"], c["platoon"], c["agents"])))
     return ds
 
 

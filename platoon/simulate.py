@@ -679,10 +679,11 @@ class _ChunkRecorder:
             if key not in self.collisions:
                 self.collisions[key] = c
         upd_times = (np.array([r["j"] for r in rows], float) + 1) * sim.upd_every * sim.dt
-        attrs = dict(self.attrs, chunk=index,
-                     collisions=json.dumps(sorted(self.collisions.values(), key=_collision_order)))
+        found = ({**c, "platoon": int(sim.pid[c["platoon"]])} for c in self.collisions.values())
+        attrs = dict(self.attrs, chunk=index,  # platoons by their index in the fleet (shards)
+                     collisions=json.dumps(sorted(found, key=_collision_order)))
         ds = build_dataset(sim.config, rec, time_s=times, update_time_s=upd_times, paths=sim.paths,
-                           active=sim.active, attrs=attrs)
+                           active=sim.active, attrs=attrs, platoon_ids=sim.pid)
         self.acc.add(ds)
         if self.folder is None:
             self.parts.append(ds)

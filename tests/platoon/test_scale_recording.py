@@ -56,7 +56,7 @@ def test_damaged_chunk_and_sharded_folder_are_one_line_errors(tmp_path):
     assert "\n" not in str(exc.value)
     (tmp_path / "sharded" / "shard-00").mkdir(parents=True)
     (tmp_path / "sharded" / "shard-01").mkdir()
-    with pytest.raises(ValueError, match=r"no finished chunk .*sharded run.*shard-00 \.\. shard-01"):
+    with pytest.raises(ValueError, match=r"no finished chunk .*sharded run's folder, with no chunk in shard-00, shard-01$"):
         open_chunks(tmp_path / "sharded")
 
 

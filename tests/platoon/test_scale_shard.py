@@ -121,6 +121,34 @@ def test_streamed_shards_equal_unsharded_to_rounding(client, tmp_path):
     rb = [[r["rmse_x_m"], r["rmse_y_m"], r["nees_xy_mean"]] for r in b["agents"]]
     assert [(r["platoon"], r["index"]) for r in a["agents"]] == [(r["platoon"], r["index"]) for r in b["agents"]]
     assert_allclose(rb, ra, rtol=1e-6, atol=1e-9)
+    # the shards' chunks, joined by platoon, are the unsharded run's records
+    from platoon.results import open_chunks
+
+    da, db = open_chunks(tmp_path / "one"), open_chunks(tmp_path / "sharded")
+    assert da.sizes == db.sizes and set(da.data_vars) == set(db.data_vars)
+    np.testing.assert_array_equal(db.platoon.values, da.platoon.values)
+    np.testing.assert_array_equal(db.platoon_name.values, da.platoon_name.values)
+    assert db.attrs["n_agents"] == da.attrs["n_agents"] and db.attrs["shards"] == 2
+    for name in ("x_true", "x_est", "variance_px", "nees_xy", "nis", "active", "gps_fix"):
+        assert_allclose(db[name].values, da[name].values, rtol=1e-6, atol=1e-9, err_msg=name)
+
+
+def test_joined_shards_pad_fewer_agent_slots_and_sort_by_platoon(tmp_path):
+    from platoon.results import _join_shards, open_chunks
+
+    cfg = load_scenario("metro", {"airspace.platoons": 6, "duration_s": 2.0})
+    simulate(cfg, stream_to=tmp_path)
+    ds = open_chunks(tmp_path)
+    n = ds.sizes["agent"]
+    odd, even = [1, 3, 5], [0, 2, 4]
+    short = ds.isel(platoon=odd, estimator=odd, agent=slice(0, n - 1))  # a shard of fewer slots
+    joined = _join_shards([short, ds.isel(platoon=even, estimator=even)])
+    np.testing.assert_array_equal(joined.platoon.values, np.arange(6))
+    np.testing.assert_array_equal(joined.nis.values, ds.nis.values)
+    np.testing.assert_array_equal(joined.x_true.values[:, even], ds.x_true.values[:, even])
+    np.testing.assert_array_equal(joined.x_true.values[:, odd, : n - 1], ds.x_true.values[:, odd, : n - 1])
+    assert np.isnan(joined.x_true.values[:, odd, n - 1]).all()
+    assert (joined.active.values[odd, n - 1] == 0).all()
 
 
 def test_local_workers_share_the_cores_for_their_kernels(monkeypatch):
