@@ -561,6 +561,11 @@ def open_chunks(folder):
     return ds
 
 
+def collision_order(c):
+    """Sort key of collision records: time (s), platoon, agents (one order for every writer)."""
+    return (c["t_s"], c["platoon"], c["agents"])
+
+
 def _join_shards(parts):
     """One dataset of a sharded run's shards (each :func:`open_chunks` of its folder).
 
@@ -591,7 +596,7 @@ def _join_shards(parts):
     ds.attrs["n_agents"] = int(sum(int(p.attrs.get("n_agents", 0)) for p in parts))
     ds.attrs["shards"] = len(parts)
     collisions = [c for p in parts for c in json.loads(p.attrs.get("collisions", "[]"))]
-    ds.attrs["collisions"] = json.dumps(sorted(collisions, key=lambda c: (c["t_s"], c["platoon"], c["agents"])))
+    ds.attrs["collisions"] = json.dumps(sorted(collisions, key=collision_order))
     return ds
 
 

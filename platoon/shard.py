@@ -302,7 +302,7 @@ def simulate_sharded(config, client, *, workers: int, seed=None, stream_to=None)
 
     from platoon.loader import load_functions
     from platoon.monitors import IntervalTracker
-    from platoon.results import run_attrs
+    from platoon.results import collision_order, run_attrs
     from platoon.simulate import initial_states
 
     check_sharding(config, workers)
@@ -360,7 +360,7 @@ def simulate_sharded(config, client, *, workers: int, seed=None, stream_to=None)
     _, active, _ = initial_states(cfg)
     acc = _merge_accumulators(parts, active)
     collisions = sorted([c for p in parts for c in p["collisions"]],
-                        key=lambda c: (c["t_s"], c["platoon"], c["agents"]))
+                        key=collision_order)
     attrs = run_attrs(cfg, seed=seed, functions_key=str(getattr(load_functions(), "key", "")))
     wall = time.perf_counter() - wall0
     summary = acc.summary(attrs, collisions=collisions, wall_time_s=wall,

@@ -56,6 +56,7 @@ import numpy as np
 from analysis.angles import wrap_angle
 from platoon.config import ScenarioConfig
 from platoon.guidance import Guidance, dynamic_separation
+from platoon.results import collision_order as _collision_order
 from platoon.sensors import KERNEL_MIN_SIZE, wrap_in_place
 
 __all__ = ["simulate", "initial_states", "Simulation", "KeyedNormals"]
@@ -731,10 +732,6 @@ def _preload_writers():
     for name in ("dask.array", "distributed"):
         if importlib.util.find_spec(name.split(".")[0]) is not None:
             importlib.import_module(name)
-
-
-def _collision_order(c):
-    return (c["t_s"], c["platoon"], c["agents"])
 
 
 class _EstimatorBlocks:
