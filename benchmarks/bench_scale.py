@@ -216,6 +216,10 @@ def run(args, log=print):
     duration = harness.pick(args.duration, 20.0, 5.0, args)
     if duration <= 0 or any(s < 1 for s in sizes):
         raise ValueError(f"--duration must be > 0 and --sizes >= 1, got {duration} and {sizes}")
+    from platoon.config import load_scenario
+
+    for agents in sizes:  # the metro layout's limits, before any child starts (one line, exit 2)
+        load_scenario("metro", {"airspace.platoons": max(1, math.ceil(agents / 9)), "duration_s": duration})
     # Warm-up rounds are short runs (compiled caches, generated functions on disk); the timed
     # rounds go through the sizes in turn, each a fresh child process.
     for _ in range(args.warmup):

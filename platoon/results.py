@@ -532,6 +532,8 @@ def open_chunks(folder):
     """
     import xarray as xr
 
+    if not Path(folder).is_dir():
+        raise ValueError(f"{str(folder)!r} is not a folder (give a run's result.chunks folder)")
     files = chunk_files(folder)
     if not files:
         shards = sorted(p for p in Path(folder).glob("shard-*") if p.is_dir())

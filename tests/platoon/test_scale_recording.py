@@ -54,6 +54,8 @@ def test_damaged_chunk_and_sharded_folder_are_one_line_errors(tmp_path):
     with pytest.raises(ValueError, match=r"chunk-000001\.nc .* is damaged or not a chunk file") as exc:
         open_chunks(tmp_path / "run")
     assert "\n" not in str(exc.value)
+    with pytest.raises(ValueError, match="is not a folder"):
+        open_chunks(files[0])
     (tmp_path / "sharded" / "shard-00").mkdir(parents=True)
     (tmp_path / "sharded" / "shard-01").mkdir()
     with pytest.raises(ValueError, match=r"no finished chunk .*sharded run's folder, with no chunk in shard-00, shard-01$"):
