@@ -215,3 +215,21 @@ def test_a_bad_argument_is_one_line_and_exit_2(capsys):
     assert harness.main_for("x", lambda ap: None, run, ["--repeats", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [err[0]] and err[0].endswith("error: --n must be >= 1, got 0")
+
+
+def test_check_sharded_compares_summaries_and_runs_both(capsys):
+    import check_sharded
+
+    a = {"n_agents": 3, "x": [1.0, 2.0], "wall_time_s": 1.0, "recording": {"chunks": 1, "samples": 3}}
+    b = {"n_agents": 3, "x": [1.0, 2.0 * (1 + 1e-12)], "wall_time_s": 9.0, "sharding": {},
+         "recording": {"chunks": [1, 1], "samples": 3}}
+    diffs, worst = check_sharded.compare_summaries(a, b)
+    assert diffs == [] and 0 < worst < 2e-12
+    diffs, _ = check_sharded.compare_summaries(a, dict(b, n_agents=4, extra=1))
+    assert diffs == ["/extra: only in the sharded run", "/n_agents: 3 against 4"]
+    assert check_sharded.main(["--platoons", "30", "--duration", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "0 entries differ" in out and "agree to 1e-09: yes" in out
+    with pytest.raises(SystemExit) as exc:
+        check_sharded.main(["--platoons", "100000000"])
+    assert exc.value.code == 2
